@@ -1,0 +1,14 @@
+"""granular-dic: digital image correlation for 2-D granular packings.
+
+>>> import dic
+>>> s = dic.Settings(subset=31, shape="affine", interpolation="bicubic")
+>>> r = dic.correlate(reference, deformed, points, settings=s)       # doctest: +SKIP
+"""
+
+from dic import strain, synthetic
+from dic.correlate import Result, correlate
+from dic.settings import Settings
+from dic.status import Status, status_counts
+
+__version__ = "0.1.0"
+__all__ = ["Result", "Settings", "Status", "correlate", "status_counts", "strain", "synthetic", "__version__"]

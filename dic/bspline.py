@@ -1,0 +1,52 @@
+"""B-spline prefiltering: interpolation coefficients computed once per image (or ROI), never per point."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from dic.kernels.bspline import PAD
+
+__all__ = ["coefficients", "gradients", "PAD"]
+
+
+def coefficients(image: np.ndarray, order: int) -> np.ndarray:
+    """B-spline coefficients of ``image`` for interpolation of ``order`` (3 or 5), padded by :data:`PAD`.
+
+    The image is extended by mirror symmetry (about the edge pixels' centres) before filtering, so
+    coefficient ``[i + PAD, j + PAD]`` belongs to pixel ``[i, j]``. Non-finite pixels must be replaced before
+    calling (the recursive filter would spread them along their row and column).
+
+    Returns
+    -------
+    ndarray of shape (rows + 2 PAD, cols + 2 PAD), float64, C-contiguous
+    """
+    img = np.asarray(image, dtype=np.float64)
+    padded = np.pad(img, PAD, mode="reflect")
+    c = ndimage.spline_filter(padded, order=order, mode="mirror", output=np.float64)
+    return np.ascontiguousarray(c)
+
+
+#: derivative of the centred B-spline at the integer offsets -2..2 (cubic and quintic)
+_DERIV = {3: np.array([0.0, -0.5, 0.0, 0.5, 0.0]), 5: np.array([-5.0, -50.0, 0.0, 50.0, 5.0]) / 120.0}
+#: the centred B-spline at the integer offsets -2..2
+_VALUE = {3: np.array([0.0, 1.0, 4.0, 1.0, 0.0]) / 6.0, 5: np.array([1.0, 26.0, 66.0, 26.0, 1.0]) / 120.0}
+
+
+def gradients(coef: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Spline value and x/y derivatives at every pixel node, from padded coefficients.
+
+    Returns
+    -------
+    f, fx, fy : ndarray of shape (rows, cols), float64
+    """
+    # correlate1d computes out[i] = sum_k w[k] c[i + k - 2]; the spline's derivative at node i is
+    # sum_k c[i + k] beta'(-k), which is the _DERIV kernel read in this orientation.
+    d, v = _DERIV[order], _VALUE[order]
+    inner = (slice(PAD, -PAD), slice(PAD, -PAD))
+    vy = ndimage.correlate1d(coef, v, axis=0, mode="nearest")
+    f = ndimage.correlate1d(vy, v, axis=1, mode="nearest")[inner]
+    fx = ndimage.correlate1d(vy, d, axis=1, mode="nearest")[inner]
+    vx = ndimage.correlate1d(coef, v, axis=1, mode="nearest")
+    fy = ndimage.correlate1d(vx, d, axis=0, mode="nearest")[inner]
+    return np.ascontiguousarray(f), np.ascontiguousarray(fx), np.ascontiguousarray(fy)

@@ -1,0 +1,460 @@
+"""Correlate one image pair at a set of points: validation, start-up strategy, IC-GN refinement.
+
+The story of :func:`correlate`:
+
+1. validate the inputs and convert the images (only the given arrays; ROIs of huge frames are cut by the
+   caller) to float64, B-spline coefficients computed once per image;
+2. find a start for every point: the caller's ``init``, or the FFT integer search on a coarse set of seed
+   points whose converged warps then seed their neighbours (an FFT costs about as much as the IC-GN
+   itself, so it runs only where no better start exists);
+3. refine every point with the IC-GN kernel, in parallel;
+4. retry points whose correlation failed (not those that cannot be measured: too few pixels, no texture),
+   first from their nearest converged neighbour, then from their own FFT search;
+5. return a :class:`Result` with NaN wherever the status is not ``CONVERGED``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numba
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from dic import bspline
+from dic.fftinit import integer_search
+from dic.kernels.icgn import icgn
+from dic.settings import Settings
+from dic.status import RETRYABLE, Status
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Result", "correlate"]
+
+
+@dataclass(frozen=True)
+class Result:
+    """Outcome of :func:`correlate` at ``N`` points (NaN values wherever ``status != CONVERGED``).
+
+    Attributes
+    ----------
+    points : ndarray of shape (N, 2)
+        Reference points ``(x, y)`` in pixels.
+    u, v : ndarray of shape (N,)
+        Displacement along x and y in pixels (Lagrangian).
+    grad : ndarray of shape (N, 2, 2)
+        ``[[du/dx, du/dy], [dv/dx, dv/dy]]`` at the points, from the subset shape function.
+    zncc : ndarray of shape (N,)
+        Zero-normalised cross-correlation of the final match.
+    status : ndarray of shape (N,), int8
+        :class:`dic.Status` codes.
+    iterations : ndarray of shape (N,), int32
+        Gauss-Newton iterations of the final refinement.
+    params : ndarray of shape (N, 6 or 12)
+        The warp in pixel units: ``[u, ux, uy, v, vx, vy]`` (affine) or
+        ``[u, ux, uy, uxx, uxy, uyy, v, vx, vy, vxx, vxy, vyy]`` (quadratic), about the subset centre.
+    centers : ndarray of shape (N, 2), int64
+        Subset centres (the points rounded to pixels); ``params`` refer to them.
+    timings : dict
+        Seconds spent per stage.
+    """
+
+    points: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    grad: np.ndarray
+    zncc: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    params: np.ndarray
+    centers: np.ndarray
+    settings: Settings
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def converged(self) -> np.ndarray:
+        """Boolean mask of the points that carry values."""
+        return self.status == Status.CONVERGED
+
+    @property
+    def displacement(self) -> np.ndarray:
+        """``(N, 2)`` array of ``(u, v)``."""
+        return np.column_stack([self.u, self.v])
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+# --------------------------------------------------------------------------------------------- validation
+def _check_image(name: str, a) -> np.ndarray:
+    if not isinstance(a, np.ndarray):
+        raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
+    if a.ndim == 3 and a.shape[-1] in (3, 4):
+        raise ValueError(f"{name} has {a.shape[-1]} channels (shape {a.shape}); convert it to grey first")
+    if a.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D grey image, got shape {a.shape}")
+    if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)) or a.dtype == bool:
+        raise TypeError(f"{name} must hold integers or floats, got dtype {a.dtype}")
+    if min(a.shape) < 8:
+        raise ValueError(f"{name} is too small ({a.shape})")
+    return a
+
+
+def _check_points(points, shape) -> np.ndarray:
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"points must be numeric (N, 2) (x, y), got {type(points).__name__}") from e
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape (N, 2) holding (x, y), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points contain NaN or inf")
+    rows, cols = shape
+    outside = (pts[:, 0] < 0) | (pts[:, 0] > cols - 1) | (pts[:, 1] < 0) | (pts[:, 1] > rows - 1)
+    if np.any(outside):
+        k = int(np.flatnonzero(outside)[0])
+        raise ValueError(
+            f"points: {int(outside.sum())} point(s) outside the image of shape {shape}, "
+            f"e.g. points[{k}] = {tuple(pts[k])}"
+        )
+    return pts
+
+
+def _init_params(init, n: int, nparam: int) -> np.ndarray:
+    """Starting warps in pixel units from ``init``: (N, 2) (u, v), (N, 6) or a previous Result."""
+    p = np.zeros((n, nparam))
+    vi = 3 if nparam == 6 else 6
+    if isinstance(init, Result):
+        if len(init) != n:
+            raise ValueError(f"init: Result has {len(init)} points, expected {n}")
+        disp, grad = init.displacement, init.grad
+    else:
+        a = np.asarray(init, dtype=np.float64)
+        if a.ndim != 2 or a.shape[0] != n or a.shape[1] not in (2, 6):
+            raise ValueError(
+                f"init must have shape ({n}, 2) (u, v) or ({n}, 6) (u, v, du/dx, du/dy, dv/dx, dv/dy), "
+                f"got {a.shape}"
+            )
+        disp = a[:, :2]
+        grad = np.zeros((n, 2, 2)) if a.shape[1] == 2 else a[:, 2:].reshape(n, 2, 2)
+    if not np.all(np.isfinite(disp)):
+        raise ValueError("init holds NaN or inf: give a finite start for every point (or omit init)")
+    p[:, 0], p[:, vi] = disp[:, 0], disp[:, 1]
+    p[:, 1], p[:, 2] = grad[:, 0, 0], grad[:, 0, 1]
+    p[:, vi + 1], p[:, vi + 2] = grad[:, 1, 0], grad[:, 1, 1]
+    return np.nan_to_num(p)
+
+
+# ------------------------------------------------------------------------------------------ unit conversion
+def _scale(nparam: int, half: int) -> np.ndarray:
+    """Factors taking pixel-unit parameters to the kernel's normalised units (multiply)."""
+    one = np.array([1.0 / half, 1.0, 1.0]) if nparam == 6 else np.array([1.0 / half, 1, 1, half, half, half])
+    return np.concatenate([one, one])
+
+
+def _move_params(p: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Re-centre pixel-unit warps ``p`` by offsets ``d`` ``(N, 2)``: the same field, about ``centre + d``."""
+    nparam = p.shape[1]
+    q = p.copy()
+    vi = 3 if nparam == 6 else 6
+    dx, dy = d[:, 0], d[:, 1]
+    for o in (0, vi):
+        q[:, o] = p[:, o] + p[:, o + 1] * dx + p[:, o + 2] * dy
+        if nparam == 12:
+            q[:, o] += 0.5 * p[:, o + 3] * dx * dx + p[:, o + 4] * dx * dy + 0.5 * p[:, o + 5] * dy * dy
+            q[:, o + 1] = p[:, o + 1] + p[:, o + 3] * dx + p[:, o + 4] * dy
+            q[:, o + 2] = p[:, o + 2] + p[:, o + 4] * dx + p[:, o + 5] * dy
+    return q
+
+
+# ---------------------------------------------------------------------------------------------- strategy
+def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
+    """One point per ``spacing``-sized grid cell: the one nearest the cell centre."""
+    if spacing <= 0 or len(points) == 0:
+        return np.arange(len(points))
+    cell = np.floor(points / spacing).astype(np.int64)
+    centre = (cell + 0.5) * spacing
+    dist = np.sum((points - centre) ** 2, axis=1)
+    key = cell[:, 0] * 1_000_003 + cell[:, 1]
+    order = np.lexsort((dist, key))
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    return np.sort(order[first])
+
+
+class _Problem:
+    """What the kernel needs for one image pair, prepared once."""
+
+    def __init__(self, ref, deformed, mask, s: Settings):
+        self.s = s
+        ref_f = np.asarray(ref, dtype=np.float64)
+        def_f = np.asarray(deformed, dtype=np.float64)
+        ref_finite = np.isfinite(ref_f)
+        def_finite = np.isfinite(def_f)
+        if not ref_finite.all():
+            ref_f = np.where(ref_finite, ref_f, 0.0)
+        if not def_finite.all():
+            def_f = np.where(def_finite, def_f, 0.0)
+        valid = ref_finite if mask is None else (ref_finite & mask)
+        self.ref = ref_f
+        self.deformed = def_f
+        self.ref_valid_bool = valid
+        self.ref_valid = valid.astype(np.uint8)
+        reach = s.order // 2 + 1
+        bad = ~def_finite
+        if bad.any():
+            bad = ndimage.binary_dilation(bad, iterations=reach)
+        # a (1, 1) array tells the kernel that there is nothing to check
+        self.def_bad = bad.astype(np.uint8) if bad.any() else np.zeros((1, 1), np.uint8)
+        t = time.perf_counter()
+        self.ref_f, self.ref_gx, self.ref_gy = bspline.gradients(
+            bspline.coefficients(ref_f, s.order), s.order
+        )
+        self.def_coef = bspline.coefficients(def_f, s.order)
+        self.t_prefilter = time.perf_counter() - t
+        self.scale = _scale(s.n_params, s.half)
+        self.min_valid = max(6 if s.n_params == 6 else 12, int(np.ceil(s.min_valid_fraction * s.subset**2)))
+
+    def refine(self, centers: np.ndarray, p_px: np.ndarray):
+        s = self.s
+        p0 = np.ascontiguousarray(p_px * self.scale)
+        p, status, zncc, iters = icgn(
+            self.ref_f,
+            self.ref_gx,
+            self.ref_gy,
+            self.def_coef,
+            self.ref_valid,
+            self.def_bad,
+            np.ascontiguousarray(centers, dtype=np.int64),
+            p0,
+            s.half,
+            s.order,
+            s.max_iterations,
+            s.tolerance / s.half,
+            self.min_valid,
+            s.max_condition,
+            max(1.0, (s.search_radius + 2.0) / s.half),
+            s.min_zncc,
+        )
+        return p / self.scale, status, zncc, iters
+
+    def fft_start(self, centers: np.ndarray, p_px: np.ndarray) -> np.ndarray:
+        vi = 3 if self.s.n_params == 6 else 6
+        starts = np.column_stack([p_px[:, 0], p_px[:, vi]])
+        disp, _ = integer_search(
+            self.ref,
+            self.deformed,
+            centers,
+            starts,
+            half=self.s.half,
+            radius=self.s.search_radius,
+            ref_valid=self.ref_valid_bool,
+            threads=self.s.threads,
+        )
+        q = p_px.copy()  # where the search finds no peak, the refinement starts from the guess itself
+        ok = np.isfinite(disp).all(1)
+        q[ok, 0], q[ok, vi] = disp[ok, 0], disp[ok, 1]
+        return q, ok
+
+
+#: when every attempt at a point fails, the status of the most telling failure is kept
+_FAILURE_RANK = np.zeros(16, dtype=np.int8)
+for _rank, _st in enumerate(
+    [
+        Status.NOT_COMPUTED,
+        Status.DIVERGED,
+        Status.MAX_ITERATIONS,
+        Status.LOW_ZNCC,
+        Status.OUT_OF_BOUNDS,
+        Status.NAN_INPUT,
+        Status.TOO_FEW_VALID,
+        Status.ILL_CONDITIONED,
+    ]
+):
+    _FAILURE_RANK[int(_st)] = _rank
+
+
+def _better(new_status, new_zncc, old_status, old_zncc) -> np.ndarray:
+    """Where a retry's outcome should replace the previous one: a convergence beats a failure, a
+    better-correlated convergence beats a convergence, a more telling failure beats a failure."""
+    conv_new = new_status == Status.CONVERGED
+    conv_old = old_status == Status.CONVERGED
+    fail_rank = _FAILURE_RANK[new_status] > _FAILURE_RANK[old_status]
+    return (
+        (conv_new & ~conv_old)
+        | (conv_new & conv_old & (new_zncc > old_zncc))
+        | (~conv_new & ~conv_old & fail_rank)
+    )
+
+
+def correlate(
+    reference: np.ndarray,
+    deformed: np.ndarray,
+    points,
+    *,
+    settings: Settings | None = None,
+    mask: np.ndarray | None = None,
+    init=None,
+) -> Result:
+    """Measure displacement and displacement gradient at ``points`` between two images.
+
+    Parameters
+    ----------
+    reference, deformed : ndarray of shape (rows, cols)
+        Grey images (uint8, uint16 or float); non-finite pixels are treated as missing.
+    points : array_like of shape (N, 2)
+        Reference points ``(x, y)`` in pixels, inside the image. Subsets are centred on the nearest pixel
+        and the warp is evaluated at the exact point.
+    settings : Settings, optional
+        Correlation options (default ``Settings()``).
+    mask : ndarray of shape (rows, cols), bool, optional
+        True where reference pixels belong to the material; others drop out of every subset.
+    init : array_like or Result, optional
+        Starting warp per point: ``(N, 2)`` displacements ``(u, v)``, ``(N, 6)`` rows
+        ``(u, v, du/dx, du/dy, dv/dx, dv/dy)``, or a previous :class:`Result`. Points whose refinement
+        from ``init`` fails are retried from a neighbour and from an FFT search around ``init``.
+
+    Returns
+    -------
+    Result
+
+    Notes
+    -----
+    The first call compiles the kernels (cached on disk by numba); later calls in any process start fast.
+
+    References
+    ----------
+    B. Pan, K. Li, W. Tong, Exp. Mech. 53 (2013) 1277, doi:10.1007/s11340-013-9717-6 (IC-GN, ZNSSD).
+    """
+    s = settings if settings is not None else Settings()
+    if not isinstance(s, Settings):
+        raise TypeError(f"settings must be a dic.Settings, got {type(s).__name__}")
+    reference = _check_image("reference", reference)
+    deformed = _check_image("deformed", deformed)
+    if deformed.shape != reference.shape:
+        raise ValueError(
+            f"deformed has shape {deformed.shape}, reference has {reference.shape}: they must match"
+        )
+    pts = _check_points(points, reference.shape)
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.dtype != bool:
+            raise TypeError(f"mask must be a boolean array, got dtype {mask.dtype}")
+        if mask.shape != reference.shape:
+            raise ValueError(f"mask has shape {mask.shape}, reference has {reference.shape}: they must match")
+    n = len(pts)
+    nparam = s.n_params
+    p_start = None if init is None else _init_params(init, n, nparam)
+
+    previous_threads = numba.get_num_threads()
+    if s.threads is not None:
+        numba.set_num_threads(min(s.threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        return _run(reference, deformed, pts, mask, s, p_start)
+    finally:
+        numba.set_num_threads(previous_threads)
+
+
+def _run(reference, deformed, pts, mask, s: Settings, p_start) -> Result:
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    prob = _Problem(reference, deformed, mask, s)
+    timings["prefilter"] = prob.t_prefilter
+    timings["prepare"] = time.perf_counter() - t0 - prob.t_prefilter
+    n, nparam = len(pts), s.n_params
+    centers = np.rint(pts).astype(np.int64)
+    p = np.zeros((n, nparam))
+    status = np.full(n, int(Status.NOT_COMPUTED), dtype=np.int8)
+    zncc = np.full(n, np.nan)
+    iters = np.zeros(n, dtype=np.int32)
+    timings["fft"] = 0.0
+    timings["icgn"] = 0.0
+
+    def refine(idx, p_try):
+        t = time.perf_counter()
+        r = prob.refine(centers[idx], p_try)
+        timings["icgn"] += time.perf_counter() - t
+        return r
+
+    def fft(idx, p_around):
+        t = time.perf_counter()
+        r = prob.fft_start(centers[idx], p_around)
+        timings["fft"] += time.perf_counter() - t
+        return r
+
+    def accept(idx, res, only_better=True):
+        pn, sn, zn, itn = res
+        take = _better(sn, zn, status[idx], zncc[idx]) if only_better else np.ones(len(idx), bool)
+        k = idx[take]
+        p[k], status[k], zncc[k], iters[k] = pn[take], sn[take], zn[take], itn[take]
+
+    # --- 1. starts
+    if p_start is not None:
+        first = np.arange(n)
+        accept(first, refine(first, p_start), only_better=False)
+    else:
+        spacing = 2 * s.subset if s.seed_spacing is None else s.seed_spacing
+        seeds = _seed_indices(pts, spacing)
+        q, _ = fft(seeds, np.zeros((len(seeds), nparam)))
+        # seeds without an FFT peak are refined too, so that the kernel says why they cannot be measured
+        accept(seeds, refine(seeds, q), only_better=False)
+        rest = np.setdiff1d(np.arange(n), seeds, assume_unique=True)
+        _from_neighbours(rest, pts, centers, p, status, refine, accept)
+    # --- 2. retries of points whose correlation failed
+    retry = np.flatnonzero(np.isin(status, [int(x) for x in RETRYABLE]))
+    if len(retry):
+        _from_neighbours(retry, pts, centers, p, status, refine, accept)
+        retry = np.flatnonzero(np.isin(status, [int(x) for x in RETRYABLE]))
+    if len(retry):
+        around = p_start[retry] if p_start is not None else np.zeros((len(retry), nparam))
+        q, ok = fft(retry, around)
+        # also refine points never computed, so that the kernel says why they fail
+        again = ok | (status[retry] == Status.NOT_COMPUTED)
+        if again.any():
+            accept(retry[again], refine(retry[again], q[again]))
+    timings["total"] = time.perf_counter() - t0
+    return _assemble(pts, centers, p, status, zncc, iters, s, timings)
+
+
+def _from_neighbours(idx, pts, centers, p, status, refine, accept) -> None:
+    """Refine points ``idx`` starting from the warp of their nearest converged point (re-centred)."""
+    if len(idx) == 0:
+        return
+    donors = np.flatnonzero(status == Status.CONVERGED)
+    donors = np.setdiff1d(donors, idx, assume_unique=True)
+    if len(donors) == 0:
+        return
+    _, j = cKDTree(centers[donors]).query(centers[idx])
+    d = donors[j]
+    p_try = _move_params(p[d], (centers[idx] - centers[d]).astype(np.float64))
+    accept(idx, refine(idx, p_try))
+
+
+def _assemble(pts, centers, p, status, zncc, iters, s: Settings, timings) -> Result:
+    n, nparam = p.shape
+    ok = status == Status.CONVERGED
+    p = np.where(ok[:, None], p, np.nan)
+    zncc = np.where(ok, zncc, np.nan)
+    # evaluate the warp at the exact points
+    q = _move_params(p, pts - centers)
+    vi = 3 if nparam == 6 else 6
+    grad = np.empty((n, 2, 2))
+    grad[:, 0, 0], grad[:, 0, 1] = q[:, 1], q[:, 2]
+    grad[:, 1, 0], grad[:, 1, 1] = q[:, vi + 1], q[:, vi + 2]
+    log.debug("correlate: %d points, %d converged, timings %s", n, int(ok.sum()), timings)
+    return Result(
+        points=pts,
+        u=q[:, 0].copy(),
+        v=q[:, vi].copy(),
+        grad=grad,
+        zncc=zncc,
+        status=status,
+        iterations=iters,
+        params=p,
+        centers=centers,
+        settings=s,
+        timings=timings,
+    )

@@ -1,0 +1,164 @@
+"""B-spline interpolation kernels (orders 3 and 5), evaluated on prefiltered coefficients.
+
+Scalar helpers allocate nothing and take only scalars and preallocated arrays, so the CUDA twins can
+compile the same bodies as device functions (minitorch's pattern).
+
+Coefficient arrays are padded by :data:`PAD` pixels on each side (see :func:`dic.bspline.coefficients`):
+image pixel ``[i, j]`` is coefficient ``[i + PAD, j + PAD]``.
+
+References
+----------
+M. Unser, "Splines: a perfect fit for signal and image processing", IEEE Signal Process. Mag. 16 (1999) 22,
+doi:10.1109/79.799930.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+#: scalar helpers inlined into the kernels that call them. (The CUDA twins will compile the same bodies
+#: with ``cuda.jit(device=True)``; keep them free of allocation and Python objects.)
+scalar = njit(inline="always", cache=True)
+
+#: coefficient padding on every side; enough for the 6 taps of the quintic B-spline at the image edge.
+PAD = 4
+
+
+@scalar
+def cubic_weights(t, w, dw):
+    """Cubic B-spline weights and derivative weights for taps ``floor(x) - 1 ... floor(x) + 2``; t = frac."""
+    s = 1.0 - t
+    t2 = t * t
+    w[0] = s * s * s / 6.0
+    w[1] = (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0
+    w[2] = (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0
+    w[3] = t2 * t / 6.0
+    dw[0] = -0.5 * s * s
+    dw[1] = 1.5 * t2 - 2.0 * t
+    dw[2] = -1.5 * t2 + t + 0.5
+    dw[3] = 0.5 * t2
+
+
+@scalar
+def beta5(x):
+    """Centred quintic B-spline ``beta5(x)``."""
+    a = abs(x)
+    if a < 1.0:
+        a2 = a * a
+        return (66.0 - 60.0 * a2 + 30.0 * a2 * a2 - 10.0 * a2 * a2 * a) / 120.0
+    if a < 2.0:
+        a2 = a * a
+        return (51.0 + 75.0 * a - 210.0 * a2 + 150.0 * a2 * a - 45.0 * a2 * a2 + 5.0 * a2 * a2 * a) / 120.0
+    if a < 3.0:
+        b = 3.0 - a
+        return b * b * b * b * b / 120.0
+    return 0.0
+
+
+@scalar
+def dbeta5(x):
+    """Derivative of :func:`beta5`."""
+    a = abs(x)
+    sg = 1.0 if x >= 0.0 else -1.0
+    if a < 1.0:
+        a2 = a * a
+        return sg * (-120.0 * a + 120.0 * a2 * a - 50.0 * a2 * a2) / 120.0
+    if a < 2.0:
+        a2 = a * a
+        return sg * (75.0 - 420.0 * a + 450.0 * a2 - 180.0 * a2 * a + 25.0 * a2 * a2) / 120.0
+    if a < 3.0:
+        b = 3.0 - a
+        return -sg * 5.0 * b * b * b * b / 120.0
+    return 0.0
+
+
+@scalar
+def quintic_weights(t, w, dw):
+    """Quintic weights for taps ``floor(x) - 2 ... floor(x) + 3``; tap k sits at distance ``t - (k - 2)``."""
+    for k in range(6):
+        d = t - (k - 2.0)
+        w[k] = beta5(d)
+        dw[k] = dbeta5(d)
+
+
+@scalar
+def weights(order, t, w, dw):
+    """Fill ``w``/``dw`` for the B-spline of ``order``; return (number of taps, offset of the first tap)."""
+    if order == 3:
+        cubic_weights(t, w, dw)
+        return 4, -1
+    quintic_weights(t, w, dw)
+    return 6, -2
+
+
+@scalar
+def interpolate(c, x, y, order, wx, wy, dwx, dwy):
+    """Value of the spline with coefficients ``c`` at image point ``(x, y)`` (unpadded pixel coordinates)."""
+    fx = math.floor(x)
+    fy = math.floor(y)
+    n, off = weights(order, x - fx, wx, dwx)
+    weights(order, y - fy, wy, dwy)
+    r0 = int(fy) + off + PAD
+    c0 = int(fx) + off + PAD
+    acc = 0.0
+    for a in range(n):
+        row = 0.0
+        for b in range(n):
+            row += wx[b] * c[r0 + a, c0 + b]
+        acc += wy[a] * row
+    return acc
+
+
+@scalar
+def value_and_gradient_at_node(c, i, j, order, wx, wy, dwx, dwy, out):
+    """Spline value and its x/y derivatives at pixel node ``[i, j]``: ``out[0..2] = f, df/dx, df/dy``."""
+    n, off = weights(order, 0.0, wx, dwx)
+    weights(order, 0.0, wy, dwy)
+    r0 = i + off + PAD
+    c0 = j + off + PAD
+    f = 0.0
+    gx = 0.0
+    gy = 0.0
+    for a in range(n):
+        row = 0.0
+        drow = 0.0
+        for b in range(n):
+            v = c[r0 + a, c0 + b]
+            row += wx[b] * v
+            drow += dwx[b] * v
+        f += wy[a] * row
+        gx += wy[a] * drow
+        gy += dwy[a] * row
+    out[0] = f
+    out[1] = gx
+    out[2] = gy
+
+
+@scalar
+def interpolate_cubic(c, x, y):
+    """Cubic B-spline value at image point ``(x, y)``: :func:`interpolate` unrolled for order 3 (hot path)."""
+    fx = math.floor(x)
+    fy = math.floor(y)
+    t = x - fx
+    s = 1.0 - t
+    t2 = t * t
+    a0 = s * s * s * (1.0 / 6.0)
+    a3 = t2 * t * (1.0 / 6.0)
+    a1 = 0.5 * t2 * t - t2 + 2.0 / 3.0
+    a2 = 1.0 - a0 - a1 - a3
+    t = y - fy
+    s = 1.0 - t
+    t2 = t * t
+    b0 = s * s * s * (1.0 / 6.0)
+    b3 = t2 * t * (1.0 / 6.0)
+    b1 = 0.5 * t2 * t - t2 + 2.0 / 3.0
+    b2 = 1.0 - b0 - b1 - b3
+    r = int(fy) - 1 + PAD
+    q = int(fx) - 1 + PAD
+    v0 = a0 * c[r, q] + a1 * c[r, q + 1] + a2 * c[r, q + 2] + a3 * c[r, q + 3]
+    v1 = a0 * c[r + 1, q] + a1 * c[r + 1, q + 1] + a2 * c[r + 1, q + 2] + a3 * c[r + 1, q + 3]
+    v2 = a0 * c[r + 2, q] + a1 * c[r + 2, q + 1] + a2 * c[r + 2, q + 2] + a3 * c[r + 2, q + 3]
+    v3 = a0 * c[r + 3, q] + a1 * c[r + 3, q + 1] + a2 * c[r + 3, q + 2] + a3 * c[r + 3, q + 3]
+    return b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3

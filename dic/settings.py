@@ -1,0 +1,110 @@
+"""Correlation settings: one frozen, validated dataclass (no mutable option bag, no integer codes)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+SHAPES = {"affine": 6, "quadratic": 12}
+INTERPOLATIONS = {"bicubic": 3, "quintic": 5}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Settings:
+    """Options of :func:`dic.correlate`.
+
+    Parameters
+    ----------
+    subset : int
+        Side of the square subset in pixels; odd, >= 7.
+    shape : {"affine", "quadratic"}
+        Subset shape function: first order (6 parameters) or second order (12 parameters).
+    interpolation : {"bicubic", "quintic"}
+        B-spline interpolation of the deformed image (order 3 or 5).
+    max_iterations : int
+        Gauss-Newton iterations before a point is flagged ``MAX_ITERATIONS``.
+    tolerance : float
+        Convergence threshold on the warp increment, in pixels: the largest displacement the increment
+        causes anywhere on the subset border (translation plus gradient terms times the half-width).
+    min_zncc : float
+        Points whose final zero-normalised cross-correlation is below this are flagged ``LOW_ZNCC``.
+    min_valid_fraction : float
+        A subset needs at least this fraction of its pixels inside the mask and the image.
+    search_radius : int
+        Half-width in pixels of the FFT integer search around the starting guess.
+    seed_spacing : int or None
+        Spacing (px) of the coarse grid of seed points that get the FFT start; the other points start
+        from their nearest converged seed. ``None``: twice the subset size. ``0``: every point gets the
+        FFT start.
+    max_condition : float
+        Largest accepted Frobenius condition number of the (normalised) Gauss-Newton Hessian.
+    threads : int or None
+        numba threads for the refinement (``None``: numba's default).
+    """
+
+    subset: int = 31
+    shape: str = "affine"
+    interpolation: str = "bicubic"
+    max_iterations: int = 40
+    tolerance: float = 1e-3
+    min_zncc: float = 0.9
+    min_valid_fraction: float = 0.5
+    search_radius: int = 16
+    seed_spacing: int | None = None
+    max_condition: float = 1e8
+    threads: int | None = None
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> None:
+            raise ValueError(f"Settings.{name}={getattr(self, name)!r}: {why}")
+
+        for name in ("subset", "max_iterations", "search_radius"):
+            if not isinstance(getattr(self, name), int) or isinstance(getattr(self, name), bool):
+                raise TypeError(f"Settings.{name} must be an int, got {type(getattr(self, name)).__name__}")
+        if self.subset < 7 or self.subset % 2 == 0:
+            bad("subset", "must be an odd number of pixels >= 7")
+        if self.shape not in SHAPES:
+            bad("shape", f"must be one of {sorted(SHAPES)}")
+        if self.interpolation not in INTERPOLATIONS:
+            bad("interpolation", f"must be one of {sorted(INTERPOLATIONS)}")
+        if self.max_iterations < 1:
+            bad("max_iterations", "must be >= 1")
+        if not (self.tolerance > 0):
+            bad("tolerance", "must be > 0")
+        if not (-1.0 <= self.min_zncc <= 1.0):
+            bad("min_zncc", "must lie in [-1, 1]")
+        if not (0.0 < self.min_valid_fraction <= 1.0):
+            bad("min_valid_fraction", "must lie in (0, 1]")
+        if self.search_radius < 0:
+            bad("search_radius", "must be >= 0")
+        if self.seed_spacing is not None and (
+            not isinstance(self.seed_spacing, int) or self.seed_spacing < 0
+        ):
+            bad("seed_spacing", "must be None or an int >= 0")
+        if not (self.max_condition > 1):
+            bad("max_condition", "must be > 1")
+        if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
+            bad("threads", "must be None or an int >= 1")
+
+    @property
+    def n_params(self) -> int:
+        return SHAPES[self.shape]
+
+    @property
+    def order(self) -> int:
+        """B-spline order of the interpolation."""
+        return INTERPOLATIONS[self.interpolation]
+
+    @property
+    def half(self) -> int:
+        return self.subset // 2
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Settings:
+        names = {f.name for f in fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown Settings keys: {sorted(unknown)}")
+        return cls(**d)

@@ -1,0 +1,151 @@
+"""The fast kernels against slow, obviously correct references (tests/naive.py) and against scipy."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+from scipy import ndimage
+
+import dic
+from dic import bspline
+from dic import synthetic as sy
+from dic.fftinit import integer_search
+from dic.kernels import icgn as K
+from dic.kernels.bspline import interpolate, interpolate_cubic
+from dic.status import Status
+from tests import naive
+
+
+@njit(cache=True)
+def _interp_many(c, x, y, order):
+    w = np.empty((4, 6))
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = interpolate(c, x[i], y[i], order, w[0], w[1], w[2], w[3])
+    return out
+
+
+@njit(cache=True)
+def _interp_cubic_many(c, x, y):
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = interpolate_cubic(c, x[i], y[i])
+    return out
+
+
+@pytest.mark.parametrize("order", [3, 5])
+def test_bspline_interpolation_matches_scipy(order, rng):
+    img = ndimage.gaussian_filter(rng.random((37, 53)), 1.5) * 200
+    c = bspline.coefficients(img, order)
+    x = rng.uniform(0, 52, 500)
+    y = rng.uniform(0, 36, 500)
+    x[:4] = [0.0, 52.0, 0.0, 52.0]  # the corners too
+    y[:4] = [0.0, 0.0, 36.0, 36.0]
+    ref = naive.spline_value(c, x, y, order)
+    np.testing.assert_allclose(_interp_many(c, x, y, order), ref, rtol=0, atol=1e-9)
+    if order == 3:
+        np.testing.assert_allclose(_interp_cubic_many(c, x, y), ref, rtol=0, atol=1e-9)
+    # at the nodes the spline reproduces the image exactly
+    jj, ii = np.meshgrid(np.arange(53.0), np.arange(37.0))
+    np.testing.assert_allclose(_interp_many(c, jj.ravel(), ii.ravel(), order), img.ravel(), atol=1e-9)
+
+
+@pytest.mark.parametrize("order", [3, 5])
+def test_bspline_gradients_match_finite_differences_of_the_spline(order, rng):
+    img = ndimage.gaussian_filter(rng.random((30, 41)), 2.0) * 200
+    c = bspline.coefficients(img, order)
+    f, fx, fy = bspline.gradients(c, order)
+    ii, jj = np.mgrid[3:27, 3:38].astype(float)
+    h = 1e-5
+    dfx = (naive.spline_value(c, jj + h, ii, order) - naive.spline_value(c, jj - h, ii, order)) / (2 * h)
+    dfy = (naive.spline_value(c, jj, ii + h, order) - naive.spline_value(c, jj, ii - h, order)) / (2 * h)
+    np.testing.assert_allclose(fx[3:27, 3:38], dfx, atol=1e-5)
+    np.testing.assert_allclose(fy[3:27, 3:38], dfy, atol=1e-5)
+    np.testing.assert_allclose(f, img, atol=1e-9)
+
+
+@njit(cache=True)
+def _compose_roundtrip(p, nparam):
+    nw = 3 if nparam == 6 else 6
+    W = np.empty((nw, nw))
+    Wi = np.empty((nw, nw))
+    work = np.empty((nw, 2 * nw))
+    K.warp_matrix(p, nparam, W)
+    ok = K.invert(W, Wi, nw, work)
+    q = np.empty(nparam)
+    K.params_from_matrix(W, nparam, q)
+    return ok, W @ Wi, q
+
+
+@pytest.mark.parametrize("nparam", [6, 12])
+def test_warp_matrices_invert_and_round_trip(nparam, rng):
+    p = rng.normal(0, 0.05, nparam)
+    ok, eye, q = _compose_roundtrip(p, nparam)
+    assert ok
+    np.testing.assert_allclose(eye, np.eye(eye.shape[0]), atol=1e-12)
+    np.testing.assert_allclose(q, p, atol=1e-15)
+
+
+@njit(cache=True)
+def _warp(p, nparam, xi, eta):
+    out = np.empty((len(xi), 2))
+    for k in range(len(xi)):
+        out[k, 0], out[k, 1] = K.warp_point(p, nparam, xi[k], eta[k])
+    return out
+
+
+def test_quadratic_warp_point_matches_its_matrix(rng):
+    p = rng.normal(0, 0.05, 12)
+    xi, eta = rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20)
+    ok, _, _ = _compose_roundtrip(p, 12)
+    W = np.empty((6, 6))
+    K.warp_matrix.py_func(p, 12, W)
+    vec = np.stack([xi * xi, xi * eta, eta * eta, xi, eta, np.ones_like(xi)])
+    np.testing.assert_allclose(_warp(p, 12, xi, eta), (W @ vec)[3:5].T, atol=1e-14)
+
+
+def test_fft_search_matches_direct_zncc(rng):
+    field = sy.translation(4.3, -2.6)
+    ref, de, _ = sy.image_pair((120, 150), field, noise=1.5, seed=21)
+    ref, de = ref.astype(float), de.astype(float)
+    centers = np.array([[60, 55], [80, 70], [40, 40]])
+    disp, peak = integer_search(
+        ref, de, centers, np.zeros((3, 2)), half=10, radius=8, ref_valid=np.ones(ref.shape, bool)
+    )
+    for k, c in enumerate(centers):
+        z = naive.zncc_map(ref, de, c, 10, 8)
+        iy, ix = np.unravel_index(np.argmax(z), z.shape)
+        assert abs(disp[k, 0] - (ix - 8)) <= 0.5 and abs(disp[k, 1] - (iy - 8)) <= 0.5
+        assert peak[k] == pytest.approx(z.max(), abs=1e-9)
+    np.testing.assert_allclose(disp, np.tile([4.3, -2.6], (3, 1)), atol=0.35)
+
+
+def test_fft_search_with_a_mask_ignores_masked_pixels():
+    field = sy.translation(-3.2, 5.4)
+    ref, de, _ = sy.image_pair((120, 150), field, noise=1.0, seed=22)
+    ref = ref.astype(float)
+    de = de.astype(float)
+    valid = np.ones(ref.shape, bool)
+    valid[:, :75] = False  # the left half of the subset is garbage in the reference
+    ref[:, :75] = 0.0
+    disp, _ = integer_search(
+        ref, de, np.array([[75, 60]]), np.zeros((1, 2)), half=12, radius=8, ref_valid=valid
+    )
+    np.testing.assert_allclose(disp[0], [-3.2, 5.4], atol=0.35)
+
+
+def test_icgn_matches_a_direct_znssd_minimisation():
+    field = sy.Affine(A=((0.015, -0.01), (0.008, -0.012)), t=(0.6, -0.35), center=(70.0, 60.0))
+    ref, de, _ = sy.image_pair((130, 150), field, noise=0.0, seed=23, bits=None)
+    pts = np.array([[70.0, 60.0], [55.0, 75.0], [90.0, 50.0]])
+    r = dic.correlate(ref, de, pts, settings=dic.Settings(subset=25, tolerance=1e-6))
+    assert r.converged.all()
+    for k, c in enumerate(pts.astype(int)):
+        pref = naive.znssd_fit(ref, de, c, 12, np.zeros(6))
+        np.testing.assert_allclose(r.params[k], pref, atol=2e-4)
+
+
+def test_status_codes_in_the_kernel_match_the_enum():
+    assert K.S_CONVERGED == Status.CONVERGED and K.S_LOW_ZNCC == Status.LOW_ZNCC
+    assert K.S_ILL_CONDITIONED == Status.ILL_CONDITIONED and K.S_NAN_INPUT == Status.NAN_INPUT
