@@ -1,0 +1,209 @@
+"""``dic-run``: the command line.
+
+This module is the top layer of DESIGN.md (layer 5): it owns files, progress and printing, and computes
+nothing itself. It lives in the ``dic`` package only so that the console script has a home; it imports the
+layers above ``dic`` (tracking, metrics) lazily, inside the commands that need them.
+
+Commands
+--------
+``dic-run --demo [OUT_DIR]``
+    Render a synthetic speckle pair with a known field (10 % compression, 5 degree rotation, a sinusoidal
+    ripple), correlate it and print measured against true displacement. With ``OUT_DIR``, also write the
+    fields as CSV and a PNG of the error map.
+``dic-run --pair REF DEF [--step N] [--subset N] [--out FILE.csv]``
+    Correlate two image files on a regular grid and write the points, displacements, gradients, ZNCC and
+    status as CSV.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("dic.cli")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="dic-run",
+        description="Digital image correlation for 2-D granular packings.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    mode = p.add_mutually_exclusive_group(required=True)
+    mode.add_argument(
+        "--demo",
+        nargs="?",
+        const="",
+        metavar="OUT_DIR",
+        help="run on a built-in synthetic image pair with known truth (optionally write results to OUT_DIR)",
+    )
+    mode.add_argument("--pair", nargs=2, metavar=("REF", "DEF"), help="correlate two image files on a grid")
+    p.add_argument("--subset", type=int, default=31, help="subset size in px (odd)")
+    p.add_argument("--shape", default="affine", choices=["affine", "quadratic"], help="subset shape function")
+    p.add_argument("--interpolation", default="bicubic", choices=["bicubic", "quintic"], help="B-spline order")
+    p.add_argument("--step", type=int, default=10, help="grid step in px for --pair")
+    p.add_argument("--search-radius", type=int, default=16, help="FFT search half-width in px")
+    p.add_argument("--out", type=Path, default=None, help="CSV output for --pair")
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    return p
+
+
+def _settings(args):
+    import dic
+
+    return dic.Settings(
+        subset=args.subset, shape=args.shape, interpolation=args.interpolation, search_radius=args.search_radius
+    )
+
+
+def _write_csv(path: Path, r) -> None:
+    cols = np.column_stack(
+        [r.points, r.u, r.v, r.grad.reshape(-1, 4), r.zncc, r.status.astype(float), r.iterations.astype(float)]
+    )
+    header = "x_px,y_px,u_px,v_px,dudx,dudy,dvdx,dvdy,zncc,status,iterations"
+    np.savetxt(path, cols, delimiter=",", header=header, comments="", fmt="%.8g")
+
+
+def _demo(args) -> int:
+    import dic
+    from dic import synthetic as sy
+
+    shape = (400, 520)
+    center = (260.0, 200.0)
+
+    class Demo(sy.Field):
+        """10 % compression along x, 5 degree rotation, plus a 0.3 px sinusoidal ripple along y."""
+
+        base = sy.rotation(5.0, center=center, scale=(0.9, 1.0), t=(2.4, -1.3))
+        ripple = sy.Sinusoid(amplitude=0.3, period=150.0, component=1, axis=0)
+
+        def displacement(self, X):
+            return self.base.displacement(X) + self.ripple.displacement(X)
+
+        def gradient(self, X, h=None):
+            return self.base.gradient(X) + self.ripple.gradient(X)
+
+    field = Demo()
+    print("dic-run demo: rendering a synthetic speckle pair (analytic, 8 bit, noise 1.5 grey levels) ...")
+    t = time.perf_counter()
+    ref, de, _ = sy.image_pair(shape, field, noise=1.5, seed=1)
+    print(f"  rendered {shape[1]} x {shape[0]} px in {time.perf_counter() - t:.1f} s")
+    pts = sy.grid_points(shape, step=8, margin=48)
+    s = _settings(args)
+    t = time.perf_counter()
+    r = dic.correlate(ref, de, pts[:4], settings=s)  # compiles the kernels on a first run (cached after)
+    t_warm = time.perf_counter() - t
+    t = time.perf_counter()
+    r = dic.correlate(ref, de, pts, settings=s)
+    dt = time.perf_counter() - t
+    true = field.displacement(pts)
+    g_true = field.gradient(pts)
+    ok = r.converged
+    err = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
+    gerr = np.sqrt(np.mean((r.grad - g_true)[ok] ** 2))
+    print(f"  settings: {s}")
+    print(f"  warm-up (compile or load cached kernels): {t_warm:.2f} s")
+    print(f"  {len(pts)} points in {dt:.3f} s = {len(pts) / dt:,.0f} POI/s; status: {dic.status_counts(r.status)}")
+    print()
+    print("  measured against true displacement (px), a sample of points:")
+    print(f"  {'x':>6} {'y':>6} {'u true':>9} {'u meas':>9} {'v true':>9} {'v meas':>9} {'|error|':>8}")
+    for k in np.linspace(0, len(pts) - 1, 8).astype(int):
+        print(
+            f"  {pts[k, 0]:6.0f} {pts[k, 1]:6.0f} {true[k, 0]:9.4f} {r.u[k]:9.4f} "
+            f"{true[k, 1]:9.4f} {r.v[k]:9.4f} {err[k]:8.4f}"
+        )
+    print()
+    print(f"  converged: {ok.mean() * 100:.1f} %")
+    print(f"  displacement error: RMS {np.sqrt(np.mean(err[ok] ** 2)):.4f} px, max {err[ok].max():.4f} px")
+    print(f"  gradient error: RMS {gerr:.2e}")
+    if args.demo:
+        out = Path(args.demo)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_csv(out / "demo_result.csv", r)
+        _error_map(out / "demo_error.png", pts, err, ok)
+        print(f"  wrote {out / 'demo_result.csv'} and {out / 'demo_error.png'}")
+    return 0 if ok.mean() > 0.95 else 1
+
+
+def _error_map(path: Path, pts, err, ok) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    sc = ax.scatter(pts[ok, 0], pts[ok, 1], c=err[ok], s=6, cmap="viridis")
+    ax.scatter(pts[~ok, 0], pts[~ok, 1], c="red", s=6, label="not converged")
+    ax.invert_yaxis()
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (px)")
+    ax.set_ylabel("y (px)")
+    ax.set_title("demo: |measured - true| displacement (px)")
+    fig.colorbar(sc, ax=ax)
+    if (~ok).any():
+        ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _read_grey(path: str) -> np.ndarray:
+    p = Path(path)
+    if not p.is_file():
+        raise SystemExit(f"dic-run: image not found: {p}")
+    if p.suffix.lower() in (".tif", ".tiff"):
+        import tifffile
+
+        img = tifffile.imread(p)
+    else:
+        import cv2
+
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise SystemExit(f"dic-run: cannot read image {p}")
+    if img.ndim == 3:
+        raise SystemExit(f"dic-run: {p} has {img.shape[-1]} channels; give a grey image")
+    return img
+
+
+def _pair(args) -> int:
+    import dic
+    from dic import synthetic as sy
+
+    ref = _read_grey(args.pair[0])
+    de = _read_grey(args.pair[1])
+    if ref.shape != de.shape:
+        raise SystemExit(f"dic-run: {args.pair[1]} has shape {de.shape}, {args.pair[0]} has {ref.shape}")
+    pts = sy.grid_points(ref.shape, step=args.step, margin=args.subset // 2 + 2)
+    t = time.perf_counter()
+    r = dic.correlate(ref, de, pts, settings=_settings(args))
+    dt = time.perf_counter() - t
+    print(f"{len(pts)} points in {dt:.2f} s; status: {dic.status_counts(r.status)}")
+    ok = r.converged
+    if ok.any():
+        print(f"mean u {np.mean(r.u[ok]):+.4f} px, mean v {np.mean(r.v[ok]):+.4f} px")
+    if args.out is not None:
+        _write_csv(args.out, r)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
+    try:
+        if args.demo is not None:
+            return _demo(args)
+        return _pair(args)
+    except ValueError as e:  # bad settings or input: one clear line, non-zero exit
+        print(f"dic-run: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
