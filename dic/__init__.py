@@ -7,8 +7,20 @@
 
 from dic import strain, synthetic
 from dic.correlate import Result, correlate
+from dic.sequence import FrameResult, correlate_sequence
 from dic.settings import Settings
 from dic.status import Status, status_counts
 
 __version__ = "0.1.0"
-__all__ = ["Result", "Settings", "Status", "correlate", "status_counts", "strain", "synthetic", "__version__"]
+__all__ = [
+    "FrameResult",
+    "Result",
+    "Settings",
+    "Status",
+    "correlate",
+    "correlate_sequence",
+    "status_counts",
+    "strain",
+    "synthetic",
+    "__version__",
+]

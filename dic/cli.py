@@ -45,7 +45,9 @@ def _parser() -> argparse.ArgumentParser:
     mode.add_argument("--pair", nargs=2, metavar=("REF", "DEF"), help="correlate two image files on a grid")
     p.add_argument("--subset", type=int, default=31, help="subset size in px (odd)")
     p.add_argument("--shape", default="affine", choices=["affine", "quadratic"], help="subset shape function")
-    p.add_argument("--interpolation", default="bicubic", choices=["bicubic", "quintic"], help="B-spline order")
+    p.add_argument(
+        "--interpolation", default="bicubic", choices=["bicubic", "quintic"], help="B-spline order"
+    )
     p.add_argument("--step", type=int, default=10, help="grid step in px for --pair")
     p.add_argument("--search-radius", type=int, default=16, help="FFT search half-width in px")
     p.add_argument("--out", type=Path, default=None, help="CSV output for --pair")
@@ -57,13 +59,24 @@ def _settings(args):
     import dic
 
     return dic.Settings(
-        subset=args.subset, shape=args.shape, interpolation=args.interpolation, search_radius=args.search_radius
+        subset=args.subset,
+        shape=args.shape,
+        interpolation=args.interpolation,
+        search_radius=args.search_radius,
     )
 
 
 def _write_csv(path: Path, r) -> None:
     cols = np.column_stack(
-        [r.points, r.u, r.v, r.grad.reshape(-1, 4), r.zncc, r.status.astype(float), r.iterations.astype(float)]
+        [
+            r.points,
+            r.u,
+            r.v,
+            r.grad.reshape(-1, 4),
+            r.zncc,
+            r.status.astype(float),
+            r.iterations.astype(float),
+        ]
     )
     header = "x_px,y_px,u_px,v_px,dudx,dudy,dvdx,dvdy,zncc,status,iterations"
     np.savetxt(path, cols, delimiter=",", header=header, comments="", fmt="%.8g")
@@ -108,7 +121,9 @@ def _demo(args) -> int:
     gerr = np.sqrt(np.mean((r.grad - g_true)[ok] ** 2))
     print(f"  settings: {s}")
     print(f"  warm-up (compile or load cached kernels): {t_warm:.2f} s")
-    print(f"  {len(pts)} points in {dt:.3f} s = {len(pts) / dt:,.0f} POI/s; status: {dic.status_counts(r.status)}")
+    print(
+        f"  {len(pts)} points in {dt:.3f} s = {len(pts) / dt:,.0f} POI/s; status: {dic.status_counts(r.status)}"
+    )
     print()
     print("  measured against true displacement (px), a sample of points:")
     print(f"  {'x':>6} {'y':>6} {'u true':>9} {'u meas':>9} {'v true':>9} {'v meas':>9} {'|error|':>8}")
@@ -195,7 +210,9 @@ def _pair(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s")
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s"
+    )
     try:
         if args.demo is not None:
             return _demo(args)

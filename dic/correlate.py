@@ -21,18 +21,18 @@ from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from dic import bspline
+from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
+from dic.image import Prepared, check_image
 from dic.kernels.icgn import icgn
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Result", "correlate"]
+__all__ = ["Result", "correlate", "correlate_prepared"]
 
 
 @dataclass(frozen=True)
@@ -89,20 +89,6 @@ class Result:
 
 
 # --------------------------------------------------------------------------------------------- validation
-def _check_image(name: str, a) -> np.ndarray:
-    if not isinstance(a, np.ndarray):
-        raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
-    if a.ndim == 3 and a.shape[-1] in (3, 4):
-        raise ValueError(f"{name} has {a.shape[-1]} channels (shape {a.shape}); convert it to grey first")
-    if a.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D grey image, got shape {a.shape}")
-    if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)) or a.dtype == bool:
-        raise TypeError(f"{name} must hold integers or floats, got dtype {a.dtype}")
-    if min(a.shape) < 8:
-        raise ValueError(f"{name} is too small ({a.shape})")
-    return a
-
-
 def _check_points(points, shape) -> np.ndarray:
     try:
         pts = np.asarray(points, dtype=np.float64)
@@ -188,35 +174,19 @@ def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
 class _Problem:
     """What the kernel needs for one image pair, prepared once."""
 
-    def __init__(self, ref, deformed, mask, s: Settings):
+    def __init__(self, ref: Prepared, deformed: Prepared, mask, s: Settings):
         self.s = s
-        ref_f = np.asarray(ref, dtype=np.float64)
-        def_f = np.asarray(deformed, dtype=np.float64)
-        ref_finite = np.isfinite(ref_f)
-        def_finite = np.isfinite(def_f)
-        if not ref_finite.all():
-            ref_f = np.where(ref_finite, ref_f, 0.0)
-        if not def_finite.all():
-            def_f = np.where(def_finite, def_f, 0.0)
-        valid = ref_finite if mask is None else (ref_finite & mask)
-        self.ref = ref_f
-        self.deformed = def_f
+        valid = ref.finite if mask is None else (ref.finite & mask)
+        self.ref = ref.data
+        self.deformed = deformed.data
         self.ref_valid_bool = valid
         self.ref_valid = valid.astype(np.uint8)
-        reach = s.order // 2 + 1
-        bad = ~def_finite
-        if bad.any():
-            bad = ndimage.binary_dilation(bad, iterations=reach)
-        # a (1, 1) array tells the kernel that there is nothing to check
-        self.def_bad = bad.astype(np.uint8) if bad.any() else np.zeros((1, 1), np.uint8)
-        t = time.perf_counter()
-        self.ref_f, self.ref_gx, self.ref_gy = bspline.gradients(
-            bspline.coefficients(ref_f, s.order), s.order
-        )
-        self.def_coef = bspline.coefficients(def_f, s.order)
-        self.t_prefilter = time.perf_counter() - t
+        self.def_bad = deformed.bad
+        self.def_coef = deformed.coef
+        self.ref_f, self.ref_gx, self.ref_gy = ref.gradients
         self.scale = _scale(s.n_params, s.half)
         self.min_valid = max(6 if s.n_params == 6 else 12, int(np.ceil(s.min_valid_fraction * s.subset**2)))
+        self._matches = None
 
     def refine(self, centers: np.ndarray, p_px: np.ndarray):
         s = self.s
@@ -241,6 +211,13 @@ class _Problem:
         )
         return p / self.scale, status, zncc, iters
 
+    def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._matches is None:
+            self._matches = match_features(self.ref, self.deformed, mask=self.ref_valid_bool)
+        src, dst = self._matches
+        init, ok = affine_starts(centers.astype(np.float64), src, dst, radius=max(4.0 * self.s.subset, 100.0))
+        return _init_params(init, len(centers), self.s.n_params), ok
+
     def fft_start(self, centers: np.ndarray, p_px: np.ndarray) -> np.ndarray:
         vi = 3 if self.s.n_params == 6 else 6
         starts = np.column_stack([p_px[:, 0], p_px[:, vi]])
@@ -259,6 +236,9 @@ class _Problem:
         q[ok, 0], q[ok, vi] = disp[ok, 0], disp[ok, 1]
         return q, ok
 
+
+#: statuses that no other start can change
+_UNMEASURABLE = [int(Status.TOO_FEW_VALID), int(Status.ILL_CONDITIONED), int(Status.NAN_INPUT)]
 
 #: when every attempt at a point fails, the status of the most telling failure is kept
 _FAILURE_RANK = np.zeros(16, dtype=np.int8)
@@ -332,8 +312,34 @@ def correlate(
     s = settings if settings is not None else Settings()
     if not isinstance(s, Settings):
         raise TypeError(f"settings must be a dic.Settings, got {type(s).__name__}")
-    reference = _check_image("reference", reference)
-    deformed = _check_image("deformed", deformed)
+    reference = check_image("reference", reference)
+    deformed = check_image("deformed", deformed)
+    if deformed.shape != reference.shape:
+        raise ValueError(
+            f"deformed has shape {deformed.shape}, reference has {reference.shape}: they must match"
+        )
+    t0 = time.perf_counter()
+    ref_p, def_p = Prepared(reference, s.order), Prepared(deformed, s.order)
+    t_prep = time.perf_counter() - t0
+    result = correlate_prepared(ref_p, def_p, points, settings=s, mask=mask, init=init)
+    result.timings["prefilter"] = t_prep
+    result.timings["total"] += t_prep
+    return result
+
+
+def correlate_prepared(
+    reference: Prepared,
+    deformed: Prepared,
+    points,
+    *,
+    settings: Settings,
+    mask: np.ndarray | None = None,
+    init=None,
+) -> Result:
+    """:func:`correlate` on images already prepared (:class:`dic.image.Prepared`), as sequences do."""
+    s = settings
+    if reference.order != s.order or deformed.order != s.order:
+        raise ValueError("prepared images were made for another interpolation order than settings'")
     if deformed.shape != reference.shape:
         raise ValueError(
             f"deformed has shape {deformed.shape}, reference has {reference.shape}: they must match"
@@ -345,25 +351,19 @@ def correlate(
             raise TypeError(f"mask must be a boolean array, got dtype {mask.dtype}")
         if mask.shape != reference.shape:
             raise ValueError(f"mask has shape {mask.shape}, reference has {reference.shape}: they must match")
-    n = len(pts)
-    nparam = s.n_params
-    p_start = None if init is None else _init_params(init, n, nparam)
-
+    p_start = None if init is None else _init_params(init, len(pts), s.n_params)
     previous_threads = numba.get_num_threads()
     if s.threads is not None:
         numba.set_num_threads(min(s.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _run(reference, deformed, pts, mask, s, p_start)
+        return _run(_Problem(reference, deformed, mask, s), pts, s, p_start)
     finally:
         numba.set_num_threads(previous_threads)
 
 
-def _run(reference, deformed, pts, mask, s: Settings, p_start) -> Result:
+def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    prob = _Problem(reference, deformed, mask, s)
-    timings["prefilter"] = prob.t_prefilter
-    timings["prepare"] = time.perf_counter() - t0 - prob.t_prefilter
     n, nparam = len(pts), s.n_params
     centers = np.rint(pts).astype(np.int64)
     p = np.zeros((n, nparam))
@@ -385,6 +385,12 @@ def _run(reference, deformed, pts, mask, s: Settings, p_start) -> Result:
         timings["fft"] += time.perf_counter() - t
         return r
 
+    def features(idx):
+        t = time.perf_counter()
+        r = prob.feature_start(centers[idx])
+        timings["features"] = timings.get("features", 0.0) + time.perf_counter() - t
+        return r
+
     def accept(idx, res, only_better=True):
         pn, sn, zn, itn = res
         take = _better(sn, zn, status[idx], zncc[idx]) if only_better else np.ones(len(idx), bool)
@@ -398,9 +404,24 @@ def _run(reference, deformed, pts, mask, s: Settings, p_start) -> Result:
     else:
         spacing = 2 * s.subset if s.seed_spacing is None else s.seed_spacing
         seeds = _seed_indices(pts, spacing)
-        q, _ = fft(seeds, np.zeros((len(seeds), nparam)))
-        # seeds without an FFT peak are refined too, so that the kernel says why they cannot be measured
+        if s.feature_start == "always":
+            q, _ = features(seeds)
+        else:
+            q, _ = fft(seeds, np.zeros((len(seeds), nparam)))
+        # seeds without a start are refined too, so that the kernel says why they cannot be measured
         accept(seeds, refine(seeds, q), only_better=False)
+        if s.feature_start == "auto":
+            measurable = ~np.isin(status[seeds], _UNMEASURABLE)
+            conv = status[seeds] == Status.CONVERGED
+            if measurable.any() and conv[measurable].mean() < 0.5:
+                log.info(
+                    "FFT start failed on most seeds (%d of %d converged): trying feature matching",
+                    int(conv.sum()),
+                    int(measurable.sum()),
+                )
+                q, ok = features(seeds)
+                if ok.any():
+                    accept(seeds[ok], refine(seeds[ok], q[ok]))
         rest = np.setdiff1d(np.arange(n), seeds, assume_unique=True)
         _from_neighbours(rest, pts, centers, p, status, refine, accept)
     # --- 2. retries of points whose correlation failed

@@ -39,6 +39,11 @@ class Settings:
         Largest accepted Frobenius condition number of the (normalised) Gauss-Newton Hessian.
     threads : int or None
         numba threads for the refinement (``None``: numba's default).
+    feature_start : {"auto", "always", "never"}
+        Feature matching (SIFT + robust affine fit, :mod:`dic.features`) as the start of the seed points:
+        ``"auto"`` falls back to it when fewer than half the measurable seeds converge from the FFT
+        start (motion beyond the search radius, large rotation or stretch); ``"always"`` uses it instead
+        of the FFT; ``"never"`` does not use it. Applies when no ``init`` is given.
     """
 
     subset: int = 31
@@ -52,6 +57,7 @@ class Settings:
     seed_spacing: int | None = None
     max_condition: float = 1e8
     threads: int | None = None
+    feature_start: str = "auto"
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -82,6 +88,8 @@ class Settings:
             bad("seed_spacing", "must be None or an int >= 0")
         if not (self.max_condition > 1):
             bad("max_condition", "must be > 1")
+        if self.feature_start not in ("auto", "always", "never"):
+            bad("feature_start", "must be 'auto', 'always' or 'never'")
         if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
             bad("threads", "must be None or an int >= 1")
 

@@ -8,7 +8,15 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["deformation_gradient", "right_cauchy_green", "green_lagrange", "von_mises"]
+from dic.kernels.strain import plane_fit_gradients
+
+__all__ = [
+    "deformation_gradient",
+    "right_cauchy_green",
+    "green_lagrange",
+    "von_mises",
+    "least_squares_gradient",
+]
 
 
 def _check(grad: np.ndarray) -> np.ndarray:
@@ -44,3 +52,63 @@ def von_mises(C: np.ndarray) -> np.ndarray:
     C = _check(C)
     c11, c22, c12 = C[..., 0, 0], C[..., 1, 1], 0.5 * (C[..., 0, 1] + C[..., 1, 0])
     return np.sqrt(c11 * c11 + c22 * c22 - c11 * c22 + 3.0 * c12 * c12)
+
+
+def least_squares_gradient(
+    points: np.ndarray,
+    displacement: np.ndarray,
+    *,
+    window: float,
+    valid: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+    min_points: int = 6,
+) -> np.ndarray:
+    """Displacement gradient by a local plane fit over a strain window (pointwise least squares).
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        Reference positions ``(x, y)``, px.
+    displacement : ndarray of shape (N, 2)
+        ``(u, v)`` at the points, px; NaN rows count as invalid.
+    window : float
+        Radius of the strain window, px. Larger windows lower the noise and smooth the field.
+    valid : ndarray of shape (N,), bool, optional
+        Points allowed in fits (e.g. ``result.converged``); combined with finiteness.
+    labels : ndarray of shape (N,), int, optional
+        Region of each point (e.g. particle id): a fit uses only neighbours of the same region, so that
+        near a mask edge or a contact it never mixes two bodies.
+    min_points : int
+        Fewest valid neighbours (the point included) for a fit; elsewhere the gradient is NaN.
+
+    Returns
+    -------
+    ndarray of shape (N, 2, 2)
+        ``[[du/dx, du/dy], [dv/dx, dv/dy]]``; NaN where the point is invalid or its window too poor.
+    """
+    X = np.ascontiguousarray(points, dtype=np.float64)
+    U = np.ascontiguousarray(displacement, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 2 or U.shape != X.shape:
+        raise ValueError(f"points and displacement must both be (N, 2), got {X.shape} and {U.shape}")
+    if not window > 0:
+        raise ValueError(f"window={window!r}: must be > 0")
+    n = len(X)
+    ok = np.isfinite(U).all(1) & np.isfinite(X).all(1)
+    if valid is not None:
+        ok &= np.asarray(valid, dtype=bool)
+    lab = np.zeros(n, np.int64) if labels is None else np.asarray(labels, dtype=np.int64)
+    if n == 0:
+        return np.empty((0, 2, 2))
+    Xf = np.where(ok[:, None], X, 0.0)
+    x0, y0 = Xf[ok, 0].min(initial=0.0) - window, Xf[ok, 1].min(initial=0.0) - window
+    ncx = int((Xf[:, 0].max() - x0) // window) + 2
+    ncy = int((Xf[:, 1].max() - y0) // window) + 2
+    cid = ((Xf[:, 1] - y0) // window).astype(np.int64) * ncx + ((Xf[:, 0] - x0) // window).astype(np.int64)
+    cid = np.clip(cid, 0, ncx * ncy - 1)
+    order = np.argsort(cid, kind="stable").astype(np.int64)
+    count = np.bincount(cid, minlength=ncx * ncy).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    grad, _ = plane_fit_gradients(
+        Xf, np.nan_to_num(U), ok, lab, start, count, order, x0, y0, ncx, ncy, float(window), int(min_points)
+    )
+    return grad

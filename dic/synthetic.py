@@ -31,6 +31,7 @@ __all__ = [
     "render",
     "image_pair",
     "grid_points",
+    "disk",
 ]
 
 
@@ -255,6 +256,8 @@ def render(
     bits: int | None = 8,
     seed: int | np.random.Generator = 0,
     block_rows: int = 256,
+    region=None,
+    outside: float = 10.0,
 ) -> np.ndarray:
     """Render the speckle as seen after the deformation ``field`` (None: the reference).
 
@@ -272,6 +275,11 @@ def render(
         Quantise to ``uint8`` (8) or ``uint16`` (16), clipping at the range; ``None`` returns float64.
     block_rows : int
         Rows rendered at a time (bounds memory for large images).
+    region : callable, optional
+        ``region(X) -> bool (M,)`` for material points ``X (M, 2)``: where False the material is absent
+        and the sensor sees ``outside`` (a dark background); pixels on the edge are partially covered.
+    outside : float
+        Grey value where ``region`` is False.
 
     Returns
     -------
@@ -294,8 +302,11 @@ def render(
             pts = np.column_stack([(Xc + qx.ravel()[q]).ravel(), (Yc + qy.ravel()[q]).ravel()])
             if field is not None:
                 pts = field.inverse(pts)
-            acc += qw[q] * evaluate(pts[:, 0].copy(), pts[:, 1].copy()).reshape(Xc.shape)
-        out[r0:r1] = acc + speckle.background
+            val = evaluate(pts[:, 0].copy(), pts[:, 1].copy()) + speckle.background
+            if region is not None:
+                val = np.where(region(pts), val, outside)
+            acc += qw[q] * val.reshape(Xc.shape)
+        out[r0:r1] = acc
     if noise > 0:
         out += rng.normal(0.0, noise, out.shape)
     if bits is None:
@@ -337,3 +348,13 @@ def grid_points(shape: tuple[int, int], *, step: int, margin: int) -> np.ndarray
     ys = np.arange(margin, rows - margin, step)
     X, Y = np.meshgrid(xs, ys)
     return np.column_stack([X.ravel(), Y.ravel()]).astype(np.float64)
+
+
+def disk(center: tuple[float, float], radius: float):
+    """A ``region`` for :func:`render`: the material disk of ``radius`` about ``center`` (frame-0 coordinates)."""
+    c = np.asarray(center, dtype=np.float64)
+
+    def inside(X: np.ndarray) -> np.ndarray:
+        return np.hypot(X[:, 0] - c[0], X[:, 1] - c[1]) <= radius
+
+    return inside

@@ -169,11 +169,13 @@ def test_init_extends_reach_beyond_the_search_radius():
     field = sy.translation(27.4, -19.2)
     ref, de, _ = sy.image_pair(SHAPE, field, noise=NOISE, seed=12)
     pts = sy.grid_points(SHAPE, step=25, margin=60)
-    s = dic.Settings(search_radius=5)
+    s = dic.Settings(search_radius=5, feature_start="never")
     blind = dic.correlate(ref, de, pts, settings=s)
     assert blind.converged.mean() < 0.2  # 33 px away, a 5 px search cannot find it ...
+    auto = dic.correlate(ref, de, pts, settings=dic.Settings(search_radius=5))
+    assert auto.converged.all() and "features" in auto.timings  # ... feature matching can ...
     guided = dic.correlate(ref, de, pts, settings=s, init=np.tile([26.0, -18.0], (len(pts), 1)))
-    assert guided.converged.all()  # ... a rough start (1.4 px off) can
+    assert guided.converged.all()  # ... and so can a rough start (1.4 px off)
     e, _ = _errors(guided, field, pts)
     assert _rms(e) <= 0.01
     again = dic.correlate(ref, de, pts, settings=s, init=guided)

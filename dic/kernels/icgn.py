@@ -268,8 +268,8 @@ def icgn(
     max_condition : float
         Largest accepted Frobenius condition number of the Hessian.
     max_shift : float
-        A warp whose translation moves more than this (units of ``h``) from ``p0``, or whose gradient
-        entries exceed 2 in magnitude, has diverged.
+        A warp whose translation moves more than this (units of ``h``) from ``p0``, or one of whose
+        displacement-gradient entries moves by more than 1 from ``p0``'s, has diverged.
     min_zncc : float
         Converged points below this ZNCC are flagged LOW_ZNCC.
 
@@ -448,17 +448,17 @@ def icgn(
                             s += Wp[r, m] * Wdi[m, c]
                         Wn[r, c] = s
                 params_from_matrix(Wn, nparam, p)
-                # divergence: moved too far from the start, or an absurd gradient
+                # divergence: moved too far from the start, or a gradient far from the start's
                 u_idx = 3 if nparam == 6 else 6
                 du = p[0] - p0[i, 0]
                 dv = p[u_idx] - p0[i, u_idx]
                 if (
                     not math.isfinite(du + dv)
                     or du * du + dv * dv > max_shift * max_shift
-                    or abs(p[1]) > 2.0
-                    or abs(p[2]) > 2.0
-                    or abs(p[u_idx + 1]) > 2.0
-                    or abs(p[u_idx + 2]) > 2.0
+                    or abs(p[1] - p0[i, 1]) > 1.0
+                    or abs(p[2] - p0[i, 2]) > 1.0
+                    or abs(p[u_idx + 1] - p0[i, u_idx + 1]) > 1.0
+                    or abs(p[u_idx + 2] - p0[i, u_idx + 2]) > 1.0
                 ):
                     st = S_DIVERGED
                     break

@@ -1,0 +1,71 @@
+"""Images prepared for correlation: float64 data, finite-pixel map, B-spline coefficients, gradients.
+
+A :class:`Prepared` image is made once per image (or ROI) and reused by every correlation that uses it,
+as reference or as deformed image: a sequence prepares each frame once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from dic import bspline
+
+__all__ = ["Prepared", "check_image"]
+
+
+def check_image(name: str, a) -> np.ndarray:
+    """Validate a grey image argument; raise TypeError/ValueError naming ``name``."""
+    if not isinstance(a, np.ndarray):
+        raise TypeError(f"{name} must be a numpy array, got {type(a).__name__}")
+    if a.ndim == 3 and a.shape[-1] in (3, 4):
+        raise ValueError(f"{name} has {a.shape[-1]} channels (shape {a.shape}); convert it to grey first")
+    if a.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D grey image, got shape {a.shape}")
+    if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)) or a.dtype == bool:
+        raise TypeError(f"{name} must hold integers or floats, got dtype {a.dtype}")
+    if min(a.shape) < 8:
+        raise ValueError(f"{name} is too small ({a.shape})")
+    return a
+
+
+class Prepared:
+    """One grey image, ready to be a reference or a deformed image.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols)
+        Grey values; non-finite pixels are treated as missing (zero-filled for the spline, flagged).
+    order : int
+        B-spline order (3 or 5).
+    """
+
+    def __init__(self, image: np.ndarray, order: int):
+        f = np.asarray(image, dtype=np.float64)
+        finite = np.isfinite(f)
+        self.all_finite = bool(finite.all())
+        self.data = f if self.all_finite else np.where(finite, f, 0.0)
+        self.finite = finite
+        self.order = int(order)
+        self.shape = f.shape
+        self.coef = bspline.coefficients(self.data, self.order)
+        self._gradients = None
+        self._bad = None
+
+    @property
+    def gradients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Spline value and x/y derivatives at the pixel nodes (computed on first use)."""
+        if self._gradients is None:
+            self._gradients = bspline.gradients(self.coef, self.order)
+        return self._gradients
+
+    @property
+    def bad(self) -> np.ndarray:
+        """uint8 map of pixels whose interpolation touches a missing pixel; (1, 1) zeros when none."""
+        if self._bad is None:
+            if self.all_finite:
+                self._bad = np.zeros((1, 1), np.uint8)
+            else:
+                reach = self.order // 2 + 1
+                self._bad = ndimage.binary_dilation(~self.finite, iterations=reach).astype(np.uint8)
+        return self._bad

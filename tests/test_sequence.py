@@ -1,0 +1,200 @@
+"""Large strain: sequences with fixed / incremental / automatic references, strain from the fields.
+
+Frames are rendered analytically from a frame-0 speckle: a soft disk squeezed to 60 % of its width (40 %
+compression) while turning 20 degrees in 20 frames, and a rigid disk turning 30 degrees. To make a fixed
+reference lose points, one version lets the speckle decorrelate (blobs fade out and in, a few % a frame).
+A changing pattern has no exact "true" displacement at the blob scale, so accuracy is checked on the
+sequences without decorrelation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tifffile
+
+import dic
+from dic import synthetic as sy
+from dic.sequence import correlate_sequence
+from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
+
+SHAPE = (280, 300)
+C = (150.0, 140.0)
+R = 120.0
+N = 20
+
+
+def _soft(k):
+    return sy.rotation(20.0 * k / N, center=C, scale=(1 - 0.4 * k / N, 1.0), t=(0.3 * k, -0.2 * k))
+
+
+def _rigid(k):
+    return sy.rotation(30.0 * k / N, center=C, t=(1.7 * k, -0.9 * k))
+
+
+def _frames(field, decorrelation=0.0, seed=5, ramp=4.0):
+    """Frames 0..N; a fraction ``decorrelation`` of the blobs fades out (and as many fade in) per frame,
+    each over ``ramp`` frames, at random times."""
+    rng = np.random.default_rng(seed)
+    old = sy.make_speckle((0, SHAPE[1], 0, SHAPE[0]), seed=seed)
+    new = sy.make_speckle((0, SHAPE[1], 0, SHAPE[0]), seed=seed + 100)
+    span = 1.0 / max(decorrelation, 1e-9)
+    death = rng.uniform(0, span, len(old.centers))
+    birth = rng.uniform(0, span, len(new.centers))
+    frames = []
+    for k in range(N + 1):
+        fa = np.clip((death - k) / ramp + 1.0, 0.0, 1.0) if decorrelation else np.ones(len(death))
+        fb = np.clip((k - birth) / ramp, 0.0, 1.0) if decorrelation else np.zeros(len(birth))
+        speckle = sy.Speckle(
+            np.vstack([old.centers, new.centers]),
+            np.concatenate([old.sigma, new.sigma]),
+            np.concatenate([old.amplitude * fa, new.amplitude * fb]),
+            old.background,
+        )
+        speckle = speckle.select(speckle.amplitude > 0)
+        f = None if k == 0 else field(k)
+        frames.append(sy.render(speckle, SHAPE, f, noise=1.5, seed=rng, region=sy.disk(C, R), quadrature=3))
+    return frames
+
+
+def _setup():
+    yy, xx = np.mgrid[: SHAPE[0], : SHAPE[1]]
+    mask = np.hypot(xx - C[0], yy - C[1]) < R - 2
+    pts = sy.grid_points(SHAPE, step=6, margin=10)
+    pts = pts[np.hypot(pts[:, 0] - C[0], pts[:, 1] - C[1]) < R - 14]
+    return mask, pts
+
+
+@pytest.fixture(scope="module")
+def soft_frames():
+    return _frames(_soft)
+
+
+@pytest.fixture(scope="module")
+def decorrelating_frames():
+    return _frames(_soft, decorrelation=0.03)
+
+
+def _vm_error(res, field, pts, window=20.0):
+    g = least_squares_gradient(pts, res.displacement, window=window, valid=res.converged)
+    vm = von_mises(right_cauchy_green(g))
+    truth = von_mises(right_cauchy_green(field.gradient(pts)))
+    return vm - truth
+
+
+def test_soft_disk_auto_reference(soft_frames):
+    mask, pts = _setup()
+    results = list(correlate_sequence(soft_frames, pts, mask=mask, reference="auto"))
+    assert [r.frame for r in results] == list(range(N + 1))
+    last = results[-1]
+    assert last.converged.mean() >= 0.95
+    true = _soft(N).displacement(pts)
+    e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])[last.converged]
+    assert np.sqrt(np.mean(e**2)) <= 0.05
+    dvm = _vm_error(last, _soft(N), pts)
+    assert np.nanmax(np.abs(dvm)) <= 2e-3
+    assert len(np.unique(last.reference[last.converged])) == 1 and last.reference.max() > 0
+    # the reference moved on a few times, not at every frame
+    refs = {int(r.reference.max()) for r in results}
+    assert 3 <= len(refs) <= N // 2
+
+
+def test_soft_disk_fixed_reference_flags_what_it_loses(soft_frames, decorrelating_frames):
+    mask, pts = _setup()
+    # without decorrelation the affine subsets follow the homogeneous squeeze from frame 0 to the end
+    steady = list(correlate_sequence(soft_frames, pts, mask=mask, reference="fixed"))[-1]
+    assert steady.converged.mean() >= 0.95
+    true = _soft(N).displacement(pts)
+    e = np.hypot(steady.u - true[:, 0], steady.v - true[:, 1])[steady.converged]
+    assert np.sqrt(np.mean(e**2)) <= 0.05
+    last = list(correlate_sequence(decorrelating_frames, pts, mask=mask, reference="fixed"))[-1]
+    lost = ~last.converged
+    assert lost.mean() > 0.3  # the pattern has decorrelated from frame 0 ...
+    assert np.all(np.isnan(last.u[lost])) and np.all(np.isnan(last.grad[lost]))
+    e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])[last.converged]
+    assert e.size == 0 or e.max() < 0.5  # ... and what it still reports is no garbage
+    assert np.all(last.reference[last.converged] == 0)
+
+
+def test_soft_disk_incremental_reference(soft_frames):
+    mask, pts = _setup()
+    last = list(correlate_sequence(soft_frames, pts, mask=mask, reference="incremental"))[-1]
+    assert last.converged.mean() >= 0.95
+    assert np.all(last.reference[last.converged] == N - 1)
+    true = _soft(N).displacement(pts)
+    e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])[last.converged]
+    assert np.sqrt(np.mean(e**2)) <= 0.05
+
+
+def test_rigid_disk_has_no_strain():
+    frames = _frames(_rigid, decorrelation=0.0, seed=8)
+    mask, pts = _setup()
+    last = list(correlate_sequence(frames, pts, mask=mask, reference="fixed"))[-1]
+    assert last.converged.mean() >= 0.95
+    true = _rigid(N).displacement(pts)
+    e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])[last.converged]
+    assert np.sqrt(np.mean(e**2)) <= 0.02
+    g = least_squares_gradient(pts, last.displacement, window=30.0, valid=last.converged)
+    vm = von_mises(right_cauchy_green(g))
+    assert np.sqrt(np.nanmean((vm - 1.0) ** 2)) <= 2e-4
+    # the rotation itself is measured: F is a 30 degree rotation
+    F = np.nanmean(last.grad[last.converged], axis=0) + np.eye(2)
+    assert np.degrees(np.arctan2(F[1, 0], F[0, 0])) == pytest.approx(30.0, abs=0.01)
+
+
+def test_frames_from_files_equal_frames_from_arrays(tmp_path, soft_frames):
+    mask, pts = _setup()
+    paths = []
+    for k, f in enumerate(soft_frames[:4]):
+        paths.append(tmp_path / f"frame_{k:02d}.tif")
+        tifffile.imwrite(paths[-1], f)
+    a = list(correlate_sequence(soft_frames[:4], pts, mask=mask))
+    b = list(correlate_sequence(iter(paths), pts, mask=mask))
+    for ra, rb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(ra.u, rb.u)
+        np.testing.assert_array_equal(ra.status, rb.status)
+
+
+def test_sequence_bad_input():
+    mask, pts = _setup()
+    f = np.zeros(SHAPE, np.uint8)
+    with pytest.raises(ValueError, match=r"frames\[1\]"):
+        list(correlate_sequence([f, np.zeros((10, 12), np.uint8)], pts))
+    with pytest.raises(ValueError, match="reference"):
+        list(correlate_sequence([f, f], pts, reference="sometimes"))
+    with pytest.raises(FileNotFoundError, match=r"frames\[0\]"):
+        list(correlate_sequence(["/nonexistent/frame.tif"], pts))
+    with pytest.raises(ValueError, match="empty"):
+        list(correlate_sequence([], pts))
+
+
+# ------------------------------------------------------------------------------ large motion in one step
+@pytest.mark.parametrize(
+    "field",
+    [
+        sy.rotation(0.0, center=(200.0, 170.0), scale=(1.3, 1.0)),
+        sy.rotation(170.0, center=(200.0, 170.0), t=(2.5, -1.5)),
+    ],
+    ids=["stretch 30 %", "rotation 170 deg"],
+)
+def test_large_motion_in_one_step(field):
+    shape = (340, 400)
+    ref, de, _ = sy.image_pair(shape, field, noise=1.5, seed=31)
+    pts = sy.grid_points(shape, step=10, margin=20)
+    pts = pts[np.hypot(pts[:, 0] - 200, (pts[:, 1] - 170)) < 125]
+    r = dic.correlate(ref, de, pts)
+    true = field.displacement(pts)
+    e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
+    assert r.converged.mean() >= 0.9
+    assert np.sqrt(np.mean(e[r.converged] ** 2)) <= 0.05
+    assert np.all(e[r.converged] < 1.0)
+
+
+def test_feature_start_can_be_forbidden():
+    field = sy.rotation(170.0, center=(200.0, 170.0))
+    ref, de, _ = sy.image_pair((340, 400), field, noise=1.5, seed=32)
+    pts = sy.grid_points((340, 400), step=25, margin=60)
+    r = dic.correlate(ref, de, pts, settings=dic.Settings(feature_start="never"))
+    true = field.displacement(pts)
+    e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
+    assert r.converged.mean() < 0.2 and np.all(e[r.converged] < 1.0)
