@@ -1,0 +1,112 @@
+"""From displacement fields to the letter's observables, laws and figures (layer 4, DESIGN.md).
+
+Modules
+-------
+- `metrics.fields`: von Mises measure of C per point and per particle, deformed boundaries.
+- `metrics.geometry`: polygon area, perimeter, asphericity, signed distance; the compression `Box`;
+  packing fraction.
+- `metrics.contacts`: contacts from the proximity of deformed boundaries, contact lengths, coordination
+  with and without rattlers.
+- `metrics.loading`: force log, synchronisation with the frames, stress, global strain, jamming point.
+- `metrics.laws`: compaction law (eq. 1) and the fits, each returning a frozen `FitResult`.
+- `metrics.figures`: the letter's figures (imported on demand: ``from metrics import figures``).
+- `metrics.config`: tunables and calibration defaults.
+
+Lengths are in px unless a function says otherwise; forces in N, stresses in Pa.
+"""
+
+from metrics import config
+from metrics.contacts import Contacts, Coordination, contact_length_along, coordination, find_contacts
+from metrics.fields import (
+    StrainStats,
+    deformed_boundary,
+    frame_strain,
+    particle_strain,
+    valid_points,
+    von_mises_field,
+)
+from metrics.geometry import (
+    Box,
+    as_polygon,
+    asphericity,
+    equivalent_diameter,
+    packing_fraction,
+    polygon_area,
+    polygon_centroid,
+    polygon_perimeter,
+    shape_descriptors,
+    signed_distance,
+)
+from metrics.laws import (
+    COMPACTION_PARAMETERS,
+    Crossover,
+    FitResult,
+    compaction_pressure,
+    effective_modulus,
+    fit_compaction,
+    fit_crossover,
+    fit_linear,
+    fit_linear_regime_end,
+    fit_power_law,
+    fit_saturation,
+    fit_two_regime,
+)
+from metrics.loading import (
+    ForceLog,
+    FrameForces,
+    JammingPoint,
+    frame_forces,
+    global_strain,
+    jamming_point,
+    read_force_log,
+    stress,
+    windows_before_frames,
+    windows_end_of_steps,
+)
+
+__all__ = [
+    "config",
+    "Contacts",
+    "Coordination",
+    "contact_length_along",
+    "coordination",
+    "find_contacts",
+    "StrainStats",
+    "deformed_boundary",
+    "frame_strain",
+    "particle_strain",
+    "valid_points",
+    "von_mises_field",
+    "Box",
+    "as_polygon",
+    "asphericity",
+    "equivalent_diameter",
+    "packing_fraction",
+    "polygon_area",
+    "polygon_centroid",
+    "polygon_perimeter",
+    "shape_descriptors",
+    "signed_distance",
+    "COMPACTION_PARAMETERS",
+    "Crossover",
+    "FitResult",
+    "compaction_pressure",
+    "effective_modulus",
+    "fit_compaction",
+    "fit_crossover",
+    "fit_linear",
+    "fit_linear_regime_end",
+    "fit_power_law",
+    "fit_saturation",
+    "fit_two_regime",
+    "FrameForces",
+    "ForceLog",
+    "JammingPoint",
+    "frame_forces",
+    "global_strain",
+    "jamming_point",
+    "read_force_log",
+    "stress",
+    "windows_before_frames",
+    "windows_end_of_steps",
+]

@@ -1,0 +1,330 @@
+"""Contacts from the proximity of deformed boundaries, contact lengths and the coordination number.
+
+Contact rule
+------------
+A boundary point of particle ``i`` touches particle ``j`` when its signed distance to ``j``'s boundary is at
+most ``tolerance`` (default `metrics.config.CONTACT_TOLERANCE_PX` = 2 px, about 21 µm at 2400 dpi, a little
+above the boundary error of the DIC extrapolation). Points inside ``j`` (negative distance: overlap from
+measurement error) touch too. Likewise a point touches a wall when it lies within ``tolerance`` of it or
+beyond it. The contact length seen from ``i`` is the length of ``i``'s boundary that touches, with the ends
+located by linear interpolation of the distance along each edge; the contact length ``l_ij`` is the mean of
+the lengths seen from ``i`` and from ``j``. Two particles are in contact when ``l_ij > min_length``.
+
+A tolerance lengthens every contact: two boundaries that meet at an angle ``2β`` gain ``t / sin(2β)`` at each
+end, and two tangent disks of radius ``R`` touch over ``2 sqrt(R t)``. Keep ``t`` small compared with the
+particle radius and report it with the results.
+
+Relative contact length
+-----------------------
+``l_ij / d_ij`` with ``d_ij = (d_i + d_j) / 2`` the mean of the two particles' diameters (``l / d_i`` for a
+wall contact). Diameters default to the equivalent diameters ``2 sqrt(s / π)`` of the boundaries given;
+pass the reference (undeformed) diameters to keep the normalisation fixed during a compression.
+(Diameter rather than perimeter: the letter's ``<l>`` reaches a few tenths, which only a diameter
+normalisation allows with four to six contacts per particle.)
+
+Coordination and rattlers
+-------------------------
+``Z = 2 N_c / N`` over particle-particle contacts (wall contacts added as ``N_w / N`` when
+``include_walls=True``). Rattlers: particles with fewer than ``min_contacts`` contacts (default 2, walls
+counted) are removed, their contacts dropped, and the rule applied again until no particle is removed;
+``Z`` without rattlers is computed over the remaining particles.
+
+Lengths are in the unit of the boundaries (px inside the package).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from metrics.config import CONTACT_TOLERANCE_PX, RATTLER_MIN_CONTACTS
+from metrics.geometry import Box, as_polygon, equivalent_diameter, polygon_area, signed_distance
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["Contacts", "find_contacts", "Coordination", "coordination", "contact_length_along"]
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """Contacts of one frame.
+
+    Attributes
+    ----------
+    pairs : ndarray of shape (K, 2), int
+        Particle indices ``(i, j)`` with ``i < j``.
+    lengths : ndarray of shape (K,)
+        Contact lengths ``l_ij``, unit of the boundaries.
+    relative_lengths : ndarray of shape (K,)
+        ``l_ij / ((d_i + d_j) / 2)``, dimensionless.
+    locations : ndarray of shape (K, 2)
+        Mean position of the touching boundary points of both particles.
+    wall_particles : ndarray of shape (W,), int
+        Particle of each wall contact.
+    walls : tuple of str, length W
+        Wall of each wall contact (``"x_min"``, ``"x_max"``, ``"y_min"``, ``"y_max"``).
+    wall_lengths, wall_relative_lengths : ndarray of shape (W,)
+        Length along the particle boundary and that length over the particle's diameter.
+    wall_locations : ndarray of shape (W, 2)
+    arcs : tuple of ndarray of shape (m, 2)
+        Touching vertices of particle ``i`` for each particle pair, then of the particle for each wall
+        contact (K + W entries), for drawing.
+    tolerance : float
+        The proximity tolerance used.
+    n_particles : int
+    """
+
+    pairs: np.ndarray
+    lengths: np.ndarray
+    relative_lengths: np.ndarray
+    locations: np.ndarray
+    wall_particles: np.ndarray
+    walls: tuple[str, ...]
+    wall_lengths: np.ndarray
+    wall_relative_lengths: np.ndarray
+    wall_locations: np.ndarray
+    arcs: tuple[np.ndarray, ...]
+    tolerance: float
+    n_particles: int
+
+    @property
+    def n_contacts(self) -> int:
+        """Particle-particle contacts."""
+        return len(self.pairs)
+
+    def mean_relative_length(self) -> float:
+        """Mean relative length of the particle-particle contacts (the letter's ``<l>``); NaN if none."""
+        return float(self.relative_lengths.mean()) if len(self.relative_lengths) else float("nan")
+
+    def degree(self, *, include_walls: bool = True) -> np.ndarray:
+        """Contacts of each particle, ndarray of shape (n_particles,), int."""
+        deg = np.bincount(self.pairs.ravel(), minlength=self.n_particles)
+        if include_walls:
+            deg = deg + np.bincount(self.wall_particles, minlength=self.n_particles)
+        return deg
+
+
+def contact_length_along(polygon: np.ndarray, distance: np.ndarray, tolerance: float) -> float:
+    """Length of a closed polygon's boundary where ``distance <= tolerance``.
+
+    Parameters
+    ----------
+    polygon : ndarray of shape (M, 2)
+    distance : ndarray of shape (M,)
+        A signed distance at each vertex (e.g. to another particle); varies linearly along each edge.
+    tolerance : float
+
+    Returns
+    -------
+    float
+        In the unit of the vertices; an edge crossing the threshold contributes the part on the touching
+        side, located by linear interpolation.
+    """
+    p = as_polygon(polygon)
+    f = np.asarray(distance, dtype=np.float64) - tolerance
+    if f.shape != (len(p),):
+        raise ValueError(f"distance must have shape ({len(p)},), got {f.shape}")
+    f0, f1 = f, np.roll(f, -1)
+    seg = np.hypot(*(np.roll(p, -1, axis=0) - p).T)
+    both = (f0 <= 0) & (f1 <= 0)
+    cross = (f0 <= 0) != (f1 <= 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(f0 <= 0, f0 / (f0 - f1), f1 / (f1 - f0))
+    frac = np.where(cross, np.clip(frac, 0.0, 1.0), 0.0)
+    return float(np.sum(seg * both) + np.sum(seg * frac))
+
+
+def _arc(p: np.ndarray, touching: np.ndarray) -> np.ndarray:
+    """Touching vertices in boundary order, starting after a non-touching one (no jump across index 0)."""
+    if np.all(touching):
+        return p.copy()
+    start = int(np.argmin(touching))  # first non-touching vertex
+    return np.roll(p, -start, axis=0)[np.roll(touching, -start)]
+
+
+def _bbox(p: np.ndarray) -> np.ndarray:
+    return np.concatenate([p.min(axis=0), p.max(axis=0)])
+
+
+def _distance_to(p_i: np.ndarray, poly_j: np.ndarray, tree_j: cKDTree, bbox_j: np.ndarray, cap: float):
+    """Signed distance of p_i's vertices to poly_j, capped at ``cap`` far from poly_j's bounding box."""
+    near = np.all((p_i >= bbox_j[:2] - cap) & (p_i <= bbox_j[2:] + cap), axis=1)
+    d = np.full(len(p_i), cap)
+    if np.any(near):
+        d[near] = np.minimum(signed_distance(p_i[near], poly_j, tree=tree_j), cap)
+    return d
+
+
+def find_contacts(
+    boundaries: Sequence[np.ndarray],
+    *,
+    box: Box | None = None,
+    tolerance: float = CONTACT_TOLERANCE_PX,
+    diameters: np.ndarray | None = None,
+    min_length: float = 0.0,
+) -> Contacts:
+    """Find the contacts between deformed boundaries, and with the box walls.
+
+    Parameters
+    ----------
+    boundaries : sequence of ndarray of shape (M_i, 2)
+        Deformed boundaries of the N particles of a frame, densely sampled (edges much shorter than the
+        particle radius), px.
+    box : Box, optional
+        Walls to test; no wall contacts when omitted.
+    tolerance : float, default `metrics.config.CONTACT_TOLERANCE_PX`
+        Proximity tolerance, px (module docstring).
+    diameters : ndarray of shape (N,), optional
+        Normalisation of the relative contact length, px; default the equivalent diameters of ``boundaries``.
+    min_length : float, default 0
+        A contact needs ``l > min_length``, px.
+
+    Returns
+    -------
+    Contacts
+    """
+    polys = [as_polygon(b) for b in boundaries]
+    n = len(polys)
+    if tolerance < 0:
+        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    if diameters is None:
+        diam = equivalent_diameter(np.array([polygon_area(p) for p in polys]))
+    else:
+        diam = np.asarray(diameters, dtype=np.float64).ravel()
+        if diam.shape != (n,):
+            raise ValueError(f"diameters must have shape ({n},), got {diam.shape}")
+    trees = [cKDTree(p) for p in polys]
+    bboxes = np.array([_bbox(p) for p in polys]).reshape(n, 4)
+    spacing = np.array([np.max(np.hypot(*(np.roll(p, -1, axis=0) - p).T)) for p in polys])
+    # a vertex within tolerance + one edge of another boundary lies within this margin of its bounding box
+    cap = tolerance + 2.0 * (float(spacing.max()) if n else 0.0)
+
+    pairs, lengths, rel, locs, arcs = [], [], [], [], []
+    if n > 1:
+        lo, hi = bboxes[:, :2], bboxes[:, 2:]
+        overlap = np.all(
+            (lo[:, None, :] <= hi[None, :, :] + tolerance) & (lo[None, :, :] <= hi[:, None, :] + tolerance),
+            axis=2,
+        )
+        cand_i, cand_j = np.nonzero(np.triu(overlap, k=1))
+        for i, j in zip(cand_i.tolist(), cand_j.tolist(), strict=True):
+            d_ij = _distance_to(polys[i], polys[j], trees[j], bboxes[j], cap)
+            d_ji = _distance_to(polys[j], polys[i], trees[i], bboxes[i], cap)
+            l_ij = 0.5 * (
+                contact_length_along(polys[i], d_ij, tolerance)
+                + contact_length_along(polys[j], d_ji, tolerance)
+            )
+            if l_ij <= min_length:
+                continue
+            touch_i, touch_j = _arc(polys[i], d_ij <= tolerance), polys[j][d_ji <= tolerance]
+            pairs.append((i, j))
+            lengths.append(l_ij)
+            rel.append(l_ij / (0.5 * (diam[i] + diam[j])))
+            touching = np.concatenate([touch_i, touch_j])
+            locs.append(touching.mean(axis=0))  # not empty: l_ij > 0 needs a touching vertex
+            arcs.append(touch_i)
+
+    w_part, w_name, w_len, w_rel, w_loc = [], [], [], [], []
+    if box is not None:
+        for i, p in enumerate(polys):
+            for wall in Box.wall_names:
+                d = box.inward_distance(p, wall)
+                if d.min() > tolerance:
+                    continue
+                length = contact_length_along(p, d, tolerance)
+                if length <= min_length:
+                    continue
+                touch = _arc(p, d <= tolerance)
+                w_part.append(i)
+                w_name.append(wall)
+                w_len.append(length)
+                w_rel.append(length / diam[i])
+                w_loc.append(touch.mean(axis=0))
+                arcs.append(touch)
+
+    logger.debug("find_contacts: %d particles, %d contacts, %d wall contacts", n, len(pairs), len(w_part))
+    return Contacts(
+        pairs=np.array(pairs, dtype=np.int64).reshape(-1, 2),
+        lengths=np.array(lengths, dtype=np.float64),
+        relative_lengths=np.array(rel, dtype=np.float64),
+        locations=np.array(locs, dtype=np.float64).reshape(-1, 2),
+        wall_particles=np.array(w_part, dtype=np.int64),
+        walls=tuple(w_name),
+        wall_lengths=np.array(w_len, dtype=np.float64),
+        wall_relative_lengths=np.array(w_rel, dtype=np.float64),
+        wall_locations=np.array(w_loc, dtype=np.float64).reshape(-1, 2),
+        arcs=tuple(arcs),
+        tolerance=float(tolerance),
+        n_particles=n,
+    )
+
+
+@dataclass(frozen=True)
+class Coordination:
+    """Coordination numbers of one frame.
+
+    Attributes
+    ----------
+    z : float
+        ``2 N_c / N`` over all particles (plus ``N_w / N`` if walls were included).
+    z_no_rattlers : float
+        The same over the particles left after removing rattlers; NaN if none is left.
+    rattlers : ndarray of shape (N,), bool
+    n_contacts, n_contacts_no_rattlers : int
+        Particle-particle contacts counted.
+    """
+
+    z: float
+    z_no_rattlers: float
+    rattlers: np.ndarray
+    n_contacts: int
+    n_contacts_no_rattlers: int
+
+
+def coordination(
+    contacts: Contacts, *, include_walls: bool = False, min_contacts: int = RATTLER_MIN_CONTACTS
+) -> Coordination:
+    """Coordination number with and without rattlers.
+
+    Parameters
+    ----------
+    contacts : Contacts
+    include_walls : bool, default False
+        Count wall contacts in ``Z`` (they always count in the rattler rule).
+    min_contacts : int, default `metrics.config.RATTLER_MIN_CONTACTS`
+        Particles with fewer contacts are rattlers, removed iteratively (module docstring).
+
+    Returns
+    -------
+    Coordination
+    """
+    n = contacts.n_particles
+    if n == 0:
+        raise ValueError("coordination of an empty frame")
+    pairs, wallp = contacts.pairs, contacts.wall_particles
+
+    def z_of(keep: np.ndarray) -> tuple[float, int]:
+        kp = keep[pairs[:, 0]] & keep[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
+        n_keep = int(keep.sum())
+        if n_keep == 0:
+            return float("nan"), 0
+        total = 2.0 * kp.sum() + (keep[wallp].sum() if include_walls and len(wallp) else 0.0)
+        return float(total / n_keep), int(kp.sum())
+
+    keep = np.ones(n, dtype=bool)
+    while True:
+        kp = keep[pairs[:, 0]] & keep[pairs[:, 1]] if len(pairs) else np.zeros(0, bool)
+        deg = np.bincount(pairs[kp].ravel(), minlength=n)
+        if len(wallp):
+            deg = deg + np.bincount(wallp[keep[wallp]], minlength=n)
+        drop = keep & (deg < min_contacts)
+        if not np.any(drop):
+            break
+        keep &= ~drop
+    z, nc = z_of(np.ones(n, dtype=bool))
+    z_nr, nc_nr = z_of(keep)
+    return Coordination(z=z, z_no_rattlers=z_nr, rattlers=~keep, n_contacts=nc, n_contacts_no_rattlers=nc_nr)

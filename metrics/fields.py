@@ -1,0 +1,219 @@
+"""Per-point and per-particle observables from a particle's DIC result.
+
+Strain measures come from `dic.strain` (the one place their formulas live); this module adds the statistics of
+the von Mises measure over a particle and the deformed boundary, i.e. the reference contour moved by the
+measured displacement field. Positions and displacements are in px (DESIGN.md conventions: Lagrangian
+``u(X) = x(X) - X`` given at reference points ``X``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dic.status import Status
+from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
+from metrics.config import BOUNDARY_NEIGHBOURS
+from metrics.geometry import as_polygon
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "deformation_gradient",
+    "right_cauchy_green",
+    "green_lagrange",
+    "von_mises",
+    "von_mises_field",
+    "valid_points",
+    "StrainStats",
+    "particle_strain",
+    "frame_strain",
+    "deformed_boundary",
+]
+
+
+def von_mises_field(grad: np.ndarray) -> np.ndarray:
+    """The von Mises measure of ``C = F^T F`` at every point (dimensionless, 1 at rest).
+
+    Parameters
+    ----------
+    grad : ndarray of shape (N, 2, 2)
+        Displacement gradients ``[[du/dx, du/dy], [dv/dx, dv/dy]]``; NaN rows stay NaN.
+
+    Returns
+    -------
+    ndarray of shape (N,)
+        ``von_mises(right_cauchy_green(grad))`` (formula in `dic.strain.von_mises`).
+    """
+    return von_mises(right_cauchy_green(grad))
+
+
+def valid_points(values: np.ndarray, status: np.ndarray | None = None) -> np.ndarray:
+    """Boolean mask of the points that carry a measurement.
+
+    Parameters
+    ----------
+    values : ndarray of shape (N, ...)
+        Any per-point array (displacements, gradients); a point with a non-finite entry is invalid.
+    status : ndarray of shape (N,), optional
+        `dic.Status` codes; when given, only ``Status.CONVERGED`` points are valid.
+
+    Returns
+    -------
+    ndarray of shape (N,), bool
+    """
+    v = np.asarray(values, dtype=np.float64)
+    ok = np.all(np.isfinite(v.reshape(len(v), -1)), axis=1)
+    if status is not None:
+        st = np.asarray(status).ravel()
+        if st.shape != (len(v),):
+            raise ValueError(f"status must have shape ({len(v)},), got {st.shape}")
+        ok &= st == Status.CONVERGED
+    return ok
+
+
+@dataclass(frozen=True)
+class StrainStats:
+    """Statistics of the von Mises measure over a set of points (dimensionless).
+
+    Attributes
+    ----------
+    mean, std : float
+        Mean and population standard deviation (``ddof=0``) over the valid points; NaN when none is valid.
+    n_valid : int
+        Points used.
+    n_dropped : int
+        Points left out (NaN values or a status other than converged).
+    """
+
+    mean: float
+    std: float
+    n_valid: int
+    n_dropped: int
+
+
+def particle_strain(grad: np.ndarray, *, status: np.ndarray | None = None) -> StrainStats:
+    """Mean and standard deviation of the von Mises measure of C over one particle.
+
+    Parameters
+    ----------
+    grad : ndarray of shape (N, 2, 2)
+        Displacement gradients at the particle's DIC points.
+    status : ndarray of shape (N,), optional
+        `dic.Status` codes; non-converged points are left out like NaN points.
+
+    Returns
+    -------
+    StrainStats
+    """
+    g = np.asarray(grad, dtype=np.float64)
+    if g.ndim != 3 or g.shape[1:] != (2, 2):
+        raise ValueError(f"grad must have shape (N, 2, 2), got {g.shape}")
+    ok = valid_points(g, status)
+    vm = von_mises_field(g[ok])
+    n = int(ok.sum())
+    if n == 0:
+        logger.warning("particle_strain: no valid point among %d", len(g))
+        return StrainStats(float("nan"), float("nan"), 0, len(g))
+    return StrainStats(float(vm.mean()), float(vm.std()), n, len(g) - n)
+
+
+def frame_strain(stats: Sequence[StrainStats]) -> StrainStats:
+    """Pool per-particle statistics into those of all their points (e.g. the soft particles of a frame).
+
+    The letter's ``<C>`` and ``σ_C`` of a frame: mean and population standard deviation over every valid
+    point of the given particles, each point weighted equally (exact pooling of the per-particle
+    ``n``, mean and variance). Particles without valid points contribute nothing.
+
+    Parameters
+    ----------
+    stats : sequence of StrainStats
+
+    Returns
+    -------
+    StrainStats
+    """
+    n = np.array([s.n_valid for s in stats], dtype=np.float64)
+    use = n > 0
+    dropped = int(sum(s.n_dropped for s in stats))
+    if not np.any(use):
+        return StrainStats(float("nan"), float("nan"), 0, dropped)
+    m = np.array([s.mean for s in stats])[use]
+    sd = np.array([s.std for s in stats])[use]
+    n = n[use]
+    mean = float(np.sum(n * m) / n.sum())
+    var = float(np.sum(n * (sd**2 + (m - mean) ** 2)) / n.sum())
+    return StrainStats(mean, float(np.sqrt(var)), int(n.sum()), dropped)
+
+
+def deformed_boundary(
+    contour: np.ndarray,
+    points: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    *,
+    status: np.ndarray | None = None,
+    n_neighbours: int = BOUNDARY_NEIGHBOURS,
+) -> np.ndarray:
+    """Move a reference contour by a displacement field measured at scattered interior points.
+
+    The displacement at each contour point is extrapolated from its ``n_neighbours`` nearest valid DIC
+    points by a least-squares affine fit ``u(X) ≈ u_b + G (X - X_b)`` evaluated at the contour point
+    ``X_b``. An affine field (rigid motion, homogeneous strain) is therefore reproduced exactly; a smooth
+    field to second order in the neighbour spacing.
+
+    Parameters
+    ----------
+    contour : ndarray of shape (M, 2)
+        Reference boundary ``(x, y)``, px.
+    points : ndarray of shape (N, 2)
+        Reference positions of the particle's DIC points, px.
+    u, v : ndarray of shape (N,)
+        Displacements along x and y at ``points``, px. NaN points are left out.
+    status : ndarray of shape (N,), optional
+        `dic.Status` codes; only converged points are used.
+    n_neighbours : int, default `metrics.config.BOUNDARY_NEIGHBOURS`
+        Valid points per local fit (at least 3).
+
+    Returns
+    -------
+    ndarray of shape (M, 2)
+        Deformed boundary ``X_b + u(X_b)``, px.
+
+    Raises
+    ------
+    ValueError
+        Fewer than 3 valid points, or inconsistent shapes.
+
+    Notes
+    -----
+    When a contour point's neighbours are (nearly) collinear the affine fit is under-determined and the
+    minimum-norm least-squares solution is used (the gradient along the missing direction is set to zero).
+    """
+    X_b = as_polygon(contour)
+    X = np.asarray(points, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 2:
+        raise ValueError(f"points must have shape (N, 2), got {X.shape}")
+    disp = np.stack(
+        [np.asarray(u, dtype=np.float64).ravel(), np.asarray(v, dtype=np.float64).ravel()], axis=1
+    )
+    if disp.shape[0] != X.shape[0]:
+        raise ValueError(f"u and v must have {X.shape[0]} entries, got {disp.shape[0]}")
+    ok = valid_points(disp, status) & np.all(np.isfinite(X), axis=1)
+    n_ok = int(ok.sum())
+    if n_ok < 3:
+        raise ValueError(f"deformed_boundary needs at least 3 valid points, got {n_ok} of {len(X)}")
+    if n_ok < len(X):
+        logger.debug("deformed_boundary: %d of %d points invalid, left out", len(X) - n_ok, len(X))
+    Xv, dv = X[ok], disp[ok]
+    k = max(3, min(int(n_neighbours), n_ok))
+    _, idx = cKDTree(Xv).query(X_b, k=k)
+    dx = Xv[idx] - X_b[:, None, :]  # (M, k, 2), relative to the contour point
+    scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
+    A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (M, k, 3)
+    coef = np.linalg.pinv(A, rcond=1e-8) @ dv[idx]  # (M, 3, 2); row 0 is the value at the contour point
+    return X_b + coef[:, 0, :]

@@ -1,0 +1,109 @@
+"""Per-particle observables: von Mises statistics and the deformed boundary."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dic.status import Status
+from metrics import deformed_boundary, frame_strain, particle_strain, polygon_area, von_mises_field
+
+
+def disk_setup(rng, *, centre=(1200.0, 800.0), radius=300.0, n_points=400, m=256):
+    t = np.linspace(0.0, 2.0 * np.pi, m, endpoint=False)
+    contour = np.asarray(centre) + radius * np.stack([np.cos(t), np.sin(t)], axis=1)
+    # scattered DIC points strictly inside, as subsets cannot reach the edge
+    r = 0.85 * radius * np.sqrt(rng.uniform(0, 1, n_points))
+    th = rng.uniform(0, 2 * np.pi, n_points)
+    points = np.asarray(centre) + np.stack([r * np.cos(th), r * np.sin(th)], axis=1)
+    return contour, points
+
+
+def test_deformed_boundary_of_a_disk_under_an_affine_field_is_the_analytic_ellipse():
+    rng = np.random.default_rng(5)
+    centre, radius = np.array([1200.0, 800.0]), 300.0
+    contour, points = disk_setup(rng, centre=centre, radius=radius)
+    F = np.array([[0.93, 0.04], [-0.02, 1.05]])  # compression along x, some shear
+    shift = np.array([35.5, -12.25])
+    disp = (points - centre) @ (F - np.eye(2)).T + shift
+    u, v = disp[:, 0].copy(), disp[:, 1].copy()
+    nan = rng.choice(len(points), 40, replace=False)
+    u[nan[:20]] = np.nan
+    v[nan[20:]] = np.nan
+    status = np.full(len(points), Status.CONVERGED)
+    failed = np.setdiff1d(np.arange(len(points)), nan)[:15]
+    status[failed] = Status.DIVERGED
+    u[failed] += 500.0  # garbage values that must not be used
+    status[nan] = Status.NAN_INPUT
+
+    out = deformed_boundary(contour, points, u, v, status=status)
+
+    # analytic: x = c + t + F (X - c); the image of the circle is the ellipse
+    # (x - c - t)^T (F F^T)^-1 (x - c - t) = R^2
+    want = centre + shift + (contour - centre) @ F.T
+    np.testing.assert_allclose(out, want, atol=1e-8)
+    q = out - centre - shift
+    np.testing.assert_allclose(np.einsum("ni,ij,nj->n", q, np.linalg.inv(F @ F.T), q), radius**2, rtol=1e-10)
+    # area of the sampled ellipse = det F times the area of the sampled circle
+    assert polygon_area(out) == pytest.approx(np.linalg.det(F) * polygon_area(contour), rel=1e-10)
+
+
+def test_deformed_boundary_uses_status_and_needs_three_points():
+    rng = np.random.default_rng(1)
+    contour, points = disk_setup(rng, n_points=50)
+    u = np.full(50, 2.0)
+    v = np.full(50, -1.0)
+    bad = np.arange(50) < 25
+    u[bad] = 1e3
+    status = np.where(bad, Status.MAX_ITERATIONS, Status.CONVERGED)
+    out = deformed_boundary(contour, points, u, v, status=status)
+    np.testing.assert_allclose(out - contour, np.tile([2.0, -1.0], (len(contour), 1)), atol=1e-9)
+    with pytest.raises(ValueError, match="at least 3 valid"):
+        deformed_boundary(contour, points, np.full(50, np.nan), v)
+    with pytest.raises(ValueError):
+        deformed_boundary(contour, points, u[:10], v)
+
+
+def test_deformed_boundary_of_a_smooth_nonlinear_field_is_close():
+    rng = np.random.default_rng(2)
+    centre = np.array([500.0, 400.0])
+    contour, points = disk_setup(rng, centre=centre, radius=200.0, n_points=800)
+    X = points - centre
+    u = 1e-4 * X[:, 0] ** 2 - 0.02 * X[:, 1]
+    v = -5e-5 * X[:, 0] * X[:, 1]
+    out = deformed_boundary(contour, points, u, v)
+    Xb = contour - centre
+    want = contour + np.stack([1e-4 * Xb[:, 0] ** 2 - 0.02 * Xb[:, 1], -5e-5 * Xb[:, 0] * Xb[:, 1]], axis=1)
+    # a local affine fit is exact to first order; the second-order field has curvature ~1e-4 / px
+    assert np.max(np.hypot(*(out - want).T)) < 0.5
+
+
+def test_particle_strain_of_a_uniform_field_by_hand():
+    # grad = diag(-0.01, 0.005): C = diag(0.99^2, 1.005^2) = diag(0.9801, 1.010025)
+    # vm = sqrt(0.9801^2 + 1.010025^2 - 0.9801 * 1.010025)
+    #    = sqrt(0.96059601 + 1.020150500625 - 0.9899255025) = sqrt(0.990821008125)
+    want = 0.9953999237115
+    grad = np.zeros((30, 2, 2))
+    grad[:, 0, 0], grad[:, 1, 1] = -0.01, 0.005
+    grad[3] = np.nan
+    status = np.full(30, Status.CONVERGED)
+    status[7] = Status.LOW_ZNCC
+    grad[7] = 0.3  # a failed point with values: must be ignored through its status
+    s = particle_strain(grad, status=status)
+    assert s.mean == pytest.approx(want, abs=1e-12)
+    assert s.std == pytest.approx(0.0, abs=1e-12)
+    assert (s.n_valid, s.n_dropped) == (28, 2)
+    assert np.isnan(particle_strain(np.full((4, 2, 2), np.nan)).mean)
+
+
+def test_frame_strain_pools_points_exactly():
+    rng = np.random.default_rng(3)
+    grads = [rng.normal(0, 0.01, (n, 2, 2)) for n in (50, 120, 7)]
+    grads[1][:10] = np.nan
+    stats = [particle_strain(g) for g in grads]
+    pooled = frame_strain(stats)
+    allvm = von_mises_field(np.concatenate(grads))
+    allvm = allvm[np.isfinite(allvm)]
+    assert pooled.mean == pytest.approx(allvm.mean(), rel=1e-12)
+    assert pooled.std == pytest.approx(allvm.std(), rel=1e-10)
+    assert (pooled.n_valid, pooled.n_dropped) == (167, 10)
