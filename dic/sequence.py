@@ -278,7 +278,9 @@ def correlate_sequence(
                 )
         if move:
             ref = _new_reference(k, cur, mask0, pts, u, F, ok, s)
-            last_inc = None
+            # incremental: the last increment predicts the next (steady loading); after an "auto" move
+            # the increment spans several frames, so the next frame starts afresh (FFT seeds)
+            last_inc = inc if reference == "incremental" else None
         else:
             last_inc = inc
         prev = (k, source if not isinstance(source, np.ndarray) else img, u, F, ok)

@@ -12,7 +12,7 @@ from dic import bspline
 from dic import synthetic as sy
 from dic.fftinit import integer_search
 from dic.kernels import icgn as K
-from dic.kernels.bspline import interpolate, interpolate_cubic
+from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic
 from dic.status import Status
 from tests import naive
 
@@ -34,6 +34,15 @@ def _interp_cubic_many(c, x, y):
     return out
 
 
+@njit(cache=True)
+def _interp_quintic_many(c, x, y):
+    w = np.empty((2, 6))
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = interpolate_quintic(c, x[i], y[i], w[0], w[1])
+    return out
+
+
 @pytest.mark.parametrize("order", [3, 5])
 def test_bspline_interpolation_matches_scipy(order, rng):
     img = ndimage.gaussian_filter(rng.random((37, 53)), 1.5) * 200
@@ -44,8 +53,8 @@ def test_bspline_interpolation_matches_scipy(order, rng):
     y[:4] = [0.0, 0.0, 36.0, 36.0]
     ref = naive.spline_value(c, x, y, order)
     np.testing.assert_allclose(_interp_many(c, x, y, order), ref, rtol=0, atol=1e-9)
-    if order == 3:
-        np.testing.assert_allclose(_interp_cubic_many(c, x, y), ref, rtol=0, atol=1e-9)
+    fast = _interp_cubic_many(c, x, y) if order == 3 else _interp_quintic_many(c, x, y)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
     # at the nodes the spline reproduces the image exactly
     jj, ii = np.meshgrid(np.arange(53.0), np.arange(37.0))
     np.testing.assert_allclose(_interp_many(c, jj.ravel(), ii.ravel(), order), img.ravel(), atol=1e-9)

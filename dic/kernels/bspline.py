@@ -162,3 +162,44 @@ def interpolate_cubic(c, x, y):
     v2 = a0 * c[r + 2, q] + a1 * c[r + 2, q + 1] + a2 * c[r + 2, q + 2] + a3 * c[r + 2, q + 3]
     v3 = a0 * c[r + 3, q] + a1 * c[r + 3, q + 1] + a2 * c[r + 3, q + 2] + a3 * c[r + 3, q + 3]
     return b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3
+
+
+@scalar
+def _quintic_row_weights(t, w):
+    """The six quintic weights for fractional position ``t`` (taps floor-2 ... floor+3), values only."""
+    s = 1.0 - t
+    s2 = s * s
+    t2 = t * t
+    w[0] = s2 * s2 * s / 120.0
+    w[5] = t2 * t2 * t / 120.0
+    a = 1.0 + t
+    a2 = a * a
+    w[1] = (51.0 + 75.0 * a - 210.0 * a2 + 150.0 * a2 * a - 45.0 * a2 * a2 + 5.0 * a2 * a2 * a) / 120.0
+    a = 2.0 - t
+    a2 = a * a
+    w[4] = (51.0 + 75.0 * a - 210.0 * a2 + 150.0 * a2 * a - 45.0 * a2 * a2 + 5.0 * a2 * a2 * a) / 120.0
+    w[2] = (66.0 - 60.0 * t2 + 30.0 * t2 * t2 - 10.0 * t2 * t2 * t) / 120.0
+    w[3] = 1.0 - w[0] - w[1] - w[2] - w[4] - w[5]
+
+
+@scalar
+def interpolate_quintic(c, x, y, wx, wy):
+    """Quintic B-spline value at image point ``(x, y)``: :func:`interpolate` specialised for order 5."""
+    fx = math.floor(x)
+    fy = math.floor(y)
+    _quintic_row_weights(x - fx, wx)
+    _quintic_row_weights(y - fy, wy)
+    r = int(fy) - 2 + PAD
+    q = int(fx) - 2 + PAD
+    acc = 0.0
+    for a in range(6):
+        rr = r + a
+        acc += wy[a] * (
+            wx[0] * c[rr, q]
+            + wx[1] * c[rr, q + 1]
+            + wx[2] * c[rr, q + 2]
+            + wx[3] * c[rr, q + 3]
+            + wx[4] * c[rr, q + 4]
+            + wx[5] * c[rr, q + 5]
+        )
+    return acc

@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dic.kernels.bspline import interpolate, interpolate_cubic, scalar
+from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic, scalar
 from dic.status import Status
 
 S_CONVERGED = int(Status.CONVERGED)
@@ -404,6 +404,8 @@ def icgn(
                         break
                     if order == 3:
                         g = interpolate_cubic(def_coef, x, y)
+                    elif order == 5:
+                        g = interpolate_quintic(def_coef, x, y, wx, wy)
                     else:
                         g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
                     gv[k] = g
