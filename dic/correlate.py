@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numba
 import numpy as np
@@ -335,16 +335,20 @@ def correlate_prepared(
     settings: Settings,
     mask: np.ndarray | None = None,
     init=None,
+    offset=(0.0, 0.0),
 ) -> Result:
-    """:func:`correlate` on images already prepared (:class:`dic.image.Prepared`), as sequences do."""
+    """:func:`correlate` on images already prepared (:class:`dic.image.Prepared`), as sequences do.
+
+    The two images may be windows of different sizes cut from larger frames: ``offset = (dx, dy)`` is the
+    deformed window's origin minus the reference window's (frame coordinates of pixel ``[0, 0]``).
+    ``points`` are in reference-window pixels; ``init`` and the returned displacements are in frame
+    terms (``x_deformed - X`` in frame coordinates).
+    """
     s = settings
     if reference.order != s.order or deformed.order != s.order:
         raise ValueError("prepared images were made for another interpolation order than settings'")
-    if deformed.shape != reference.shape:
-        raise ValueError(
-            f"deformed has shape {deformed.shape}, reference has {reference.shape}: they must match"
-        )
     pts = _check_points(points, reference.shape)
+    off = np.asarray(offset, dtype=np.float64)
     if mask is not None:
         mask = np.asarray(mask)
         if mask.dtype != bool:
@@ -352,13 +356,23 @@ def correlate_prepared(
         if mask.shape != reference.shape:
             raise ValueError(f"mask has shape {mask.shape}, reference has {reference.shape}: they must match")
     p_start = None if init is None else _init_params(init, len(pts), s.n_params)
+    vi = 3 if s.n_params == 6 else 6
+    if p_start is not None and off.any():
+        p_start[:, 0] -= off[0]
+        p_start[:, vi] -= off[1]
     previous_threads = numba.get_num_threads()
     if s.threads is not None:
         numba.set_num_threads(min(s.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _run(_Problem(reference, deformed, mask, s), pts, s, p_start)
+        r = _run(_Problem(reference, deformed, mask, s), pts, s, p_start)
     finally:
         numba.set_num_threads(previous_threads)
+    if off.any():
+        params = r.params.copy()
+        params[:, 0] += off[0]
+        params[:, vi] += off[1]
+        r = replace(r, u=r.u + off[0], v=r.v + off[1], params=params)
+    return r
 
 
 def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:

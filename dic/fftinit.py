@@ -124,7 +124,8 @@ def integer_search(
 
     Parameters
     ----------
-    reference, deformed : ndarray of shape (rows, cols), float64
+    reference, deformed : ndarray of shape (rows, cols) and (drows, dcols), float64
+        Sharing pixel coordinates (the deformed image may be larger or smaller).
     centers : ndarray of shape (N, 2), int
         Subset centres ``(x, y)``.
     starts : ndarray of shape (N, 2), float
@@ -144,6 +145,7 @@ def integer_search(
         ZNCC at the integer peak (NaN where none).
     """
     rows, cols = reference.shape
+    drows, dcols = deformed.shape
     side = 2 * half + 1
     nwin = side + 2 * radius
     size = _fast_size(nwin)
@@ -153,8 +155,8 @@ def integer_search(
     peak = np.full(n, np.nan)
     if n == 0:
         return out, peak
-    nwin_r = min(nwin, rows)
-    nwin_c = min(nwin, cols)
+    nwin_r = min(nwin, drows)
+    nwin_c = min(nwin, dcols)
     forward, inverse = _plans(BATCH, size, threads)
     # every gather below indexes with broadcast offsets
     oy, ox = np.mgrid[0:side, 0:side]
@@ -178,8 +180,8 @@ def integer_search(
         tnorm = np.sqrt((tt * tt).sum((1, 2)))
         # deformed windows, shifted to lie inside the image
         d0 = np.rint(starts[b0:b1]).astype(np.int64)
-        y0 = np.clip(c[:, 1] + d0[:, 1] - half - radius, 0, rows - nwin_r)
-        x0 = np.clip(c[:, 0] + d0[:, 0] - half - radius, 0, cols - nwin_c)
+        y0 = np.clip(c[:, 1] + d0[:, 1] - half - radius, 0, drows - nwin_r)
+        x0 = np.clip(c[:, 0] + d0[:, 0] - half - radius, 0, dcols - nwin_c)
         win = deformed[y0[:, None, None] + wy, x0[:, None, None] + wx]
         W = np.zeros((BATCH, size, size))
         W[:nb, :nwin_r, :nwin_c] = win

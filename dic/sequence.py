@@ -10,14 +10,18 @@ and the reference mask is carried to frame ``j`` through the cumulative field. A
 flagged (NaN values) and never picks up a neighbour's value; in ``"incremental"`` mode, and in ``"auto"`` mode
 once the reference has moved past the frame where it failed, it is lost for good.
 
-Frames are read lazily: at most the reference and the current frame are held (prepared) in memory.
+Frames may be whole images or :class:`Window` s cut from huge frames (a particle's ROI that follows it):
+points and displacements are always in frame coordinates, each window knowing its origin.
+
+:class:`SequenceCorrelator` does the work one frame at a time and can save and restore its state (a run that
+resumes gives the same numbers); :func:`correlate_sequence` is the iterator over a whole sequence.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,16 +29,24 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from dic.correlate import Result, correlate_prepared
+from dic.correlate import correlate_prepared
 from dic.image import Prepared, check_image
 from dic.settings import Settings
 from dic.status import Status
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FrameResult", "correlate_sequence", "read_frame"]
+__all__ = ["FrameResult", "SequenceCorrelator", "Window", "correlate_sequence", "read_frame"]
 
 MODES = ("fixed", "incremental", "auto")
+
+
+@dataclass(frozen=True)
+class Window:
+    """An image cut from a larger frame: ``image[0, 0]`` is the frame pixel at ``origin = (x0, y0)``."""
+
+    image: np.ndarray
+    origin: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -46,7 +58,7 @@ class FrameResult:
     frame : int
         Index of the frame in the sequence (0 is the reference).
     points : ndarray of shape (N, 2)
-        ``X``, the points in frame 0.
+        ``X``, the points in frame 0 (frame coordinates).
     u, v : ndarray of shape (N,)
         Cumulative displacement from frame 0, px (NaN where not converged).
     grad : ndarray of shape (N, 2, 2)
@@ -54,7 +66,7 @@ class FrameResult:
     zncc : ndarray of shape (N,)
         ZNCC of the increment that produced the values.
     status : ndarray of shape (N,), int8
-        :class:`dic.Status` of the increment (or of the loss of the point).
+        :class:`dic.Status` of the increment; points lost in an earlier frame are ``NOT_COMPUTED``.
     iterations : ndarray of shape (N,), int32
     reference : ndarray of shape (N,), int
         Frame each value's last increment was measured against (-1 where no value).
@@ -84,10 +96,12 @@ class FrameResult:
         return self.points + self.displacement
 
 
-def read_frame(frame, *, name: str = "frame") -> np.ndarray:
-    """An image from an array or a file path (TIFF through tifffile, others through OpenCV), grey only."""
+def read_frame(frame, *, name: str = "frame") -> Window:
+    """A :class:`Window` from an array, a Window or a file path (TIFF via tifffile, others via OpenCV)."""
+    if isinstance(frame, Window):
+        return Window(check_image(name, frame.image), tuple(float(o) for o in frame.origin))
     if isinstance(frame, np.ndarray):
-        return check_image(name, frame)
+        return Window(check_image(name, frame))
     if isinstance(frame, (str, os.PathLike)):
         p = Path(frame)
         if not p.is_file():
@@ -102,40 +116,46 @@ def read_frame(frame, *, name: str = "frame") -> np.ndarray:
             img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise ValueError(f"{name}: cannot read image file {p}")
-        return check_image(f"{name} ({p.name})", img)
-    raise TypeError(f"{name} must be an array or a file path, got {type(frame).__name__}")
+        return Window(check_image(f"{name} ({p.name})", img))
+    raise TypeError(f"{name} must be an array, a Window or a file path, got {type(frame).__name__}")
 
 
-def _measurable(mask: np.ndarray | None, shape, pts: np.ndarray, s: Settings) -> np.ndarray:
-    """Points whose subset has enough valid pixels in the reference (frame 0 needs no correlation)."""
+# ------------------------------------------------------------------------------------------------ helpers
+def _measurable(mask: np.ndarray | None, shape, local: np.ndarray, s: Settings) -> np.ndarray:
+    """Points whose subset has enough valid pixels in frame 0 (frame 0 needs no correlation)."""
     valid = np.ones(shape, np.float64) if mask is None else mask.astype(np.float64)
     frac = ndimage.uniform_filter(valid, s.subset, mode="constant")
-    c = np.rint(pts).astype(int)
-    return frac[c[:, 1], c[:, 0]] >= s.min_valid_fraction
+    c = np.rint(local).astype(int)
+    inside = (c[:, 0] >= 0) & (c[:, 0] < shape[1]) & (c[:, 1] >= 0) & (c[:, 1] < shape[0])
+    out = np.zeros(len(c), bool)
+    out[inside] = frac[c[inside, 1], c[inside, 0]] >= s.min_valid_fraction
+    return out
 
 
-def _move_mask(mask0: np.ndarray, X: np.ndarray, u: np.ndarray, F: np.ndarray, ok: np.ndarray, reach: float):
-    """Frame-0 mask carried to the current frame through the cumulative field at the points.
+def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.ndarray:
+    """Frame-0 mask carried to a window (``shape``, ``origin``) of a later frame by the cumulative field.
 
     Each pixel ``x`` near the moved points is mapped back with the local affine inverse of its nearest
     converged point ``n``: ``X = X_n + F_n^-1 (x - x_n)``, and takes ``mask0`` there (nearest pixel).
     """
-    rows, cols = mask0.shape
-    out = np.zeros_like(mask0)
+    out = np.zeros(shape, bool)
     if not ok.any():
         return out
     Xn, xn, Fn = X[ok], X[ok] + u[ok], F[ok]
-    lo = np.floor(np.maximum(xn.min(0) - reach, 0)).astype(int)
-    hi = np.ceil(np.minimum(xn.max(0) + reach, [cols - 1, rows - 1])).astype(int)
+    o = np.asarray(origin, dtype=np.float64)
+    lo = np.floor(np.maximum(xn.min(0) - reach - o, 0)).astype(int)
+    hi = np.ceil(np.minimum(xn.max(0) + reach - o, [shape[1] - 1, shape[0] - 1])).astype(int)
+    if np.any(hi < lo):
+        return out
     yy, xx = np.mgrid[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1]
-    pix = np.column_stack([xx.ravel(), yy.ravel()]).astype(np.float64)
+    pix = np.column_stack([xx.ravel(), yy.ravel()]).astype(np.float64) + o
     dist, j = cKDTree(xn).query(pix, distance_upper_bound=reach)
     near = np.isfinite(dist)
     j = j[near]
-    Finv = np.linalg.inv(Fn[j])
-    back = Xn[j] + np.einsum("nij,nj->ni", Finv, pix[near] - xn[j])
-    bi = np.rint(back).astype(int)
-    inside = (bi[:, 0] >= 0) & (bi[:, 0] < cols) & (bi[:, 1] >= 0) & (bi[:, 1] < rows)
+    back = Xn[j] + np.einsum("nij,nj->ni", np.linalg.inv(Fn[j]), pix[near] - xn[j])
+    bi = np.rint(back - np.asarray(origin0, dtype=np.float64)).astype(int)
+    rows0, cols0 = mask0.shape
+    inside = (bi[:, 0] >= 0) & (bi[:, 0] < cols0) & (bi[:, 1] >= 0) & (bi[:, 1] < rows0)
     val = np.zeros(len(bi), bool)
     val[inside] = mask0[bi[inside, 1], bi[inside, 0]]
     flat = np.zeros(pix.shape[0], bool)
@@ -144,16 +164,276 @@ def _move_mask(mask0: np.ndarray, X: np.ndarray, u: np.ndarray, F: np.ndarray, o
     return out
 
 
-class _Reference:
-    """The current reference frame: its prepared image, mask and the points' cumulative state there."""
+def _update_measures(zncc: np.ndarray, F: np.ndarray) -> tuple[float, float]:
+    """(5th percentile of ZNCC, 95th percentile of the largest |principal strain| of the increment)."""
+    E = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(2))
+    principal = np.abs(np.linalg.eigvalsh(E)).max(axis=1)
+    return float(np.percentile(zncc, 5)), float(np.percentile(principal, 95))
 
-    def __init__(self, index, prepared, mask, u, F, alive):
+
+class _Reference:
+    """The current reference frame: its prepared window, mask there, and the points' cumulative state."""
+
+    def __init__(self, index, window: Window, prepared: Prepared, mask, u, F, alive):
         self.index = index
+        self.window = window
         self.prepared = prepared
         self.mask = mask
-        self.u = u  # (N, 2) cumulative displacement from frame 0 to this frame
-        self.F = F  # (N, 2, 2) cumulative deformation gradient
+        self.u = u  # (N, 2) cumulative displacement from frame 0 to this frame (0 where not alive)
+        self.F = F  # (N, 2, 2) cumulative deformation gradient (I where not alive)
         self.alive = alive  # points with a known state here
+
+
+# -------------------------------------------------------------------------------------------- the engine
+class SequenceCorrelator:
+    """Correlate a sequence frame by frame (see :func:`correlate_sequence` for the parameters).
+
+    ``step(frame, predicted=None)`` takes the next frame (array, :class:`Window` or path) and returns its
+    :class:`FrameResult`. ``predicted``, optional ``(N, 6)`` rows ``(u, v, du/dx, du/dy, dv/dx, dv/dy)``,
+    is a guess of the cumulative warp from frame 0 (e.g. a particle's rigid motion from the tracker); it
+    replaces the previous frame's increment as the start of the correlation.
+    """
+
+    def __init__(
+        self,
+        first,
+        points,
+        *,
+        settings: Settings | None = None,
+        mask: np.ndarray | None = None,
+        reference: str = "auto",
+        update_zncc: float = 0.95,
+        update_strain: float = 0.05,
+    ):
+        s = settings if settings is not None else Settings()
+        if not isinstance(s, Settings):
+            raise TypeError(f"settings must be a dic.Settings, got {type(s).__name__}")
+        if reference not in MODES:
+            raise ValueError(f"reference={reference!r}: must be one of {MODES}")
+        w0 = read_frame(first, name="frames[0]")
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise ValueError(f"points must have shape (N, 2) holding (x, y), got {pts.shape}")
+        if mask is not None:
+            mask = np.asarray(mask)
+            if mask.dtype != bool or mask.shape != w0.image.shape:
+                raise ValueError(f"mask must be a boolean array of the first frame's shape {w0.image.shape}")
+        self.settings = s
+        self.mode = reference
+        self.update_zncc = float(update_zncc)
+        self.update_strain = float(update_strain)
+        self.points = pts
+        self.mask0 = mask
+        self.origin0 = w0.origin
+        self.shape0 = w0.image.shape
+        n = len(pts)
+        alive = _measurable(mask, w0.image.shape, pts - np.asarray(w0.origin), s)
+        self.ref = _Reference(0, w0, Prepared(w0.image, s.order), mask, np.zeros((n, 2)), _eye(n), alive)
+        self.frame = 0
+        self.last_inc: tuple[np.ndarray, np.ndarray] | None = None  # (disp, grad) of the last increment
+        self.prev: tuple | None = None  # (index, window, u, F, ok) of the previous frame, for "auto"
+
+    # ---------------------------------------------------------------------------------------- results
+    def first_result(self) -> FrameResult:
+        """Frame 0: zero displacement wherever a subset can be measured."""
+        n = len(self.points)
+        alive = self.ref.alive
+        zero = np.where(alive, 0.0, np.nan)
+        grad = np.where(alive[:, None, None], 0.0, np.nan) * np.ones((n, 2, 2))
+        status = np.where(alive, int(Status.CONVERGED), int(Status.TOO_FEW_VALID)).astype(np.int8)
+        return FrameResult(
+            0,
+            self.points,
+            zero.copy(),
+            zero.copy(),
+            grad,
+            np.where(alive, 1.0, np.nan),
+            status,
+            np.zeros(n, np.int32),
+            np.where(alive, 0, -1),
+        )
+
+    def step(self, frame, predicted: np.ndarray | None = None) -> FrameResult:
+        k = self.frame + 1
+        w = read_frame(frame, name=f"frames[{k}]")
+        if self.ref.window.origin == (0.0, 0.0) and w.origin == (0.0, 0.0) and w.image.shape != self.shape0:
+            raise ValueError(f"frames[{k}] has shape {w.image.shape}, frame 0 has {self.shape0}")
+        s = self.settings
+        cur = Prepared(w.image, s.order)
+        pred = None if predicted is None else np.asarray(predicted, dtype=np.float64)
+        inc = self._increment(cur, w.origin, pred)
+        if self.mode == "auto" and self.prev is not None and self.ref.index != self.prev[0]:
+            lost = self.prev[4] & (inc[0] != Status.CONVERGED)
+            if lost.any():
+                j, wj, uj, Fj, okj = self.prev
+                log.info(
+                    "frame %d: %d points lost against frame %d; redoing against frame %d",
+                    k,
+                    int(lost.sum()),
+                    self.ref.index,
+                    j,
+                )
+                self.ref = self._new_reference(j, wj, Prepared(wj.image, s.order), uj, Fj, okj)
+                inc = self._increment(cur, w.origin, pred, use_last=False)
+        status, zncc, iters, disp, grad = inc
+        ok = status == Status.CONVERGED
+        F_inc = grad + np.eye(2)
+        u = np.where(ok[:, None], self.ref.u + disp, np.nan)
+        F = np.where(ok[:, None, None], F_inc @ self.ref.F, np.nan)
+        result = FrameResult(
+            k,
+            self.points,
+            u[:, 0].copy(),
+            u[:, 1].copy(),
+            F - np.eye(2),
+            zncc,
+            status,
+            iters,
+            np.where(ok, self.ref.index, -1),
+        )
+        move = self.mode == "incremental"
+        if self.mode == "auto" and ok.any():
+            worst_zncc, worst_strain = _update_measures(zncc[ok], F_inc[ok])
+            move = worst_zncc < self.update_zncc or worst_strain > self.update_strain
+            if move:
+                log.info(
+                    "frame %d: reference moves from frame %d (zncc %.3f, strain increment %.3f)",
+                    k,
+                    self.ref.index,
+                    worst_zncc,
+                    worst_strain,
+                )
+        if move:
+            self.ref = self._new_reference(k, w, cur, u, F, ok)
+            # incremental: the last increment predicts the next (steady loading); after an "auto" move the
+            # increment spans several frames, so the next frame starts afresh (FFT seeds)
+            self.last_inc = (disp, grad) if self.mode == "incremental" else None
+        else:
+            self.last_inc = (disp, grad)
+        self.prev = (k, w, u, F, ok)
+        self.frame = k
+        return result
+
+    # ----------------------------------------------------------------------------------------- internals
+    def _new_reference(self, index, window: Window, prepared: Prepared, u, F, ok) -> _Reference:
+        u0 = np.where(ok[:, None], u, 0.0)
+        F0 = np.where(ok[:, None, None], F, np.eye(2))
+        moved = None
+        if self.mask0 is not None:
+            moved = _move_mask(
+                self.mask0,
+                self.origin0,
+                self.points,
+                u0,
+                F0,
+                ok,
+                window.image.shape,
+                window.origin,
+                reach=2.0 * self.settings.subset,
+            )
+        return _Reference(index, window, prepared, moved, u0, F0, ok.copy())
+
+    def _increment(self, cur: Prepared, origin, predicted, use_last=True):
+        """Correlate the reference with ``cur`` at the points' positions in the reference frame."""
+        ref = self.ref
+        n = len(self.points)
+        o_ref = np.asarray(ref.window.origin, dtype=np.float64)
+        x_ref = self.points + ref.u  # frame coordinates in the reference frame
+        local = x_ref - o_ref
+        rows, cols = ref.prepared.shape
+        inside = (
+            (local[:, 0] >= 0) & (local[:, 0] <= cols - 1) & (local[:, 1] >= 0) & (local[:, 1] <= rows - 1)
+        )
+        todo = np.flatnonzero(ref.alive & inside)
+        status = np.full(n, int(Status.NOT_COMPUTED), np.int8)
+        status[ref.alive & ~inside] = int(Status.OUT_OF_BOUNDS)
+        zncc = np.full(n, np.nan)
+        iters = np.zeros(n, np.int32)
+        disp = np.full((n, 2), np.nan)
+        grad = np.full((n, 2, 2), np.nan)
+        if len(todo) == 0:
+            return status, zncc, iters, disp, grad
+        init = None
+        if predicted is not None:
+            # the increment that takes the reference state to the predicted cumulative warp
+            Fp = predicted[todo, 2:].reshape(-1, 2, 2) + np.eye(2)
+            Fj = Fp @ np.linalg.inv(ref.F[todo])
+            init = np.column_stack([predicted[todo, :2] - ref.u[todo], (Fj - np.eye(2)).reshape(-1, 4)])
+        elif use_last and self.last_inc is not None:
+            ld, lg = self.last_inc
+            src = todo[np.isfinite(ld[todo, 0])]
+            if len(src):  # start from the last increment where it converged, else from a neighbour's
+                _, j = cKDTree(x_ref[src]).query(x_ref[todo])
+                d = src[j]
+                g = lg[d]
+                init = np.column_stack(
+                    [ld[d] + np.einsum("nij,nj->ni", g, x_ref[todo] - x_ref[d]), g.reshape(-1, 4)]
+                )
+        offset = np.asarray(origin, dtype=np.float64) - o_ref
+        r = correlate_prepared(
+            ref.prepared, cur, local[todo], settings=self.settings, mask=ref.mask, init=init, offset=offset
+        )
+        status[todo] = r.status
+        zncc[todo] = r.zncc
+        iters[todo] = r.iterations
+        disp[todo] = r.displacement
+        grad[todo] = r.grad
+        return status, zncc, iters, disp, grad
+
+    # ------------------------------------------------------------------------------------ save / restore
+    def state(self) -> dict:
+        """Arrays and numbers that, with the frames, let :meth:`restore` continue exactly from here."""
+        st = {
+            "frame": self.frame,
+            "ref_index": self.ref.index,
+            "ref_origin": np.asarray(self.ref.window.origin),
+            "ref_u": self.ref.u,
+            "ref_F": self.ref.F,
+            "ref_alive": self.ref.alive,
+            "has_last": self.last_inc is not None,
+            "has_prev": self.prev is not None,
+        }
+        if self.last_inc is not None:
+            st["last_disp"], st["last_grad"] = self.last_inc
+        if self.prev is not None:
+            st["prev_index"] = self.prev[0]
+            st["prev_origin"] = np.asarray(self.prev[1].origin)
+            st["prev_u"], st["prev_F"], st["prev_ok"] = self.prev[2], self.prev[3], self.prev[4]
+        return st
+
+    def restore(self, state: dict, window_of: Callable[[int], object]) -> None:
+        """Continue from ``state`` (from :meth:`state`); ``window_of(k)`` gives frame ``k`` again."""
+        s = self.settings
+        ref_w = read_frame(window_of(int(state["ref_index"])), name=f"frames[{int(state['ref_index'])}]")
+        u, F, alive = (np.asarray(state[k]) for k in ("ref_u", "ref_F", "ref_alive"))
+        if int(state["ref_index"]) == 0:
+            self.ref = _Reference(
+                0, ref_w, Prepared(ref_w.image, s.order), self.mask0, u, F, alive.astype(bool)
+            )
+        else:
+            self.ref = self._new_reference(
+                int(state["ref_index"]), ref_w, Prepared(ref_w.image, s.order), u, F, alive.astype(bool)
+            )
+        self.frame = int(state["frame"])
+        self.last_inc = (
+            (np.asarray(state["last_disp"]), np.asarray(state["last_grad"])) if state["has_last"] else None
+        )
+        if state["has_prev"]:
+            j = int(state["prev_index"])
+            wj = read_frame(window_of(j), name=f"frames[{j}]")
+            self.prev = (
+                j,
+                wj,
+                np.asarray(state["prev_u"]),
+                np.asarray(state["prev_F"]),
+                np.asarray(state["prev_ok"]).astype(bool),
+            )
+        else:
+            self.prev = None
+
+
+def _eye(n: int) -> np.ndarray:
+    return np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
 
 
 def correlate_sequence(
@@ -170,12 +450,12 @@ def correlate_sequence(
 
     Parameters
     ----------
-    frames : iterable of ndarray or path
-        Frame 0 is the reference; read one at a time.
+    frames : iterable of ndarray, Window or path
+        Frame 0 is the reference; frames are read one at a time. Windows may differ in size and origin.
     points : array_like of shape (N, 2)
-        Points ``(x, y)`` in frame 0.
+        Points ``(x, y)`` in frame 0 (frame coordinates).
     settings : Settings, optional
-    mask : ndarray of shape (rows, cols), bool, optional
+    mask : ndarray of frame 0's shape, bool, optional
         Material in frame 0; it moves with the material to every later reference frame.
     reference : {"auto", "fixed", "incremental"}
         ``"fixed"``: every frame against frame 0 (no drift; rigid grains, small strain).
@@ -184,8 +464,8 @@ def correlate_sequence(
         drops below ``update_zncc``, or their strain increment (95th percentile of the largest principal
         Green-Lagrange strain of ``F_jk``, which ignores rotation) exceeds ``update_strain``; the frame
         where that happens becomes the next reference. Percentiles keep a few noisy edge points from
-        moving the reference of all. If points that converged in frame k-1 fail
-        against an older reference in frame k, frame k is redone against frame k-1.
+        moving the reference of all. If points that converged in frame k-1 fail against an older
+        reference in frame k, frame k is redone against frame k-1.
     update_zncc, update_strain : float
         Thresholds of ``"auto"``.
 
@@ -193,166 +473,20 @@ def correlate_sequence(
     ------
     FrameResult
     """
-    s = settings if settings is not None else Settings()
-    if reference not in MODES:
-        raise ValueError(f"reference={reference!r}: must be one of {MODES}")
     it = iter(frames)
     try:
         first = next(it)
     except StopIteration:
         raise ValueError("frames is empty") from None
-    img0 = read_frame(first, name="frames[0]")
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points must have shape (N, 2) holding (x, y), got {pts.shape}")
-    n = len(pts)
-    if mask is not None:
-        mask = np.asarray(mask)
-        if mask.dtype != bool or mask.shape != img0.shape:
-            raise ValueError(f"mask must be a boolean array of shape {img0.shape}")
-    eye = np.broadcast_to(np.eye(2), (n, 2, 2)).copy()
-    alive0 = _measurable(mask, img0.shape, pts, s)
-    ref = _Reference(0, Prepared(img0, s.order), mask, np.zeros((n, 2)), eye, alive0)
-    status0 = np.where(alive0, int(Status.CONVERGED), int(Status.TOO_FEW_VALID)).astype(np.int8)
-    zero = np.where(alive0, 0.0, np.nan)
-    yield FrameResult(
-        0,
-        pts,
-        zero.copy(),
-        zero.copy(),
-        np.where(alive0[:, None, None], 0.0, np.nan) * np.ones((n, 2, 2)),
-        np.where(alive0, 1.0, np.nan),
-        status0,
-        np.zeros(n, np.int32),
-        np.where(alive0, 0, -1),
+    seq = SequenceCorrelator(
+        first,
+        points,
+        settings=settings,
+        mask=mask,
+        reference=reference,
+        update_zncc=update_zncc,
+        update_strain=update_strain,
     )
-    mask0 = mask
-    prev = None  # (index, source, u, F, ok) of the previous frame, for "auto"'s fallback
-    last_inc = None  # increment of the previous frame against the current reference: the next start
-    for k, source in enumerate(it, start=1):
-        img = read_frame(source, name=f"frames[{k}]")
-        if img.shape != img0.shape:
-            raise ValueError(f"frames[{k}] has shape {img.shape}, frame 0 has {img0.shape}")
-        cur = Prepared(img, s.order)
-        res, inc = _increment(ref, cur, pts, s, last_inc)
-        if reference == "auto" and prev is not None and ref.index != prev[0]:
-            lost = prev[4] & ~(res.status == Status.CONVERGED)
-            if lost.any():
-                log.info(
-                    "frame %d: %d points lost against frame %d; redoing against frame %d",
-                    k,
-                    int(lost.sum()),
-                    ref.index,
-                    prev[0],
-                )
-                ref = _new_reference(
-                    prev[0], Prepared(read_frame(prev[1]), s.order), mask0, pts, prev[2], prev[3], prev[4], s
-                )
-                res, inc = _increment(ref, cur, pts, s, None)
-        ok = res.status == Status.CONVERGED
-        F_inc = inc.grad + np.eye(2)
-        u = np.where(ok[:, None], ref.u + inc.displacement, np.nan)
-        F = np.where(ok[:, None, None], F_inc @ ref.F, np.nan)
-        yield FrameResult(
-            k,
-            pts,
-            u[:, 0].copy(),
-            u[:, 1].copy(),
-            F - np.eye(2),
-            res.zncc,
-            res.status,
-            res.iterations,
-            np.where(ok, ref.index, -1),
-        )
-        move = reference == "incremental"
-        if reference == "auto" and ok.any():
-            worst_zncc, worst_strain = _update_measures(res.zncc[ok], F_inc[ok])
-            move = worst_zncc < update_zncc or worst_strain > update_strain
-            if move:
-                log.info(
-                    "frame %d: reference moves from frame %d (zncc %.3f, strain increment %.3f)",
-                    k,
-                    ref.index,
-                    worst_zncc,
-                    worst_strain,
-                )
-        if move:
-            ref = _new_reference(k, cur, mask0, pts, u, F, ok, s)
-            # incremental: the last increment predicts the next (steady loading); after an "auto" move
-            # the increment spans several frames, so the next frame starts afresh (FFT seeds)
-            last_inc = inc if reference == "incremental" else None
-        else:
-            last_inc = inc
-        prev = (k, source if not isinstance(source, np.ndarray) else img, u, F, ok)
-
-
-def _update_measures(zncc: np.ndarray, F: np.ndarray) -> tuple[float, float]:
-    """(5th percentile of ZNCC, 95th percentile of the largest |principal strain| of the increment)."""
-    E = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(2))
-    principal = np.abs(np.linalg.eigvalsh(E)).max(axis=1)
-    return float(np.percentile(zncc, 5)), float(np.percentile(principal, 95))
-
-
-def _new_reference(index, prepared, mask0, pts, u, F, ok, s: Settings) -> _Reference:
-    moved = None
-    if mask0 is not None:
-        moved = _move_mask(
-            mask0, pts, np.nan_to_num(u), np.where(ok[:, None, None], F, np.eye(2)), ok, reach=2.0 * s.subset
-        )
-    return _Reference(index, prepared, moved, np.nan_to_num(u), np.where(ok[:, None, None], F, np.eye(2)), ok)
-
-
-def _increment(ref: _Reference, cur: Prepared, pts, s: Settings, last_inc):
-    """Correlate the reference with the current frame at the points' positions in the reference.
-
-    Returns the per-point result (status, zncc, iterations over all N points) and the increment as a
-    :class:`Result`-like record (displacement and gradient at the positions, NaN where failed).
-    """
-    n = len(pts)
-    rows, cols = ref.prepared.shape
-    x_ref = pts + ref.u
-    inside = (x_ref[:, 0] >= 0) & (x_ref[:, 0] <= cols - 1) & (x_ref[:, 1] >= 0) & (x_ref[:, 1] <= rows - 1)
-    todo = np.flatnonzero(ref.alive & inside)
-    # points lost earlier stay NOT_COMPUTED; points carried out of the frame are OUT_OF_BOUNDS
-    status = np.full(n, int(Status.NOT_COMPUTED), np.int8)
-    status[ref.alive & ~inside] = int(Status.OUT_OF_BOUNDS)
-    zncc = np.full(n, np.nan)
-    iters = np.zeros(n, np.int32)
-    disp = np.full((n, 2), np.nan)
-    grad = np.full((n, 2, 2), np.nan)
-    if len(todo):
-        init = None
-        if last_inc is not None:
-            # start from the previous frame's increment where it converged, else from a neighbour's
-            prev_ok = np.isfinite(last_inc.disp[todo, 0])
-            if prev_ok.any():
-                src = todo[prev_ok]
-                _, j = cKDTree(x_ref[src]).query(x_ref[todo])
-                d = src[j]
-                g = last_inc.grad[d]
-                dd = np.einsum("nij,nj->ni", g, x_ref[todo] - x_ref[d])
-                init = np.column_stack([last_inc.disp[d] + dd, g.reshape(-1, 4)])
-        r: Result = correlate_prepared(ref.prepared, cur, x_ref[todo], settings=s, mask=ref.mask, init=init)
-        status[todo] = r.status
-        zncc[todo] = r.zncc
-        iters[todo] = r.iterations
-        disp[todo] = r.displacement
-        grad[todo] = r.grad
-    return _Inc(status, zncc, iters), _IncField(disp, grad)
-
-
-@dataclass(frozen=True)
-class _Inc:
-    status: np.ndarray
-    zncc: np.ndarray
-    iterations: np.ndarray
-
-
-@dataclass(frozen=True)
-class _IncField:
-    disp: np.ndarray
-    grad: np.ndarray
-
-    @property
-    def displacement(self) -> np.ndarray:
-        return self.disp
+    yield seq.first_result()
+    for frame in it:
+        yield seq.step(frame)

@@ -15,7 +15,7 @@ import tifffile
 
 import dic
 from dic import synthetic as sy
-from dic.sequence import correlate_sequence
+from dic.sequence import SequenceCorrelator, Window, correlate_sequence
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 
 SHAPE = (280, 300)
@@ -198,3 +198,51 @@ def test_feature_start_can_be_forbidden():
     true = field.displacement(pts)
     e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
     assert r.converged.mean() < 0.2 and np.all(e[r.converged] < 1.0)
+
+
+def test_windows_that_follow_the_particle_give_the_same_field(soft_frames):
+    """ROIs cut around the moving disk (origins change every frame) against whole frames."""
+    mask, pts = _setup()
+    whole = list(correlate_sequence(soft_frames[:8], pts, mask=mask))
+    windows = []
+    for k, f in enumerate(soft_frames[:8]):
+        ox, oy = 3 * k + 10, 7 - k  # an integer window that follows the drift roughly
+        windows.append(Window(f[oy : oy + 262, ox : ox + 270], (float(ox), float(oy))))
+    m0 = mask[7 : 7 + 262, 10 : 10 + 270]
+    cut = list(correlate_sequence(windows, pts, mask=m0))
+    for a, b in zip(whole, cut, strict=True):
+        both = a.converged & b.converged
+        assert both.mean() > 0.95
+        np.testing.assert_allclose(a.displacement[both], b.displacement[both], atol=0.01)
+
+
+def test_state_restore_continues_exactly(soft_frames):
+    mask, pts = _setup()
+    full = list(correlate_sequence(soft_frames[:9], pts, mask=mask))
+    seq = SequenceCorrelator(soft_frames[0], pts, mask=mask)
+    for k in range(1, 5):
+        seq.step(soft_frames[k])
+    state = seq.state()
+    again = SequenceCorrelator(soft_frames[0], pts, mask=mask)
+    again.restore(state, window_of=lambda k: soft_frames[k])
+    for k in range(5, 9):
+        r = again.step(soft_frames[k])
+        np.testing.assert_array_equal(r.u, full[k].u)
+        np.testing.assert_array_equal(r.grad, full[k].grad)
+        np.testing.assert_array_equal(r.reference, full[k].reference)
+
+
+def test_prediction_replaces_the_search():
+    """A start from outside (the tracker's rigid motion) lets a tiny search follow big steps."""
+    frames = _frames(_rigid, seed=8)
+    mask, pts = _setup()
+    s = dic.Settings(search_radius=2, feature_start="never")
+    seq = SequenceCorrelator(frames[0], pts, mask=mask, reference="fixed", settings=s)
+    for k in range(1, 4):
+        f = _rigid(k)
+        pred = np.column_stack([f.displacement(pts), f.gradient(pts).reshape(-1, 4)])
+        pred[:, :2] += 0.8  # a rough prediction
+        r = seq.step(frames[k], predicted=pred)
+        assert r.converged.mean() > 0.95
+        e = np.hypot(*(r.displacement - f.displacement(pts))[r.converged].T)
+        assert e.max() < 0.05

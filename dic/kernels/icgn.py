@@ -30,7 +30,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic, scalar
+from dic.kernels.bspline import PAD, interpolate, interpolate_cubic, interpolate_quintic, scalar
 from dic.status import Status
 
 S_CONVERGED = int(Status.CONVERGED)
@@ -246,11 +246,12 @@ def icgn(
     ----------
     ref_f, ref_gx, ref_gy : ndarray of shape (rows, cols), float64
         Reference image and its x and y derivatives (from its B-spline, :func:`dic.bspline.gradients`).
-    def_coef : ndarray of shape (rows + 2 PAD, cols + 2 PAD), float64
-        B-spline coefficients of the deformed image.
+    def_coef : ndarray of shape (drows + 2 PAD, dcols + 2 PAD), float64
+        B-spline coefficients of the deformed image (its size may differ from the reference's; both
+        share pixel coordinates).
     ref_valid : ndarray of shape (rows, cols), uint8
         1 where a reference pixel may enter a subset (inside the mask, finite).
-    def_bad : ndarray of shape (rows, cols) or (1, 1), uint8
+    def_bad : ndarray of shape (drows, dcols) or (1, 1), uint8
         1 where interpolating the deformed image would touch a non-finite pixel; a (1, 1) array means
         the deformed image is finite everywhere (the check is skipped).
     centers : ndarray of shape (N, 2), int64
@@ -283,10 +284,12 @@ def icgn(
     n_points = centers.shape[0]
     nparam = p0.shape[1]
     rows, cols = ref_valid.shape
+    drows = def_coef.shape[0] - 2 * PAD
+    dcols = def_coef.shape[1] - 2 * PAD
     side = 2 * half + 1
     npix = side * side
     inv_h = 1.0 / half
-    check_bad = def_bad.shape[0] == rows and def_bad.shape[1] == cols
+    check_bad = def_bad.shape[0] == drows and def_bad.shape[1] == dcols
 
     p_out = np.full((n_points, nparam), np.nan)
     status = np.zeros(n_points, dtype=np.int8)
@@ -394,7 +397,7 @@ def icgn(
                     xw, yw = warp_point(p, nparam, xi[k], eta[k])
                     x = cx + xw * half
                     y = cy + yw * half
-                    if not (x >= 0.0 and x <= cols - 1.0 and y >= 0.0 and y <= rows - 1.0):
+                    if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
                         st = S_OUT_OF_BOUNDS
                         bad = True
                         break
