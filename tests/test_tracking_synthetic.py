@@ -1,0 +1,212 @@
+"""Segmentation, classification and tracking on the synthetic compressed packing (exact truth).
+
+Requirements of issue 4: >= 30 touching particles, every one found and classified right, centroid error
+<= 0.1 px and rotation error <= 0.05 deg in every frame through >= 10 steps.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+from tracking import KindRule, TrackSettings, TrackStatus, classify, make_scene, segment, track
+from tracking.motion import polar_angle
+
+PX_PER_MM = 5.0
+BOX_MM = (180.0, 125.0)
+SEED = 1
+
+
+@lru_cache(maxsize=1)
+def _scene():
+    return make_scene(px_per_mm=PX_PER_MM, box_mm=BOX_MM, n_steps=10, seed=SEED)
+
+
+@lru_cache(maxsize=1)
+def _frames() -> tuple[np.ndarray, ...]:
+    scene = _scene()
+    return tuple(scene.render(k) for k in range(scene.n_steps + 1))
+
+
+@lru_cache(maxsize=1)
+def _table():
+    return segment(_frames()[0])
+
+
+def _match(centroids: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    d = np.hypot(*(centroids[:, None, :] - truth[None, :, :]).transpose(2, 0, 1))
+    return d.argmin(axis=1)
+
+
+def test_scene_is_a_touching_bidisperse_packing():
+    scene = _scene()
+    n = scene.n_particles
+    assert n >= 30
+    assert 0.2 < scene.rigid.mean() < 0.4
+    c, r = scene.centers, scene.radii
+    for k in (0, scene.n_steps):
+        # non-overlap at every step: soft particles are ellipses S_k(disk); check on boundary samples
+        pose = scene.pose(k)
+        t = np.linspace(0, 2 * np.pi, 180, endpoint=False)
+        ring = np.stack([np.cos(t), np.sin(t)], 1)
+        for i in range(n):
+            pts = pose.centroid[i] + (r[i] * ring) @ pose.F[i].T
+            for j in range(n):
+                if i == j:
+                    continue
+                X = scene.field(j, k).inverse(pts)
+                assert np.all(np.hypot(*(X - c[j]).T) >= r[j] - 1e-6), (k, i, j)
+    d = np.hypot(*(c[:, None] - c[None]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    touching = (d - (r[:, None] + r[None]) < 0.5).any(axis=1)
+    assert touching.sum() >= 30
+    # soft particles: polar rotation of F equals the prescribed angle; rigid: F is a rotation
+    pose = scene.pose(7)
+    np.testing.assert_allclose(polar_angle(pose.F), scene.angles[7], atol=1e-9)
+    F_rigid = pose.F[scene.rigid]
+    np.testing.assert_allclose(
+        np.einsum("nji,njk->nik", F_rigid, F_rigid), np.broadcast_to(np.eye(2), F_rigid.shape), atol=1e-12
+    )
+
+
+def test_every_particle_found_and_classified():
+    scene, table = _scene(), _table()
+    assert len(table) == scene.n_particles
+    j = _match(table.centroids, scene.centers)
+    assert len(set(j.tolist())) == scene.n_particles
+    assert [table.kinds[i] for i in range(len(table))] == [scene.kinds[k] for k in j]
+    err = np.hypot(*(table.centroids - scene.centers[j]).T)
+    assert err.max() <= 0.1
+    np.testing.assert_allclose(table.radii, scene.radii[j], rtol=0.02)
+    p = table[0]
+    assert p.mask.shape == (p.bbox[3] - p.bbox[1], p.bbox[2] - p.bbox[0])
+    assert p.mask.sum() == p.area
+    assert p.contour.shape[1] == 2 and len(p.contour) > 50
+    # the sub-pixel contour lies on the particle edge
+    rho = np.hypot(*(p.contour - scene.centers[j[0]]).T)
+    assert np.abs(np.median(rho) - scene.radii[j[0]]) < 1.0
+    labels = table.label_image()
+    assert labels.shape == scene.shape and labels.max() == len(table)
+
+
+def test_tracking_ten_steps_meets_accuracy():
+    scene, frames, table = _scene(), _frames(), _table()
+    tracks = track(frames, table)
+    assert tracks.translation.shape == (len(frames), len(table), 2)
+    assert np.all(tracks.status == TrackStatus.OK)
+    j = _match(table.centroids, scene.centers)
+    for k in range(len(frames)):
+        pose = scene.pose(k)
+        c_err = np.hypot(*(tracks.centroid[k] - pose.centroid[j]).T)
+        a_err = np.abs(tracks.angle[k] - pose.angle[j])
+        assert c_err.max() <= 0.1, (k, c_err.max())
+        assert a_err.max() <= 0.05, (k, a_err.max())
+    assert np.nanmin(tracks.zncc[1:]) > 0.95
+    # soft particles: the affine model recovers the squeeze
+    soft = np.array([kd == "soft" for kd in table.kinds])
+    F_true = scene.pose(10).F[j]
+    assert np.abs(tracks.matrix[10][soft] - F_true[soft]).max() < 2e-3
+
+
+def test_coarse_level_path_matches_truth():
+    """Frames 'too large' for the default level: segmentation and tracking go through the block-mean level."""
+    scene, frames = _scene(), _frames()
+    table = segment(frames[0], coarse_max_side=400)
+    assert table.coarse_factor == 3 and len(table) == scene.n_particles
+    j = _match(table.centroids, scene.centers)
+    assert [table.kinds[i] for i in range(len(table))] == [scene.kinds[k] for k in j]
+    sub = (0, 3, 6, 9)  # larger steps between frames
+    tracks = track([frames[k] for k in sub], table, settings=TrackSettings(coarse_max_side=400))
+    assert np.all(tracks.ok)
+    for i, k in enumerate(sub):
+        pose = scene.pose(k)
+        assert np.hypot(*(tracks.centroid[i] - pose.centroid[j]).T).max() <= 0.1
+        assert np.abs(tracks.angle[i] - pose.angle[j]).max() <= 0.05
+
+
+def test_reference_in_the_middle_tracks_both_ways():
+    scene, frames = _scene(), _frames()
+    table = segment(frames[4])
+    j = _match(table.centroids, scene.pose(4).centroid)
+    tracks = track(frames[2:7], table, reference=2)
+    assert np.all(tracks.ok)
+    np.testing.assert_array_equal(tracks.translation[2], 0.0)
+    for i, k in enumerate(range(2, 7)):
+        # truth of the reference-4 centroid in frame k
+        true = np.array(
+            [
+                scene.field(q, k).forward(scene.field(q, 4).inverse(table.centroids[n : n + 1]))[0]
+                for n, q in enumerate(j)
+            ]
+        )
+        assert np.hypot(*(tracks.centroid[i] - true).T).max() <= 0.1
+
+
+def test_lost_particle_is_flagged_and_others_go_on():
+    scene, frames, table = _scene(), _frames(), _table()
+    seq = [f.copy() for f in frames[:4]]
+    victim = 7
+    x0, y0, x1, y1 = table[victim].bbox
+    rng = np.random.default_rng(0)
+    patch = seq[2][y0 - 3 : y1 + 3, x0 - 3 : x1 + 3]
+    patch[:] = np.clip(10 + 2 * rng.standard_normal(patch.shape), 0, 255).astype(np.uint8)
+    tracks = track(seq, table)
+    assert tracks.status[2, victim] != TrackStatus.OK
+    assert np.isnan(tracks.translation[2, victim]).all()
+    others = np.arange(len(table)) != victim
+    # the neighbours partly painted over may be flagged too; the rest is tracked
+    assert tracks.ok[2, others].mean() > 0.8
+    assert np.all(tracks.ok[3])  # the lost particle is found again in the next frame
+    j = _match(table.centroids, scene.centers)
+    assert np.hypot(*(tracks.centroid[3] - scene.pose(3).centroid[j]).T).max() <= 0.1
+
+
+def test_particle_leaving_the_frame_is_flagged():
+    scene, frames = _scene(), _frames()
+    width = 700
+    starts = [60 + 8 * k for k in range(5)]  # the view slides right: particles move 8 px/frame to the left
+    seq = [frames[k][:, s : s + width] for k, s in enumerate(starts)]
+    table = segment(seq[0])
+    tracks = track(seq, table)
+    flagged = tracks.status == TrackStatus.OUT_OF_FRAME
+    assert flagged.any()
+    j = _match(table.centroids + [starts[0], 0], scene.centers)
+    for k in range(1, len(seq)):
+        pose = scene.pose(k)
+        for i, p in enumerate(table):
+            # true fraction of the particle's own edge (not where the view cuts it) still inside the view
+            own = (p.contour[:, 0] > 0.5) & (p.contour[:, 0] < width - 1.5)
+            X = p.contour[own][::4] + [starts[0], 0]
+            x = scene.field(j[i], k).forward(X) - [starts[k], 0]
+            inside = ((x[:, 0] >= 0) & (x[:, 0] <= width - 1)).mean()
+            if inside < 0.85:
+                # flagged: OUT_OF_FRAME when the prediction sees it go, or a failed registration otherwise
+                assert tracks.status[k, i] != TrackStatus.OK, (k, i, inside)
+            elif inside > 0.97 and not p.on_border:
+                assert tracks.status[k, i] == TrackStatus.OK, (k, i, inside)
+                truth = pose.centroid[j[i]] - [starts[k], 0]
+                assert np.hypot(*(tracks.centroid[k, i] - truth)) <= 0.1
+
+
+def test_kind_rule_and_user_table():
+    table = _table()
+    means = np.array([p.grey_mean for p in table])
+    kinds, split = classify(means)
+    assert split is not None and list(kinds) == list(table.kinds)
+    flipped, _ = classify(means, KindRule(rigid="higher"))
+    assert all(a != b for a, b in zip(flipped, kinds, strict=True))
+    # one population only -> every particle gets `single`
+    one, split1 = classify(140.0 + np.linspace(-2.0, 2.0, 12))
+    assert split1 is None and set(one) == {"soft"}
+    fixed, split2 = classify(means, KindRule(threshold=10.0))
+    assert split2 == 10.0 and set(fixed) == {"soft"}
+    # user tables override the rule
+    user = table.with_kinds({0: "rigid", 1: "soft"})
+    assert user.kinds[0] == "rigid" and user.kinds[1] == "soft" and user.kinds[2:] == table.kinds[2:]
+    assert set(table.with_kinds(lambda p: "soft").kinds) == {"soft"}
+    with pytest.raises(ValueError):
+        table.with_kinds(["hard"] * len(table))
+    forced = segment(_frames()[0], kinds=["rigid"] * len(table))
+    assert set(forced.kinds) == {"rigid"}

@@ -1,0 +1,669 @@
+"""Segmentation of the reference frame into particles, and their soft/rigid classification.
+
+Pipeline (scikit-image / SciPy / OpenCV for every step):
+
+1. **Level.** Frames larger than ``coarse_max_side`` are segmented on a block-mean level read band by band
+   (:meth:`tracking.io.FrameReader.downsample`, factor ``f``), then refined at full resolution per particle.
+2. **Threshold.** Optional Gaussian smoothing (``smooth`` px, default none: smoothing widens the edge ramp
+   and lets the speckle next to the edge move the thresholded boundary), then Otsu's threshold
+   (``skimage.filters.threshold_otsu``) or the one given; particles are brighter than the background
+   (``dark_particles=True`` flips it).
+3. **Holes**: specks removed by an opening; for the split, holes smaller than a disk of a quarter of
+   ``min_radius`` are filled, larger ones (pores between touching particles, regions enclosed by rings of
+   particles) are not; after the split each particle's own holes are filled
+   (``scipy.ndimage.binary_fill_holes``) and pores stay out.
+4. **Split.** Touching particles are split by a marker watershed (``skimage.segmentation.watershed``) of the
+   negative Euclidean distance transform; markers are its h-maxima (``skimage.morphology.h_maxima``, h =
+   ``split_depth * min_radius``), so a neck between two particles splits them while boundary roughness
+   does not. Two adjacent regions that share a boundary of at least 0.8 x the smaller one's radius and
+   whose union has a solidity of at least 0.95 are one particle cut by a large dark patch: merged.
+5. **Contacts** (at the working level): pixels within 3 px of a boundary between two particles go to the
+   one with the smaller power distance ``|x - c|^2 - r^2`` to its equivalent circle (for touching disks:
+   their common tangent), which halves the centroid error the discrete watershed leaves at contacts
+   (particles cut by the frame edge are left out).
+6. **Size filter.** Regions smaller than a disk of ``min_radius`` or larger than one of ``max_radius`` are
+   dropped. Default ``min_radius``: 0.35 x the 99.5th percentile of the distance transform (about a third
+   of the largest radius; holes above 1/1000 of the frame, i.e. regions enclosed by rings of touching
+   particles, left open for this estimate), which keeps bidisperse packings with diameter ratios up to ~2.5.
+7. **Refinement** (only when ``f > 1``): in each particle's full-resolution window the threshold is applied
+   again in a band of ``f + 1`` px around the up-sampled coarse boundary; where the band meets a neighbour,
+   a watershed of the full-resolution distance transform restricted to the band (markers: the rims of the
+   eroded interiors) splits the shared pixels.
+8. **Table.** Per particle: centroid (pixel-mask moments), area (px count), equivalent radius
+   ``sqrt(area / pi)``, bounding box, mask (packed bits), sub-pixel contour
+   (``skimage.measure.find_contours`` at the threshold level on the smoothed grey window, with pixels of
+   other particles clamped below the threshold so the contour also follows contacts), grey statistics.
+
+Kind rule (default, :class:`KindRule`): the feature is each particle's mean grey level over its mask eroded
+by 10 % of its radius; particles are split in two classes by Otsu's method over these per-particle values
+(exact 1-D form); the **darker class is rigid** (``rigid="lower"``). When the two classes are not clearly
+separate (gap between the class means below ``min_separation`` pooled standard deviations, or fewer than
+two particles), every particle gets ``single`` (default ``"soft"``). A fixed ``threshold`` replaces Otsu,
+``feature="std"`` uses texture (grey standard deviation) instead, and a user table (``kinds=``: a mapping
+id -> kind, a sequence of kinds in id order, or a callable of the :class:`Particle`) overrides the rule.
+Particle ids run 0 ... N-1 in raster order of the centroids (by y, then x).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+from scipy import ndimage as ndi
+from skimage.filters import threshold_otsu
+from skimage.measure import find_contours, regionprops
+from skimage.morphology import h_maxima
+from skimage.segmentation import watershed
+
+from tracking.io import FrameReader, open_frame
+
+__all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
+
+logger = logging.getLogger(__name__)
+
+KINDS = ("soft", "rigid")
+
+
+@dataclass(frozen=True, kw_only=True)
+class KindRule:
+    """How particles are classified soft or rigid (see the module docstring).
+
+    Parameters
+    ----------
+    feature : {"mean", "std"}
+        Per-particle grey mean (default) or grey standard deviation (texture), over the eroded mask.
+    rigid : {"lower", "higher"}
+        Which class of the feature is rigid: by default the darker one.
+    threshold : float or None
+        Fixed split value of the feature; ``None`` uses Otsu's method over the particles.
+    min_separation : float
+        With Otsu, the two classes count only if their means differ by at least this many pooled standard
+        deviations; otherwise every particle gets ``single``.
+    single : {"soft", "rigid"}
+        Kind given to all particles when there is one class only.
+    """
+
+    feature: str = "mean"
+    rigid: str = "lower"
+    threshold: float | None = None
+    min_separation: float = 6.0
+    single: str = "soft"
+
+    def __post_init__(self) -> None:
+        if self.feature not in ("mean", "std"):
+            raise ValueError(f"KindRule.feature={self.feature!r}: must be 'mean' or 'std'")
+        if self.rigid not in ("lower", "higher"):
+            raise ValueError(f"KindRule.rigid={self.rigid!r}: must be 'lower' or 'higher'")
+        if self.single not in KINDS:
+            raise ValueError(f"KindRule.single={self.single!r}: must be one of {KINDS}")
+        if not self.min_separation >= 0:
+            raise ValueError(f"KindRule.min_separation={self.min_separation!r}: must be >= 0")
+
+
+@dataclass(frozen=True, eq=False)
+class Particle:
+    """One particle of the reference frame (pixels, ``(x, y)`` with y down).
+
+    Attributes
+    ----------
+    id : int
+        Index in the table (raster order of centroids).
+    kind : {"soft", "rigid"}
+    centroid : ndarray of shape (2,)
+        ``(x, y)`` mean of the mask's pixel centres.
+    radius : float
+        Equivalent radius ``sqrt(area / pi)``.
+    area : float
+        Mask pixel count.
+    bbox : (int, int, int, int)
+        ``(x0, y0, x1, y1)``, half-open, in frame pixels: the mask covers ``frame[y0:y1, x0:x1]``.
+    contour : ndarray of shape (M, 2)
+        Closed sub-pixel boundary ``(x, y)`` in frame coordinates.
+    grey_mean, grey_std : float
+        Grey statistics over the mask eroded by 10 % of the radius.
+    on_border : bool
+        True when the mask touches the frame edge (the particle is cut).
+    """
+
+    id: int
+    kind: str
+    centroid: np.ndarray
+    radius: float
+    area: float
+    bbox: tuple[int, int, int, int]
+    contour: np.ndarray
+    grey_mean: float
+    grey_std: float
+    on_border: bool
+    mask_bits: np.ndarray
+    mask_shape: tuple[int, int]
+
+    @property
+    def mask(self) -> np.ndarray:
+        """Boolean mask of shape ``(y1 - y0, x1 - x0)`` over the bounding box."""
+        h, w = self.mask_shape
+        return np.unpackbits(self.mask_bits, count=h * w).reshape(h, w).astype(bool)
+
+    @property
+    def origin(self) -> np.ndarray:
+        """``(x0, y0)``: frame coordinates of mask pixel ``[0, 0]``."""
+        return np.array(self.bbox[:2], dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class ParticleTable:
+    """The particles of a reference frame.
+
+    Attributes
+    ----------
+    particles : tuple of Particle
+    frame_shape : (int, int)
+        ``(rows, cols)`` of the reference frame.
+    threshold : float
+        Grey threshold used (in the frame's grey units).
+    coarse_factor : int
+        Block size of the level the segmentation ran on (1: full resolution).
+    """
+
+    particles: tuple[Particle, ...]
+    frame_shape: tuple[int, int]
+    threshold: float
+    coarse_factor: int
+
+    def __len__(self) -> int:
+        return len(self.particles)
+
+    def __iter__(self) -> Iterator[Particle]:
+        return iter(self.particles)
+
+    def __getitem__(self, i: int) -> Particle:
+        return self.particles[i]
+
+    @property
+    def ids(self) -> np.ndarray:
+        return np.array([p.id for p in self.particles], dtype=np.int64)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        return tuple(p.kind for p in self.particles)
+
+    @property
+    def centroids(self) -> np.ndarray:
+        """``(N, 2)`` centroids ``(x, y)``."""
+        return np.array([p.centroid for p in self.particles], dtype=np.float64).reshape(-1, 2)
+
+    @property
+    def radii(self) -> np.ndarray:
+        return np.array([p.radius for p in self.particles], dtype=np.float64)
+
+    @property
+    def areas(self) -> np.ndarray:
+        return np.array([p.area for p in self.particles], dtype=np.float64)
+
+    @property
+    def bboxes(self) -> np.ndarray:
+        """``(N, 4)`` integer boxes ``(x0, y0, x1, y1)``."""
+        return np.array([p.bbox for p in self.particles], dtype=np.int64).reshape(-1, 4)
+
+    def label_image(self, shape: tuple[int, int] | None = None) -> np.ndarray:
+        """``int32`` labels ``id + 1`` (0 = background) over the frame (for frames that fit in memory)."""
+        out = np.zeros(shape or self.frame_shape, dtype=np.int32)
+        for p in self.particles:
+            x0, y0, x1, y1 = p.bbox
+            view = out[y0:y1, x0:x1]
+            view[p.mask] = p.id + 1
+        return out
+
+    def with_kinds(
+        self, kinds: Mapping[int, str] | Sequence[str] | Callable[[Particle], str]
+    ) -> ParticleTable:
+        """A copy with kinds from a user table (mapping id -> kind, sequence in id order, or callable)."""
+        new = tuple(replace(p, kind=_user_kind(kinds, p)) for p in self.particles)
+        return replace(self, particles=new)
+
+
+# ---------------------------------------------------------------------------------------------- helpers
+def coarse_factor_for(shape: tuple[int, int], coarse_max_side: int) -> int:
+    """Smallest integer block size that brings the frame's longest side to at most ``coarse_max_side``."""
+    return max(1, int(np.ceil(max(shape) / float(coarse_max_side))))
+
+
+def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
+    a = img.astype(np.float32)
+    if sigma > 0:
+        a = cv2.GaussianBlur(a, (0, 0), sigmaX=float(sigma), borderType=cv2.BORDER_REFLECT)
+    return a
+
+
+def _user_kind(kinds, p: Particle) -> str:
+    if callable(kinds):
+        k = kinds(p)
+    elif isinstance(kinds, Mapping):
+        k = kinds.get(p.id, p.kind)
+    else:
+        k = kinds[p.id]
+    if k not in KINDS:
+        raise ValueError(f"kind {k!r} of particle {p.id}: must be one of {KINDS}")
+    return k
+
+
+def _otsu_1d(v: np.ndarray) -> float | None:
+    """Otsu's split of a few values, exactly: the cut between sorted neighbours that maximises the
+    between-class variance (midpoint of that gap). None for fewer than two distinct values."""
+    s = np.sort(v)
+    if len(s) < 2 or s[0] == s[-1]:
+        return None
+    k = np.arange(1, len(s))
+    csum = np.cumsum(s)[:-1]
+    m0 = csum / k
+    m1 = (s.sum() - csum) / (len(s) - k)
+    between = k * (len(s) - k) * (m1 - m0) ** 2
+    between[s[1:] == s[:-1]] = -1.0
+    i = int(np.argmax(between))
+    return float(0.5 * (s[i] + s[i + 1]))
+
+
+def classify(values: np.ndarray, rule: KindRule = KindRule()) -> tuple[list[str], float | None]:
+    """Kinds from a per-particle feature (see :class:`KindRule`); returns ``(kinds, split_value)``.
+
+    ``split_value`` is None when every particle got ``rule.single``.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    n = len(v)
+    if rule.threshold is not None:
+        split = float(rule.threshold)
+    else:
+        split = _otsu_1d(v)
+        if split is None:
+            return [rule.single] * n, None
+        lo, hi = v[v <= split], v[v > split]
+        pooled = np.sqrt((np.sum((lo - lo.mean()) ** 2) + np.sum((hi - hi.mean()) ** 2)) / max(n - 2, 1))
+        if hi.mean() - lo.mean() < rule.min_separation * max(pooled, 1e-12):
+            logger.info(
+                "kind rule: no clear two classes (gap %.3g, pooled std %.3g): all %s",
+                hi.mean() - lo.mean(),
+                pooled,
+                rule.single,
+            )
+            return [rule.single] * n, None
+    lower = v <= split
+    rigid = lower if rule.rigid == "lower" else ~lower
+    return ["rigid" if r else "soft" for r in rigid], split
+
+
+def _subpixel_contour(
+    grey: np.ndarray, mask: np.ndarray, level: float, origin: tuple[float, float]
+) -> np.ndarray:
+    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the grey edge at ``level``."""
+    eps = 1e-3
+    g = np.where(mask, np.maximum(grey, level + eps), np.minimum(grey, level - eps)).astype(np.float64)
+    g = np.pad(g, 1, constant_values=level - eps)
+    contours = find_contours(g, level)
+    if not contours:
+        return np.empty((0, 2))
+    c = max(contours, key=len)
+    return np.column_stack([c[:, 1] - 1 + origin[0], c[:, 0] - 1 + origin[1]])
+
+
+def _fill_and_keep_largest(mask: np.ndarray) -> np.ndarray:
+    mask = ndi.binary_fill_holes(mask)
+    lab, n = ndi.label(mask)
+    if n > 1:
+        sizes = np.bincount(lab.ravel())
+        sizes[0] = 0
+        mask = lab == int(np.argmax(sizes))
+    return mask
+
+
+def _disk(radius: int) -> np.ndarray:
+    r = max(int(radius), 0)
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _make_particle(
+    pid: int,
+    mask: np.ndarray,
+    grey: np.ndarray,
+    smooth_grey: np.ndarray,
+    threshold: float,
+    origin: tuple[int, int],
+    frame_shape: tuple[int, int],
+) -> Particle | None:
+    """Crop ``mask`` to its bounding box and measure it (window origin ``(x0, y0)``)."""
+    rows = np.nonzero(mask.any(axis=1))[0]
+    cols = np.nonzero(mask.any(axis=0))[0]
+    if rows.size == 0:
+        return None
+    a0, a1, b0, b1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    m = mask[a0:a1, b0:b1]
+    area = float(m.sum())
+    yy, xx = np.nonzero(m)
+    x0, y0 = origin[0] + b0, origin[1] + a0
+    centroid = np.array([xx.mean() + x0, yy.mean() + y0])
+    radius = float(np.sqrt(area / np.pi))
+    er = max(1, int(round(0.1 * radius)))
+    inner = cv2.erode(m.astype(np.uint8), _disk(er)).astype(bool)
+    if not inner.any():
+        inner = m
+    vals = grey[a0:a1, b0:b1][inner].astype(np.float64)
+    contour = _subpixel_contour(smooth_grey[a0:a1, b0:b1], m, threshold, (x0, y0))
+    on_border = x0 == 0 or y0 == 0 or x0 + m.shape[1] == frame_shape[1] or y0 + m.shape[0] == frame_shape[0]
+    return Particle(
+        id=pid,
+        kind="soft",
+        centroid=centroid,
+        radius=radius,
+        area=area,
+        bbox=(int(x0), int(y0), int(x0 + m.shape[1]), int(y0 + m.shape[0])),
+        contour=contour,
+        grey_mean=float(vals.mean()),
+        grey_std=float(vals.std()),
+        on_border=bool(on_border),
+        mask_bits=np.packbits(m.ravel()),
+        mask_shape=(int(m.shape[0]), int(m.shape[1])),
+    )
+
+
+def _merge_split_particles(labels: np.ndarray, min_solidity: float, min_contact: float) -> np.ndarray:
+    """Merge pairs of adjacent regions that together look like one particle.
+
+    A dark patch inside a particle can make the watershed cut it in two; two really distinct touching
+    particles share a short boundary and their union is markedly non-convex. A pair is merged when the
+    boundary it shares is at least ``min_contact`` times the smaller one's equivalent radius and the
+    solidity (area / convex-hull area, holes filled) of the union is at least ``min_solidity``.
+    """
+    for _ in range(8):
+        a = np.concatenate([labels[:, :-1].ravel(), labels[:-1, :].ravel()])
+        b = np.concatenate([labels[:, 1:].ravel(), labels[1:, :].ravel()])
+        keep = (a != b) & (a > 0) & (b > 0)
+        if not keep.any():
+            return labels
+        lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+        pairs, shared = np.unique(np.stack([lo, hi], 1), axis=0, return_counts=True)
+        area = np.bincount(labels.ravel())
+        boxes = ndi.find_objects(labels)
+        merged = False
+        used: set[int] = set()
+        for (p, q), n in sorted(zip(map(tuple, pairs), shared, strict=True), key=lambda t: -t[1]):
+            if p in used or q in used:
+                continue
+            r_small = np.sqrt(min(area[p], area[q]) / np.pi)
+            if n < min_contact * r_small:
+                continue
+            bp, bq = boxes[p - 1], boxes[q - 1]
+            sl = tuple(slice(min(u.start, v.start), max(u.stop, v.stop)) for u, v in zip(bp, bq, strict=True))
+            union = ndi.binary_fill_holes((labels[sl] == p) | (labels[sl] == q))
+            solidity = regionprops(union.astype(np.uint8))[0].solidity
+            if solidity >= min_solidity:
+                labels[labels == q] = p
+                used.update((p, q))
+                merged = True
+                logger.debug("merged regions %d and %d (contact %d px, solidity %.3f)", p, q, n, solidity)
+        if not merged:
+            return labels
+    return labels
+
+
+def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> np.ndarray:
+    """Re-split the pixels near contacts along the power lines of the particles' equivalent circles.
+
+    Within ``band`` px of a boundary between two labels, a pixel goes to the label minimising the power
+    distance ``|x - c|^2 - r^2`` (``c``: centroid, ``r``: equivalent radius). For touching disks the power
+    line is their common tangent, where the watershed of a discrete distance transform only gets within a
+    pixel or so. Two passes (the circles are re-measured after the first).
+    """
+    labels = labels.copy()
+    n = int(labels.max())
+    if n < 2:
+        return labels
+    big = n + 1
+    size = 2 * band + 1
+    # particles cut by the frame edge have no meaningful circle: their contacts are left as they are
+    cut = np.zeros(big + 1, dtype=bool)
+    cut[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = True
+    cut[0] = False
+    idx = np.arange(1, n + 1)
+    for _ in range(iterations):
+        ones = np.ones(labels.shape, dtype=np.uint8)
+        area = ndi.sum_labels(ones, labels, idx)
+        with np.errstate(
+            invalid="ignore", divide="ignore"
+        ):  # labels emptied by a merge give NaN: never chosen
+            com = np.array(ndi.center_of_mass(ones, labels, idx)).reshape(-1, 2)
+        cy, cx = com[:, 0], com[:, 1]
+        r2 = area / np.pi
+        filled = np.where(labels == 0, big, labels)
+        contact = (labels > 0) & (ndi.maximum_filter(labels, 3) != ndi.minimum_filter(filled, 3))
+        contact &= ndi.minimum_filter(filled, 3) != big
+        contact |= (
+            (labels > 0)
+            & (ndi.maximum_filter(labels, 3) != labels)
+            & (ndi.minimum_filter(filled, 3) == labels)
+        )
+        zone = cv2.dilate(contact.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool) & (
+            labels > 0
+        )
+        yy, xx = np.nonzero(zone)
+        if yy.size == 0:
+            return labels
+        cur = labels[yy, xx]
+        best = cur.copy()
+
+        def power(lab: np.ndarray, xx=xx, yy=yy, cx=cx, cy=cy, r2=r2) -> np.ndarray:
+            k = lab - 1
+            return (xx - cx[k]) ** 2 + (yy - cy[k]) ** 2 - r2[k]
+
+        best_pow = power(best)
+        for cand in (ndi.maximum_filter(labels, size)[yy, xx], ndi.minimum_filter(filled, size)[yy, xx]):
+            cand = np.where((cand > 0) & (cand != big) & ~cut[cand] & ~cut[cur], cand, cur)
+            pw = power(cand)
+            better = pw < best_pow
+            best = np.where(better, cand, best)
+            best_pow = np.where(better, pw, best_pow)
+        if np.array_equal(best, cur):
+            break
+        labels[yy, xx] = best
+    return labels
+
+
+def _split(fg: np.ndarray, min_radius: float | None, split_depth: float) -> tuple[np.ndarray, float]:
+    """Watershed labels of the foreground and the minimum radius used (in the level's pixels).
+
+    Holes smaller than a disk of a quarter of ``min_radius`` are filled for the distance transform and the
+    watershed; larger ones (pores between touching particles, regions enclosed by rings of particles, and
+    large dark patches inside particles) are not, so they do not merge the particles around them. A
+    particle cut in two around a large patch is put together again by :func:`_merge_split_particles`.
+    The filled pixels go back to the background afterwards; each particle's own holes are filled per
+    particle by the caller.
+    """
+    filled = ndi.binary_fill_holes(fg)
+    holes, nh = ndi.label(filled & ~fg)
+    size = np.bincount(holes.ravel())
+    size[0] = 0
+    del filled
+    if min_radius is None:
+        # the size estimate ignores holes above 1/1000 of the frame (regions enclosed by rings of particles)
+        fill = size <= 1e-3 * fg.size
+        fill[0] = False
+        est = fg | fill[holes]
+        inside = ndi.distance_transform_edt(est)[est]
+        min_radius = 0.35 * float(np.percentile(inside, 99.5)) if inside.size else 1.0
+        del est, inside
+    work = fg
+    if nh:
+        fill = size <= np.pi * (0.25 * float(min_radius)) ** 2
+        fill[0] = False
+        work = fg | fill[holes]
+    del holes
+    dist = ndi.distance_transform_edt(work)
+    h = max(1.0, split_depth * float(min_radius))
+    peaks = h_maxima(dist, h).astype(np.uint8)
+    # maxima of one particle can come as several (diagonal or nearby) pixels: merge those closer than
+    # half the smallest radius (the centres of two particles are at least twice that apart)
+    peaks = cv2.dilate(peaks, _disk(max(1, int(0.25 * float(min_radius)))))
+    markers, n = ndi.label(peaks > 0, structure=np.ones((3, 3)))
+    logger.debug("watershed: %d markers (h = %.2f px)", n, h)
+    labels = watershed(-dist, markers, mask=work)
+    labels[~fg] = 0
+    labels = _merge_split_particles(labels, 0.95, 0.8)
+    labels = _power_split(labels)
+    return labels, float(min_radius)
+
+
+def _refine(
+    reader: FrameReader,
+    coarse_labels: np.ndarray,
+    region,
+    f: int,
+    threshold: float,
+    sign: float,
+    smooth: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]] | None:
+    """Full-resolution mask of one coarse region: ``(mask, grey, smoothed, (x0, y0))`` of its window."""
+    lab = region.label
+    cr0, cc0, cr1, cc1 = region.bbox
+    pad = 2
+    cr0, cc0 = max(cr0 - pad, 0), max(cc0 - pad, 0)
+    cr1, cc1 = min(cr1 + pad, coarse_labels.shape[0]), min(cc1 + pad, coarse_labels.shape[1])
+    crop = coarse_labels[cr0:cr1, cc0:cc1]
+    own = ndi.binary_fill_holes(crop == lab)
+    code = np.where(own, 1, np.where(crop > 0, 2, 0)).astype(np.uint8)
+    up = np.repeat(np.repeat(code, f, axis=0), f, axis=1)
+    r0, c0 = cr0 * f, cc0 * f
+    grey = reader.read(r0, r0 + up.shape[0], c0, c0 + up.shape[1])
+    up = up[: grey.shape[0], : grey.shape[1]]
+    sm = _smooth(grey, smooth)
+    fg = (sign * (sm - threshold)) > 0
+    k = _disk(f + 1)
+    mine = (up == 1).astype(np.uint8)
+    other = (up == 2).astype(np.uint8)
+    in_mine = cv2.erode(mine, k)
+    in_other = cv2.erode(other, k)
+    near = cv2.dilate(mine, k).astype(bool) & ~in_other.astype(bool) & fg
+    if in_other.any() and (near & cv2.dilate(other, k).astype(bool)).any():
+        # contacts: a watershed of the full-resolution distance transform, restricted to the band between
+        # the eroded interiors (markers: their one-pixel rims), splits the shared pixels
+        k3 = np.ones((3, 3), np.uint8)
+        rim_m = in_mine.astype(bool) & ~cv2.erode(in_mine, k3).astype(bool)
+        rim_o = in_other.astype(bool) & ~cv2.erode(in_other, k3).astype(bool)
+        markers = np.zeros(fg.shape, dtype=np.int32)
+        markers[rim_m] = 1
+        markers[rim_o] = 2
+        region = (fg & ~(in_mine | in_other).astype(bool)) | rim_m | rim_o
+        dist = cv2.distanceTransform(fg.astype(np.uint8), cv2.DIST_L2, 5)
+        ws = watershed(-dist, markers, mask=region)
+        near &= ws == 1
+    mask = _fill_and_keep_largest(in_mine.astype(bool) | near)
+    return mask, grey, sm, (c0, r0)
+
+
+# ---------------------------------------------------------------------------------------------- segment
+def segment(
+    frame: str | os.PathLike | np.ndarray | FrameReader,
+    *,
+    threshold: float | None = None,
+    dark_particles: bool = False,
+    smooth: float = 0.0,
+    min_radius: float | None = None,
+    max_radius: float | None = None,
+    split_depth: float = 0.25,
+    coarse_max_side: int = 2048,
+    coarse_factor: int | None = None,
+    kind_rule: KindRule = KindRule(),
+    kinds: Mapping[int, str] | Sequence[str] | Callable[[Particle], str] | None = None,
+    channel: int | None = None,
+) -> ParticleTable:
+    """Find the particles of a reference frame.
+
+    Parameters
+    ----------
+    frame : path, ndarray or FrameReader
+        The reference frame (any size: huge TIFFs are read by windows).
+    threshold : float or None
+        Grey threshold between background and particles (frame grey units); ``None``: Otsu's threshold of
+        the smoothed (coarse) frame.
+    dark_particles : bool
+        Particles darker than the background.
+    smooth : float
+        Gaussian sigma in px (of the working level) applied before thresholding; 0 disables it.
+    min_radius, max_radius : float or None
+        Keep regions whose area lies between disks of these radii (full-resolution px). ``min_radius``
+        also sets the watershed's h-maxima depth. Default ``min_radius``: see the module docstring.
+    split_depth : float
+        h of the h-maxima markers as a fraction of ``min_radius``.
+    coarse_max_side : int
+        Frames whose longest side exceeds this are segmented on a block-mean level and refined.
+    coarse_factor : int or None
+        Force the block size of that level (1: full resolution).
+    kind_rule : KindRule
+        Default soft/rigid rule.
+    kinds : mapping, sequence or callable, optional
+        User kind table; overrides ``kind_rule``.
+    channel : int or None
+        Colour channel of RGB frames (default luma), when ``frame`` is a path.
+
+    Returns
+    -------
+    ParticleTable
+    """
+    reader = open_frame(frame, channel=channel)
+    try:
+        f = (
+            int(coarse_factor)
+            if coarse_factor is not None
+            else coarse_factor_for(reader.shape, coarse_max_side)
+        )
+        if f < 1:
+            raise ValueError(f"coarse_factor={coarse_factor!r}: must be >= 1")
+        level = reader.downsample(f)
+        sm = _smooth(level, smooth / f if f > 1 else smooth)
+        thr = float(threshold_otsu(sm)) if threshold is None else float(threshold)
+        sign = -1.0 if dark_particles else 1.0
+        fg = (sign * (sm - thr)) > 0
+        fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, _disk(1)).astype(bool)
+        labels, rmin_level = _split(fg, None if min_radius is None else min_radius / f, split_depth)
+        rmin = rmin_level * f
+        amin = np.pi * rmin**2
+        amax = np.inf if max_radius is None else np.pi * float(max_radius) ** 2
+        logger.info(
+            "segment: %s px frame, level 1/%d, threshold %.1f, min radius %.1f px", reader.shape, f, thr, rmin
+        )
+        found: list[Particle] = []
+        regions = regionprops(labels)
+        for reg in regions:
+            if not (amin <= reg.area * f * f <= amax):
+                continue
+            if f == 1:
+                r0, c0, r1, c1 = reg.bbox
+                own = ndi.binary_fill_holes(labels[r0:r1, c0:c1] == reg.label)
+                p = _make_particle(0, own, level[r0:r1, c0:c1], sm[r0:r1, c0:c1], thr, (c0, r0), reader.shape)
+            else:
+                mask, grey, smf, origin = _refine(reader, labels, reg, f, thr, sign, smooth)
+                p = _make_particle(0, mask, grey, smf, thr, origin, reader.shape)
+            if p is not None and amin <= p.area <= amax:
+                found.append(p)
+        del labels, level, sm, fg
+        order = np.lexsort(
+            (np.array([p.centroid[0] for p in found]), np.array([p.centroid[1] for p in found]))
+        )
+        found = [replace(found[i], id=j) for j, i in enumerate(order)]
+        feats = np.array([p.grey_mean if kind_rule.feature == "mean" else p.grey_std for p in found])
+        auto, split = classify(feats, kind_rule)
+        found = [replace(p, kind=k) for p, k in zip(found, auto, strict=True)]
+        table = ParticleTable(tuple(found), tuple(reader.shape), thr, f)
+        if kinds is not None:
+            table = table.with_kinds(kinds)
+        logger.info(
+            "segment: %d particles (%d rigid), kind split %s",
+            len(table),
+            sum(k == "rigid" for k in table.kinds),
+            split,
+        )
+        return table
+    finally:
+        if not isinstance(frame, FrameReader):
+            reader.close()
