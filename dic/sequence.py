@@ -314,6 +314,17 @@ class SequenceCorrelator:
         self.frame = k
         return result
 
+    def skip(self) -> FrameResult:
+        """A frame that cannot be correlated (e.g. the particle was not tracked there): every point is
+        NOT_COMPUTED in it, and the reference state is kept for the next frame."""
+        k = self.frame + 1
+        n = len(self.points)
+        nan = np.full(n, np.nan)
+        self.frame = k
+        self.prev = None
+        return FrameResult(k, self.points, nan.copy(), nan.copy(), np.full((n, 2, 2), np.nan), nan.copy(),
+                           np.full(n, int(Status.NOT_COMPUTED), np.int8), np.zeros(n, np.int32), np.full(n, -1))
+
     # ----------------------------------------------------------------------------------------- internals
     def _new_reference(self, index, window: Window, prepared: Prepared, u, F, ok) -> _Reference:
         u0 = np.where(ok[:, None], u, 0.0)

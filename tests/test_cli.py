@@ -1,4 +1,5 @@
-"""The command line: the demo runs and reports, --pair reads files, bad input gives one clear line."""
+"""The command line's pair modes: the pair demo runs and reports, --pair reads files, bad input gives one
+clear line (the particle pipeline and ``--demo``: test_pipeline.py)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,11 @@ import pytest
 import tifffile
 
 from dic import synthetic as sy
-from dic.cli import main
+from pipeline.cli import main
 
 
-def test_demo_reports_measured_against_true(tmp_path, capsys):
-    assert main(["--demo", str(tmp_path)]) == 0
+def test_pair_demo_reports_measured_against_true(tmp_path, capsys):
+    assert main(["--pair-demo", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "displacement error: RMS" in out
     rms = float(out.split("displacement error: RMS")[1].split("px")[0])

@@ -87,6 +87,13 @@ def test_every_particle_found_and_classified():
     # the sub-pixel contour lies on the particle edge
     rho = np.hypot(*(p.contour - scene.centers[j[0]]).T)
     assert np.abs(np.median(rho) - scene.radii[j[0]]) < 1.0
+    # ... and is smooth: the asphericity of the (round) reference disks is 1 within 0.5 %, their contour
+    # area within 1 % of the true disk's
+    from metrics import shape_descriptors
+
+    areas, _, asph = shape_descriptors([q.contour for q in table])
+    assert np.all(np.abs(asph - 1.0) < 5e-3), asph.max()
+    np.testing.assert_allclose(areas, np.pi * scene.radii[j] ** 2, rtol=0.01)
     labels = table.label_image()
     assert labels.shape == scene.shape and labels.max() == len(table)
 

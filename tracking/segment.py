@@ -306,7 +306,41 @@ def _subpixel_contour(
     if not contours:
         return np.empty((0, 2))
     c = max(contours, key=len)
-    return np.column_stack([c[:, 1] - 1 + origin[0], c[:, 0] - 1 + origin[1]])
+    c = np.column_stack([c[:, 1] - 1 + origin[0], c[:, 0] - 1 + origin[1]])
+    return smooth_contour(c, CONTOUR_SMOOTHING_PX)
+
+
+#: Gaussian smoothing of the sub-pixel contour along its arc length, px. Where grey edge and mask disagree
+#: (speckle or noise at the edge, the clamping at contacts) marching squares follows the pixel staircase:
+#: a zigzag of ~0.3 px that inflates the perimeter by 3-8 % (asphericity of a disk 1.03-1.08 instead of 1).
+#: 2 px removes it (disk: 1.002) and keeps features of a contact flat (tens of px) intact.
+CONTOUR_SMOOTHING_PX = 2.0
+
+
+def smooth_contour(contour: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Closed contour smoothed along its arc length (periodic Gaussian of ``sigma_px``), rescaled about its
+    centroid to keep the enclosed area (smoothing shrinks a curve by ~sigma^2 / 2r; the area of the
+    zigzag is right, its length is not)."""
+    c = np.asarray(contour, dtype=np.float64)
+    if len(c) < 8 or sigma_px <= 0:
+        return c
+    if np.allclose(c[0], c[-1]):
+        c = c[:-1]
+    seg = np.hypot(*np.diff(np.vstack([c, c[:1]]), axis=0).T)
+    step = float(np.mean(seg))
+    if step <= 0:
+        return c
+    sm = ndi.gaussian_filter1d(c, sigma_px / step, axis=0, mode="wrap")
+
+    def area(p):
+        x, y = p[:, 0], p[:, 1]
+        return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+
+    a0, a1 = area(c), area(sm)
+    if a1 > 0:
+        cen = sm.mean(axis=0)
+        sm = cen + (sm - cen) * np.sqrt(a0 / a1)
+    return sm
 
 
 def _fill_and_keep_largest(mask: np.ndarray) -> np.ndarray:

@@ -1,15 +1,13 @@
-"""``dic-run``: the command line.
-
-This module is the top layer of DESIGN.md (layer 5): it owns files, progress and printing, and computes
-nothing itself. It lives in the ``dic`` package only so that the console script has a home; it imports the
-layers above ``dic`` (tracking, metrics) lazily, inside the commands that need them.
+"""``dic-run``: the command line (layer 5 of DESIGN.md: owns files, progress and printing).
 
 Commands
 --------
-``dic-run --demo [OUT_DIR]``
-    Render a synthetic speckle pair with a known field (10 % compression, 5 degree rotation, a sinusoidal
-    ripple), correlate it and print measured against true displacement. With ``OUT_DIR``, also write the
-    fields as CSV and a PNG of the error map.
+``dic-run --particles FRAMES... [--force FORCE.csv] [--config run.toml] [--set section.key=value] --out RUN.h5``
+    The whole experiment: segmentation, tracking, per-particle DIC, observables, laws, figures, report.
+    ``FRAMES`` is a folder, a glob or the frame files. ``--resume`` continues an interrupted run.
+``dic-run --demo OUT_DIR``
+    A synthetic compaction experiment with known truth through the same pipeline; prints measured
+    against true values.
 ``dic-run --pair REF DEF [--step N] [--subset N] [--out FILE.csv]``
     Correlate two image files on a regular grid and write the points, displacements, gradients, ZNCC and
     status as CSV.
@@ -29,19 +27,24 @@ log = logging.getLogger("dic.cli")
 
 
 def _parser() -> argparse.ArgumentParser:
+    from pipeline.config import describe
+
     p = argparse.ArgumentParser(
         prog="dic-run",
         description="Digital image correlation for 2-D granular packings.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=describe(),
     )
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument(
         "--demo",
         nargs="?",
-        const="",
+        const="dic_demo",
         metavar="OUT_DIR",
-        help="run on a built-in synthetic image pair with known truth (optionally write results to OUT_DIR)",
+        help="run the particle pipeline on a built-in synthetic experiment with known truth (default OUT_DIR: dic_demo)",
     )
+    mode.add_argument("--particles", nargs="+", metavar="FRAMES", help="frames: a folder, a glob or files")
+    mode.add_argument("--pair-demo", action="store_true", help="correlate one synthetic image pair with known truth")
     mode.add_argument("--pair", nargs=2, metavar=("REF", "DEF"), help="correlate two image files on a grid")
     p.add_argument("--subset", type=int, default=31, help="subset size in px (odd)")
     p.add_argument("--shape", default="affine", choices=["affine", "quadratic"], help="subset shape function")
@@ -50,7 +53,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--step", type=int, default=10, help="grid step in px for --pair")
     p.add_argument("--search-radius", type=int, default=16, help="FFT search half-width in px")
-    p.add_argument("--out", type=Path, default=None, help="CSV output for --pair")
+    p.add_argument("--out", type=Path, default=None, help="output: RUN.h5 for --particles, CSV for --pair")
+    p.add_argument("--force", type=Path, default=None, help="force log CSV (time, one or two sensors)")
+    p.add_argument("--config", type=Path, default=None, help="TOML configuration (see the settings below)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one setting")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run")
+    p.add_argument("--no-progress", action="store_true", help="log lines instead of progress bars")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return p
 
@@ -82,7 +90,7 @@ def _write_csv(path: Path, r) -> None:
     np.savetxt(path, cols, delimiter=",", header=header, comments="", fmt="%.8g")
 
 
-def _demo(args) -> int:
+def _pair_demo(args) -> int:
     import dic
     from dic import synthetic as sy
 
@@ -136,13 +144,59 @@ def _demo(args) -> int:
     print(f"  converged: {ok.mean() * 100:.1f} %")
     print(f"  displacement error: RMS {np.sqrt(np.mean(err[ok] ** 2)):.4f} px, max {err[ok].max():.4f} px")
     print(f"  gradient error: RMS {gerr:.2e}")
-    if args.demo:
-        out = Path(args.demo)
+    if args.out is not None:
+        out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         _write_csv(out / "demo_result.csv", r)
         _error_map(out / "demo_error.png", pts, err, ok)
         print(f"  wrote {out / 'demo_result.csv'} and {out / 'demo_error.png'}")
     return 0 if ok.mean() > 0.95 else 1
+
+
+def _frames_from(args_frames: list[str]) -> list[Path]:
+    from tracking import frame_list
+
+    if len(args_frames) == 1:
+        return frame_list(args_frames[0])
+    return frame_list(args_frames)
+
+
+def _particles(args) -> int:
+    from pipeline import config
+    from pipeline.run import run_particles
+
+    if args.out is None:
+        raise ValueError("--particles needs --out RUN.h5")
+    cfg = config.load(args.config, args.set)
+    frames = _frames_from(args.particles)
+    t = time.perf_counter()
+    out = run_particles(frames, args.out, config=cfg, force=args.force, resume=args.resume,
+                        progress=False if args.no_progress else None)
+    print(f"dic-run: {len(frames)} frames done in {time.perf_counter() - t:.1f} s; wrote {out}")
+    print(timing_line(out))
+    return 0
+
+
+def timing_line(out: Path) -> str:
+    """Run time per frame and per particle, as stored in the output."""
+    import h5py
+
+    with h5py.File(out, "r") as f:
+        a = f.attrs
+        n = len(f["particles"]["id"])
+        return (f"dic-run: run time {a['seconds_per_frame']:.2f} s per frame, "
+                f"{a['seconds_per_particle_frame'] * 1e3:.0f} ms per particle and frame ({n} particles); "
+                f"segmentation {a['seconds_segmentation']:.1f} s, tracking {a['seconds_tracking']:.1f} s")
+
+
+def _demo(args) -> int:
+    from pipeline.demo import run_demo
+
+    out_dir = Path(args.demo)
+    errors = run_demo(out_dir, progress=False if args.no_progress else None)
+    print(timing_line(out_dir / "run.h5"))
+    worst = max(r["disp_rms"] for r in errors["frames"])
+    return 0 if np.isfinite(worst) else 1
 
 
 def _error_map(path: Path, pts, err, ok) -> None:
@@ -213,13 +267,23 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s"
     )
+    for noisy in ("matplotlib", "PIL", "numba"):  # their INFO lines (font substitution, ...) are not ours
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     try:
         if args.demo is not None:
             return _demo(args)
+        if args.pair_demo:
+            return _pair_demo(args)
+        if args.particles is not None:
+            return _particles(args)
         return _pair(args)
-    except ValueError as e:  # bad settings or input: one clear line, non-zero exit
+    except (ValueError, FileNotFoundError) as e:  # bad settings or input: one clear line, non-zero exit
         print(f"dic-run: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:
+        where = f" ({e})" if str(e) else ""
+        print(f"dic-run: interrupted{where}; completed frames are kept, continue with --resume", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,198 @@
+"""``dic-run --particles``: a small synthetic experiment end to end against its truth, interrupt and resume,
+and bad input stopped up front with one clear line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+import tifffile
+
+from pipeline import config as config_mod
+from pipeline.cli import main
+from pipeline.demo import compare_with_truth, demo_config, demo_scene, write_demo_inputs
+from pipeline.run import STOP_AFTER_ENV, run_particles
+
+# small enough for CI: 11 particles (3 rigid) of 40 and 60 px, 4 piston steps, 432 x 312 px frames
+SCENE = {"px_per_mm": 4.0, "n_steps": 4, "box_mm": (100.0, 70.0), "seed": 3}
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    d = tmp_path_factory.mktemp("experiment")
+    scene = demo_scene(**SCENE)
+    frames, force = write_demo_inputs(scene, d)
+    return scene, frames, force, d
+
+
+@pytest.fixture(scope="module")
+def full_run(experiment):
+    scene, frames, force, d = experiment
+    out = d / "full" / "run.h5"
+    run_particles(frames, out, config=demo_config(scene), force=force, progress=False)
+    return out
+
+
+def test_small_demo_meets_error_bounds(experiment, full_run):
+    scene = experiment[0]
+    rows = compare_with_truth(full_run, scene)["frames"]
+    assert len(rows) == SCENE["n_steps"] + 1
+    for r in rows:
+        assert r["converged"] >= 0.9, r
+        assert r["disp_rms"] <= 0.04, r  # measured ~0.020 px (noise-limited: 21 px subsets, 1.5 grey levels)
+        assert r["disp_max"] <= 0.5, r
+        assert r["vm_rms"] <= 3e-3, r  # measured ~1e-3
+        assert abs(r["phi"] - r["phi_true"]) <= 1e-3, r  # measured <= 1e-4
+        assert abs(r["Z"] - r["Z_true"]) <= 0.2, r
+    with h5py.File(full_run, "r") as f:
+        assert f.attrs["complete"] and f.attrs["software"] == "granular-dic" and f.attrs["version"]
+        cfg = json.loads(f.attrs["config"])
+        assert cfg["dic"]["subset"] == 21 and cfg["sequence"]["rigid_reference"] == "fixed"
+        assert len(f["particles"]["id"]) == scene.n_particles
+        g = f["frames"]["00004"]["particles"]["0000"]
+        for name in ("u", "v", "grad", "C", "von_mises", "zncc", "status", "boundary"):
+            assert "units" in g[name].attrs, name
+        # failed points carry NaN and a status, converged ones finite values
+        st, u = g["status"][()], g["u"][()]
+        assert np.all(np.isfinite(u[st == 0])) and np.all(np.isnan(u[st != 0]))
+        assert f.attrs["seconds_per_frame"] > 0 and f.attrs["seconds_per_particle_frame"] > 0
+        assert f["frames"]["00002"].attrs["seconds"] > 0
+        assert len(f["summary"]["phi"]) == SCENE["n_steps"] + 1
+        assert "jamming" in f["fits"]
+    base = full_run.with_suffix("")
+    assert (base.parent / "run_summary.csv").stat().st_size > 100
+    report = (base.parent / "run_report.md").read_text()
+    assert "## Fits" in report and "per particle" in report
+    assert (base.parent / "run_figures" / "fig1b_field_map.png").stat().st_size > 1000
+
+
+def _walk(f: h5py.File) -> dict:
+    """Every dataset's value and every attribute, except timings and dates."""
+    items = {}
+
+    def skip(name: str) -> bool:
+        return name.startswith("seconds") or name == "created"
+
+    for k, v in f.attrs.items():
+        if not skip(k):
+            items[f"/@{k}"] = v
+
+    def visit(name, obj):
+        for k, v in obj.attrs.items():
+            if not skip(k):
+                items[f"{name}@{k}"] = v
+        if isinstance(obj, h5py.Dataset) and not skip(name.rsplit("/", 1)[-1]):
+            items[name] = obj[()]
+
+    f.visititems(visit)
+    return items
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind in "fc":
+        return a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+    return a.shape == b.shape and np.array_equal(a, b)
+
+
+def test_interrupted_run_resumes_to_the_same_output(experiment, full_run, monkeypatch, capsys):
+    scene, frames, force, d = experiment
+    cfg = demo_config(scene)
+    out = d / "resumed" / "run.h5"
+    out.parent.mkdir()
+    args = ["--particles", *map(str, frames), "--force", str(force), "--out", str(out), "--no-progress"]
+    # the demo's configuration through --set, as a user would give it
+    sets = []
+    for sec, values in cfg.to_dict().items():
+        for key, value in values.items():
+            if sec in ("dic", "grid", "metrics") and value != getattr(getattr(config_mod.RunConfig(), sec), key):
+                sets += ["--set", f"{sec}.{key}={json.dumps(list(value) if isinstance(value, tuple) else value)}"]
+    monkeypatch.setenv(STOP_AFTER_ENV, "2")
+    assert main(args + sets) == 130
+    assert "--resume" in capsys.readouterr().err
+    with h5py.File(out, "r") as f:
+        assert not f.attrs["complete"]
+        done = sorted(k for k in f["frames"] if f["frames"][k].attrs["complete"])
+        assert done == ["00000", "00001"]
+    # a frame cut off half-way (killed while writing) is never taken for a complete one
+    with h5py.File(out, "r+") as f:
+        g = f["frames"].create_group("00002")
+        g.attrs["complete"] = False
+        g.create_group("particles")
+    monkeypatch.delenv(STOP_AFTER_ENV)
+    # without --resume the existing output is refused and left alone
+    assert main(args + sets) == 2
+    assert "exists" in capsys.readouterr().err
+    # a different configuration cannot resume it
+    assert main(args + sets[:-2] + ["--resume"]) == 2
+    assert "configuration" in capsys.readouterr().err
+    assert main(args + sets + ["--resume"]) == 0
+    assert "per particle and frame" in capsys.readouterr().out
+    with h5py.File(full_run, "r") as fa, h5py.File(out, "r") as fb:
+        a, b = _walk(fa), _walk(fb)
+    assert set(a) == set(b)
+    diff = [k for k in a if not _same(a[k], b[k])]
+    assert not diff, diff[:10]
+
+
+def _bad(capsys, argv) -> str:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_bad_input_stops_up_front_naming_the_culprit(experiment, tmp_path, capsys):
+    scene, frames, force, d = experiment
+    out = tmp_path / "run.h5"
+    base = ["--force", str(force), "--out", str(out), "--no-progress"]
+    fr = [str(p) for p in frames]
+    assert "missing.tif" in _bad(capsys, ["--particles", *fr[:2], str(tmp_path / "missing.tif"), *base])
+    junk = tmp_path / "junk.tif"
+    junk.write_bytes(b"not a tiff")
+    assert "junk.tif" in _bad(capsys, ["--particles", *fr[:2], str(junk), *base])
+    small = tmp_path / "small.tif"
+    tifffile.imwrite(small, np.zeros((100, 120), np.uint8))
+    assert "small.tif" in _bad(capsys, ["--particles", *fr[:2], str(small), *base])
+    assert "unknown config key dic.subsetz" in _bad(capsys, ["--particles", *fr, *base, "--set", "dic.subsetz=21"])
+    toml = tmp_path / "bad.toml"
+    toml.write_text("[grids]\nstep = 7\n")
+    assert "[grids]" in _bad(capsys, ["--particles", *fr, *base, "--config", str(toml)])
+    log = tmp_path / "force.csv"
+    log.write_text("time,f\n0,1\n1,2\n")
+    msg = _bad(capsys, ["--particles", *fr, "--force", str(log), "--out", str(out), "--set",
+                        "force.frame_times=[100, 200, 300, 400, 500]"])
+    assert "force log" in msg
+    assert "frame_times" in _bad(capsys, ["--particles", *fr, *base, "--set", "force.frame_times=[1, 2]"])
+    assert not out.exists()  # nothing was written
+
+
+def test_toml_config_is_read_and_help_lists_every_setting(experiment, tmp_path, capsys):
+    toml = tmp_path / "run.toml"
+    toml.write_text("[dic]\nsubset = 25\n\n[grid]\nstep = 9\n\n[sequence]\nsoft_reference = 'incremental'\n")
+    cfg = config_mod.load(toml, ["grid.step=11"])
+    assert cfg.dic.subset == 25 and cfg.grid.step == 11 and cfg.sequence.soft_reference == "incremental"
+    with pytest.raises(ValueError, match="soft_reference"):
+        config_mod.load(None, ["sequence.soft_reference=sometimes"])
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = capsys.readouterr().out
+    for sec in config_mod.SECTIONS:
+        assert f"[{sec}]" in text
+    assert "update_zncc" in text and "contact_tolerance" in text
+
+
+def test_demo_command_is_the_same_pipeline(tmp_path, monkeypatch, capsys):
+    """``dic-run --demo`` renders, runs and prints measured against true (here on the small scene)."""
+    import pipeline.demo as demo
+
+    real = demo.run_demo
+    monkeypatch.setattr(demo, "run_demo", lambda out_dir, progress=None: real(out_dir, progress=progress, **SCENE))
+    assert main(["--demo", str(tmp_path / "demo"), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "measured against true" in out and "per particle and frame" in out
+    assert (tmp_path / "demo" / "demo_truth.md").read_text().count("\n| ") == SCENE["n_steps"] + 2
+    shutil.rmtree(tmp_path / "demo" / "frames")
