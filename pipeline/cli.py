@@ -5,6 +5,8 @@ Commands
 ``dic-run --particles FRAMES... [--force FORCE.csv] [--config run.toml] [--set section.key=value] --out RUN.h5``
     The whole experiment: segmentation, tracking, per-particle DIC, observables, laws, figures, report.
     ``FRAMES`` is a folder, a glob or the frame files. ``--resume`` continues an interrupted run.
+    ``--scheduler ADDRESS`` runs the particles as tasks on a dask.distributed cluster, ``--workers N`` on
+    a local one (same results).
 ``dic-run --demo OUT_DIR``
     A synthetic compaction experiment with known truth through the same pipeline; prints measured
     against true values.
@@ -16,6 +18,7 @@ Commands
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import sys
 import time
@@ -58,6 +61,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="TOML configuration (see the settings below)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one setting")
     p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the particles as tasks on this dask.distributed scheduler (e.g. tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="run the particles as tasks on a local dask cluster of N worker processes")
     p.add_argument("--no-progress", action="store_true", help="log lines instead of progress bars")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     return p
@@ -170,11 +177,41 @@ def _particles(args) -> int:
     cfg = config.load(args.config, args.set)
     frames = _frames_from(args.particles)
     t = time.perf_counter()
-    out = run_particles(frames, args.out, config=cfg, force=args.force, resume=args.resume,
-                        progress=False if args.no_progress else None)
+    with _executor(args) as executor:
+        out = run_particles(frames, args.out, config=cfg, force=args.force, resume=args.resume,
+                            progress=False if args.no_progress else None, executor=executor)
     print(f"dic-run: {len(frames)} frames done in {time.perf_counter() - t:.1f} s; wrote {out}")
     print(timing_line(out))
     return 0
+
+
+@contextlib.contextmanager
+def _executor(args):
+    """None (particles run here), or a dask.distributed Client for --scheduler / --workers."""
+    if args.scheduler is None and args.workers is None:
+        yield None
+        return
+    if args.scheduler is not None and args.workers is not None:
+        raise ValueError("give --scheduler ADDRESS or --workers N, not both")
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError as e:
+        raise ValueError("--scheduler/--workers need dask.distributed: pip install 'dask[distributed]'") from e
+    if args.scheduler is not None:
+        try:
+            client = Client(args.scheduler, timeout="20s")
+        except OSError as e:
+            raise ValueError(f"--scheduler {args.scheduler}: cannot connect ({e})") from e
+        with client:
+            log.info("dask: %d workers at %s", len(client.scheduler_info()["workers"]), args.scheduler)
+            yield client
+        return
+    if args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: must be >= 1")
+    with LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        log.info("dask: local cluster of %d workers", args.workers)
+        yield client
 
 
 def timing_line(out: Path) -> str:
@@ -186,7 +223,9 @@ def timing_line(out: Path) -> str:
         n = len(f["particles"]["id"])
         return (f"dic-run: run time {a['seconds_per_frame']:.2f} s per frame, "
                 f"{a['seconds_per_particle_frame'] * 1e3:.0f} ms per particle and frame ({n} particles); "
-                f"segmentation {a['seconds_segmentation']:.1f} s, tracking {a['seconds_tracking']:.1f} s")
+                f"segmentation {a['seconds_segmentation']:.1f} s, tracking {a['seconds_tracking']:.1f} s, "
+                f"reading ROIs {a['seconds_io']:.1f} s, DIC {a['seconds_dic']:.1f} s "
+                f"({a['poi_per_second']:,.0f} POI/s), metrics {a['seconds_metrics']:.1f} s")
 
 
 def _demo(args) -> int:
@@ -267,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(message)s"
     )
-    for noisy in ("matplotlib", "PIL", "numba"):  # their INFO lines (font substitution, ...) are not ours
+    for noisy in ("matplotlib", "PIL", "numba", "distributed", "bokeh", "tornado"):  # their INFO lines (font substitution, ...) are not ours
         logging.getLogger(noisy).setLevel(logging.WARNING)
     try:
         if args.demo is not None:
@@ -282,7 +321,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as e:
         where = f" ({e})" if str(e) else ""
-        print(f"dic-run: interrupted{where}; completed frames are kept, continue with --resume", file=sys.stderr)
+        print(f"dic-run: interrupted{where}; completed particles and frames are kept, continue with --resume",
+              file=sys.stderr)
         return 130
 
 

@@ -86,6 +86,12 @@ def finish(store: Store, parts, cfg, forces, seconds_total: float) -> dict:
     n_part = max(len(parts), 1)
     store.f.attrs["seconds_per_frame"] = float(np.mean(s["seconds"])) if n else float("nan")
     store.f.attrs["seconds_per_particle_frame"] = float(np.mean(s["seconds"])) / n_part if n else float("nan")
+    frames = store.f["frames"]
+    for phase in ("io", "dic", "metrics"):  # summed over frames (and over workers for a cluster run)
+        store.f.attrs[f"seconds_{phase}"] = float(sum(frames[key].attrs[f"seconds_{phase}"] for key in frames))
+    n_pts = sum(int(frames[key].attrs["n_points"]) for key in frames if int(key) > 0)  # frame 0 is the reference
+    dic_s = store.f.attrs["seconds_dic"]
+    store.f.attrs["poi_per_second"] = n_pts / dic_s if dic_s > 0 else float("nan")
     store.f.attrs["kappa"] = kappa
     store.f.attrs["complete"] = True
     store.f.flush()

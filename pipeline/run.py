@@ -2,18 +2,21 @@
 
 The story of :func:`run_particles`:
 
-1. check every input up front (frames exist, are readable and of one size; the force log parses), before
-   any work is done or any file written;
+1. check every input up front (frames exist, are readable and of one size; the force log parses and can
+   be matched to the frames), before any work is done or any file written;
 2. segment the reference frame and classify soft/rigid (:mod:`tracking`), track every particle through
    the frames (rigid motion, read by windows);
-3. for every frame and particle: cut the particle's ROI around its tracked position, and correlate it
-   (:class:`dic.sequence.SequenceCorrelator`) starting from the tracked motion; soft grains use the
-   large-strain path (automatic reference updating), rigid grains a fixed reference; background pixels
-   are never correlated;
+3. correlate every particle through the whole sequence, one task per particle
+   (:func:`pipeline.tasks.correlate_particle`: its ROI window in each frame, started from the tracked
+   motion), here one after the other or on a dask.distributed cluster (``executor``); each particle's
+   fields are written and the particle marked done as its task returns, so ``--resume`` skips it;
 4. per frame: strain (least-squares window), C and its von Mises measure, deformed boundaries, area,
    perimeter, asphericity, packing fraction, contacts and coordination (:mod:`metrics`); the frame is
-   written and marked complete together with the correlators' state, so ``--resume`` continues exactly;
+   marked complete last;
 5. at the end: force log -> stress, jamming point, the letter's laws and figures, a CSV and a report.
+
+Particle-major order keeps memory bounded by one particle's ROIs (not by the frame or the number of
+particles), which is what lets a 500 Mpx frame run on a laptop and a cluster share the particles.
 
 This module wires the layers; it computes nothing itself beyond bookkeeping.
 """
@@ -30,26 +33,24 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 
 import metrics
-from dic.sequence import SequenceCorrelator, Window
 from dic.status import Status
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from pipeline.config import RunConfig
 from pipeline.store import Store, particle_key, put
-from tracking import Tracks, extract_roi, open_frame, segment, track
-from tracking.track import TrackStatus
+from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
+from tracking import Tracks, open_frame, segment, track
 
 log = logging.getLogger("pipeline")
 
-#: set by tests to simulate an interruption (Ctrl-C) after this many frames have been written
-STOP_AFTER_ENV = "DIC_RUN_STOP_AFTER_FRAMES"
+#: set by tests to simulate an interruption (Ctrl-C) after this many particles have been written
+STOP_AFTER_ENV = "DIC_RUN_STOP_AFTER_PARTICLES"
 
 
 @dataclass
 class _Particle:
-    """One particle's part of the run."""
+    """One particle's part of the run (what the per-frame metrics need)."""
 
     index: int
     pid: int
@@ -57,7 +58,6 @@ class _Particle:
     points: np.ndarray  # (P, 2) reference DIC points, frame px
     contour: np.ndarray  # (M, 2) reference contour, frame px
     diameter: float
-    correlator: SequenceCorrelator | None
 
 
 # ------------------------------------------------------------------------------------------------ inputs
@@ -114,64 +114,30 @@ def read_force(path: Path, cfg: RunConfig, n_frames: int) -> metrics.FrameForces
     return ff
 
 
-# --------------------------------------------------------------------------------------------- particles
-def _dic_points(mask: np.ndarray, origin: np.ndarray, step: int, rim: float) -> tuple[np.ndarray, np.ndarray]:
-    """Grid points (frame px) inside the mask eroded by ``rim`` px, and that eroded mask."""
-    inner = ndimage.distance_transform_edt(mask) > rim
-    ys, xs = np.nonzero(inner)
-    if len(xs) == 0:
-        return np.empty((0, 2)), inner
-    gx = (xs + int(origin[0])) % step == 0
-    gy = (ys + int(origin[1])) % step == 0
-    keep = gx & gy
-    pts = np.column_stack([xs[keep], ys[keep]]).astype(np.float64) + origin
-    return pts, inner
-
-
-def _predicted(tracks: Tracks, k: int, i: int, pts: np.ndarray) -> np.ndarray | None:
-    t = tracks.translation[k, i]
-    M = tracks.matrix[k, i]
-    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(M))):
-        return None
-    c = tracks.centers[i]
-    u = t + (pts - c) @ (M - np.eye(2)).T
-    return np.column_stack([u, np.broadcast_to((M - np.eye(2)).ravel(), (len(pts), 4))])
-
-
+# --------------------------------------------------------------------------------------------- progress
 class _Progress:
-    """Two tqdm bars on a terminal (frames, and particles within the frame); plain log lines otherwise
-    (one per frame; one per particle at DEBUG level)."""
+    """A tqdm bar on a terminal, plain log lines otherwise."""
 
-    def __init__(self, total: int, start: int, n_particles: int, enabled: bool | None):
+    def __init__(self, desc: str, unit: str, total: int, start: int, enabled: bool | None):
         tty = sys.stderr.isatty() if enabled is None else enabled
-        self.frames = self.particles = None
+        self.bar = None
         if tty:
             from tqdm import tqdm
 
-            self.frames = tqdm(total=total, initial=start, desc="frames", unit="frame", position=0, leave=True)
-            self.particles = tqdm(total=n_particles, desc="particles", unit="particle", position=1, leave=False)
-        self.total = total
-        self.n_particles = n_particles
+            self.bar = tqdm(total=total, initial=start, desc=desc, unit=unit, leave=True)
+        self.desc, self.total, self.done = desc, total, start
 
-    def particle(self, k: int, j: int, pid: int) -> None:
-        if self.particles is not None:
-            if j == 0:
-                self.particles.reset(total=self.n_particles)
-            self.particles.update(1)
+    def update(self, text: str) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix_str(text)
         else:
-            log.debug("frame %d: particle %d (%d/%d)", k, pid, j + 1, self.n_particles)
-
-    def frame(self, k: int, text: str) -> None:
-        if self.frames is not None:
-            self.frames.update(1)
-            self.frames.set_postfix_str(text)
-        else:
-            log.info("frame %d/%d: %s", k, self.total - 1, text)
+            log.info("%s %d/%d: %s", self.desc, self.done, self.total, text)
 
     def close(self) -> None:
-        for bar in (self.particles, self.frames):
-            if bar is not None:
-                bar.close()
+        if self.bar is not None:
+            self.bar.close()
 
 
 # -------------------------------------------------------------------------------------------------- run
@@ -183,8 +149,13 @@ def run_particles(
     force: Path | None = None,
     resume: bool = False,
     progress: bool | None = None,
+    executor=None,
 ) -> Path:
-    """Run the whole experiment; return the path of the HDF5 output (see :mod:`pipeline.store`)."""
+    """Run the whole experiment; return the path of the HDF5 output (see :mod:`pipeline.store`).
+
+    ``executor``: None runs the particles here, one after the other; a ``dask.distributed.Client`` runs
+    them as tasks on its cluster (same results).
+    """
     cfg = config if config is not None else RunConfig()
     t_start = time.perf_counter()
     paths, shape = check_frames(frames)
@@ -199,7 +170,7 @@ def run_particles(
         out.parent.mkdir(parents=True, exist_ok=True)
         store = Store.create(out, config=cfg.to_dict(), frames=paths)
     try:
-        _run(store, paths, shape, cfg, forces, progress, t_start)
+        _run(store, paths, cfg, forces, progress, executor, t_start)
     finally:
         store.close()
     return out
@@ -229,7 +200,7 @@ def _segment_and_track(store: Store, paths, cfg: RunConfig):
         tracks = Tracks(ids=particles.ids, kinds=particles.kinds, centers=particles.centroids,
                         translation=tg["translation"][()], matrix=tg["matrix"][()], zncc=tg["zncc"][()],
                         status=tg["status"][()], frames=tuple(paths))
-        return particles, tracks, 0.0, 0.0
+        return particles, tracks
     log.info("segmented %d particles (%d soft, %d rigid) in %.1f s", len(particles),
              particles.kinds.count("soft"), particles.kinds.count("rigid"), t_seg)
     g = store.f.create_group("particles")
@@ -242,6 +213,7 @@ def _segment_and_track(store: Store, paths, cfg: RunConfig):
     cg = g.create_group("contours")
     for p in particles:
         put(cg, particle_key(p.id), p.contour, "px", "reference contour (x, y)")
+    g.create_group("points")
     t = time.perf_counter()
     tracks = track(paths, particles, settings=cfg.tracking)
     t_track = time.perf_counter() - t
@@ -256,97 +228,103 @@ def _segment_and_track(store: Store, paths, cfg: RunConfig):
     store.f.flush()
     store.f.attrs["tracked"] = True
     store.f.flush()
-    return particles, tracks, t_seg, t_track
+    return particles, tracks
 
 
-def _setup_particles(store: Store, particles, paths, cfg: RunConfig) -> list[_Particle]:
-    out = []
-    pg = store.f["particles"].require_group("points")
-    reader = open_frame(paths[0])
-    try:
-        for i, p in enumerate(particles):
-            roi = extract_roi(reader, p, None, correct="none", margin=cfg.grid.roi_margin)
-            origin = roi.to_frame[:2, 2].copy()
-            pts, inner = _dic_points(roi.mask, origin, cfg.grid.step, cfg.grid.rim)
-            mode = cfg.sequence.soft_reference if p.kind == "soft" else cfg.sequence.rigid_reference
-            corr = None
-            if len(pts):
-                corr = SequenceCorrelator(Window(roi.image, (float(origin[0]), float(origin[1]))), pts,
-                                          settings=cfg.dic, mask=inner, reference=mode,
-                                          update_zncc=cfg.sequence.update_zncc,
-                                          update_strain=cfg.sequence.update_strain)
-            if particle_key(p.id) not in pg:
-                put(pg, particle_key(p.id), pts, "px", "reference DIC points (x, y)")
-            out.append(_Particle(i, p.id, p.kind, pts, p.contour, 2.0 * p.radius, corr))
-    finally:
-        reader.close()
-    return out
+def _tasks(particles, tracks: Tracks, paths, cfg: RunConfig) -> list[ParticleTask]:
+    return [
+        ParticleTask(i, p, tuple(paths), tracks.translation[:, i].copy(), tracks.matrix[:, i].copy(),
+                     tracks.status[:, i].copy(), cfg)
+        for i, p in enumerate(particles)
+    ]
 
 
-def _roi_window(reader, particle, tracks: Tracks, k: int, cfg: RunConfig) -> Window | None:
-    if tracks.status[k, particle.id] != TrackStatus.OK and k > 0:
-        return None
-    motion = tracks.motion(k, particle.id) if k > 0 else None
-    roi = extract_roi(reader, particle, motion, correct="none", margin=cfg.grid.roi_margin)
-    o = roi.to_frame[:2, 2]
-    return Window(roi.image, (float(o[0]), float(o[1])))
+def _write_particle(store: Store, res: ParticleResult, pid: int) -> None:
+    """A particle's fields in every frame, then its ``done`` mark (written last, flushed)."""
+    key = particle_key(pid)
+    for k in range(res.u.shape[0]):
+        g = store.frame_group(k).require_group("particles").require_group(key)
+        put(g, "u", res.u[k], "px", "cumulative displacement along x from frame 0 (Lagrangian)")
+        put(g, "v", res.v[k], "px", "cumulative displacement along y from frame 0 (Lagrangian)")
+        put(g, "grad_subset", res.grad[k], "1", "displacement gradient from the subset shape functions")
+        put(g, "zncc", res.zncc[k], "1", "ZNCC of the last increment")
+        put(g, "status", res.status[k], "1", "dic.Status code (0 = converged; values NaN otherwise)")
+        put(g, "reference", res.reference[k], "1", "frame the last increment was measured against (-1: none)")
+        put(g, "iterations", res.iterations[k], "1", "Gauss-Newton iterations of the last increment")
+        g.attrs["seconds_io"] = float(res.seconds_io[k])
+        g.attrs["seconds_dic"] = float(res.seconds_dic[k])
+    pg = store.f["particles"]["points"]
+    ds = put(pg, key, res.points, "px", "reference DIC points (x, y)")
+    store.f.flush()
+    ds.attrs["done"] = True
+    store.f.flush()
 
 
-def _run(store: Store, paths, shape, cfg: RunConfig, forces, progress, t_start) -> None:
-    particles, tracks, _, _ = _segment_and_track(store, paths, cfg)
-    parts = _setup_particles(store, particles, paths, cfg)
-    done = store.complete_frames()
-    start = 0
-    if done:
-        last = done[-1]
-        if done != list(range(last + 1)):
-            raise ValueError(f"--resume: frames {done} are not a complete prefix")
-        readers: dict[int, object] = {}
-
-        def window_of(k, part):
-            if k not in readers:
-                readers[k] = open_frame(paths[k])
-            return _roi_window(readers[k], particles[part.index], tracks, k, cfg)
-
-        for part in parts:
-            if part.correlator is None:
-                continue
-            st = store.load_state(last, part.index)
-            if st is None:
-                raise ValueError(f"--resume: frame {last} holds no state for particle {part.pid}")
-            part.correlator.restore(st, window_of=lambda k, part=part: window_of(k, part))
-        for r in readers.values():
-            r.close()
-        start = last + 1
-        log.info("resuming after frame %d of %d", last, len(paths) - 1)
+def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) -> None:
+    pg = store.f["particles"]["points"]
+    todo = [t for t in tasks if not (particle_key(t.index) in pg and pg[particle_key(t.index)].attrs.get("done"))]
+    if len(todo) < len(tasks):
+        log.info("resuming: %d of %d particles already correlated", len(tasks) - len(todo), len(tasks))
     stop_after = int(os.environ.get(STOP_AFTER_ENV, "0") or 0)
-    bar = _Progress(len(paths), start, len(parts), progress)
+    bar = _Progress("particles", "particle", len(tasks), len(tasks) - len(todo), progress)
     written = 0
+
+    def done(res: ParticleResult) -> None:
+        nonlocal written
+        _write_particle(store, res, tasks[res.index].particle.id)
+        ok = np.mean(res.status[-1] == 0) if res.status.size else float("nan")
+        bar.update(f"particle {res.index} ({tasks[res.index].particle.kind}): {res.points.shape[0]} points, "
+                   f"{ok:.0%} converged in the last frame, {res.seconds_dic.sum():.1f} s")
+        written += 1
+        if stop_after and written >= stop_after and written < len(todo):
+            raise KeyboardInterrupt(f"stopped after {written} particles ({STOP_AFTER_ENV})")
+
     try:
-        for k in range(start, len(paths)):
-            t0 = time.perf_counter()
-            reader = open_frame(paths[k])
-            results = []
+        if executor is None:
+            for t in todo:
+                done(correlate_particle(t))
+        else:
+            from dask.distributed import as_completed
+
+            futures = executor.map(correlate_particle, todo, pure=False)
             try:
-                for j, part in enumerate(parts):
-                    results.append(_correlate(part, particles[part.index], reader, tracks, k, cfg))
-                    bar.particle(k, j, part.pid)
+                for fut in as_completed(futures):
+                    done(fut.result())
             finally:
-                reader.close()
-            grp = store.new_frame(k)
-            obs = _frame_metrics(grp, parts, results, cfg, k)
-            for part in parts:
-                if part.correlator is not None:
-                    store.save_state(grp, part.index, part.correlator.state())
-            dt = time.perf_counter() - t0
-            grp.attrs["seconds"] = dt
-            grp.attrs["seconds_per_particle"] = dt / max(len(parts), 1)
+                for fut in futures:
+                    fut.cancel()
+    finally:
+        bar.close()
+
+
+def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_start) -> None:
+    particles, tracks = _segment_and_track(store, paths, cfg)
+    tasks = _tasks(particles, tracks, paths, cfg)
+    t = time.perf_counter()
+    _correlate_all(store, tasks, progress, executor)
+    store.f.attrs["seconds_correlation_wall"] = time.perf_counter() - t
+    pts = store.f["particles"]["points"]
+    parts = [_Particle(i, p.id, p.kind, pts[particle_key(p.id)][()], p.contour, 2.0 * p.radius)
+             for i, p in enumerate(particles)]
+    done = set(store.complete_frames())
+    bar = _Progress("frames", "frame", len(paths), len(done), progress)
+    try:
+        for k in range(len(paths)):
+            if k in done:
+                continue
+            t0 = time.perf_counter()
+            grp = store.frame_group(k)
+            obs = _frame_metrics(grp, parts, cfg, k)
+            t_metrics = time.perf_counter() - t0
+            pg = grp["particles"]
+            t_io = sum(float(pg[key].attrs["seconds_io"]) for key in pg)
+            t_dic = sum(float(pg[key].attrs["seconds_dic"]) for key in pg)
+            grp.attrs["seconds_io"], grp.attrs["seconds_dic"], grp.attrs["seconds_metrics"] = t_io, t_dic, t_metrics
+            grp.attrs["seconds"] = t_io + t_dic + t_metrics
+            grp.attrs["seconds_per_particle"] = (t_io + t_dic + t_metrics) / max(len(parts), 1)
+            grp.attrs["n_points"] = int(sum(len(p.points) for p in parts))
             store.mark_complete(grp)
-            bar.frame(k, f"phi={obs['phi']:.4f} Z={obs['Z']:.2f} <vm> soft={obs['vm_mean_soft']:.4f} "
-                         f"{dt:.1f} s")
-            written += 1
-            if stop_after and written >= stop_after and k < len(paths) - 1:
-                raise KeyboardInterrupt(f"stopped after {written} frames ({STOP_AFTER_ENV})")
+            bar.update(f"frame {k}: phi={obs['phi']:.4f} Z={obs['Z']:.2f} <vm> soft={obs['vm_mean_soft']:.4f}")
     finally:
         bar.close()
     from pipeline.report import finish
@@ -354,48 +332,30 @@ def _run(store: Store, paths, shape, cfg: RunConfig, forces, progress, t_start) 
     finish(store, parts, cfg, forces, time.perf_counter() - t_start)
 
 
-def _correlate(part: _Particle, particle, reader, tracks: Tracks, k: int, cfg: RunConfig):
-    if part.correlator is None:
-        return None
-    if k == 0:
-        return part.correlator.first_result()
-    w = _roi_window(reader, particle, tracks, k, cfg)
-    if w is None:
-        return part.correlator.skip()
-    return part.correlator.step(w, predicted=_predicted(tracks, k, part.index, part.points))
-
-
-def _frame_metrics(grp, parts: list[_Particle], results, cfg: RunConfig, k: int) -> dict:
-    """Per-particle fields and per-frame observables of frame k, written to ``grp``."""
-    pg = grp.create_group("particles")
+def _frame_metrics(grp, parts: list[_Particle], cfg: RunConfig, k: int) -> dict:
+    """Strain fields of every particle and the observables of frame k, from its stored displacements."""
+    pg = grp["particles"]
     boundaries, stats_soft, asph_soft = [], [], []
     areas = np.full(len(parts), np.nan)
-    for part, res in zip(parts, results, strict=True):
-        g = pg.create_group(particle_key(part.pid))
-        if res is None:
-            boundaries.append(np.full((3, 2), np.nan))
-            continue
-        ok = res.converged
-        grad_ls = least_squares_gradient(part.points, res.displacement, window=cfg.grid.strain_window, valid=ok)
+    for part in parts:
+        g = pg[particle_key(part.pid)]
+        u, v, status = g["u"][()], g["v"][()], g["status"][()]
+        ok = status == int(Status.CONVERGED)
+        grad_ls = least_squares_gradient(part.points, np.column_stack([u, v]), window=cfg.grid.strain_window,
+                                         valid=ok)
         C = right_cauchy_green(grad_ls)
         vm = von_mises(C)
-        put(g, "u", res.u, "px", "cumulative displacement along x from frame 0 (Lagrangian)")
-        put(g, "v", res.v, "px", "cumulative displacement along y from frame 0 (Lagrangian)")
         put(g, "grad", grad_ls, "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares window")
-        put(g, "grad_subset", res.grad, "1", "displacement gradient from the subset shape functions")
         put(g, "C", C, "1", "right Cauchy-Green tensor F^T F")
         put(g, "von_mises", vm, "1", "von Mises measure of C (1 at rest)")
-        put(g, "zncc", res.zncc, "1", "ZNCC of the last increment")
-        put(g, "status", res.status, "1", "dic.Status code (0 = converged; values NaN otherwise)")
-        put(g, "reference", res.reference, "1", "frame the last increment was measured against (-1: none)")
         n_ok = int(ok.sum())
         if n_ok >= 3:
-            boundary = metrics.deformed_boundary(part.contour, part.points, res.u, res.v, status=res.status)
+            boundary = metrics.deformed_boundary(part.contour, part.points, u, v, status=status)
         else:
             boundary = np.full((len(part.contour), 2), np.nan)
         put(g, "boundary", boundary, "px", "deformed boundary (x, y)")
         if np.all(np.isfinite(boundary)):
-            s_, p_, a_ = (float(v[0]) for v in metrics.shape_descriptors([boundary]))
+            s_, p_, a_ = (float(d[0]) for d in metrics.shape_descriptors([boundary]))
         else:  # too few converged points to place the boundary: flagged, the frame's phi and Z become NaN
             log.warning("frame %d: particle %d has %d converged points of %d; no boundary", k, part.pid, n_ok, len(ok))
             s_ = p_ = a_ = float("nan")
@@ -420,7 +380,7 @@ def _frame_metrics(grp, parts: list[_Particle], results, cfg: RunConfig, k: int)
         obs["Z"], obs["Z_no_rattlers"] = coord.z, coord.z_no_rattlers
         obs["n_contacts"] = coord.n_contacts
         obs["rel_contact_length"] = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
-        cg = grp.create_group("contacts")
+        cg = grp.require_group("contacts")
         put(cg, "pairs", contacts.pairs, "1", "particle indices (i, j) in contact")
         put(cg, "lengths", contacts.lengths, "px", "contact length l")
         put(cg, "relative_lengths", contacts.relative_lengths, "1", "l over the mean diameter of the pair")
@@ -434,7 +394,7 @@ def _frame_metrics(grp, parts: list[_Particle], results, cfg: RunConfig, k: int)
     obs["vm_mean_soft"] = pooled.mean if pooled is not None else float("nan")
     obs["vm_std_soft"] = pooled.std if pooled is not None else float("nan")
     obs["asphericity_soft"] = float(np.nanmean(asph_soft)) if asph_soft else float("nan")
-    og = grp.create_group("observables")
+    og = grp.require_group("observables")
     for key, value in obs.items():
         og.attrs[key] = value
     og.attrs["units"] = json.dumps({"phi": "1", "box": "px", "Z": "1", "vm_mean_soft": "1", "vm_std_soft": "1",

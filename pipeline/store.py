@@ -6,19 +6,23 @@ Layout (every dataset has ``units`` and ``description`` attributes)::
                                complete (bool: the whole run finished), created
     /particles/                id, kind, centroid, radius, area, bbox (reference frame)
     /particles/contours/NNNN   reference contour of particle NNNN, px
-    /particles/points/NNNN     reference DIC points of particle NNNN, px
+    /particles/points/NNNN     reference DIC points of particle NNNN, px; attr done (its fields are all
+                               written in every frame)
     /tracks/                   translation (T, N, 2), matrix (T, N, 2, 2), zncc (T, N), status (T, N)
-    /frames/KKKKK/             attrs: complete (bool), seconds, seconds_per_particle
-        particles/NNNN/        u, v, grad, C, von_mises, zncc, status, reference, boundary;
-                               attrs area, perimeter, asphericity, vm_mean, vm_std
+    /frames/KKKKK/             attrs: complete (bool), seconds, seconds_per_particle, seconds_io,
+                               seconds_dic, seconds_metrics, n_points
+        particles/NNNN/        u, v, grad_subset, zncc, status, reference, iterations (from the particle's
+                               task); grad, C, von_mises, boundary (from the frame's metrics);
+                               attrs area, perimeter, asphericity, vm_mean, vm_std, seconds_io, seconds_dic
         observables            attrs phi, Z, Z_no_rattlers, n_contacts, box, ... (one scalar each)
         contacts/              pairs, lengths, relative_lengths; wall_particles, walls, wall_lengths
-        state/NNNN/            correlator state of particle NNNN after this frame (for --resume)
     /summary/                  per-frame observables as arrays (written when the run completes)
     /fits/NAME                 attrs: model, parameter values and standard errors
 
-A frame is complete only once its ``complete`` attribute is True, which is written last, after its
-fields and correlator states, and flushed: a reader (or ``--resume``) never takes a partial frame for a complete one.
+Particles are correlated first (each particle through every frame, marked ``done`` once all its frames
+are written), then the frames' metrics; a frame is complete only once its ``complete`` attribute is True,
+which is written last, after every particle's fields and the frame's observables, and flushed: a reader
+(or ``--resume``) never takes a partial frame for a complete one.
 """
 
 from __future__ import annotations
@@ -98,51 +102,27 @@ class Store:
             return []
         return sorted(int(k) for k in g if g[k].attrs.get("complete", False))
 
-    def new_frame(self, k: int) -> h5py.Group:
+    def frame_group(self, k: int) -> h5py.Group:
+        """Group of frame ``k`` (created incomplete when new)."""
         g = self.f.require_group("frames")
         key = frame_key(k)
-        if key in g:
-            del g[key]
-        grp = g.create_group(key)
-        grp.attrs["complete"] = False
-        return grp
+        if key not in g:
+            g.create_group(key).attrs["complete"] = False
+        return g[key]
 
     def drop_incomplete(self) -> None:
+        """Forget the per-frame products (observables, contacts) of frames that were not marked complete;
+        the particles' fields stay (each particle has its own ``done`` mark)."""
         g = self.f.get("frames")
         if g is None:
             return
         for key in list(g):
             if not g[key].attrs.get("complete", False):
-                del g[key]
+                for name in ("observables", "contacts"):
+                    if name in g[key]:
+                        del g[key][name]
 
     def mark_complete(self, grp: h5py.Group) -> None:
         self.f.flush()
         grp.attrs["complete"] = True
         self.f.flush()
-
-    # ----------------------------------------------------------------------------------------- state
-    def save_state(self, grp: h5py.Group, i: int, state: dict) -> None:
-        """Correlator state of particle ``i`` after the frame ``grp``, stored inside that frame: the state of
-        the last complete frame is always there, whenever a run is stopped."""
-        g = grp.require_group("state")
-        key = particle_key(i)
-        if key in g:
-            del g[key]
-        sg = g.create_group(key)
-        for name, value in state.items():
-            if isinstance(value, (bool, np.bool_, int, np.integer)):
-                sg.attrs[name] = int(value)
-            else:
-                sg.create_dataset(name, data=np.asarray(value))
-
-    def load_state(self, k: int, i: int) -> dict | None:
-        """State of particle ``i`` after frame ``k`` (None when it has none)."""
-        g = self.f["frames"][frame_key(k)].get("state")
-        if g is None or particle_key(i) not in g:
-            return None
-        sg = g[particle_key(i)]
-        st = {name: sg[name][()] for name in sg}
-        st.update(dict(sg.attrs.items()))
-        for key in ("has_last", "has_prev"):
-            st[key] = bool(st[key])
-        return st

@@ -69,12 +69,23 @@ def test_small_demo_meets_error_bounds(experiment, full_run):
     assert (base.parent / "run_figures" / "fig1b_field_map.png").stat().st_size > 1000
 
 
+def _cli_sets(cfg) -> list[str]:
+    """``--set`` arguments for every setting of ``cfg`` that differs from the default."""
+    sets = []
+    default = config_mod.build({})
+    for sec, values in cfg.to_dict().items():
+        for key, value in values.items():
+            if value != getattr(getattr(default, sec), key):
+                sets += ["--set", f"{sec}.{key}={json.dumps(list(value) if isinstance(value, tuple) else value)}"]
+    return sets
+
+
 def _walk(f: h5py.File) -> dict:
     """Every dataset's value and every attribute, except timings and dates."""
     items = {}
 
     def skip(name: str) -> bool:
-        return name.startswith("seconds") or name == "created"
+        return name.startswith(("seconds", "poi_per_second")) or name == "created"
 
     for k, v in f.attrs.items():
         if not skip(k):
@@ -104,24 +115,20 @@ def test_interrupted_run_resumes_to_the_same_output(experiment, full_run, monkey
     out = d / "resumed" / "run.h5"
     out.parent.mkdir()
     args = ["--particles", *map(str, frames), "--force", str(force), "--out", str(out), "--no-progress"]
-    # the demo's configuration through --set, as a user would give it
-    sets = []
-    for sec, values in cfg.to_dict().items():
-        for key, value in values.items():
-            if sec in ("dic", "grid", "metrics") and value != getattr(getattr(config_mod.RunConfig(), sec), key):
-                sets += ["--set", f"{sec}.{key}={json.dumps(list(value) if isinstance(value, tuple) else value)}"]
-    monkeypatch.setenv(STOP_AFTER_ENV, "2")
+    sets = _cli_sets(cfg)  # the demo's configuration through --set, as a user would give it
+    monkeypatch.setenv(STOP_AFTER_ENV, "3")
     assert main(args + sets) == 130
     assert "--resume" in capsys.readouterr().err
     with h5py.File(out, "r") as f:
         assert not f.attrs["complete"]
-        done = sorted(k for k in f["frames"] if f["frames"][k].attrs["complete"])
-        assert done == ["00000", "00001"]
-    # a frame cut off half-way (killed while writing) is never taken for a complete one
+        assert not any(f["frames"][k].attrs["complete"] for k in f["frames"])  # no frame is complete yet
+        done = [k for k in f["particles"]["points"] if f["particles"]["points"][k].attrs.get("done")]
+        assert len(done) == 3
+    # a particle cut off half-way (killed while writing its fields) is never taken for a done one
     with h5py.File(out, "r+") as f:
-        g = f["frames"].create_group("00002")
-        g.attrs["complete"] = False
-        g.create_group("particles")
+        g = f["frames"]["00002"]["particles"].require_group("0007")
+        g.create_dataset("u", data=np.zeros(3))
+        f["frames"]["00002"].create_group("observables").attrs["phi"] = -1.0
     monkeypatch.delenv(STOP_AFTER_ENV)
     # without --resume the existing output is refused and left alone
     assert main(args + sets) == 2
@@ -196,3 +203,24 @@ def test_demo_command_is_the_same_pipeline(tmp_path, monkeypatch, capsys):
     assert "measured against true" in out and "per particle and frame" in out
     assert (tmp_path / "demo" / "demo_truth.md").read_text().count("\n| ") == SCENE["n_steps"] + 2
     shutil.rmtree(tmp_path / "demo" / "frames")
+
+
+def test_dask_cluster_gives_the_local_result(experiment, full_run, tmp_path, monkeypatch):
+    """Particles as tasks on a local dask cluster (2 worker processes), one of which dies in the middle of a
+    task: the task runs again elsewhere and the output equals the local run's."""
+    pytest.importorskip("dask.distributed")
+    from pipeline.tasks import KILL_ENV
+
+    scene, frames, force, d = experiment
+    out = tmp_path / "run.h5"
+    marker = tmp_path / "killed.txt"
+    monkeypatch.setenv(KILL_ENV, f"5:{marker}")
+    argv = ["--particles", *map(str, frames), "--force", str(force), "--out", str(out), "--no-progress",
+            "--workers", "2", *_cli_sets(demo_config(scene))]
+    assert main(argv) == 0
+    assert marker.exists()  # a worker was lost
+    with h5py.File(full_run, "r") as fa, h5py.File(out, "r") as fb:
+        a, b = _walk(fa), _walk(fb)
+    assert set(a) == set(b)
+    diff = [k for k in a if not _same(a[k], b[k])]
+    assert not diff, diff[:10]

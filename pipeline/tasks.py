@@ -1,0 +1,167 @@
+"""One particle through the whole sequence: the unit of work of ``dic-run --particles``.
+
+A :class:`ParticleTask` holds everything one particle needs (its reference table entry, its tracked motion
+in every frame, the frame paths and the settings) and :func:`correlate_particle` runs it: it reads only
+the particle's windows, one frame at a time, so at most two ROIs (reference and current) and their
+B-spline data are in memory, whatever the frame size. Tasks are independent: the run does them one after
+the other, or sends them to a dask.distributed cluster, and gets the same numbers either way (the task is
+deterministic and the results are written by the run, in particle order).
+
+Soft grains go through the large-strain path (``sequence.soft_reference``, automatic reference updating by
+default); rigid grains through a fixed reference (no drift, no large-strain machinery). Background pixels
+are never correlated: the DIC points lie inside the particle's mask, ``grid.rim`` px from its edge.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from dic.sequence import SequenceCorrelator, Window
+from tracking import extract_roi, open_frame
+from tracking.motion import ParticleMotion
+from tracking.segment import Particle
+from tracking.track import TrackStatus
+
+#: test hook: ``"INDEX:MARKER"`` makes the first process that runs particle INDEX die (``os._exit``) and leave
+#: MARKER behind, to check that a cluster run survives a lost worker (the task is run again elsewhere)
+KILL_ENV = "DIC_RUN_TEST_KILL_WORKER"
+
+
+@dataclass(frozen=True)
+class ParticleTask:
+    """Inputs of one particle's correlation (picklable: it may travel to a worker)."""
+
+    index: int  # position in the particle table
+    particle: Particle  # reference table entry (mask, bbox, centroid, contour)
+    frames: tuple[str, ...]
+    translation: np.ndarray  # (T, 2) tracked t, px
+    matrix: np.ndarray  # (T, 2, 2) tracked M
+    track_status: np.ndarray  # (T,) TrackStatus codes
+    config: object  # pipeline.config.RunConfig
+
+
+@dataclass
+class ParticleResult:
+    """What one particle's task returns: its points and, per frame, its fields and timings."""
+
+    index: int
+    points: np.ndarray  # (P, 2) reference DIC points, frame px
+    u: np.ndarray  # (T, P) px
+    v: np.ndarray  # (T, P) px
+    grad: np.ndarray  # (T, P, 2, 2) from the subset shape functions
+    zncc: np.ndarray  # (T, P)
+    status: np.ndarray  # (T, P) dic.Status
+    reference: np.ndarray  # (T, P) reference frame of the last increment (-1: none)
+    iterations: np.ndarray  # (T, P)
+    seconds_io: np.ndarray  # (T,) reading the ROI
+    seconds_dic: np.ndarray  # (T,) correlating it
+
+
+def dic_points(mask: np.ndarray, origin: np.ndarray, step: int, rim: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grid points (frame px, on the frame's ``step`` grid) inside ``mask`` eroded by ``rim`` px, and that
+    eroded mask (the DIC mask: the rim mixes particle and background in the deformed frames)."""
+    inner = ndimage.distance_transform_edt(mask) > rim
+    ys, xs = np.nonzero(inner)
+    if len(xs) == 0:
+        return np.empty((0, 2)), inner
+    gx = (xs + int(origin[0])) % step == 0
+    gy = (ys + int(origin[1])) % step == 0
+    keep = gx & gy
+    pts = np.column_stack([xs[keep], ys[keep]]).astype(np.float64) + origin
+    return pts, inner
+
+
+def _motion(task: ParticleTask, k: int) -> ParticleMotion | None:
+    if k == 0:
+        return None
+    if task.track_status[k] != TrackStatus.OK:
+        return None
+    mo = ParticleMotion(np.asarray(task.particle.centroid, dtype=np.float64), task.translation[k], task.matrix[k])
+    return mo if mo.is_valid else None
+
+
+def _window(task: ParticleTask, k: int, margin: int) -> Window | None:
+    mo = _motion(task, k)
+    if k > 0 and mo is None:
+        return None
+    reader = open_frame(task.frames[k])
+    try:
+        roi = extract_roi(reader, task.particle, mo, correct="none", margin=margin)
+    finally:
+        reader.close()
+    o = roi.to_frame[:2, 2]
+    return Window(roi.image, (float(o[0]), float(o[1])))
+
+
+def predicted(task: ParticleTask, k: int, points: np.ndarray) -> np.ndarray | None:
+    """Start of every point in frame ``k`` from the tracked motion: rows ``(u, v, du/dx, du/dy, dv/dx, dv/dy)``."""
+    mo = _motion(task, k)
+    if mo is None:
+        return None
+    G = task.matrix[k] - np.eye(2)
+    u = task.translation[k] + (points - np.asarray(task.particle.centroid)) @ G.T
+    return np.column_stack([u, np.broadcast_to(G.ravel(), (len(points), 4))])
+
+
+def correlate_particle(task: ParticleTask) -> ParticleResult:
+    """Correlate one particle in every frame (see the module docstring)."""
+    _maybe_die(task.index)
+    cfg = task.config
+    n = len(task.frames)
+    t = time.perf_counter()
+    reader = open_frame(task.frames[0])
+    try:
+        roi = extract_roi(reader, task.particle, None, correct="none", margin=cfg.grid.roi_margin)
+    finally:
+        reader.close()
+    origin = roi.to_frame[:2, 2].copy()
+    points, inner = dic_points(roi.mask, origin, cfg.grid.step, cfg.grid.rim)
+    io0 = time.perf_counter() - t
+    p = len(points)
+    res = ParticleResult(
+        task.index, points,
+        u=np.full((n, p), np.nan), v=np.full((n, p), np.nan), grad=np.full((n, p, 2, 2), np.nan),
+        zncc=np.full((n, p), np.nan), status=np.zeros((n, p), np.int8), reference=np.full((n, p), -1, np.int32),
+        iterations=np.zeros((n, p), np.int32), seconds_io=np.zeros(n), seconds_dic=np.zeros(n),
+    )
+    res.seconds_io[0] = io0
+    if p == 0:
+        return res
+    mode = cfg.sequence.soft_reference if task.particle.kind == "soft" else cfg.sequence.rigid_reference
+    t = time.perf_counter()
+    corr = SequenceCorrelator(Window(roi.image, (float(origin[0]), float(origin[1]))), points, settings=cfg.dic,
+                              mask=inner, reference=mode, update_zncc=cfg.sequence.update_zncc,
+                              update_strain=cfg.sequence.update_strain)
+    del roi
+    _store(res, 0, corr.first_result())
+    res.seconds_dic[0] = time.perf_counter() - t
+    for k in range(1, n):
+        t = time.perf_counter()
+        w = _window(task, k, cfg.grid.roi_margin)
+        res.seconds_io[k] = time.perf_counter() - t
+        t = time.perf_counter()
+        fr = corr.skip() if w is None else corr.step(w, predicted=predicted(task, k, points))
+        _store(res, k, fr)
+        res.seconds_dic[k] = time.perf_counter() - t
+    return res
+
+
+def _store(res: ParticleResult, k: int, fr) -> None:
+    res.u[k], res.v[k], res.grad[k] = fr.u, fr.v, fr.grad
+    res.zncc[k], res.status[k], res.reference[k], res.iterations[k] = fr.zncc, fr.status, fr.reference, fr.iterations
+
+
+def _maybe_die(index: int) -> None:
+    hook = os.environ.get(KILL_ENV)
+    if not hook:
+        return
+    target, marker = hook.split(":", 1)
+    if int(target) == index and not Path(marker).exists():
+        Path(marker).write_text(f"killed by {KILL_ENV} in process {os.getpid()}\n")
+        os._exit(1)
