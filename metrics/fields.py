@@ -67,7 +67,7 @@ def valid_points(values: np.ndarray, status: np.ndarray | None = None) -> np.nda
     ndarray of shape (N,), bool
     """
     v = np.asarray(values, dtype=np.float64)
-    ok = np.all(np.isfinite(v.reshape(len(v), -1)), axis=1)
+    ok = np.all(np.isfinite(v.reshape(len(v), -1)), axis=1) if v.size else np.zeros(len(v), dtype=bool)
     if status is not None:
         st = np.asarray(status).ravel()
         if st.shape != (len(v),):

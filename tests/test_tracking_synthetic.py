@@ -217,3 +217,19 @@ def test_kind_rule_and_user_table():
         table.with_kinds(["hard"] * len(table))
     forced = segment(_frames()[0], kinds=["rigid"] * len(table))
     assert set(forced.kinds) == {"rigid"}
+
+
+def test_strongly_reduced_coarse_level_keeps_every_particle():
+    """A 500 Mpx frame is first registered at 1/13, where a fine speckle is averaged away and only the
+    silhouettes remain (which show a round particle's translation, not its rotation). Here a 1/13 coarse
+    level of a small frame: every particle is still tracked, to the accuracy of the full-resolution fit."""
+    scene = make_scene(px_per_mm=60.0, box_mm=(100.0, 70.0), n_steps=2, seed=1)  # 30 Mpx; fails without the fix
+    frames = [scene.render(k) for k in (0, 2)]
+    table = segment(frames[0])
+    s = TrackSettings(coarse_max_side=max(scene.shape) // 13)
+    tracks = track(frames, table, settings=s)
+    assert tracks.ok.all(), tracks.status
+    j = _match(table.centroids, scene.centers)
+    err = np.hypot(*(tracks.centroid[1] - scene.pose(2).centroid[j]).T)
+    assert err.max() <= 0.1, err
+    assert np.abs(tracks.angle[1] - scene.pose(2).angle[j]).max() <= 0.05

@@ -7,9 +7,12 @@ Method (per particle, per frame):
    only one, identity at the start).
 2. **Out of frame**: when less than ``min_inside`` of the predicted contour lies inside the frame, the
    particle is flagged ``OUT_OF_FRAME`` and skipped.
-3. **Coarse level** (frames longer than ``coarse_max_side``): ECC registration (Evangelidis & Psarakis,
-   ``cv2.findTransformECC``, Euclidean model) of the particle's window on block-mean images of the reference
-   and current frames, the mask slightly dilated so the particle's silhouette contributes.
+3. **Coarse level** (frames longer than ``coarse_max_side``): on block-mean images of the reference and
+   current frames, a normalised-correlation search of the particle's window (reach ``max_jump`` radii),
+   then ECC registration (Evangelidis & Psarakis, ``cv2.findTransformECC``) of the translation only, the
+   mask slightly dilated so the particle's silhouette contributes. On a strongly reduced level the speckle
+   is averaged away: the silhouette shows the translation, not the rotation of a round particle, so the
+   predicted rotation is kept for the finer levels.
 4. **Full resolution**: a window of at most ``max_window`` px around the centroid is read from the current
    frame only; ECC runs on a Gaussian pyramid of that window (``cv2.pyrDown``) from the coarsest level
    (side ~``min_level_side``) down to full resolution, restricted to the particle's mask eroded by
@@ -17,7 +20,8 @@ Method (per particle, per frame):
    affine model, whose polar rotation is reported (and whose full ``M`` is kept as a DIC starting guess).
    When the first level correlates poorly (below ``search_below``), a few rotations around the prediction
    (``rotation_search_deg``) are tried and the best one kept.
-5. **Checks**: ECC failure -> ``DIVERGED``; final correlation below ``min_zncc`` -> ``LOW_CORRELATION``;
+5. **Checks**: an ECC level that fails is skipped (the next level goes on from the current map); IC-GN
+   failure -> ``DIVERGED``; final correlation below ``min_zncc`` -> ``LOW_CORRELATION``;
    a result further than ``max_jump`` radii from the prediction -> ``JUMPED``. Flagged particles get NaN
    for that frame; the others go on, and a flagged particle is tried again in the next frame from its last
    good motion.
@@ -351,6 +355,13 @@ def _coarse_step(
     d = (H @ np.array([c[0], c[1], 1.0]))[:2] - c
     shape = tm.coarse_image.shape
     ox, oy = cb0 + int(round(d[0] / f)), ca0 + int(round(d[1] / f))
+    # translation search first: on a strongly reduced level the speckle is averaged away and ECC's basin
+    # shrinks to a few coarse px, but the silhouette still gives a sharp correlation peak (a piston step
+    # moves particles near it by ~47 px, 4 coarse px at 1/13); the search reaches max_jump radii
+    shift = _coarse_match(tm.coarse_image, coarse_cur, ox, oy, int(np.ceil(s.max_jump * tm.radius / f)) + 2)
+    if shift is not None:
+        H = _T(f * shift[0], f * shift[1], 1.0) @ H
+        ox, oy = ox + shift[0], oy + shift[1]
     Hc, Wc = coarse_cur.shape
     ox = min(max(ox, 0), max(Wc - shape[1], 0))
     oy = min(max(oy, 0), max(Hc - shape[0], 0))
@@ -359,24 +370,42 @@ def _coarse_step(
     cur[: part.shape[0], : part.shape[1]] = part
     T_in = _T(f * ox + h, f * oy + h, f)
     W0 = _warp_from(H, T_in, T_tm)
-    centre = (np.linalg.inv(T_tm) @ np.array([c[0], c[1], 1.0]))[:2]
-    try:  # Euclidean on the coarse level (the predicted stretch of soft particles is kept)
-        rho, W = _ecc_euclidean(
-            tm,
+    # translation only on the coarse level: the silhouette of a round particle does not show its rotation
+    # (a Euclidean fit there turns it by ~1 deg at random, ~30 px at the rim of a 2400-dpi grain); the
+    # predicted rotation and stretch are kept, and the finer levels measure them
+    try:
+        rho, W = _ecc(
             tm.coarse_image.astype(np.float32),
             cur,
-            W0,
+            W0.astype(np.float32),
+            cv2.MOTION_TRANSLATION,
             tm.coarse_mask,
-            centre,
             max(10, s.max_iterations // 2),
-            s,
+            1e-5,
+            s.gauss_size,
         )
+        W = np.asarray(W, dtype=np.float64)
     except cv2.error as exc:
         logger.debug("particle %d: coarse ECC failed (%s)", tm.index, str(exc).splitlines()[-1])
         return H
     if not np.isfinite(rho) or rho < s.min_zncc:
         return H
     return _frame_from(W, T_in, T_tm)
+
+
+def _coarse_match(tmpl: np.ndarray, cur: np.ndarray, ox: int, oy: int, reach: int) -> tuple[int, int] | None:
+    """Integer shift (coarse px) of ``tmpl`` placed at ``(ox, oy)`` in ``cur`` that maximises the normalised
+    correlation within ``reach``; None when the window leaves the frame or the peak is not clear (< 0.5)."""
+    h, w = tmpl.shape
+    y0, x0 = oy - reach, ox - reach
+    y1, x1 = oy + h + reach, ox + w + reach
+    if y0 < 0 or x0 < 0 or y1 > cur.shape[0] or x1 > cur.shape[1] or float(tmpl.std()) == 0.0:
+        return None
+    score = cv2.matchTemplate(cur[y0:y1, x0:x1].astype(np.float32), tmpl.astype(np.float32), cv2.TM_CCOEFF_NORMED)
+    _, top, _, (bx, by) = cv2.minMaxLoc(score)
+    if top < 0.5:
+        return None
+    return bx - reach, by - reach
 
 
 def _register(
@@ -423,8 +452,12 @@ def _register(
             )
         if top and s.rotation_search_deg > 0 and rho < s.search_below:
             rho, W = _rotation_search(tm, tl, cl, m, W0, T_tm, cv2.MOTION_EUCLIDEAN, s, rho, W)
-        if W is None:
-            return H, float("nan"), TrackStatus.DIVERGED
+        if W is None or not rho >= s.min_zncc:
+            # the levels only approach: a level that does not correlate (a textureless pyramid level, where
+            # the fit drifts) is skipped and the next goes on from the current map; the final IC-GN decides
+            logger.debug("particle %d: no registration at level %d (zncc %.3f); going on from the current map",
+                         tm.index, level, rho)
+            continue
         if motion == cv2.MOTION_AFFINE:
             try:
                 rho_a, W_a = _ecc(tl, cl, W, motion, m, iters, 1e-5, s.gauss_size)
