@@ -380,7 +380,9 @@ def _make_particle(
     centroid = np.array([xx.mean() + x0, yy.mean() + y0])
     radius = float(np.sqrt(area / np.pi))
     er = max(1, int(round(0.1 * radius)))
-    inner = cv2.erode(m.astype(np.uint8), _disk(er)).astype(bool)
+    # erosion by a disk of er px as a distance threshold: O(pixels) whatever er (cv2.erode with a 285 px
+    # disk on a 2400-dpi grain took 0.6 s a particle)
+    inner = cv2.distanceTransform(np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > er
     if not inner.any():
         inner = m
     vals = grey[a0:a1, b0:b1][inner].astype(np.float64)
