@@ -19,8 +19,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from dic.sequence import SequenceCorrelator, Window
 from tracking import extract_roi, open_frame
@@ -66,7 +66,10 @@ class ParticleResult:
 def dic_points(mask: np.ndarray, origin: np.ndarray, step: int, rim: float) -> tuple[np.ndarray, np.ndarray]:
     """Grid points (frame px, on the frame's ``step`` grid) inside ``mask`` eroded by ``rim`` px, and that
     eroded mask (the DIC mask: the rim mixes particle and background in the deformed frames)."""
-    inner = ndimage.distance_transform_edt(mask) > rim
+    # distance to the nearest background pixel (OpenCV's exact L2 transform: ~20x faster than scipy's EDT on
+    # a 2400-dpi grain's 9 Mpx ROI); the ROI's border counts as background
+    m = np.pad(np.asarray(mask, dtype=np.uint8), 1)
+    inner = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > rim
     ys, xs = np.nonzero(inner)
     if len(xs) == 0:
         return np.empty((0, 2)), inner
