@@ -6,6 +6,7 @@ import numpy as np
 from scipy import ndimage
 
 from dic.kernels.bspline import PAD
+from dic.kernels.nodes import node_gradients
 
 __all__ = ["coefficients", "gradients", "PAD"]
 
@@ -34,12 +35,19 @@ _VALUE = {3: np.array([0.0, 1.0, 4.0, 1.0, 0.0]) / 6.0, 5: np.array([1.0, 26.0, 
 
 
 def gradients(coef: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Spline value and x/y derivatives at every pixel node, from padded coefficients.
+    """Spline value and x/y derivatives at every pixel node, from padded coefficients
+    (:func:`dic.kernels.nodes.node_gradients`, parallel).
 
     Returns
     -------
     f, fx, fy : ndarray of shape (rows, cols), float64
     """
+    lo, hi = (1, 4) if order == 3 else (0, 5)
+    return node_gradients(np.ascontiguousarray(coef, dtype=np.float64), _VALUE[order], _DERIV[order], lo, hi)
+
+
+def gradients_reference(coef: np.ndarray, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The same by ``scipy.ndimage.correlate1d`` (single-threaded; kept as the kernel's check)."""
     # correlate1d computes out[i] = sum_k w[k] c[i + k - 2]; the spline's derivative at node i is
     # sum_k c[i + k] beta'(-k), which is the _DERIV kernel read in this orientation.
     d, v = _DERIV[order], _VALUE[order]

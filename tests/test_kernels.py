@@ -72,6 +72,9 @@ def test_bspline_gradients_match_finite_differences_of_the_spline(order, rng):
     np.testing.assert_allclose(fx[3:27, 3:38], dfx, atol=1e-5)
     np.testing.assert_allclose(fy[3:27, 3:38], dfy, atol=1e-5)
     np.testing.assert_allclose(f, img, atol=1e-9)
+    # the parallel node kernel is the separable correlation, to rounding
+    for a, b in zip(bspline.gradients(c, order), bspline.gradients_reference(c, order), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
 
 
 @njit(cache=True)
