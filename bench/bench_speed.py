@@ -25,6 +25,7 @@ import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from dic import synthetic as sy  # noqa: E402
 from dic.correlate import _Problem  # noqa: E402
+from dic.image import Prepared  # noqa: E402
 from dic.kernels.icgn import icgn  # noqa: E402
 
 SHAPE = (800, 1000)
@@ -130,7 +131,7 @@ def main() -> None:
 
     # ---- inside the kernel: set-up (gradients, Hessian, inverse) against one iteration
     s = dic.Settings(threads=2)
-    prob = _Problem(ref, de, None, s)
+    prob = _Problem(Prepared(ref, s.order), Prepared(de, s.order), None, s)
     c = np.rint(pts).astype(np.int64)
     p0 = np.zeros((len(c), 6))
     p0[:, 0], p0[:, 3] = true[:, 0] / s.half, true[:, 1] / s.half

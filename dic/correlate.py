@@ -7,7 +7,8 @@ The story of :func:`correlate`:
 2. find a start for every point: the caller's ``init``, or the FFT integer search on a coarse set of seed
    points whose converged warps then seed their neighbours (an FFT costs about as much as the IC-GN
    itself, so it runs only where no better start exists);
-3. refine every point with the IC-GN kernel, in parallel;
+3. refine every point with the IC-GN kernel, in parallel on the CPU or one GPU thread per point
+   (``Settings.backend``, :mod:`dic.gpu`);
 4. retry points whose correlation failed (not those that cannot be measured: too few pixels, no texture),
    first from their nearest converged neighbour, then from their own FFT search;
 5. return a :class:`Result` with NaN wherever the status is not ``CONVERGED``.
@@ -23,6 +24,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dic import gpu
 from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
@@ -174,8 +176,11 @@ def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
 class _Problem:
     """What the kernel needs for one image pair, prepared once."""
 
-    def __init__(self, ref: Prepared, deformed: Prepared, mask, s: Settings):
+    def __init__(self, ref: Prepared, deformed: Prepared, mask, s: Settings, backend: str = "cpu"):
         self.s = s
+        self.backend = backend
+        self._prepared = (ref, deformed)
+        self._device = None  # gpu.DeviceImages, uploaded on the first GPU refinement
         valid = ref.finite if mask is None else (ref.finite & mask)
         self.ref = ref.data
         self.deformed = deformed.data
@@ -191,13 +196,16 @@ class _Problem:
     def refine(self, centers: np.ndarray, p_px: np.ndarray):
         s = self.s
         p0 = np.ascontiguousarray(p_px * self.scale)
-        p, status, zncc, iters = icgn(
-            self.ref_f,
-            self.ref_gx,
-            self.ref_gy,
-            self.def_coef,
-            self.ref_valid,
-            self.def_bad,
+        if self.backend == "cuda":
+            if self._device is None:
+                self._device = gpu.DeviceImages(*self._prepared, self.ref_valid)
+            d = self._device
+            kernel, images = gpu.icgn, (d.ref_f, d.ref_gx, d.ref_gy, d.def_coef, d.ref_valid, d.def_bad)
+        else:
+            kernel = icgn
+            images = (self.ref_f, self.ref_gx, self.ref_gy, self.def_coef, self.ref_valid, self.def_bad)
+        p, status, zncc, iters = kernel(
+            *images,
             np.ascontiguousarray(centers, dtype=np.int64),
             p0,
             s.half,
@@ -312,6 +320,7 @@ def correlate(
     s = settings if settings is not None else Settings()
     if not isinstance(s, Settings):
         raise TypeError(f"settings must be a dic.Settings, got {type(s).__name__}")
+    gpu.resolve_backend(s.backend)  # a GPU asked for and missing: say so before any work
     reference = check_image("reference", reference)
     deformed = check_image("deformed", deformed)
     if deformed.shape != reference.shape:
@@ -360,11 +369,12 @@ def correlate_prepared(
     if p_start is not None and off.any():
         p_start[:, 0] -= off[0]
         p_start[:, vi] -= off[1]
+    backend = gpu.resolve_backend(s.backend)
     previous_threads = numba.get_num_threads()
     if s.threads is not None:
         numba.set_num_threads(min(s.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        r = _run(_Problem(reference, deformed, mask, s), pts, s, p_start)
+        r = _run(_Problem(reference, deformed, mask, s, backend), pts, s, p_start)
     finally:
         numba.set_num_threads(previous_threads)
     if off.any():

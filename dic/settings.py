@@ -6,6 +6,8 @@ from dataclasses import asdict, dataclass, fields
 
 SHAPES = {"affine": 6, "quadratic": 12}
 INTERPOLATIONS = {"bicubic": 3, "quintic": 5}
+#: where the IC-GN refinement runs (see :mod:`dic.gpu`)
+BACKENDS = ("cpu", "cuda", "auto")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -44,6 +46,13 @@ class Settings:
         ``"auto"`` falls back to it when fewer than half the measurable seeds converge from the FFT
         start (motion beyond the search radius, large rotation or stretch); ``"always"`` uses it instead
         of the FFT; ``"never"`` does not use it. Applies when no ``init`` is given.
+    backend : {"cpu", "cuda", "auto"}
+        Where the IC-GN refinement runs. ``"cpu"``: numba on the CPU (never imports CUDA). ``"cuda"``:
+        the GPU kernel of :mod:`dic.kernels.cuda_icgn` (needs numba-cuda and an NVIDIA GPU with its
+        driver; :func:`dic.correlate` raises RuntimeError without one); results equal the CPU's to
+        rounding. ``"auto"``: the GPU when ``numba.cuda.is_available()``, else the CPU, saying so once
+        per process in the ``"dic"`` log (INFO). The prefilter, FFT and feature starts run on the CPU
+        either way. All shapes and interpolations are supported on both.
     """
 
     subset: int = 31
@@ -58,6 +67,7 @@ class Settings:
     max_condition: float = 1e8
     threads: int | None = None
     feature_start: str = "auto"
+    backend: str = "cpu"
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -92,6 +102,8 @@ class Settings:
             bad("feature_start", "must be 'auto', 'always' or 'never'")
         if self.threads is not None and (not isinstance(self.threads, int) or self.threads < 1):
             bad("threads", "must be None or an int >= 1")
+        if self.backend not in BACKENDS:
+            bad("backend", "must be 'cpu', 'cuda' or 'auto'")
 
     @property
     def n_params(self) -> int:

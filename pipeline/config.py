@@ -97,6 +97,7 @@ DIC_DOCS = {
     "max_condition": "largest accepted Hessian condition number",
     "threads": "numba threads (none: all cores)",
     "feature_start": "feature-matching start: auto, always or never",
+    "backend": "where IC-GN runs: cpu, cuda or auto (the GPU when there is one)",
 }
 
 

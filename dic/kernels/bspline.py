@@ -1,7 +1,8 @@
 """B-spline interpolation kernels (orders 3 and 5), evaluated on prefiltered coefficients.
 
-Scalar helpers allocate nothing and take only scalars and preallocated arrays, so the CUDA twins can
-compile the same bodies as device functions (minitorch's pattern).
+Scalar helpers allocate nothing and take only scalars and preallocated arrays: each is written once and
+compiled for the CPU (inlined into the numba kernels) and, on demand, as a CUDA device function for the
+GPU kernels (:mod:`dic.kernels.targets`).
 
 Coefficient arrays are padded by :data:`PAD` pixels on each side (see :func:`dic.bspline.coefficients`):
 image pixel ``[i, j]`` is coefficient ``[i + PAD, j + PAD]``.
@@ -16,11 +17,11 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from dic.kernels.targets import scalar
 
-#: scalar helpers inlined into the kernels that call them. (The CUDA twins will compile the same bodies
-#: with ``cuda.jit(device=True)``; keep them free of allocation and Python objects.)
-scalar = njit(inline="always", cache=True)
+# ``scalar``: helpers inlined into the CPU kernels that call them, and compiled from the same bodies as
+# CUDA device functions by :func:`dic.kernels.targets.cuda_device`; keep them free of allocation and
+# Python objects.
 
 #: coefficient padding on every side; enough for the 6 taps of the quintic B-spline at the image edge.
 PAD = 4

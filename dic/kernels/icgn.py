@@ -12,7 +12,9 @@ something. In these units the parameter vector is
 * affine (6):     ``[u, ux, uy, v, vx, vy]`` with ``u`` in units of ``h``;
 * quadratic (12): ``[u, ux, uy, uxx, uxy, uyy, v, vx, vy, vxx, vxy, vyy]``, second derivatives times ``h``.
 
-The orchestration (:mod:`dic.correlate`) converts from and to pixels.
+The orchestration (:mod:`dic.correlate`) converts from and to pixels. The CUDA twin of :func:`icgn` is
+:mod:`dic.kernels.cuda_icgn`; the scalar helpers below (``@scalar``) are compiled for both targets from
+this one source (:mod:`dic.kernels.targets`).
 
 References
 ----------
