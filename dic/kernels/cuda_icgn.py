@@ -62,6 +62,7 @@ VARIANCE_FLOOR = 1e-14
 
 # the shared scalar math, compiled from the CPU kernels' sources as device functions
 invert = cuda_device(_cpu.invert)
+hessian_inverse = cuda_device(_cpu.hessian_inverse)
 warp_matrix = cuda_device(_cpu.warp_matrix)
 params_from_matrix = cuda_device(_cpu.params_from_matrix)
 warp_point = cuda_device(_cpu.warp_point)
@@ -229,19 +230,7 @@ def icgn_kernel(nparam: int, order: int, max_registers: int | None = None):
             status[i] = S_NAN_INPUT
             return
         df = math.sqrt(ssf)
-        for r in range(NP):
-            for c in range(r):
-                H[r, c] = H[c, r]
-        ok = df > 0.0 and invert(H, Hinv, NP, work)
-        if ok:
-            na = 0.0
-            nb = 0.0
-            for r in range(NP):
-                for c in range(NP):
-                    na += H[r, c] * H[r, c]
-                    nb += Hinv[r, c] * Hinv[r, c]
-            ok = math.sqrt(na * nb) <= max_condition
-        if not ok:
+        if not hessian_inverse(H, Hinv, NP, work, df, max_condition):
             status[i] = S_ILL_CONDITIONED
             return
 

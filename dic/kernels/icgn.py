@@ -223,6 +223,26 @@ def increment_norm(dp, nparam):
 
 
 # ------------------------------------------------------------------------------------------------- the kernel
+@scalar
+def hessian_inverse(H, Hinv, n, work, df, max_condition):
+    """Complete the symmetric Hessian from its upper triangle, invert it into ``Hinv`` and check its
+    Frobenius condition number ``|H| |H^-1|``; False for a subset without contrast (``df == 0``), a singular
+    Hessian or one above ``max_condition``."""
+    for r in range(n):
+        for c in range(r):
+            H[r, c] = H[c, r]
+    ok = df > 0.0 and invert(H, Hinv, n, work)
+    if ok:
+        na = 0.0
+        nb = 0.0
+        for r in range(n):
+            for c in range(n):
+                na += H[r, c] * H[r, c]
+                nb += Hinv[r, c] * Hinv[r, c]
+        ok = math.sqrt(na * nb) <= max_condition
+    return ok
+
+
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def icgn(
     ref_f,
@@ -369,19 +389,7 @@ def icgn(
                     jr = J[r]
                     for c in range(r, nparam):
                         H[r, c] += jr * J[c]
-            for r in range(nparam):
-                for c in range(r):
-                    H[r, c] = H[c, r]
-            ok = df > 0.0 and invert(H, Hinv, nparam, work)
-            if ok:
-                na = 0.0
-                nb = 0.0
-                for r in range(nparam):
-                    for c in range(nparam):
-                        na += H[r, c] * H[r, c]
-                        nb += Hinv[r, c] * Hinv[r, c]
-                ok = math.sqrt(na * nb) <= max_condition
-            if not ok:
+            if not hessian_inverse(H, Hinv, nparam, work, df, max_condition):
                 status[i] = S_ILL_CONDITIONED
                 continue
             # ---- Gauss-Newton iterations
