@@ -26,8 +26,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -91,24 +89,13 @@ def main(argv: list[str] | None = None) -> int:
 
     import h5py
 
+    from pipeline.demo import compare_with_truth
+
     with h5py.File(out, "r") as f:
         a = dict(f.attrs)
         n_points = int(f["frames"]["00001"].attrs["n_points"])
-        cents = f["particles"]["centroid"][()]
-        match = np.argmin(np.hypot(*(cents[:, None, :] - scene.centers[None]).transpose(2, 0, 1)), axis=1)
-        errs, conv = [], []
-        for i, sid in enumerate(match):
-            pk = f"{i:04d}"
-            X = f["particles"]["points"][pk][()]
-            g = f["frames"]["00001"]["particles"][pk]
-            true = scene.field(sid, args.step).displacement(X)
-            u, v = g["u"][()], g["v"][()]
-            ok = np.isfinite(u)
-            conv.append(ok)
-            errs.append(np.hypot(u - true[:, 0], v - true[:, 1])[ok])
-        e = np.concatenate(errs)
-        conv = np.concatenate(conv)
-        n_particles = len(cents)
+        n_particles = len(f["particles"]["id"])
+    truth = compare_with_truth(out, scene, steps=[0, args.step])["frames"][1]
     rows = [
         {"phase": "segmentation (frame 0)", "s": a["seconds_segmentation"]},
         {"phase": "tracking (frame 1)", "s": a["seconds_tracking"]},
@@ -122,9 +109,10 @@ def main(argv: list[str] | None = None) -> int:
           f"({args.compression or 'raw'}); {n_particles} particles found of {scene.n_particles}; subset "
           f"{args.subset} px, grid step {args.grid_step} px")
     print(table(rows, [("phase", ""), ("s", ".1f")]).replace("| s |", "| time (s) |"))
-    print(f"points of interest: {n_points} in frame 1 ({conv.mean():.1%} converged); DIC {a['poi_per_second']:,.0f} "
-          f"POI/s (including each ROI's B-spline and FFT start); displacement error against the exact motion: "
-          f"RMS {np.sqrt(np.mean(e**2)):.4f} px, max {e.max():.3f} px")
+    print(f"points of interest: {n_points} in frame 1 ({truth['converged']:.1%} converged); DIC "
+          f"{a['poi_per_second']:,.0f} POI/s (including each ROI's B-spline and FFT start); displacement error "
+          f"against the exact motion: RMS {truth['disp_rms']:.4f} px, max {truth['disp_max']:.3f} px; von Mises "
+          f"RMS {truth['vm_rms']:.1e}")
     peak = res["rss"]
     print(f"peak RSS of the pipeline process {peak:.2f} GB -> {'PASS' if peak < 4.0 else 'FAIL'} (< 4 GB)")
     return 0 if peak < 4.0 else 1

@@ -83,7 +83,6 @@ SECTIONS = {
     "laws": LawsConfig,
 }
 
-DIC_DEFAULTS = {"subset": 31}
 DIC_DOCS = {
     "subset": "subset side, px (odd)",
     "shape": "subset shape function: affine or quadratic",
@@ -150,7 +149,7 @@ def build(sections: dict) -> RunConfig:
         for key in values:
             if key not in names:
                 raise ValueError(f"unknown config key {sec}.{key} (known: {', '.join(sorted(names))})")
-        base = cls(**DIC_DEFAULTS) if sec == "dic" else cls()
+        base = cls()
         try:
             kw[sec] = replace(base, **{k: _coerce(cls, k, v) for k, v in values.items()})
         except (TypeError, ValueError) as e:
@@ -199,7 +198,7 @@ def describe() -> str:
     lines = ["settings (TOML [section] key = value, or --set section.key=value):"]
     for sec, cls in SECTIONS.items():
         lines.append(f"  [{sec}]")
-        base = cls(**DIC_DEFAULTS) if sec == "dic" else cls()
+        base = cls()
         for f in fields(cls):
             doc = DIC_DOCS.get(f.name, "") if sec == "dic" else f.metadata.get("doc", "")
             if sec == "tracking":

@@ -113,8 +113,9 @@ def run_demo(out_dir: Path, *, px_per_mm: float = 4.0, n_steps: int = 10, seed: 
     return errors
 
 
-def compare_with_truth(out: Path, scene) -> dict:
-    """Per-frame measured-against-true figures of a demo run."""
+def compare_with_truth(out: Path, scene, steps=None) -> dict:
+    """Per-frame measured-against-true figures of a run on ``scene``'s frames; frame ``k`` of the run is the
+    scene's step ``steps[k]`` (default: step ``k``)."""
     import h5py
 
     with h5py.File(out, "r") as f:
@@ -127,14 +128,15 @@ def compare_with_truth(out: Path, scene) -> dict:
         for key in sorted(f["frames"]):
             k = int(key)
             g = f["frames"][key]
-            pose = scene.pose(k)
+            step = int(steps[k]) if steps is not None else k
+            pose = scene.pose(step)
             errs, vm_errs, conv = [], [], []
             true_bounds = []
             for i, sid in enumerate(match):
                 pk = f"{i:04d}"
                 X = f["particles"]["points"][pk][()]
                 pg = g["particles"][pk]
-                field = scene.field(sid, k)
+                field = scene.field(sid, step)
                 true = field.displacement(X)
                 u, v = pg["u"][()], pg["v"][()]
                 ok = np.isfinite(u)
@@ -148,7 +150,7 @@ def compare_with_truth(out: Path, scene) -> dict:
                 true_bounds.append(field.forward(c0))
             e = np.concatenate(errs) if errs else np.zeros(0)
             ev = np.concatenate(vm_errs) if vm_errs else np.zeros(0)
-            box = metrics.Box(x_left, x_left + width * float(scene.squeeze[k]), y_top, y_top + height)
+            box = metrics.Box(x_left, x_left + width * float(scene.squeeze[step]), y_top, y_top + height)
             areas_true = [metrics.polygon_area(b) for b in true_bounds]
             phi_true = metrics.packing_fraction(areas_true, box)
             diam = 2 * scene.radii[match]

@@ -107,9 +107,7 @@ def predicted(task: ParticleTask, k: int, points: np.ndarray) -> np.ndarray | No
     mo = _motion(task, k)
     if mo is None:
         return None
-    G = task.matrix[k] - np.eye(2)
-    u = task.translation[k] + (points - np.asarray(task.particle.centroid)) @ G.T
-    return np.column_stack([u, np.broadcast_to(G.ravel(), (len(points), 4))])
+    return np.column_stack([mo.displacement(points), mo.gradient(len(points)).reshape(-1, 4)])
 
 
 def correlate_particle(task: ParticleTask) -> ParticleResult:
