@@ -14,6 +14,7 @@ as a GPU: the same code runs as Python, which is how the tests check the kernel 
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 import weakref
@@ -48,8 +49,10 @@ def _cuda():
     return cuda
 
 
+@functools.cache
 def cuda_unavailable_reason() -> str | None:
-    """Why the CUDA backend cannot run here, or None when it can (a GPU, or the simulator)."""
+    """Why the CUDA backend cannot run here, or None when it can (a GPU, or the simulator); asked once per
+    process (``correlate`` and every frame of a sequence call it)."""
     try:
         cuda = _cuda()
     except ImportError as e:

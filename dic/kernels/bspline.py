@@ -113,31 +113,6 @@ def interpolate(c, x, y, order, wx, wy, dwx, dwy):
 
 
 @scalar
-def value_and_gradient_at_node(c, i, j, order, wx, wy, dwx, dwy, out):
-    """Spline value and its x/y derivatives at pixel node ``[i, j]``: ``out[0..2] = f, df/dx, df/dy``."""
-    n, off = weights(order, 0.0, wx, dwx)
-    weights(order, 0.0, wy, dwy)
-    r0 = i + off + PAD
-    c0 = j + off + PAD
-    f = 0.0
-    gx = 0.0
-    gy = 0.0
-    for a in range(n):
-        row = 0.0
-        drow = 0.0
-        for b in range(n):
-            v = c[r0 + a, c0 + b]
-            row += wx[b] * v
-            drow += dwx[b] * v
-        f += wy[a] * row
-        gx += wy[a] * drow
-        gy += dwy[a] * row
-    out[0] = f
-    out[1] = gx
-    out[2] = gy
-
-
-@scalar
 def interpolate_cubic(c, x, y):
     """Cubic B-spline value at image point ``(x, y)``: :func:`interpolate` unrolled for order 3 (hot path)."""
     fx = math.floor(x)

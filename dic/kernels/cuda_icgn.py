@@ -63,6 +63,8 @@ VARIANCE_FLOOR = 1e-14
 # the shared scalar math, compiled from the CPU kernels' sources as device functions
 invert = cuda_device(_cpu.invert)
 hessian_inverse = cuda_device(_cpu.hessian_inverse)
+gauss_newton_update = cuda_device(_cpu.gauss_newton_update)
+diverged = cuda_device(_cpu.diverged)
 warp_matrix = cuda_device(_cpu.warp_matrix)
 params_from_matrix = cuda_device(_cpu.params_from_matrix)
 warp_point = cuda_device(_cpu.warp_point)
@@ -294,35 +296,12 @@ def icgn_kernel(nparam: int, order: int, max_registers: int | None = None):
             for r in range(NP):
                 b[r] = Jf[r] - ratio * (Jg[r] - gm * Jsum[r])
             last_zncc = (sfg - gm * sfc) / (df * dg)
-            for r in range(NP):
-                s = 0.0
-                for c in range(NP):
-                    s -= Hinv[r, c] * b[c]
-                dp[r] = s
-            # compose W(p) <- W(p) o W(dp)^-1
-            warp_matrix(p, NP, Wp)
-            warp_matrix(dp, NP, Wd)
-            if not invert(Wd, Wdi, NW, wwork):
+            if not gauss_newton_update(Hinv, b, dp, p, NP, NW, Wp, Wd, Wdi, Wn, wwork):
                 st = S_DIVERGED
                 break
-            for r in range(NW):
-                for c in range(NW):
-                    s = 0.0
-                    for m in range(NW):
-                        s += Wp[r, m] * Wdi[m, c]
-                    Wn[r, c] = s
-            params_from_matrix(Wn, NP, p)
             # divergence: moved too far from the start, or a gradient far from the start's
-            du = p[0] - p0[0, i]
-            dv = p[UI] - p0[UI, i]
-            if (
-                not math.isfinite(du + dv)
-                or du * du + dv * dv > max_shift * max_shift
-                or abs(p[1] - p0[1, i]) > 1.0
-                or abs(p[2] - p0[2, i]) > 1.0
-                or abs(p[UI + 1] - p0[UI + 1, i]) > 1.0
-                or abs(p[UI + 2] - p0[UI + 2, i]) > 1.0
-            ):
+            if diverged(p[0] - p0[0, i], p[UI] - p0[UI, i], p[1] - p0[1, i], p[2] - p0[2, i],
+                        p[UI + 1] - p0[UI + 1, i], p[UI + 2] - p0[UI + 2, i], max_shift):
                 st = S_DIVERGED
                 break
             if increment_norm(dp, NP) < tolerance:

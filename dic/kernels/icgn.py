@@ -243,6 +243,43 @@ def hessian_inverse(H, Hinv, n, work, df, max_condition):
     return ok
 
 
+@scalar
+def gauss_newton_update(Hinv, b, dp, p, nparam, nw, Wp, Wd, Wdi, Wn, wwork):
+    """``dp = -H^-1 b``, then the inverse-compositional update ``W(p) <- W(p) o W(dp)^-1`` (``p`` in place);
+    False when ``W(dp)`` is singular."""
+    for r in range(nparam):
+        s = 0.0
+        for c in range(nparam):
+            s -= Hinv[r, c] * b[c]
+        dp[r] = s
+    warp_matrix(p, nparam, Wp)
+    warp_matrix(dp, nparam, Wd)
+    if not invert(Wd, Wdi, nw, wwork):
+        return False
+    for r in range(nw):
+        for c in range(nw):
+            s = 0.0
+            for m in range(nw):
+                s += Wp[r, m] * Wdi[m, c]
+            Wn[r, c] = s
+    params_from_matrix(Wn, nparam, p)
+    return True
+
+
+@scalar
+def diverged(du, dv, dux, duy, dvx, dvy, max_shift):
+    """Whether a warp has left its start: translation ``(du, dv)`` beyond ``max_shift`` (or not finite), or a
+    displacement-gradient entry changed by more than 1."""
+    return (
+        not math.isfinite(du + dv)
+        or du * du + dv * dv > max_shift * max_shift
+        or abs(dux) > 1.0
+        or abs(duy) > 1.0
+        or abs(dvx) > 1.0
+        or abs(dvy) > 1.0
+    )
+
+
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def icgn(
     ref_f,
@@ -445,36 +482,13 @@ def icgn(
                     for r in range(nparam):
                         b[r] += J[r] * res
                 last_zncc = cross / (df * dg)
-                for r in range(nparam):
-                    s = 0.0
-                    for c in range(nparam):
-                        s -= Hinv[r, c] * b[c]
-                    dp[r] = s
-                # compose W(p) <- W(p) o W(dp)^-1
-                warp_matrix(p, nparam, Wp)
-                warp_matrix(dp, nparam, Wd)
-                if not invert(Wd, Wdi, nw, wwork):
+                if not gauss_newton_update(Hinv, b, dp, p, nparam, nw, Wp, Wd, Wdi, Wn, wwork):
                     st = S_DIVERGED
                     break
-                for r in range(nw):
-                    for c in range(nw):
-                        s = 0.0
-                        for m in range(nw):
-                            s += Wp[r, m] * Wdi[m, c]
-                        Wn[r, c] = s
-                params_from_matrix(Wn, nparam, p)
                 # divergence: moved too far from the start, or a gradient far from the start's
                 u_idx = 3 if nparam == 6 else 6
-                du = p[0] - p0[i, 0]
-                dv = p[u_idx] - p0[i, u_idx]
-                if (
-                    not math.isfinite(du + dv)
-                    or du * du + dv * dv > max_shift * max_shift
-                    or abs(p[1] - p0[i, 1]) > 1.0
-                    or abs(p[2] - p0[i, 2]) > 1.0
-                    or abs(p[u_idx + 1] - p0[i, u_idx + 1]) > 1.0
-                    or abs(p[u_idx + 2] - p0[i, u_idx + 2]) > 1.0
-                ):
+                if diverged(p[0] - p0[i, 0], p[u_idx] - p0[i, u_idx], p[1] - p0[i, 1], p[2] - p0[i, 2],
+                            p[u_idx + 1] - p0[i, u_idx + 1], p[u_idx + 2] - p0[i, u_idx + 2], max_shift):
                     st = S_DIVERGED
                     break
                 if increment_norm(dp, nparam) < tolerance:
