@@ -170,9 +170,15 @@ class Affine(Field):
         return np.broadcast_to(np.asarray(self.A, dtype=np.float64), (len(X), 2, 2)).copy()
 
     def inverse(self, x, iterations=None, tol=None):
-        F = np.eye(2) + np.asarray(self.A)
-        c = np.asarray(self.center)
-        return c + (np.asarray(x, dtype=np.float64) - c - np.asarray(self.t)) @ np.linalg.inv(F).T
+        # component-wise: numpy's (N, 2) @ (2, 2) is several times slower on the big pixel grids renderers pass
+        x = np.asarray(x, dtype=np.float64)
+        (a, b), (c, d) = np.linalg.inv(np.eye(2) + np.asarray(self.A, dtype=np.float64))
+        dx = x[..., 0] - (self.center[0] + self.t[0])
+        dy = x[..., 1] - (self.center[1] + self.t[1])
+        out = np.empty_like(x)
+        out[..., 0] = a * dx + b * dy + self.center[0]
+        out[..., 1] = c * dx + d * dy + self.center[1]
+        return out
 
 
 def translation(u: float, v: float) -> Affine:

@@ -93,24 +93,6 @@ class Pose:
     F: np.ndarray
 
 
-@dataclass(frozen=True)
-class _ParticleMap(Affine):
-    """:class:`dic.synthetic.Affine` with a component-wise inverse (numpy's ``(N, 2) @ (2, 2)`` is slow)."""
-
-    def inverse(self, x, iterations=None, tol=None):
-        x = np.asarray(x, dtype=np.float64)
-        F = np.eye(2) + np.asarray(self.A, dtype=np.float64)
-        (a, b), (c, d) = np.linalg.inv(F)
-        ox = self.center[0] + self.t[0]
-        oy = self.center[1] + self.t[1]
-        dx = x[..., 0] - ox
-        dy = x[..., 1] - oy
-        out = np.empty_like(x)
-        out[..., 0] = a * dx + b * dy + self.center[0]
-        out[..., 1] = c * dx + d * dy + self.center[1]
-        return out
-
-
 def _rot(deg: np.ndarray) -> np.ndarray:
     a = np.deg2rad(np.asarray(deg, dtype=np.float64))
     c, s = np.cos(a), np.sin(a)
@@ -181,11 +163,12 @@ class Scene:
         F[soft] = self.shrink[step][soft, None, None] * (np.diag([s, 1.0])[None] @ R[soft])
         return Pose(new, new - c, self.angles[step].copy(), F)
 
-    def field(self, particle: int, step: int) -> Affine:
-        """The map reference -> frame ``step`` of one particle, as a :class:`dic.synthetic.Affine` field."""
-        p = self.pose(step)
+    def field(self, particle: int, step: int, pose: Pose | None = None) -> Affine:
+        """The map reference -> frame ``step`` of one particle, as a :class:`dic.synthetic.Affine` field
+        (``pose``: ``self.pose(step)`` when the caller has it already)."""
+        p = self.pose(step) if pose is None else pose
         A = p.F[particle] - np.eye(2)
-        return _ParticleMap(
+        return Affine(
             A=tuple(map(tuple, A)), t=tuple(p.translation[particle]), center=tuple(self.centers[particle])
         )
 
@@ -225,7 +208,7 @@ class Scene:
             x0, x1 = max(0, int(np.floor(cx - ex - 1))), min(cols, int(np.ceil(cx + ex + 1)) + 1)
             if y1 <= y0 or x1 <= x0:
                 continue
-            fld = self.field(i, step)
+            fld = self.field(i, step, pose)
             Finv = np.linalg.inv(F)
             sp = speckles.get(i)
             if sp is None:
