@@ -43,7 +43,7 @@ import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from dic import gpu  # noqa: E402
 from dic import synthetic as sy  # noqa: E402
-from dic.correlate import _scale  # noqa: E402
+from dic.correlate import _scale, kernel_scalars  # noqa: E402
 from dic.image import Prepared  # noqa: E402
 from dic.kernels.icgn import icgn as cpu_icgn  # noqa: E402
 
@@ -108,18 +108,7 @@ class Case:
         return c, np.ascontiguousarray(p * self.scale), true
 
     def scalars(self):
-        s = self.s
-        min_valid = max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2)))
-        return (
-            s.half,
-            s.order,
-            s.max_iterations,
-            s.tolerance / s.half,
-            min_valid,
-            s.max_condition,
-            max(1.0, (s.search_radius + 2.0) / s.half),
-            s.min_zncc,
-        )
+        return kernel_scalars(self.s)
 
     def cpu(self, c, p0):
         return cpu_icgn(

@@ -173,6 +173,15 @@ def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
     return np.sort(order[first])
 
 
+def kernel_scalars(s: Settings) -> tuple:
+    """The scalar arguments of the IC-GN kernels (CPU and CUDA) after the point arrays, from the settings:
+    half-width, order, iterations, tolerance and divergence limit in units of the half-width, fewest valid
+    pixels, largest condition number, lowest ZNCC."""
+    min_valid = max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2)))
+    return (s.half, s.order, s.max_iterations, s.tolerance / s.half, min_valid, s.max_condition,
+            max(1.0, (s.search_radius + 2.0) / s.half), s.min_zncc)
+
+
 class _Problem:
     """What the kernel needs for one image pair, prepared once."""
 
@@ -190,7 +199,6 @@ class _Problem:
         self.def_coef = deformed.coef
         self.ref_f, self.ref_gx, self.ref_gy = ref.gradients
         self.scale = _scale(s.n_params, s.half)
-        self.min_valid = max(6 if s.n_params == 6 else 12, int(np.ceil(s.min_valid_fraction * s.subset**2)))
         self._matches = None
 
     def refine(self, centers: np.ndarray, p_px: np.ndarray):
@@ -208,14 +216,7 @@ class _Problem:
             *images,
             np.ascontiguousarray(centers, dtype=np.int64),
             p0,
-            s.half,
-            s.order,
-            s.max_iterations,
-            s.tolerance / s.half,
-            self.min_valid,
-            s.max_condition,
-            max(1.0, (s.search_radius + 2.0) / s.half),
-            s.min_zncc,
+            *kernel_scalars(s),
         )
         return p / self.scale, status, zncc, iters
 
