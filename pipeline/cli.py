@@ -261,22 +261,15 @@ def _error_map(path: Path, pts, err, ok) -> None:
 
 
 def _read_grey(path: str) -> np.ndarray:
-    p = Path(path)
-    if not p.is_file():
-        raise SystemExit(f"dic-run: image not found: {p}")
-    if p.suffix.lower() in (".tif", ".tiff"):
-        import tifffile
+    """A grey image file, read as every frame is (:func:`dic.sequence.read_frame`); bad files exit clearly."""
+    from dic.sequence import read_frame
 
-        img = tifffile.imread(p)
-    else:
-        import cv2
-
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise SystemExit(f"dic-run: cannot read image {p}")
-    if img.ndim == 3:
-        raise SystemExit(f"dic-run: {p} has {img.shape[-1]} channels; give a grey image")
-    return img
+    if not Path(path).is_file():
+        raise SystemExit(f"dic-run: image not found: {path}")
+    try:
+        return read_frame(path, name="image").image
+    except (ValueError, TypeError) as e:
+        raise SystemExit(f"dic-run: {e}") from e
 
 
 def _pair(args) -> int:
