@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from dic import bspline  # noqa: E402
-from dic import synthetic as sy  # noqa: E402
+from synthetic import speckle as sy  # noqa: E402
 
 NOISE = 1.5
 SHAPE = (480, 640)

@@ -22,8 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from dic import synthetic as sy  # noqa: E402
 from dic.datasets import translation_series  # noqa: E402
+from synthetic import speckle as sy  # noqa: E402
 
 
 def main() -> None:

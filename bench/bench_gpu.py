@@ -42,10 +42,10 @@ sys.path.insert(0, str(ROOT))
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from dic import gpu  # noqa: E402
-from dic import synthetic as sy  # noqa: E402
 from dic.correlate import _scale, kernel_scalars  # noqa: E402
 from dic.image import Prepared  # noqa: E402
 from dic.kernels.icgn import icgn as cpu_icgn  # noqa: E402
+from synthetic import speckle as sy  # noqa: E402
 
 SUBSET = 31
 #: points of the warm-up calls (compilation): few, so that a run on the simulator stays short

@@ -3,7 +3,7 @@
     python bench/bench_pipeline_500mpx.py                     # 25 704 x 19 467 px (94.5 px/mm, 2400 dpi)
     python bench/bench_pipeline_500mpx.py --px-per-mm 20      # ~22 Mpx, a quick run
 
-The frames are :func:`tracking.make_scene`'s compaction experiment with the letter's box (73 speckled
+The frames are :func:`synthetic.scene.make_scene`'s compaction experiment with the letter's box (73 speckled
 particles of 20 and 30 mm, 22 rigid) at piston steps 0 and 2, uint8 tiled (512 px) BigTIFF, rendered once in
 a separate process and cached under ``bench/cache/`` (shared with ``bench_tracking_memory.py``).
 

@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from dic import synthetic as sy  # noqa: E402
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises  # noqa: E402
+from synthetic import speckle as sy  # noqa: E402
 
 SHAPE = (280, 300)
 C = (150.0, 140.0)

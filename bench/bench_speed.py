@@ -23,10 +23,10 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from dic import synthetic as sy  # noqa: E402
 from dic.correlate import _Problem  # noqa: E402
 from dic.image import Prepared  # noqa: E402
 from dic.kernels.icgn import icgn  # noqa: E402
+from synthetic import speckle as sy  # noqa: E402
 
 SHAPE = (800, 1000)
 STARTUP = """

@@ -3,7 +3,7 @@
     python bench/bench_tracking_memory.py                      # ~500 Mpx frames (94.5 px/mm, 2400 dpi)
     python bench/bench_tracking_memory.py --px-per-mm 20       # ~22 Mpx, a quick run
 
-The scene is :func:`tracking.make_scene` with the letter's box (264 x 198 mm inside a 4 mm dark margin,
+The scene is :func:`synthetic.scene.make_scene` with the letter's box (264 x 198 mm inside a 4 mm dark margin,
 ~100 particles of 20 and 30 mm): at 94.5 px/mm a frame is 19 467 x 25 704 px = 500 Mpx, uint8, tiled
 (512 px) BigTIFF. Frames are rendered tile row by tile row in a separate process (its memory is not
 counted) and cached under ``bench/cache/`` (git-ignored); a second run reuses them.
@@ -33,7 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench._common import machine, table  # noqa: E402
-from tracking import TrackSettings, make_scene, open_frame, segment, track  # noqa: E402
+from synthetic.scene import make_scene  # noqa: E402
+from tracking import TrackSettings, open_frame, segment, track  # noqa: E402
 
 BOX_MM = (264.0, 198.0)
 CACHE = ROOT / "bench" / "cache"

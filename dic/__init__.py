@@ -5,8 +5,9 @@
 >>> r = dic.correlate(reference, deformed, points, settings=s)       # doctest: +SKIP
 """
 
-from dic import strain, synthetic
+from dic import strain
 from dic.correlate import Result, correlate
+from dic.points import grid_points
 from dic.sequence import FrameResult, correlate_sequence
 from dic.settings import Settings
 from dic.status import Status, status_counts
@@ -19,8 +20,8 @@ __all__ = [
     "Status",
     "correlate",
     "correlate_sequence",
+    "grid_points",
     "status_counts",
     "strain",
-    "synthetic",
     "__version__",
 ]

@@ -99,7 +99,7 @@ def _write_csv(path: Path, r) -> None:
 
 def _pair_demo(args) -> int:
     import dic
-    from dic import synthetic as sy
+    from synthetic import speckle as sy
 
     shape = (400, 520)
     center = (260.0, 200.0)
@@ -274,13 +274,12 @@ def _read_grey(path: str) -> np.ndarray:
 
 def _pair(args) -> int:
     import dic
-    from dic import synthetic as sy
 
     ref = _read_grey(args.pair[0])
     de = _read_grey(args.pair[1])
     if ref.shape != de.shape:
         raise SystemExit(f"dic-run: {args.pair[1]} has shape {de.shape}, {args.pair[0]} has {ref.shape}")
-    pts = sy.grid_points(ref.shape, step=args.step, margin=args.subset // 2 + 2)
+    pts = dic.grid_points(ref.shape, step=args.step, margin=args.subset // 2 + 2)
     t = time.perf_counter()
     r = dic.correlate(ref, de, pts, settings=_settings(args))
     dt = time.perf_counter() - t

@@ -1,6 +1,6 @@
 """``dic-run --demo OUT_DIR``: a synthetic compaction experiment with known truth, through the whole pipeline.
 
-The scene (:func:`tracking.make_scene`) is a bidisperse packing of soft and rigid disks compressed by a
+The scene (:func:`synthetic.scene.make_scene`) is a bidisperse packing of soft and rigid disks compressed by a
 piston, each particle with its own analytically rendered speckle and an exactly known affine motion. The
 demo writes the frames as TIFFs and a force log, runs the same pipeline as ``--particles``, and compares
 what it measured with the truth: displacement and von Mises errors, packing fraction and coordination,
@@ -20,8 +20,7 @@ import metrics
 from dic.strain import right_cauchy_green, von_mises
 from pipeline.config import build
 from pipeline.run import run_particles
-from tracking import make_scene
-from tracking.scene import SpeckleStyle
+from synthetic.scene import SpeckleStyle, make_scene
 
 log = logging.getLogger("pipeline")
 

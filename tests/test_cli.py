@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import tifffile
 
-from dic import synthetic as sy
 from pipeline.cli import main
+from synthetic import speckle as sy
 
 
 def test_pair_demo_reports_measured_against_true(tmp_path, capsys):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import dic
-from dic import synthetic as sy
 from dic.status import Status
+from synthetic import speckle as sy
 
 SHAPE = (300, 380)
 CENTER = (190.0, 150.0)

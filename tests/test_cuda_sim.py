@@ -22,12 +22,12 @@ import pytest
 
 import dic
 from dic import gpu
-from dic import synthetic as sy
 from dic.correlate import _scale
 from dic.image import Prepared
 from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic
 from dic.kernels.icgn import icgn
 from dic.status import Status
+from synthetic import speckle as sy
 
 ROOT = Path(__file__).resolve().parents[1]
 WORKER = Path(__file__).with_name("_cuda_sim_worker.py")

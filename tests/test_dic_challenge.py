@@ -13,8 +13,8 @@ import pytest
 import tifffile
 
 import dic
-from dic import synthetic as sy
 from dic.datasets import translation_series
+from synthetic import speckle as sy
 
 log = logging.getLogger(__name__)
 

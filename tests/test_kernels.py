@@ -9,11 +9,11 @@ from scipy import ndimage
 
 import dic
 from dic import bspline
-from dic import synthetic as sy
 from dic.fftinit import integer_search
 from dic.kernels import icgn as K
 from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic
 from dic.status import Status
+from synthetic import speckle as sy
 from tests import naive
 
 

@@ -14,9 +14,9 @@ import pytest
 import tifffile
 
 import dic
-from dic import synthetic as sy
 from dic.sequence import SequenceCorrelator, Window, correlate_sequence
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
+from synthetic import speckle as sy
 
 SHAPE = (280, 300)
 C = (150.0, 140.0)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import tifffile
 
+from synthetic.scene import make_scene
 from tracking.io import frame_list, natural_key, open_frame, write_tiled_tiff
-from tracking.scene import make_scene
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy import ndimage as ndi
 
-from tracking import extract_roi, extract_rois, make_scene, segment, track
+from synthetic.scene import make_scene
+from tracking import extract_roi, extract_rois, segment, track
 from tracking.motion import ParticleMotion
 
 STEP = 6

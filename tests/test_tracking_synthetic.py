@@ -11,7 +11,8 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from tracking import KindRule, TrackSettings, TrackStatus, classify, make_scene, segment, track
+from synthetic.scene import make_scene
+from tracking import KindRule, TrackSettings, TrackStatus, classify, segment, track
 from tracking.motion import polar_angle
 
 PX_PER_MM = 5.0

@@ -14,7 +14,6 @@ Typical use::
 from tracking.io import FrameReader, frame_list, natural_key, open_frame, write_tiled_tiff
 from tracking.motion import ParticleMotion, polar_angle, rotation_matrix
 from tracking.roi import ParticleROI, extract_roi, extract_rois
-from tracking.scene import Pose, Scene, SpeckleStyle, make_scene
 from tracking.segment import KindRule, Particle, ParticleTable, classify, segment
 from tracking.track import Tracks, TrackSettings, TrackStatus, track
 
@@ -30,10 +29,6 @@ __all__ = [
     "ParticleROI",
     "extract_roi",
     "extract_rois",
-    "Scene",
-    "Pose",
-    "SpeckleStyle",
-    "make_scene",
     "KindRule",
     "Particle",
     "ParticleTable",

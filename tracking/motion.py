@@ -2,7 +2,7 @@
 
 ``M`` is a rotation for rigid particles and a general 2 x 2 map (rotation times stretch) for soft ones;
 the reported rotation is the polar rotation of ``M``, ``atan2(M10 - M01, M00 + M11)``, in degrees, positive
-clockwise on screen (y down), as in :func:`dic.synthetic.rotation`.
+clockwise on screen (y down), as in :func:`synthetic.speckle.rotation`.
 """
 
 from __future__ import annotations

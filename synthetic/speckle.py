@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dic.kernels.render import gaussian_blobs
+from dic.points import grid_points  # re-exported: tests and benchmarks place their points with it
+from synthetic._blobs import gaussian_blobs
 
 __all__ = [
     "Speckle",
@@ -345,15 +346,6 @@ def image_pair(
     ref = render(speckle, shape, None, noise=noise, bits=bits, seed=rng)
     deformed = render(speckle, shape, field, noise=noise, bits=bits, seed=rng)
     return ref, deformed, speckle
-
-
-def grid_points(shape: tuple[int, int], *, step: int, margin: int) -> np.ndarray:
-    """Integer ``(x, y)`` points on a regular grid at least ``margin`` px from the image border."""
-    rows, cols = shape
-    xs = np.arange(margin, cols - margin, step)
-    ys = np.arange(margin, rows - margin, step)
-    X, Y = np.meshgrid(xs, ys)
-    return np.column_stack([X.ravel(), Y.ravel()]).astype(np.float64)
 
 
 def disk(center: tuple[float, float], radius: float):

@@ -26,8 +26,8 @@ Motion at step ``k``
     So every particle touches its neighbours in the reference frame, and nothing ever overlaps.
 Rendering
     Each particle is rendered only inside its deformed bounding box, by row blocks: pixels whose centre maps
-    back inside the reference disk take the particle's analytic speckle (:func:`dic.synthetic.render` with the
-    particle's :class:`dic.synthetic.Affine` field); the edge is anti-aliased with the signed distance to the
+    back inside the reference disk take the particle's analytic speckle (:func:`synthetic.speckle.render` with the
+    particle's :class:`synthetic.speckle.Affine` field); the edge is anti-aliased with the signed distance to the
     deformed boundary. Large frames go to a tiled BigTIFF one tile row at a time (:meth:`Scene.write`).
 Kinds
     Soft and rigid particles have speckles of different mean grey level: the default speckle ``background``
@@ -35,7 +35,7 @@ Kinds
     segmentation's default kind rule ("rigid = the darker class") therefore classifies them.
 
 Coordinates are pixels, ``(x, y)`` with ``y`` down; angles in degrees, positive clockwise on screen (y down),
-as in :func:`dic.synthetic.rotation`.
+as in :func:`synthetic.speckle.rotation`.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dic.synthetic import Affine, Speckle, make_speckle, render
+from synthetic.speckle import Affine, Speckle, make_speckle, render
 from tracking.io import write_tiled_tiff
 
 __all__ = ["SpeckleStyle", "Pose", "Scene", "make_scene"]
@@ -58,7 +58,7 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class SpeckleStyle:
-    """Speckle of one particle kind (in pixels and grey levels), see :func:`dic.synthetic.make_speckle`."""
+    """Speckle of one particle kind (in pixels and grey levels), see :func:`synthetic.speckle.make_speckle`."""
 
     background: float
     density: float = 0.03
@@ -164,7 +164,7 @@ class Scene:
         return Pose(new, new - c, self.angles[step].copy(), F)
 
     def field(self, particle: int, step: int, pose: Pose | None = None) -> Affine:
-        """The map reference -> frame ``step`` of one particle, as a :class:`dic.synthetic.Affine` field
+        """The map reference -> frame ``step`` of one particle, as a :class:`synthetic.speckle.Affine` field
         (``pose``: ``self.pose(step)`` when the caller has it already)."""
         p = self.pose(step) if pose is None else pose
         A = p.F[particle] - np.eye(2)
@@ -334,7 +334,7 @@ class Scene:
                 for c0 in range(0, cols, tile):
                     yield self._quantise(band[:, c0 : c0 + tile] * scale, dtype)
 
-        desc = f"tracking.scene step={step} px_per_mm={self.px_per_mm} n={self.n_particles} seed={self.seed}"
+        desc = f"synthetic.scene step={step} px_per_mm={self.px_per_mm} n={self.n_particles} seed={self.seed}"
         return write_tiled_tiff(
             path, self.shape, tiles(), dtype=dtype, tile=tile, compression=compression, description=desc
         )
