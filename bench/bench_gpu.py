@@ -42,8 +42,9 @@ sys.path.insert(0, str(ROOT))
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from dic import gpu  # noqa: E402
-from dic.correlate import _scale, kernel_scalars  # noqa: E402
+from dic.correlate import _scale, kernel_options  # noqa: E402
 from dic.image import Prepared  # noqa: E402
+from dic.kernels.icgn import Images  # noqa: E402
 from dic.kernels.icgn import icgn as cpu_icgn  # noqa: E402
 from synthetic import speckle as sy  # noqa: E402
 
@@ -94,8 +95,9 @@ class Case:
     def __init__(self, ref_p: Prepared, def_p: Prepared, field, shape="affine", interpolation="bicubic"):
         self.s = dic.Settings(subset=SUBSET, shape=shape, interpolation=interpolation)
         self.ref_p, self.def_p, self.field = ref_p, def_p, field
-        self.f, self.gx, self.gy = ref_p.gradients
         self.valid = ref_p.finite.astype(np.uint8)
+        self.images = Images(*ref_p.gradients, self.valid, def_p.coef, def_p.bad)
+        self.opts = kernel_options(self.s)
         self.scale = _scale(self.s.n_params, self.s.half)
 
     def starts(self, pts):
@@ -107,16 +109,11 @@ class Case:
         p[:, 0], p[:, vi] = np.rint(true[:, 0]), np.rint(true[:, 1])
         return c, np.ascontiguousarray(p * self.scale), true
 
-    def scalars(self):
-        return kernel_scalars(self.s)
-
     def cpu(self, c, p0):
-        return cpu_icgn(
-            self.f, self.gx, self.gy, self.def_p.coef, self.valid, self.def_p.bad, c, p0, *self.scalars()
-        )
+        return cpu_icgn(self.images, c, p0, self.opts)
 
     def gpu(self, images, c, p0, **kw):
-        return gpu.icgn(*images, c, p0, *self.scalars(), **kw)
+        return gpu.icgn(images, c, p0, self.opts, **kw)
 
 
 def _best(fn, repeat):
@@ -232,12 +229,11 @@ def main(argv=None) -> None:
     gpu_runs = {}
     images = None
     if has_gpu:
-        t = time.perf_counter()
-        dev = gpu.DeviceImages(ref_p, def_p, case.valid)
-        images = (dev.ref_f, dev.ref_gx, dev.ref_gy, dev.def_coef, dev.ref_valid, dev.def_bad)
-        mb = sum(a.nbytes for a in (*ref_p.gradients, def_p.coef, def_p.bad, case.valid)) / 2**20
-        print(f"image upload: {mb:.0f} MB in {time.perf_counter() - t:.3f} s")
-        results["image_upload_s"] = dev.upload_seconds
+        up: dict = {}
+        images = gpu.device_images(ref_p, def_p, case.valid, timings=up)
+        mb = sum(a.nbytes for a in case.images) / 2**20
+        print(f"image upload: {mb:.0f} MB in {up['upload']:.3f} s")
+        results["image_upload_s"] = up["upload"]
         t = time.perf_counter()
         case.gpu(images, c_small, p_small)
         results["gpu_compile_s"] = time.perf_counter() - t
@@ -329,8 +325,7 @@ def main(argv=None) -> None:
             if other is None:  # quintic needs its own prefilter
                 rq, dq = Prepared(ref, 5), Prepared(de, 5)
                 other = Case(rq, dq, field, shape, interp)
-                dev5 = gpu.DeviceImages(rq, dq, other.valid)
-                imgs = (dev5.ref_f, dev5.ref_gx, dev5.ref_gy, dev5.def_coef, dev5.ref_valid, dev5.def_bad)
+                imgs = gpu.device_images(rq, dq, other.valid)
             else:
                 imgs = images
             cc, pp, tt = other.starts(_grid(size, int(args.sweep_points)))

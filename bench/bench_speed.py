@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from dic.correlate import _Problem  # noqa: E402
+from dic.correlate import _Problem, kernel_options  # noqa: E402
 from dic.image import Prepared  # noqa: E402
 from dic.kernels.icgn import icgn  # noqa: E402
 from synthetic import speckle as sy  # noqa: E402
@@ -137,27 +137,10 @@ def main() -> None:
     p0[:, 0], p0[:, 3] = true[:, 0] / s.half, true[:, 1] / s.half
     times = {}
     for mi in (1, 2, 3):
-        args = (
-            prob.ref_f,
-            prob.ref_gx,
-            prob.ref_gy,
-            prob.def_coef,
-            prob.ref_valid,
-            prob.def_bad,
-            c,
-            p0,
-            s.half,
-            3,
-            mi,
-            1e-12,
-            400,
-            1e8,
-            2.0,
-            0.9,
-        )
-        icgn(*args)
+        opts = kernel_options(s)._replace(max_iterations=mi, tolerance=1e-12, min_valid=400, max_shift=2.0)
+        icgn(prob.images, c, p0, opts)
         t = time.perf_counter()
-        icgn(*args)
+        icgn(prob.images, c, p0, opts)
         times[mi] = time.perf_counter() - t
     per_it = (times[3] - times[1]) / 2
     setup = times[1] - per_it
@@ -166,7 +149,7 @@ def main() -> None:
         table(
             [
                 {
-                    "stage": "subset set-up (gather, Hessian, inverse, checks)",
+                    "stage": "subset set-up (mean, Hessian, inverse, checks)",
                     "us/point": 1e6 * setup / len(c),
                 },
                 {

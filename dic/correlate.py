@@ -28,7 +28,7 @@ from dic import gpu
 from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
-from dic.kernels.icgn import icgn
+from dic.kernels.icgn import IcgnOptions, Images, icgn
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
 
@@ -173,13 +173,20 @@ def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
     return np.sort(order[first])
 
 
-def kernel_scalars(s: Settings) -> tuple:
-    """The scalar arguments of the IC-GN kernels (CPU and CUDA) after the point arrays, from the settings:
-    half-width, order, iterations, tolerance and divergence limit in units of the half-width, fewest valid
-    pixels, largest condition number, lowest ZNCC."""
-    min_valid = max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2)))
-    return (s.half, s.order, s.max_iterations, s.tolerance / s.half, min_valid, s.max_condition,
-            max(1.0, (s.search_radius + 2.0) / s.half), s.min_zncc)
+def kernel_options(s: Settings) -> IcgnOptions:
+    """The scalar options of the IC-GN kernels (CPU and CUDA), from the settings: half-width, order,
+    iterations, tolerance and divergence limit in units of the half-width, fewest valid pixels, largest
+    condition number, lowest ZNCC."""
+    return IcgnOptions.make(
+        half=s.half,
+        order=s.order,
+        max_iterations=s.max_iterations,
+        tolerance=s.tolerance / s.half,
+        min_valid=max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2))),
+        max_condition=s.max_condition,
+        max_shift=max(1.0, (s.search_radius + 2.0) / s.half),
+        min_zncc=s.min_zncc,
+    )
 
 
 class _Problem:
@@ -189,35 +196,26 @@ class _Problem:
         self.s = s
         self.backend = backend
         self._prepared = (ref, deformed)
-        self._device = None  # gpu.DeviceImages, uploaded on the first GPU refinement
+        self._device = None  # gpu.device_images, uploaded on the first GPU refinement
         valid = ref.finite if mask is None else (ref.finite & mask)
         self.ref = ref.data
         self.deformed = deformed.data
         self.ref_valid_bool = valid
-        self.ref_valid = valid.astype(np.uint8)
-        self.def_bad = deformed.bad
-        self.def_coef = deformed.coef
-        self.ref_f, self.ref_gx, self.ref_gy = ref.gradients
+        f, gx, gy = ref.gradients
+        self.images = Images(f, gx, gy, valid.astype(np.uint8), deformed.coef, deformed.bad)
         self.scale = _scale(s.n_params, s.half)
         self._matches = None
 
     def refine(self, centers: np.ndarray, p_px: np.ndarray):
         s = self.s
         p0 = np.ascontiguousarray(p_px * self.scale)
+        centers = np.ascontiguousarray(centers, dtype=np.int64)
         if self.backend == "cuda":
             if self._device is None:
-                self._device = gpu.DeviceImages(*self._prepared, self.ref_valid)
-            d = self._device
-            kernel, images = gpu.icgn, (d.ref_f, d.ref_gx, d.ref_gy, d.def_coef, d.ref_valid, d.def_bad)
+                self._device = gpu.device_images(*self._prepared, self.images.ref_valid)
+            p, status, zncc, iters = gpu.icgn(self._device, centers, p0, kernel_options(s))
         else:
-            kernel = icgn
-            images = (self.ref_f, self.ref_gx, self.ref_gy, self.def_coef, self.ref_valid, self.def_bad)
-        p, status, zncc, iters = kernel(
-            *images,
-            np.ascontiguousarray(centers, dtype=np.int64),
-            p0,
-            *kernel_scalars(s),
-        )
+            p, status, zncc, iters = icgn(self.images, centers, p0, kernel_options(s))
         return p / self.scale, status, zncc, iters
 
     def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

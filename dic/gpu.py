@@ -2,9 +2,10 @@
 
 The kernel itself is :mod:`dic.kernels.cuda_icgn` (a pure function of device arrays and scalars); this
 module decides whether it runs (:func:`resolve_backend`), keeps the images the kernel reads on the GPU
-for as long as their :class:`dic.image.Prepared` lives (:class:`DeviceImages`: a sequence uploads each
+for as long as their :class:`dic.image.Prepared` lives (:func:`device_images`: a sequence uploads each
 frame once, however many correlations use it), and wraps the launch in :func:`icgn`, which takes the
-arguments of :func:`dic.kernels.icgn.icgn` and returns its outputs.
+packed arguments of :func:`dic.kernels.icgn.icgn` (:class:`~dic.kernels.icgn.Images`, centres, starts,
+:class:`~dic.kernels.icgn.IcgnOptions`) and returns its outputs.
 
 ``numba.cuda`` is imported lazily, on the first call that needs it: ``import dic`` works without
 numba-cuda, without a CUDA driver and without a GPU, and the CPU backend never touches CUDA. Under the
@@ -21,6 +22,7 @@ import weakref
 
 import numpy as np
 
+from dic.kernels.icgn import IcgnOptions, Images
 from dic.settings import BACKENDS
 
 __all__ = [
@@ -29,7 +31,7 @@ __all__ = [
     "cuda_available",
     "cuda_unavailable_reason",
     "resolve_backend",
-    "DeviceImages",
+    "device_images",
     "icgn",
 ]
 
@@ -109,58 +111,54 @@ def _upload_once(prepared, key: str, make):
     return per[key]
 
 
-class DeviceImages:
-    """The images the IC-GN kernel reads, on the GPU.
+def device_images(reference, deformed, ref_valid: np.ndarray, *, timings: dict | None = None) -> Images:
+    """The :class:`~dic.kernels.icgn.Images` the IC-GN kernel reads, on the GPU.
 
     Reference values and gradients, and the deformed image's B-spline coefficients and bad-pixel map, are
     uploaded once per :class:`dic.image.Prepared` and shared by every correlation that uses it; only the
-    reference's valid map (it depends on the mask of each call) is uploaded per instance.
-
-    Attributes
-    ----------
-    ref_f, ref_gx, ref_gy, def_coef, ref_valid, def_bad : device arrays
-        As the arguments of :func:`dic.kernels.icgn.icgn`.
-    upload_seconds : float
-        Time this instance spent copying to the GPU (0 for arrays already there).
+    reference's valid map (it depends on the mask of each call) is uploaded per call. ``timings``, when
+    given, gets ``upload`` (seconds this call spent copying to the GPU; 0 for arrays already there).
     """
+    cuda = _cuda()
+    t = time.perf_counter()
+    ref_f, ref_gx, ref_gy = _upload_once(
+        reference, "gradients", lambda: tuple(cuda.to_device(a) for a in reference.gradients)
+    )
+    images = Images(
+        ref_f=ref_f,
+        ref_gx=ref_gx,
+        ref_gy=ref_gy,
+        ref_valid=cuda.to_device(np.ascontiguousarray(ref_valid, dtype=np.uint8)),
+        def_coef=_upload_once(deformed, "coef", lambda: cuda.to_device(deformed.coef)),
+        def_bad=_upload_once(deformed, "bad", lambda: cuda.to_device(deformed.bad)),
+    )
+    cuda.synchronize()
+    if timings is not None:
+        timings["upload"] = timings.get("upload", 0.0) + time.perf_counter() - t
+    return images
 
-    def __init__(self, reference, deformed, ref_valid: np.ndarray):
-        cuda = _cuda()
-        t = time.perf_counter()
-        self.ref_f, self.ref_gx, self.ref_gy = _upload_once(
-            reference, "gradients", lambda: tuple(cuda.to_device(a) for a in reference.gradients)
+
+#: dtype of each image array the kernel reads
+_IMAGE_DTYPES = {"ref_valid": np.uint8, "def_bad": np.uint8}
+
+
+def _on_device(cuda, images: Images) -> Images:
+    """``images`` with every numpy array copied to the GPU (device arrays are kept as they are)."""
+    return Images(
+        *(
+            cuda.to_device(np.ascontiguousarray(a, dtype=_IMAGE_DTYPES.get(name, np.float64)))
+            if isinstance(a, np.ndarray)
+            else a
+            for name, a in zip(Images._fields, images, strict=True)
         )
-        self.def_coef = _upload_once(deformed, "coef", lambda: cuda.to_device(deformed.coef))
-        self.def_bad = _upload_once(deformed, "bad", lambda: cuda.to_device(deformed.bad))
-        self.ref_valid = cuda.to_device(np.ascontiguousarray(ref_valid, dtype=np.uint8))
-        cuda.synchronize()
-        self.upload_seconds = time.perf_counter() - t
-
-
-def _on_device(cuda, a, dtype):
-    """``a`` itself if it is a device array already, else a device copy of it."""
-    if isinstance(a, np.ndarray):
-        return cuda.to_device(np.ascontiguousarray(a, dtype=dtype))
-    return a
+    )
 
 
 def icgn(
-    ref_f,
-    ref_gx,
-    ref_gy,
-    def_coef,
-    ref_valid,
-    def_bad,
-    centers,
-    p0,
-    half,
-    order,
-    max_iterations,
-    tolerance,
-    min_valid,
-    max_condition,
-    max_shift,
-    min_zncc,
+    images: Images,
+    centers: np.ndarray,
+    p0: np.ndarray,
+    opts: IcgnOptions,
     *,
     block: int = BLOCK,
     max_registers: int | None = None,
@@ -168,8 +166,8 @@ def icgn(
 ):
     """:func:`dic.kernels.icgn.icgn` on the GPU: the same arguments and the same outputs.
 
-    The image arguments may be numpy arrays (copied to the GPU for this call) or device arrays
-    (:class:`DeviceImages`, reused). ``centers`` ``(N, 2)`` and ``p0`` ``(N, nparam)`` are host arrays;
+    The arrays of ``images`` may be numpy arrays (copied to the GPU for this call) or device arrays
+    (:func:`device_images`, reused). ``centers`` ``(N, 2)`` and ``p0`` ``(N, nparam)`` are host arrays;
     they are transposed (so that consecutive threads read consecutive addresses) and, when the points are
     not already in row-major order, sorted by ``(y, x)`` for the launch (so that the threads of a warp
     read overlapping subsets), and the outputs are put back in the caller's order.
@@ -189,13 +187,13 @@ def icgn(
     -------
     p : ndarray (N, nparam) float64, status : (N,) int8, zncc : (N,) float64, iterations : (N,) int32
     """
-    from dic.kernels.cuda_icgn import icgn_kernel
+    from dic.kernels.cuda_icgn import Outputs, icgn_kernel
 
     cuda = _cuda()
     centers = np.asarray(centers, dtype=np.int64)
     p0 = np.asarray(p0, dtype=np.float64)
     n, nparam = p0.shape
-    kernel = icgn_kernel(int(nparam), int(order), max_registers)  # validates the combination
+    kernel = icgn_kernel(int(nparam), int(opts.order), max_registers)  # validates the combination
     if n == 0:
         return (
             np.empty((0, nparam)),
@@ -210,45 +208,25 @@ def icgn(
     perm = None if n < 2 or bool(np.all(key[1:] >= key[:-1])) else np.argsort(key, kind="stable")
     c_t = centers.T if perm is None else centers[perm].T
     p_t = p0.T if perm is None else p0[perm].T
-    d_img = [
-        _on_device(cuda, ref_f, np.float64),
-        _on_device(cuda, ref_gx, np.float64),
-        _on_device(cuda, ref_gy, np.float64),
-        _on_device(cuda, def_coef, np.float64),
-        _on_device(cuda, ref_valid, np.uint8),
-        _on_device(cuda, def_bad, np.uint8),
-    ]
+    d_images = _on_device(cuda, images)
     d_c = cuda.to_device(np.ascontiguousarray(c_t))
     d_p0 = cuda.to_device(np.ascontiguousarray(p_t))
-    d_p = cuda.device_array((nparam, n), dtype=np.float64)
-    d_status = cuda.device_array(n, dtype=np.int8)
-    d_zncc = cuda.device_array(n, dtype=np.float64)
-    d_iter = cuda.device_array(n, dtype=np.int32)
+    out = Outputs(
+        p=cuda.device_array((nparam, n), dtype=np.float64),
+        status=cuda.device_array(n, dtype=np.int8),
+        zncc=cuda.device_array(n, dtype=np.float64),
+        iterations=cuda.device_array(n, dtype=np.int32),
+    )
     cuda.synchronize()
     t1 = time.perf_counter()
     grid = (n + block - 1) // block
-    kernel[grid, block](
-        *d_img,
-        d_c,
-        d_p0,
-        int(half),
-        int(max_iterations),
-        float(tolerance),
-        int(min_valid),
-        float(max_condition),
-        float(max_shift),
-        float(min_zncc),
-        d_p,
-        d_status,
-        d_zncc,
-        d_iter,
-    )
+    kernel[grid, block](d_images, d_c, d_p0, opts, out)
     cuda.synchronize()
     t2 = time.perf_counter()
-    p = np.ascontiguousarray(d_p.copy_to_host().T)
-    status = d_status.copy_to_host()
-    zncc = d_zncc.copy_to_host()
-    iterations = d_iter.copy_to_host()
+    p = np.ascontiguousarray(out.p.copy_to_host().T)
+    status = out.status.copy_to_host()
+    zncc = out.zncc.copy_to_host()
+    iterations = out.iterations.copy_to_host()
     if perm is not None:
         inv = np.empty_like(perm)
         inv[perm] = np.arange(n)

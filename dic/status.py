@@ -1,10 +1,16 @@
-"""Per-point status codes shared by every layer (DESIGN.md: "status, not sentinels")."""
+"""Per-point status codes shared by every layer (DESIGN.md: "status, not sentinels").
+
+The codes themselves live in :mod:`dic.kernels.status`, where the kernels that return them can see them;
+:class:`Status` is the public enum over the same values.
+"""
 
 from __future__ import annotations
 
 from enum import IntEnum
 
 import numpy as np
+
+from dic.kernels import status as _codes
 
 
 class Status(IntEnum):
@@ -14,15 +20,15 @@ class Status(IntEnum):
     The integer values are stable: they are stored in output files.
     """
 
-    CONVERGED = 0  #: warp increment fell below the tolerance and ZNCC >= min_zncc
-    MAX_ITERATIONS = 1  #: tolerance not reached within max_iterations
-    DIVERGED = 2  #: warp left the search region or grew without bound
-    OUT_OF_BOUNDS = 3  #: the warped subset left the deformed image
-    TOO_FEW_VALID = 4  #: fewer valid (in-mask, in-image) pixels than min_valid_fraction of the subset
-    ILL_CONDITIONED = 5  #: Hessian singular or too ill-conditioned (no texture, 1-D texture)
-    LOW_ZNCC = 6  #: converged, but the match is poorer than min_zncc
-    NAN_INPUT = 7  #: NaN or inf in the image data under the subset
-    NOT_COMPUTED = 8  #: not attempted (e.g. no start could be found)
+    CONVERGED = _codes.CONVERGED  #: warp increment fell below the tolerance and ZNCC >= min_zncc
+    MAX_ITERATIONS = _codes.MAX_ITERATIONS  #: tolerance not reached within max_iterations
+    DIVERGED = _codes.DIVERGED  #: warp left the search region or grew without bound
+    OUT_OF_BOUNDS = _codes.OUT_OF_BOUNDS  #: the warped subset left the deformed image
+    TOO_FEW_VALID = _codes.TOO_FEW_VALID  #: fewer valid (in-mask, in-image) pixels than min_valid_fraction
+    ILL_CONDITIONED = _codes.ILL_CONDITIONED  #: Hessian singular or too ill-conditioned (no or 1-D texture)
+    LOW_ZNCC = _codes.LOW_ZNCC  #: converged, but the match is poorer than min_zncc
+    NAN_INPUT = _codes.NAN_INPUT  #: NaN or inf in the image data under the subset
+    NOT_COMPUTED = _codes.NOT_COMPUTED  #: not attempted (e.g. no start could be found)
 
 
 #: statuses that say "the correlation itself failed; another start might succeed"

@@ -4,7 +4,7 @@
 
 The simulator must be chosen before ``numba.cuda`` is first imported, and the rest of the test suite
 imports numba normally, so the simulated runs happen in this separate process. ``JOB.pkl`` holds the
-inputs made by the test (kernel argument tuples, interpolation probes, image pairs for dic.correlate);
+inputs made by the test (packed kernel arguments, interpolation probes, image pairs for dic.correlate);
 ``OUT.pkl`` receives the simulated outputs, which the test compares with the CPU's.
 """
 

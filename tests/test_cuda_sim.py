@@ -22,10 +22,10 @@ import pytest
 
 import dic
 from dic import gpu
-from dic.correlate import _scale
+from dic.correlate import _scale, kernel_options
 from dic.image import Prepared
 from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic
-from dic.kernels.icgn import icgn
+from dic.kernels.icgn import Images, icgn
 from dic.status import Status
 from synthetic import speckle as sy
 
@@ -54,14 +54,14 @@ POINTS = np.array(
 
 
 def _kernel_args(shape, interpolation, *, mask=None, points=POINTS, start_error=0.0, seed=3, **kw):
-    """Arguments of ``icgn`` for one case (as dic.correlate builds them), starts at the rounded truth."""
+    """Arguments of ``icgn`` for one case, built as dic.correlate builds them (``kernel_options`` of the
+    case's settings, some overridden by ``kw``), starts at the rounded truth."""
     s = dic.Settings(subset=SUBSET, shape=shape, interpolation=interpolation)
     field, ref, de = _pair(
         seed, nan_patch=kw.pop("nan_patch", False), striped_patch=kw.pop("striped_patch", False)
     )
     rp, dp = Prepared(ref, s.order), Prepared(de, s.order)
     valid = rp.finite if mask is None else rp.finite & mask
-    f, gx, gy = rp.gradients
     centers = np.rint(points).astype(np.int64)
     true = field.displacement(centers.astype(np.float64))
     vi = 3 if s.n_params == 6 else 6
@@ -69,33 +69,9 @@ def _kernel_args(shape, interpolation, *, mask=None, points=POINTS, start_error=
     p_px[:, 0] = np.round(true[:, 0]) + start_error
     p_px[:, vi] = np.round(true[:, 1])
     p0 = np.ascontiguousarray(p_px * _scale(s.n_params, s.half))
-    opts = {
-        "max_iterations": 40,
-        "tolerance": 1e-3 / s.half,
-        "min_valid": 60,
-        "max_condition": 1e8,
-        "max_shift": 2.0,
-        "min_zncc": 0.9,
-    }
-    opts.update(kw)
-    return (
-        f,
-        gx,
-        gy,
-        dp.coef,
-        valid.astype(np.uint8),
-        dp.bad,
-        centers,
-        p0,
-        s.half,
-        s.order,
-        opts["max_iterations"],
-        opts["tolerance"],
-        opts["min_valid"],
-        opts["max_condition"],
-        opts["max_shift"],
-        opts["min_zncc"],
-    )
+    opts = kernel_options(s)._replace(min_valid=60, max_shift=2.0)
+    opts = type(opts).make(**{**opts._asdict(), **kw})
+    return Images(*rp.gradients, valid.astype(np.uint8), dp.coef, dp.bad), centers, p0, opts
 
 
 def _kernel_cases() -> list[tuple[str, tuple, int]]:

@@ -159,5 +159,8 @@ def test_icgn_matches_a_direct_znssd_minimisation():
 
 
 def test_status_codes_in_the_kernel_match_the_enum():
-    assert K.S_CONVERGED == Status.CONVERGED and K.S_LOW_ZNCC == Status.LOW_ZNCC
-    assert K.S_ILL_CONDITIONED == Status.ILL_CONDITIONED and K.S_NAN_INPUT == Status.NAN_INPUT
+    from dic.kernels import status as codes
+
+    in_kernels = {name: value for name, value in vars(codes).items() if name.isupper()}
+    assert in_kernels == {s.name: int(s) for s in Status}
+    assert [int(s) for s in Status] == list(range(len(Status)))  # stored in files: values never move

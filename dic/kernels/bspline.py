@@ -179,3 +179,12 @@ def interpolate_quintic(c, x, y, wx, wy):
             + wx[5] * c[rr, q + 5]
         )
     return acc
+
+
+@scalar
+def spline_value(c, x, y, order, wx, wy):
+    """B-spline value at image point ``(x, y)`` for ``order`` 3 (:func:`interpolate_cubic`) or 5
+    (:func:`interpolate_quintic`, with ``wx``, ``wy`` length-6 scratch arrays)."""
+    if order == 3:
+        return interpolate_cubic(c, x, y)
+    return interpolate_quintic(c, x, y, wx, wy)

@@ -12,9 +12,21 @@ something. In these units the parameter vector is
 * affine (6):     ``[u, ux, uy, v, vx, vy]`` with ``u`` in units of ``h``;
 * quadratic (12): ``[u, ux, uy, uxx, uxy, uyy, v, vx, vy, vxx, vxy, vyy]``, second derivatives times ``h``.
 
-The orchestration (:mod:`dic.correlate`) converts from and to pixels. The CUDA twin of :func:`icgn` is
-:mod:`dic.kernels.cuda_icgn`; the scalar helpers below (``@scalar``) are compiled for both targets from
-this one source (:mod:`dic.kernels.targets`).
+The orchestration (:mod:`dic.correlate`) converts from and to pixels. The kernel's arguments are packed:
+:class:`Images` (the arrays), the per-point ``centers`` and starts, and :class:`IcgnOptions` (the scalars),
+the same for the CPU kernel :func:`icgn` and its CUDA twin :mod:`dic.kernels.cuda_icgn`. Everything one
+point does — the passes over its subset, the Gauss-Newton iterations, the status — is
+:func:`refine_point`, a ``@scalar`` function compiled for both targets from this one source
+(:mod:`dic.kernels.targets`), like the small maths it calls; the two kernels only spread the points over
+threads and give them workspaces.
+
+One pass per iteration: the ZNSSD residual needs the mean of the deformed subset before its sums, so each
+iteration accumulates ``sum g``, ``sum g^2``, ``sum f g`` and ``sum J g`` of the deformed values ``g``
+shifted by the reference mean (to keep the variance free of cancellation) and forms the right-hand side
+``sum J [(f - fm) - (df/dg)(g - gm)] = sum J f_c - (df/dg) (sum J g - gm sum J)`` from ``sum J`` and
+``sum J f_c``, computed once per point with the Hessian. Float64 throughout. Nothing is gathered: the
+subset's pixels are read in place, so a point's workspace does not grow with its subset (a whole
+particle of a 2400-dpi frame, millions of pixels, is one subset to :mod:`dic.register`).
 
 References
 ----------
@@ -28,24 +40,66 @@ doi:10.1016/j.optlaseng.2014.05.013.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-from dic.kernels.bspline import PAD, interpolate, interpolate_cubic, interpolate_quintic, scalar
-from dic.status import Status
+from dic.kernels import status as S
+from dic.kernels.bspline import PAD, spline_value
+from dic.kernels.targets import scalar
 
-S_CONVERGED = int(Status.CONVERGED)
-S_MAX_ITERATIONS = int(Status.MAX_ITERATIONS)
-S_DIVERGED = int(Status.DIVERGED)
-S_OUT_OF_BOUNDS = int(Status.OUT_OF_BOUNDS)
-S_TOO_FEW_VALID = int(Status.TOO_FEW_VALID)
-S_ILL_CONDITIONED = int(Status.ILL_CONDITIONED)
-S_LOW_ZNCC = int(Status.LOW_ZNCC)
-S_NAN_INPUT = int(Status.NAN_INPUT)
+__all__ = ["Images", "IcgnOptions", "icgn", "refine_point", "CHUNK", "VEC_ROWS"]
 
 #: points handled by one workspace allocation (parallel chunks)
 CHUNK = 16
+#: relative floor of the deformed subset's variance: below it (a flat subset, to float64 rounding of the
+#: one-pass sums) the point has diverged
+VARIANCE_FLOOR = 1e-14
+#: rows of the per-point vector workspace ``vec`` (each of length nparam): the steepest-descent row ``J``,
+#: ``sum J``, ``sum J (f - fm)``, ``sum J (g - fm)``, the right-hand side ``b``, the warp ``p``, its increment
+#: ``dp`` and the start ``p0`` the divergence test compares with
+V_J, V_JSUM, V_JF, V_JG, V_B, V_P, V_DP, V_P0 = range(8)
+VEC_ROWS = 8
+
+
+class Images(NamedTuple):
+    """The image arrays one IC-GN launch reads (CPU arrays, or the same on the GPU: :mod:`dic.gpu`).
+
+    Reference and deformed images share pixel coordinates (the deformed may be a window of another size).
+    """
+
+    ref_f: np.ndarray  #: (rows, cols) float64: reference value at the pixel nodes (its B-spline)
+    ref_gx: np.ndarray  #: (rows, cols) float64: its x derivative
+    ref_gy: np.ndarray  #: (rows, cols) float64: its y derivative
+    ref_valid: np.ndarray  #: (rows, cols) uint8: 1 where a reference pixel may enter a subset
+    def_coef: np.ndarray  #: (drows + 2 PAD, dcols + 2 PAD) float64: B-spline coefficients of the deformed image
+    #: (drows, dcols) uint8: 1 where interpolating the deformed image touches a non-finite pixel; (1, 1): none
+    def_bad: np.ndarray
+
+
+class IcgnOptions(NamedTuple):
+    """The scalar options of one IC-GN launch, in the kernel's units (see the module docstring)."""
+
+    half: int  #: subset half-width h: the subset is (2h + 1)^2 pixels
+    order: int  #: B-spline order of the deformed image (3 or 5)
+    max_iterations: int  #: Gauss-Newton iterations before MAX_ITERATIONS
+    tolerance: float  #: convergence threshold on the increment norm, units of h
+    min_valid: int  #: fewest valid pixels a subset may have
+    max_condition: float  #: largest accepted Frobenius condition number of the Hessian
+    #: a translation further than this from the start (units of h), or a gradient entry changed by more than
+    #: 1, has diverged
+    max_shift: float
+    min_zncc: float  #: converged points below this ZNCC are flagged LOW_ZNCC
+
+    @classmethod
+    def make(cls, **values) -> IcgnOptions:
+        """The options with each value cast to its field's type (the compiled kernels are specialised on
+        the types of their arguments: an int where a float is expected would compile a second variant)."""
+        return cls(**{name: (int if name in _INT_OPTIONS else float)(values[name]) for name in cls._fields})
+
+
+_INT_OPTIONS = ("half", "order", "max_iterations", "min_valid")
 #: reassociation and contraction only: NaN/inf checks must survive (no "nnan"/"ninf")
 FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
 
@@ -280,58 +334,187 @@ def diverged(du, dv, dux, duy, dvx, dvy, max_shift):
     )
 
 
+# ------------------------------------------------------------------------------------------ per-pixel passes
+@scalar
+def subset_bounds(cx, cy, half, rows, cols):
+    """Offsets ``(dy0, dy1, dx0, dx1)`` (inclusive) of the subset around ``(cx, cy)`` that lie in the image."""
+    return max(-half, -cy), min(half, rows - 1 - cy), max(-half, -cx), min(half, cols - 1 - cx)
+
+
+@scalar
+def subset_mean(images, cx, cy, half):
+    """Number of valid reference pixels of the subset and their mean value."""
+    rows, cols = images.ref_valid.shape
+    dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
+    nv = 0
+    sf = 0.0
+    for dy in range(dy0, dy1 + 1):
+        for dx in range(dx0, dx1 + 1):
+            if images.ref_valid[cy + dy, cx + dx] != 0:
+                nv += 1
+                sf += images.ref_f[cy + dy, cx + dx]
+    return nv, sf / max(nv, 1)
+
+
+@scalar
+def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
+    """One pass over the reference subset: the Gauss-Newton Hessian (upper triangle) into ``H``,
+    ``sum J`` and ``sum J (f - fm)`` into ``vec``; returns ``sum (f - fm)^2`` and ``sum (f - fm)``."""
+    rows, cols = images.ref_valid.shape
+    dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
+    J, Jsum, Jf = vec[V_J], vec[V_JSUM], vec[V_JF]
+    for r in range(nparam):
+        Jsum[r] = 0.0
+        Jf[r] = 0.0
+        for c in range(nparam):
+            H[r, c] = 0.0
+    inv_h = 1.0 / half
+    ssf = 0.0
+    sfc = 0.0
+    for dy in range(dy0, dy1 + 1):
+        yy = cy + dy
+        for dx in range(dx0, dx1 + 1):
+            xx = cx + dx
+            if images.ref_valid[yy, xx] == 0:
+                continue
+            fc = images.ref_f[yy, xx] - fm
+            ssf += fc * fc
+            sfc += fc
+            gx = images.ref_gx[yy, xx] * half
+            gy = images.ref_gy[yy, xx] * half
+            steepest_descent(gx, gy, dx * inv_h, dy * inv_h, nparam, J)
+            for r in range(nparam):
+                jr = J[r]
+                Jsum[r] += jr
+                Jf[r] += jr * fc
+                for c in range(r, nparam):
+                    H[r, c] += jr * J[c]
+    return ssf, sfc
+
+
+@scalar
+def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy):
+    """One pass over the deformed subset at the warp ``vec[V_P]``: ``sum J (g - fm)`` into ``vec``.
+
+    Returns ``(status, sum g', sum g'^2, sum (f - fm) g')`` with ``g' = g - fm`` (shifted by the reference
+    mean, which keeps the variance free of cancellation); status is 0, or OUT_OF_BOUNDS / NAN_INPUT for a
+    subset whose warp leaves the deformed image or touches a missing pixel.
+    """
+    rows, cols = images.ref_valid.shape
+    drows = images.def_coef.shape[0] - 2 * PAD
+    dcols = images.def_coef.shape[1] - 2 * PAD
+    check_bad = images.def_bad.shape[0] == drows and images.def_bad.shape[1] == dcols
+    dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
+    J, Jg, p = vec[V_J], vec[V_JG], vec[V_P]
+    for r in range(nparam):
+        Jg[r] = 0.0
+    inv_h = 1.0 / half
+    sg = 0.0
+    sgg = 0.0
+    sfg = 0.0
+    for dy in range(dy0, dy1 + 1):
+        yy = cy + dy
+        eta = dy * inv_h
+        for dx in range(dx0, dx1 + 1):
+            xx = cx + dx
+            if images.ref_valid[yy, xx] == 0:
+                continue
+            xi = dx * inv_h
+            xw, yw = warp_point(p, nparam, xi, eta)
+            x = cx + xw * half
+            y = cy + yw * half
+            if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
+                return S.OUT_OF_BOUNDS, sg, sgg, sfg
+            if check_bad and images.def_bad[int(y + 0.5), int(x + 0.5)] != 0:
+                return S.NAN_INPUT, sg, sgg, sfg
+            g = spline_value(images.def_coef, x, y, order, wx, wy) - fm
+            sg += g
+            sgg += g * g
+            sfg += (images.ref_f[yy, xx] - fm) * g
+            steepest_descent(images.ref_gx[yy, xx] * half, images.ref_gy[yy, xx] * half, xi, eta, nparam, J)
+            for r in range(nparam):
+                Jg[r] += J[r] * g
+    return 0, sg, sgg, sfg
+
+
+# ------------------------------------------------------------------------------------------------ one point
+@scalar
+def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwork, wxy):
+    """IC-GN of the subset centred on pixel ``(cx, cy)`` from the warp ``vec[V_P]`` (= ``vec[V_P0]``).
+
+    The whole per-point algorithm, shared by the CPU kernel (:func:`icgn`) and its CUDA twin
+    (:mod:`dic.kernels.cuda_icgn`): they differ only in how points are spread over threads and where the
+    workspaces live. Workspaces: ``vec`` ``(VEC_ROWS, nparam)``, ``H``, ``Hinv`` ``(nparam, nparam)``, ``work``
+    ``(nparam, 2 nparam)``, ``W`` ``(4, nw, nw)`` and ``wwork`` ``(nw, 2 nw)`` with ``nw`` 3 (affine) or 6
+    (quadratic), ``wxy`` ``(2, 6)``.
+
+    Returns ``(status, zncc, iterations)``; the final warp is left in ``vec[V_P]`` (meaningful only when
+    the status is CONVERGED).
+    """
+    half = opts.half
+    nv, fm = subset_mean(images, cx, cy, half)
+    if nv < opts.min_valid:
+        return S.TOO_FEW_VALID, math.nan, 0
+    ssf, sfc = reference_sums(images, cx, cy, half, fm, nparam, vec, H)
+    if not math.isfinite(ssf):
+        return S.NAN_INPUT, math.nan, 0
+    df = math.sqrt(ssf)
+    if not hessian_inverse(H, Hinv, nparam, work, df, opts.max_condition):
+        return S.ILL_CONDITIONED, math.nan, 0
+    Jsum, Jf, Jg, b, p, dp, p0 = vec[V_JSUM], vec[V_JF], vec[V_JG], vec[V_B], vec[V_P], vec[V_DP], vec[V_P0]
+    nw = 3 if nparam == 6 else 6
+    ui = 3 if nparam == 6 else 6  # index of v in the parameter vector
+    st = S.MAX_ITERATIONS
+    it = 0
+    last_zncc = math.nan
+    while it < opts.max_iterations:
+        it += 1
+        bad, sg, sgg, sfg = deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wxy[0], wxy[1])
+        if bad != 0:
+            st = bad
+            break
+        gm = sg / nv  # mean of g minus fm
+        ssg = sgg - gm * sg  # sum (g - mean g)^2
+        if not (ssg > VARIANCE_FLOOR * sgg):
+            st = S.DIVERGED
+            break
+        dg = math.sqrt(ssg)
+        ratio = df / dg
+        # sum J [(f - fm) - (df/dg)(g - gm)] from the one-pass sums
+        for r in range(nparam):
+            b[r] = Jf[r] - ratio * (Jg[r] - gm * Jsum[r])
+        last_zncc = (sfg - gm * sfc) / (df * dg)
+        if not gauss_newton_update(Hinv, b, dp, p, nparam, nw, W[0], W[1], W[2], W[3], wwork):
+            st = S.DIVERGED
+            break
+        # divergence: moved too far from the start, or a gradient far from the start's
+        if diverged(p[0] - p0[0], p[ui] - p0[ui], p[1] - p0[1], p[2] - p0[2], p[ui + 1] - p0[ui + 1],
+                    p[ui + 2] - p0[ui + 2], opts.max_shift):
+            st = S.DIVERGED
+            break
+        if increment_norm(dp, nparam) < opts.tolerance:
+            st = S.CONVERGED
+            break
+    if st == S.CONVERGED and not (last_zncc >= opts.min_zncc):
+        st = S.LOW_ZNCC
+    return st, last_zncc, it
+
+
+# ------------------------------------------------------------------------------------------------- the kernel
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
-def icgn(
-    ref_f,
-    ref_gx,
-    ref_gy,
-    def_coef,
-    ref_valid,
-    def_bad,
-    centers,
-    p0,
-    half,
-    order,
-    max_iterations,
-    tolerance,
-    min_valid,
-    max_condition,
-    max_shift,
-    min_zncc,
-):
-    """Refine the warp of every subset.
+def icgn(images, centers, p0, opts):
+    """Refine the warp of every subset (CPU, parallel over chunks of points).
 
     Parameters
     ----------
-    ref_f, ref_gx, ref_gy : ndarray of shape (rows, cols), float64
-        Reference image and its x and y derivatives (from its B-spline, :func:`dic.bspline.gradients`).
-    def_coef : ndarray of shape (drows + 2 PAD, dcols + 2 PAD), float64
-        B-spline coefficients of the deformed image (its size may differ from the reference's; both
-        share pixel coordinates).
-    ref_valid : ndarray of shape (rows, cols), uint8
-        1 where a reference pixel may enter a subset (inside the mask, finite).
-    def_bad : ndarray of shape (drows, dcols) or (1, 1), uint8
-        1 where interpolating the deformed image would touch a non-finite pixel; a (1, 1) array means
-        the deformed image is finite everywhere (the check is skipped).
+    images : Images
+        The reference (values, gradients, valid map) and deformed (B-spline coefficients, bad-pixel map)
+        arrays.
     centers : ndarray of shape (N, 2), int64
         Subset centres ``(x, y)`` in reference pixels.
     p0 : ndarray of shape (N, nparam), float64
-        Starting warps in normalised units (see module docstring).
-    half : int
-        Subset half-width ``h``; the subset is ``(2h + 1)^2`` pixels.
-    order : int
-        B-spline order (3 or 5).
-    tolerance : float
-        Convergence threshold on the increment norm, in units of ``h``.
-    min_valid : int
-        Fewest valid pixels a subset may have.
-    max_condition : float
-        Largest accepted Frobenius condition number of the Hessian.
-    max_shift : float
-        A warp whose translation moves more than this (units of ``h``) from ``p0``, or one of whose
-        displacement-gradient entries moves by more than 1 from ``p0``'s, has diverged.
-    min_zncc : float
-        Converged points below this ZNCC are flagged LOW_ZNCC.
+        Starting warps in normalised units (see the module docstring).
+    opts : IcgnOptions
 
     Returns
     -------
@@ -342,164 +525,31 @@ def icgn(
     """
     n_points = centers.shape[0]
     nparam = p0.shape[1]
-    rows, cols = ref_valid.shape
-    drows = def_coef.shape[0] - 2 * PAD
-    dcols = def_coef.shape[1] - 2 * PAD
-    side = 2 * half + 1
-    npix = side * side
-    inv_h = 1.0 / half
-    check_bad = def_bad.shape[0] == drows and def_bad.shape[1] == dcols
-
+    nw = 3 if nparam == 6 else 6
     p_out = np.full((n_points, nparam), np.nan)
     status = np.zeros(n_points, dtype=np.int8)
     zncc = np.full(n_points, np.nan)
     iterations = np.zeros(n_points, dtype=np.int32)
-
     n_chunks = (n_points + CHUNK - 1) // CHUNK
     for chunk in prange(n_chunks):
-        # per-chunk workspace, allocated once for CHUNK points
-        xi = np.empty(npix)
-        eta = np.empty(npix)
-        fc = np.empty(npix)
-        gxs = np.empty(npix)
-        gys = np.empty(npix)
-        gv = np.empty(npix)
-        wx = np.empty(6)
-        wy = np.empty(6)
-        dwx = np.empty(6)
-        dwy = np.empty(6)
-        J = np.empty(nparam)
+        # per-chunk workspaces, allocated once for CHUNK points (their size does not depend on the subset)
+        vec = np.empty((VEC_ROWS, nparam))
         H = np.empty((nparam, nparam))
         Hinv = np.empty((nparam, nparam))
         work = np.empty((nparam, 2 * nparam))
-        b = np.empty(nparam)
-        p = np.empty(nparam)
-        dp = np.empty(nparam)
-        nw = 3 if nparam == 6 else 6
-        Wp = np.empty((nw, nw))
-        Wd = np.empty((nw, nw))
-        Wdi = np.empty((nw, nw))
-        Wn = np.empty((nw, nw))
+        W = np.empty((4, nw, nw))
         wwork = np.empty((nw, 2 * nw))
-
+        wxy = np.empty((2, 6))
         for i in range(chunk * CHUNK, min(n_points, (chunk + 1) * CHUNK)):
-            cx = centers[i, 0]
-            cy = centers[i, 1]
-            # ---- reference subset: values, gradients (in normalised units), valid pixels
-            nv = 0
-            for dy in range(-half, half + 1):
-                yy = cy + dy
-                if yy < 0 or yy >= rows:
-                    continue
-                for dx in range(-half, half + 1):
-                    xx = cx + dx
-                    if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
-                        continue
-                    xi[nv] = dx * inv_h
-                    eta[nv] = dy * inv_h
-                    fc[nv] = ref_f[yy, xx]
-                    gxs[nv] = ref_gx[yy, xx] * half
-                    gys[nv] = ref_gy[yy, xx] * half
-                    nv += 1
-            if nv < min_valid:
-                status[i] = S_TOO_FEW_VALID
-                continue
-            fm = 0.0
-            for k in range(nv):
-                fm += fc[k]
-            fm /= nv
-            ssf = 0.0
-            for k in range(nv):
-                fc[k] -= fm
-                ssf += fc[k] * fc[k]
-            if not math.isfinite(ssf):
-                status[i] = S_NAN_INPUT
-                continue
-            df = math.sqrt(ssf)
-            # ---- Hessian of the ZNSSD (constant in IC-GN)
-            for r in range(nparam):
-                for c in range(nparam):
-                    H[r, c] = 0.0
-            for k in range(nv):
-                steepest_descent(gxs[k], gys[k], xi[k], eta[k], nparam, J)
-                for r in range(nparam):
-                    jr = J[r]
-                    for c in range(r, nparam):
-                        H[r, c] += jr * J[c]
-            if not hessian_inverse(H, Hinv, nparam, work, df, max_condition):
-                status[i] = S_ILL_CONDITIONED
-                continue
-            # ---- Gauss-Newton iterations
             for k in range(nparam):
-                p[k] = p0[i, k]
-            st = S_MAX_ITERATIONS
-            it = 0
-            last_zncc = np.nan
-            while it < max_iterations:
-                it += 1
-                # deformed subset at the current warp
-                sg = 0.0
-                bad = False
-                for k in range(nv):
-                    xw, yw = warp_point(p, nparam, xi[k], eta[k])
-                    x = cx + xw * half
-                    y = cy + yw * half
-                    if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
-                        st = S_OUT_OF_BOUNDS
-                        bad = True
-                        break
-                    if check_bad and def_bad[int(y + 0.5), int(x + 0.5)] != 0:
-                        st = S_NAN_INPUT
-                        bad = True
-                        break
-                    if order == 3:
-                        g = interpolate_cubic(def_coef, x, y)
-                    elif order == 5:
-                        g = interpolate_quintic(def_coef, x, y, wx, wy)
-                    else:
-                        g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
-                    gv[k] = g
-                    sg += g
-                if bad:
-                    break
-                gm = sg / nv
-                ssg = 0.0
-                for k in range(nv):
-                    gv[k] -= gm
-                    ssg += gv[k] * gv[k]
-                if not (ssg > 0.0):
-                    st = S_DIVERGED
-                    break
-                dg = math.sqrt(ssg)
-                ratio = df / dg
-                for r in range(nparam):
-                    b[r] = 0.0
-                cross = 0.0
-                for k in range(nv):
-                    res = fc[k] - ratio * gv[k]
-                    cross += fc[k] * gv[k]
-                    steepest_descent(gxs[k], gys[k], xi[k], eta[k], nparam, J)
-                    for r in range(nparam):
-                        b[r] += J[r] * res
-                last_zncc = cross / (df * dg)
-                if not gauss_newton_update(Hinv, b, dp, p, nparam, nw, Wp, Wd, Wdi, Wn, wwork):
-                    st = S_DIVERGED
-                    break
-                # divergence: moved too far from the start, or a gradient far from the start's
-                u_idx = 3 if nparam == 6 else 6
-                if diverged(p[0] - p0[i, 0], p[u_idx] - p0[i, u_idx], p[1] - p0[i, 1], p[2] - p0[i, 2],
-                            p[u_idx + 1] - p0[i, u_idx + 1], p[u_idx + 2] - p0[i, u_idx + 2], max_shift):
-                    st = S_DIVERGED
-                    break
-                if increment_norm(dp, nparam) < tolerance:
-                    st = S_CONVERGED
-                    break
-            iterations[i] = it
-            if st == S_CONVERGED and not (last_zncc >= min_zncc):
-                st = S_LOW_ZNCC
+                vec[V_P, k] = p0[i, k]
+                vec[V_P0, k] = p0[i, k]
+            st, z, it = refine_point(images, opts, centers[i, 0], centers[i, 1], nparam, opts.order, vec, H, Hinv,
+                                     work, W, wwork, wxy)
             status[i] = st
-            zncc[i] = last_zncc
-            if st == S_CONVERGED:
+            zncc[i] = z
+            iterations[i] = it
+            if st == S.CONVERGED:
                 for k in range(nparam):
-                    p_out[i, k] = p[k]
+                    p_out[i, k] = vec[V_P, k]
     return p_out, status, zncc, iterations
