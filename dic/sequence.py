@@ -30,6 +30,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from dic.correlate import correlate_prepared
+from dic.frames import read_image
 from dic.image import Prepared, check_image
 from dic.settings import Settings
 from dic.status import Status
@@ -97,26 +98,14 @@ class FrameResult:
 
 
 def read_frame(frame, *, name: str = "frame") -> Window:
-    """A :class:`Window` from an array, a Window or a file path (TIFF via tifffile, others via OpenCV)."""
+    """A :class:`Window` from an array, a Window or an image file (read by :func:`dic.frames.read_image`:
+    any format it reads, colour made grey by its rule)."""
     if isinstance(frame, Window):
         return Window(check_image(name, frame.image), tuple(float(o) for o in frame.origin))
     if isinstance(frame, np.ndarray):
         return Window(check_image(name, frame))
     if isinstance(frame, (str, os.PathLike)):
-        p = Path(frame)
-        if not p.is_file():
-            raise FileNotFoundError(f"{name}: no such file {p}")
-        if p.suffix.lower() in (".tif", ".tiff"):
-            import tifffile
-
-            img = tifffile.imread(p)
-        else:
-            import cv2
-
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                raise ValueError(f"{name}: cannot read image file {p}")
-        return Window(check_image(f"{name} ({p.name})", img))
+        return Window(check_image(f"{name} ({Path(frame).name})", read_image(frame, name=name)))
     raise TypeError(f"{name} must be an array, a Window or a file path, got {type(frame).__name__}")
 
 

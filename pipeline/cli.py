@@ -161,7 +161,7 @@ def _pair_demo(args) -> int:
 
 
 def _frames_from(args_frames: list[str]) -> list[Path]:
-    from tracking import frame_list
+    from dic.frames import frame_list
 
     if len(args_frames) == 1:
         return frame_list(args_frames[0])
@@ -261,13 +261,14 @@ def _error_map(path: Path, pts, err, ok) -> None:
 
 
 def _read_grey(path: str) -> np.ndarray:
-    """A grey image file, read as every frame is (:func:`dic.sequence.read_frame`); bad files exit clearly."""
-    from dic.sequence import read_frame
+    """A grey image file, read as every frame is (:func:`dic.frames.read_image`); bad files exit clearly."""
+    from dic.frames import read_image
+    from dic.image import check_image
 
-    if not Path(path).is_file():
-        raise SystemExit(f"dic-run: image not found: {path}")
     try:
-        return read_frame(path, name="image").image
+        return check_image(f"image ({Path(path).name})", read_image(path, name="image"))
+    except FileNotFoundError as e:
+        raise SystemExit(f"dic-run: image not found: {path}") from e
     except (ValueError, TypeError) as e:
         raise SystemExit(f"dic-run: {e}") from e
 

@@ -48,8 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dic.frames import write_tiled_tiff
+from dic.rotation import rotation_matrix
 from synthetic.speckle import Affine, Speckle, make_speckle, render
-from tracking.io import write_tiled_tiff
 
 __all__ = ["SpeckleStyle", "Pose", "Scene", "make_scene"]
 
@@ -91,12 +92,6 @@ class Pose:
     translation: np.ndarray
     angle: np.ndarray
     F: np.ndarray
-
-
-def _rot(deg: np.ndarray) -> np.ndarray:
-    a = np.deg2rad(np.asarray(deg, dtype=np.float64))
-    c, s = np.cos(a), np.sin(a)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,7 +152,7 @@ class Scene:
         x_left = self.box_px[0]
         c = self.centers
         new = np.column_stack([x_left + s * (c[:, 0] - x_left), c[:, 1]])
-        R = _rot(self.angles[step])
+        R = rotation_matrix(self.angles[step])
         F = R.copy()
         soft = ~self.rigid
         F[soft] = self.shrink[step][soft, None, None] * (np.diag([s, 1.0])[None] @ R[soft])

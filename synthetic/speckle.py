@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dic.points import grid_points  # re-exported: tests and benchmarks place their points with it
+from dic.rotation import rotation_matrix
 from synthetic._blobs import gaussian_blobs
 
 __all__ = [
@@ -189,9 +190,7 @@ def translation(u: float, v: float) -> Affine:
 def rotation(angle_deg: float, *, center, scale=(1.0, 1.0), t=(0.0, 0.0)) -> Affine:
     """Stretch by ``scale = (sx, sy)`` along x and y, then rotate by ``angle_deg``, about ``center``, then
     translate by ``t``. With y pointing down, a positive angle turns clockwise on screen."""
-    a = np.deg2rad(angle_deg)
-    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-    F = R @ np.diag(np.asarray(scale, dtype=np.float64))
+    F = rotation_matrix(angle_deg) @ np.diag(np.asarray(scale, dtype=np.float64))
     return Affine(A=tuple(map(tuple, F - np.eye(2))), t=tuple(t), center=tuple(center))
 
 

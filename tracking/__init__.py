@@ -11,7 +11,7 @@ Typical use::
                         correct="rigid")
 """
 
-from tracking.io import FrameReader, frame_list, natural_key, open_frame, write_tiled_tiff
+from dic.frames import FrameReader, frame_list, natural_key, open_frame, write_tiled_tiff
 from tracking.motion import ParticleMotion, polar_angle, rotation_matrix
 from tracking.roi import ParticleROI, extract_roi, extract_rois
 from tracking.segment import KindRule, Particle, ParticleTable, classify, segment

@@ -1,8 +1,8 @@
 """Per-particle motion: ``x = c + t + M (X - c)`` about the reference centroid ``c``.
 
 ``M`` is a rotation for rigid particles and a general 2 x 2 map (rotation times stretch) for soft ones;
-the reported rotation is the polar rotation of ``M``, ``atan2(M10 - M01, M00 + M11)``, in degrees, positive
-clockwise on screen (y down), as in :func:`synthetic.speckle.rotation`.
+the reported rotation is the polar rotation of ``M`` (:func:`dic.rotation.polar_angle`), in degrees, positive
+clockwise on screen (y down).
 """
 
 from __future__ import annotations
@@ -11,19 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dic.rotation import polar_angle, polar_rotation, rotation_matrix
+
 __all__ = ["ParticleMotion", "polar_angle", "rotation_matrix"]
-
-
-def rotation_matrix(angle_deg: float) -> np.ndarray:
-    """``[[cos, -sin], [sin, cos]]`` for ``angle_deg`` (y down: positive is clockwise on screen)."""
-    a = np.deg2rad(float(angle_deg))
-    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-
-
-def polar_angle(M: np.ndarray) -> np.ndarray:
-    """Polar-decomposition rotation angle(s) of 2 x 2 map(s) ``M`` (``(..., 2, 2)``), degrees."""
-    M = np.asarray(M, dtype=np.float64)
-    return np.degrees(np.arctan2(M[..., 1, 0] - M[..., 0, 1], M[..., 0, 0] + M[..., 1, 1]))
 
 
 @dataclass(frozen=True)
@@ -64,7 +54,7 @@ class ParticleMotion:
     @property
     def rotation(self) -> np.ndarray:
         """The rotation part ``R`` of ``M = R U``."""
-        return rotation_matrix(self.angle)
+        return polar_rotation(self.matrix)
 
     @property
     def centroid(self) -> np.ndarray:

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 from scipy import ndimage as ndi
 
-from tracking.io import FrameReader, open_frame
+from dic.frames import FrameReader, open_frame
 from tracking.motion import ParticleMotion
 from tracking.segment import Particle, ParticleTable
 

@@ -3,7 +3,7 @@
 Pipeline (scikit-image / SciPy / OpenCV for every step):
 
 1. **Level.** Frames larger than ``coarse_max_side`` are segmented on a block-mean level read band by band
-   (:meth:`tracking.io.FrameReader.downsample`, factor ``f``), then refined at full resolution per particle.
+   (:meth:`dic.frames.FrameReader.downsample`, factor ``f``), then refined at full resolution per particle.
 2. **Threshold.** Optional Gaussian smoothing (``smooth`` px, default none: smoothing widens the edge ramp
    and lets the speckle next to the edge move the thresholded boundary), then Otsu's threshold
    (``skimage.filters.threshold_otsu``) or the one given; particles are brighter than the background
@@ -59,7 +59,7 @@ from skimage.measure import find_contours, regionprops
 from skimage.morphology import h_maxima
 from skimage.segmentation import watershed
 
-from tracking.io import FrameReader, open_frame
+from dic.frames import FrameReader, open_frame
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 

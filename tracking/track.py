@@ -47,10 +47,11 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
+from dic.frames import FrameReader, open_frame
+from dic.rotation import polar_angle, rotation_matrix
 from tracking._register import ecc as _ecc
 from tracking._register import icgn
-from tracking.io import FrameReader, open_frame
-from tracking.motion import ParticleMotion, polar_angle, rotation_matrix
+from tracking.motion import ParticleMotion
 from tracking.segment import ParticleTable, coarse_factor_for
 
 __all__ = ["TrackStatus", "TrackSettings", "Tracks", "track"]
@@ -602,7 +603,7 @@ def track(
     Parameters
     ----------
     frames : sequence of path, ndarray or FrameReader
-        The frames, in order (e.g. :func:`tracking.io.frame_list`).
+        The frames, in order (e.g. :func:`dic.frames.frame_list`).
     particles : ParticleTable
         Particles of the reference frame (:func:`tracking.segment.segment`).
     reference : int or frame

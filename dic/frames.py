@@ -1,18 +1,29 @@
-"""Frames read by windows: TIFF/BigTIFF (tiled or striped, compressed or not), PNG and JPEG.
+"""Image access: every frame, image pair and ROI of the project is read here, by windows.
 
-A 25 000 x 20 000 px scanner frame is 500 Mpx; the tracker never needs it whole. :class:`FrameReader`
-returns any window ``[r0:r1, c0:c1]`` of a frame in its own dtype (uint8/uint16), converted to grey:
+A 25 000 x 20 000 px scanner frame is 500 Mpx; nothing in the project needs it whole. :class:`FrameReader`
+returns any window ``[r0:r1, c0:c1]`` of a frame; :func:`read_image` reads a whole (small) image through
+the same reader. One code path per storage, chosen when the file is opened:
 
-- **TIFF**, contiguous and uncompressed: a read-only ``numpy.memmap`` of the pixel data (``tifffile.memmap``);
-- **TIFF**, tiled or striped (compressed or not): only the tiles/strips that overlap the window are read
-  from the file and decoded with ``TiffPage.decode`` (tifffile + imagecodecs), with a small LRU cache of
-  decoded segments. (tifffile's ``aszarr`` store would need the ``zarr`` package, which is not a
-  dependency; the segment reader needs nothing beyond tifffile.)
-- **PNG / JPEG / BMP**: OpenCV cannot decode part of such a file, so the whole image is decoded once (grey,
-  native dtype) and windows are slices of it. Use TIFF for huge frames.
+- **TIFF / BigTIFF**, contiguous and uncompressed: a read-only ``numpy.memmap`` of the pixel data
+  (``tifffile.memmap``);
+- **TIFF / BigTIFF**, tiled or striped, compressed or not: only the tiles/strips that overlap the window are
+  read from the file and decoded with ``TiffPage.decode`` (tifffile + imagecodecs), with a small LRU cache
+  of decoded segments;
+- **PNG / JPEG / BMP** (anything OpenCV decodes): OpenCV cannot decode part of such a file, so the whole
+  image is decoded once and windows are slices of it. Use TIFF for huge frames;
+- an in-memory array.
 
-RGB(A) pixels become grey by the ITU-R BT.601 luma ``0.299 R + 0.587 G + 0.114 B`` (rounded, same dtype),
-or by one channel (``channel=``). Coordinates follow DESIGN.md: rows are ``y``, columns are ``x``.
+Every window comes out of :meth:`FrameReader.read_samples` (the raw samples of the storage: the one place a
+faster store, e.g. a chunked cache of a striped-compressed TIFF, plugs in) and then goes through one rule:
+
+- **Bit depth**: pixels keep the type they are stored in (uint8 and uint16 scans, or whatever integer or
+  float type a TIFF holds); nothing is rescaled. Conversion to float64 happens per ROI, in the engine.
+- **Colour**: grey stays grey; RGB(A) becomes grey by the ITU-R BT.601 luma ``0.299 R + 0.587 G + 0.114 B``
+  (rounded, in the same integer type), or one channel with ``channel=`` (0 = R, 1 = G, 2 = B); an alpha
+  channel is ignored, a grey + alpha image keeps its grey. (OpenCV decodes colour as BGR; it is put back in
+  RGB order before the rule applies, so a PNG and a TIFF of the same picture read the same.)
+
+Coordinates follow DESIGN.md: rows are ``y``, columns are ``x``.
 """
 
 from __future__ import annotations
@@ -33,10 +44,12 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "FrameReader",
     "open_frame",
+    "read_image",
     "frame_list",
     "natural_key",
     "write_tiled_tiff",
     "downsampled_shape",
+    "to_grey",
 ]
 
 logger = logging.getLogger(__name__)
@@ -116,8 +129,9 @@ def downsampled_shape(shape: tuple[int, int], factor: int) -> tuple[int, int]:
     return int(shape[0]) // int(factor), int(shape[1]) // int(factor)
 
 
-def _to_grey(block: np.ndarray, channel: int | None) -> np.ndarray:
-    """``(h, w)`` or ``(h, w, s)`` samples -> ``(h, w)`` grey in the same dtype."""
+def to_grey(block: np.ndarray, channel: int | None = None) -> np.ndarray:
+    """``(h, w)`` or ``(h, w, samples)`` samples (RGB order) -> ``(h, w)`` grey in the same dtype, by the rule
+    of the module docstring."""
     if block.ndim == 2:
         return block
     if channel is not None:
@@ -127,10 +141,9 @@ def _to_grey(block: np.ndarray, channel: int | None) -> np.ndarray:
     if block.shape[-1] == 2:  # grey + alpha
         return np.ascontiguousarray(block[..., 0])
     grey = block[..., :3] @ _LUMA
-    top = np.iinfo(block.dtype).max if block.dtype.kind in "ui" else None
-    grey = np.rint(grey)
-    if top is not None:
-        grey = np.clip(grey, 0, top)
+    if block.dtype.kind in "ui":
+        info = np.iinfo(block.dtype)
+        grey = np.clip(np.rint(grey), info.min, info.max)
     return grey.astype(block.dtype)
 
 
@@ -173,13 +186,12 @@ class FrameReader:
         elif path is not None and path.suffix.lower() in _TIFF_SUFFIXES:
             self._open_tiff(path)
         else:
-            flags = cv2.IMREAD_ANYDEPTH | (cv2.IMREAD_GRAYSCALE if channel is None else cv2.IMREAD_COLOR)
-            img = cv2.imread(os.fspath(path), flags)
+            img = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise OSError(f"cannot read image {path}")
-            if channel is not None:
-                img = np.ascontiguousarray(img[..., ::-1][..., channel])  # OpenCV is BGR
-            self._data = img
+            if img.ndim == 3 and img.shape[-1] >= 3:  # OpenCV decodes BGR(A): back to RGB(A)
+                img[..., :3] = img[..., 2::-1].copy()
+            self._data = to_grey(img, channel)  # decoded whole anyway: converted once
             self.mode = "array"
         if self._data is not None:
             if self._data.ndim not in (2, 3):
@@ -258,6 +270,17 @@ class FrameReader:
         return out
 
     # -- public
+    def read_samples(self, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
+        """The stored samples of the window ``[r0:r1, c0:c1]``, which must lie inside the frame.
+
+        Returns ``(r1 - r0, c1 - c0)`` or ``(r1 - r0, c1 - c0, samples)`` in the stored dtype, before the
+        colour rule, a new array (it stays valid once the reader is closed): the only place pixels come from the storage (memmap, decoded tiles/strips, decoded
+        image), so that another store can replace it.
+        """
+        if self._data is not None:  # a copy: the window outlives the reader (and its memmap)
+            return np.array(self._data[r0:r1, c0:c1])
+        return self._read_segments(r0, r1, c0, c1)
+
     def read(self, r0: int, r1: int, c0: int, c1: int, *, fill: float | None = None) -> np.ndarray:
         """The grey window ``[r0:r1, c0:c1]`` of the frame, in the frame's dtype.
 
@@ -279,10 +302,8 @@ class FrameReader:
         C0, C1 = max(c0, 0), min(c1, self.shape[1])
         if R1 <= R0 or C1 <= C0:
             inner = np.empty((0, 0), dtype=self.dtype)
-        elif self._data is not None:
-            inner = _to_grey(np.asarray(self._data[R0:R1, C0:C1]), self.channel)
         else:
-            inner = _to_grey(self._read_segments(R0, R1, C0, C1), self.channel)
+            inner = to_grey(self.read_samples(R0, R1, C0, C1), self.channel)
         if fill is None:
             return np.ascontiguousarray(inner)
         out = np.full((max(r1 - r0, 0), max(c1 - c0, 0)), fill, dtype=self.dtype)
@@ -372,6 +393,32 @@ def open_frame(
     if not path.is_file():
         raise FileNotFoundError(f"no such frame file: {path}")
     return FrameReader(path, channel=channel, cache_bytes=cache_bytes)
+
+
+def read_image(
+    source: str | os.PathLike | np.ndarray | FrameReader, *, name: str = "image", channel: int | None = None
+) -> np.ndarray:
+    """A whole grey image, read as every frame is (:class:`FrameReader`, the module's colour and bit-depth
+    rule); for images that fit in memory (an image pair, a test frame), not for 500 Mpx frames.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``source`` is a path to no file.
+    ValueError
+        The file cannot be decoded as an image (its name and the reason are given).
+    """
+    if isinstance(source, (str, os.PathLike)) and not Path(source).is_file():
+        raise FileNotFoundError(f"{name}: no such file {source}")
+    try:
+        reader = open_frame(source, channel=channel)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{name}: cannot read image file {source} ({e})") from e
+    try:
+        return reader.read_full()
+    finally:
+        if not isinstance(source, FrameReader):
+            reader.close()
 
 
 # ------------------------------------------------------------------------------------------------- the writer

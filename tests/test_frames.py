@@ -1,4 +1,5 @@
-"""Frame I/O of ``tracking``: windows of tiled/striped (Big)TIFF, PNG/JPEG, frame lists, tiled writing."""
+"""Image access (:mod:`dic.frames`): windows of tiled/striped (Big)TIFF, PNG/JPEG, one colour and bit-depth
+rule for every format, frame lists, tiled writing."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ import numpy as np
 import pytest
 import tifffile
 
+from dic.frames import frame_list, natural_key, open_frame, read_image, write_tiled_tiff
+from dic.sequence import read_frame
 from synthetic.scene import make_scene
-from tracking.io import frame_list, natural_key, open_frame, write_tiled_tiff
 
 
 @pytest.fixture(scope="module")
@@ -99,11 +101,41 @@ def test_rgb_to_grey_luma_and_channel(tmp_path):
             np.testing.assert_array_equal(reader.read(10, 40, 20, 90), rgb[10:40, 20:90, 2])
     png = tmp_path / "x.png"
     cv2.imwrite(str(png), rgb[..., ::-1])
-    with open_frame(png) as reader:
+    with open_frame(png) as reader:  # one rule for every format: the PNG reads as the TIFF does
         assert reader.mode == "array" and reader.shape == (90, 130)
-        assert np.abs(reader.read_full().astype(int) - luma).max() <= 1  # OpenCV's fixed-point luma
+        np.testing.assert_array_equal(reader.read_full(), luma)
     with open_frame(png, channel=0) as reader:
         np.testing.assert_array_equal(reader.read(5, 50, 7, 99), rgb[5:50, 7:99, 0])
+    # RGBA: the alpha channel is ignored, in TIFF and PNG alike
+    rgba = np.dstack([rgb, rng.integers(0, 256, size=(90, 130), dtype=np.uint8)])
+    tifffile.imwrite(tmp_path / "a.tif", rgba, photometric="rgb", extrasamples=["unassalpha"])
+    cv2.imwrite(str(tmp_path / "a.png"), rgba[..., [2, 1, 0, 3]])
+    for name in ("a.tif", "a.png"):
+        np.testing.assert_array_equal(read_image(tmp_path / name), luma, err_msg=name)
+
+
+def test_bit_depth_is_kept_and_whole_images_read_through_the_same_reader(tmp_path):
+    rng = np.random.default_rng(4)
+    grey16 = rng.integers(0, 65536, size=(40, 70), dtype=np.uint16)
+    rgb16 = rng.integers(0, 65536, size=(40, 70, 3), dtype=np.uint16)
+    cv2.imwrite(str(tmp_path / "g16.png"), grey16)
+    cv2.imwrite(str(tmp_path / "c16.png"), rgb16[..., ::-1])
+    tifffile.imwrite(tmp_path / "g16.tif", grey16)
+    tifffile.imwrite(tmp_path / "f32.tif", grey16.astype(np.float32) / 7.0)
+    luma16 = np.clip(np.rint(rgb16 @ np.array([0.299, 0.587, 0.114])), 0, 65535).astype(np.uint16)
+    for name, want in (("g16.png", grey16), ("g16.tif", grey16), ("c16.png", luma16),
+                       ("f32.tif", grey16.astype(np.float32) / 7.0)):
+        got = read_image(tmp_path / name)
+        assert got.dtype == want.dtype, name
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    # the sequences read files the same way (colour made grey, depth kept)
+    w = read_frame(str(tmp_path / "c16.png"))
+    np.testing.assert_array_equal(w.image, luma16)
+    with pytest.raises(FileNotFoundError):
+        read_image(tmp_path / "missing.png")
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    with pytest.raises(ValueError, match="junk.png"):
+        read_image(tmp_path / "junk.png")
 
 
 def test_jpeg_and_array_frames(tmp_path):
