@@ -20,15 +20,19 @@ Method (per particle, per frame):
    affine model, whose polar rotation is reported (and whose full ``M`` is kept as a DIC starting guess).
    When the first level correlates poorly (below ``search_below``), a few rotations around the prediction
    (``rotation_search_deg``) are tried and the best one kept.
-5. **Checks**: an ECC level that fails is skipped (the next level goes on from the current map); IC-GN
+5. **Finish**: the engine's IC-GN (:func:`dic.register.register_window`: the DIC kernel, ZNSSD, cubic
+   B-spline, with the particle's mask as one subset of at most ``max_points`` pixels) refines the affine map
+   at full resolution; rigid particles keep its polar rotation (about the centroid), soft ones the whole
+   map. ECC interpolates bilinearly, which biases sub-pixel results on speckle by a few hundredths of a
+   pixel; the B-spline IC-GN does not.
+6. **Checks**: an ECC level that fails is skipped (the next level goes on from the current map); IC-GN
    failure -> ``DIVERGED``; final correlation below ``min_zncc`` -> ``LOW_CORRELATION``;
    a result further than ``max_jump`` radii from the prediction -> ``JUMPED``. Flagged particles get NaN
    for that frame; the others go on, and a flagged particle is tried again in the next frame from its last
    good motion.
 
-ECC maximises the zero-normalised correlation under a parametric warp; it is sub-pixel accurate
-(~0.01 px, ~0.01 deg on speckle windows of 100 px and more) and insensitive to brightness and contrast
-changes. Reference: G. D. Evangelidis and E. Z. Psarakis, "Parametric image alignment using enhanced
+ECC maximises the zero-normalised correlation under a parametric warp; it is insensitive to brightness and
+contrast changes and converges from further away than the IC-GN, which is why it approaches. Reference: G. D. Evangelidis and E. Z. Psarakis, "Parametric image alignment using enhanced
 correlation coefficient maximization", IEEE TPAMI 30 (2008) 1858, doi:10.1109/TPAMI.2008.113.
 
 Only windows are read: a frame costs its coarse level (read band by band, when used) plus one window per
@@ -48,9 +52,8 @@ import cv2
 import numpy as np
 
 from dic.frames import FrameReader, open_frame
-from dic.rotation import polar_angle, rotation_matrix
-from tracking._register import ecc as _ecc
-from tracking._register import icgn
+from dic.register import register_window
+from dic.rotation import polar_angle, polar_rotation, rotation_matrix
 from tracking.motion import ParticleMotion
 from tracking.segment import ParticleTable, coarse_factor_for
 
@@ -103,9 +106,9 @@ class TrackSettings:
     max_iterations : int
         Iterations of the final IC-GN (the ECC levels use half, at least 10).
     tolerance : float
-        The final IC-GN stops when an update moves no mask point by more than this (px).
+        The final IC-GN stops when an update moves the border of the particle's subset by less than this (px).
     max_points : int
-        The final IC-GN uses at most this many mask pixels (a regular subset).
+        The final IC-GN uses at most this many mask pixels (a regular subsample).
     gauss_size : int
         ECC's Gaussian pre-filter (odd kernel size in px, OpenCV's default is 5).
     """
@@ -191,6 +194,16 @@ class Tracks:
         )
 
 
+# ------------------------------------------------------------------------------------------------- ECC
+def _ecc(template, image, W0, motion, mask, iterations, eps, gauss) -> tuple[float, np.ndarray]:
+    """``cv2.findTransformECC`` (the approach) with a copy of ``W0``; returns ``(rho, W)``; raises ``cv2.error``."""
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(iterations), float(eps))
+    rho, W = cv2.findTransformECC(
+        template, image, np.asarray(W0, dtype=np.float32).copy(), motion, crit, mask, int(gauss)
+    )
+    return float(rho), W
+
+
 # --------------------------------------------------------------------------------------------- geometry
 def _T(origin_x: float, origin_y: float, scale: float) -> np.ndarray:
     """Local pixel -> frame coordinates of a window (origin = frame coords of local pixel [0, 0])."""
@@ -216,7 +229,7 @@ def _with_linear(W: np.ndarray, centre: np.ndarray, A: np.ndarray) -> np.ndarray
 def _split_stretch(W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(R, U)`` with ``W[:, :2] = R U``, ``R`` the polar rotation."""
     A = np.asarray(W, dtype=np.float64)[:, :2]
-    R = rotation_matrix(float(polar_angle(A)))
+    R = polar_rotation(A)
     return R, R.T @ A
 
 
@@ -467,24 +480,26 @@ def _register(
             except cv2.error:
                 pass
         H = _frame_from(W, T_in, T_tm)
-    # finish: IC-GN (ZNSSD, cubic B-spline) at full resolution
+    # finish: the engine's IC-GN (ZNSSD, cubic B-spline) at full resolution, the particle as one subset; a
+    # rigid particle keeps the rotation of the fitted affine map (its polar rotation), about the centroid
     T_tm, T_in = _T(ox, oy, 1.0), _T(ix, iy, 1.0)
     W0 = _warp_from(H, T_in, T_tm).astype(np.float64)
     centre = tm.center - np.array([ox, oy], dtype=np.float64)
-    W, rho, _ = icgn(
+    reg = register_window(
         tm.image,
         cur,
         tm.mask > 0,
         W0,
         centre,
-        rigid=rigid,
         max_iterations=s.max_iterations,
         tolerance=s.tolerance,
-        max_points=s.max_points,
+        max_pixels=s.max_points,
     )
-    if not np.all(np.isfinite(W)) or not np.isfinite(rho):
-        return H, float("nan"), TrackStatus.DIVERGED
-    return _frame_from(W, T_in, T_tm), float(rho), TrackStatus.OK
+    if not reg.converged:
+        logger.debug("particle %d: IC-GN %s after %d iterations", tm.index, reg.status.name, reg.iterations)
+        return H, reg.zncc, TrackStatus.DIVERGED
+    W = _with_linear(reg.warp, centre, polar_rotation(reg.warp[:, :2])) if rigid else reg.warp
+    return _frame_from(W, T_in, T_tm), reg.zncc, TrackStatus.OK
 
 
 def _match_shift(
