@@ -8,14 +8,17 @@ Modules
 - `metrics.contacts`: contacts from the proximity of deformed boundaries, contact lengths, coordination
   with and without rattlers.
 - `metrics.loading`: force log, synchronisation with the frames, stress, global strain, jamming point.
+- `metrics.observables`: everything one frame yields (strain fields, boundaries, packing fraction,
+  contacts, coordination, soft-grain statistics) as one typed `FrameObservables`.
 - `metrics.laws`: compaction law (eq. 1) and the fits, each returning a frozen `FitResult`.
 - `metrics.figures`: the letter's figures (imported on demand: ``from metrics import figures``).
-- `metrics.config`: tunables and calibration defaults.
+- `metrics.config`: tunables and calibration defaults (`MetricsSettings`: those a run chooses).
 
 Lengths are in px unless a function says otherwise; forces in N, stresses in Pa.
 """
 
 from metrics import config
+from metrics.config import MetricsSettings
 from metrics.contacts import Contacts, Coordination, contact_length_along, coordination, find_contacts
 from metrics.fields import (
     StrainStats,
@@ -63,9 +66,16 @@ from metrics.loading import (
     windows_before_frames,
     windows_end_of_steps,
 )
+from metrics.observables import FrameObservables, Grain, GrainObservables, frame_box, frame_observables
 
 __all__ = [
     "config",
+    "MetricsSettings",
+    "FrameObservables",
+    "Grain",
+    "GrainObservables",
+    "frame_box",
+    "frame_observables",
     "Contacts",
     "Coordination",
     "contact_length_along",

@@ -1,9 +1,13 @@
 """Tunables and calibration defaults of ``metrics`` (one place, as STYLE.md asks).
 
 Lengths are in pixels inside the package; physical units appear only where a calibration is passed.
+:class:`MetricsSettings` gathers the ones a run chooses (the ``[metrics]`` table of ``dic-run``), with
+these constants as its defaults; its docstring is the documentation of that table.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 #: scanner resolution of the letter, dots per inch
 SCANNER_DPI: float = 2400.0
@@ -19,6 +23,8 @@ RATTLER_MIN_CONTACTS: int = 2
 JAMMING_PRESSURE_PA: float = 1.0e3
 #: valid DIC points used to extrapolate the displacement to each boundary point (local affine fit)
 BOUNDARY_NEIGHBOURS: int = 8
+#: the walls of the compression box, by the coordinate they fix
+WALLS = ("x_min", "x_max", "y_min", "y_max")
 
 __all__ = [
     "SCANNER_DPI",
@@ -28,4 +34,51 @@ __all__ = [
     "RATTLER_MIN_CONTACTS",
     "JAMMING_PRESSURE_PA",
     "BOUNDARY_NEIGHBOURS",
+    "WALLS",
+    "MetricsSettings",
 ]
+
+
+@dataclass(frozen=True, kw_only=True)
+class MetricsSettings:
+    """Calibration and tunables of the per-frame observables and the loading (``[metrics]`` of a run).
+
+    Parameters
+    ----------
+    pixel_size_mm : float
+        Pixel size, mm (2400 dpi: 25.4 / 2400 = 0.01058 mm).
+    grain_height_mm : float
+        Cylinder height, mm: a force f becomes the stress P = f / (piston length x height).
+    contact_tolerance : float
+        Two deformed boundaries touch where they come closer than this, px (2 px is about 21 um at
+        2400 dpi).
+    box : tuple or None
+        (x_min, x_max, y_min, y_max) of the box in frame 0, px; None: the particles' extent in each frame.
+    piston_wall : str
+        The wall that moves: x_min, x_max, y_min or y_max.
+    piston_step : float
+        Piston advance per frame, px (0: the box of frame 0 in every frame).
+    piston_length_mm : float or None
+        Piston length, mm; None: the box side it faces.
+    jamming_pressure : float
+        The jamming point is the first frame with P above this, Pa (the letter: 1 kPa).
+    """
+
+    pixel_size_mm: float = PIXEL_SIZE_MM
+    grain_height_mm: float = GRAIN_HEIGHT_MM
+    contact_tolerance: float = CONTACT_TOLERANCE_PX
+    box: tuple | None = None
+    piston_wall: str = "x_max"
+    piston_step: float = 0.0
+    piston_length_mm: float | None = None
+    jamming_pressure: float = JAMMING_PRESSURE_PA
+
+    def __post_init__(self) -> None:
+        if self.piston_wall not in WALLS:
+            raise ValueError(f"metrics.piston_wall={self.piston_wall!r}: must be one of {', '.join(WALLS)}")
+        if self.box is not None and len(self.box) != 4:
+            raise ValueError(f"metrics.box={self.box!r}: must be [x_min, x_max, y_min, y_max]")
+        if not self.pixel_size_mm > 0 or not self.grain_height_mm > 0:
+            raise ValueError("metrics.pixel_size_mm and metrics.grain_height_mm must be > 0")
+        if not self.contact_tolerance >= 0:
+            raise ValueError(f"metrics.contact_tolerance={self.contact_tolerance!r}: must be >= 0")

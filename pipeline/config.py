@@ -13,6 +13,7 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from dic.settings import Settings
+from metrics.config import MetricsSettings
 from tracking.track import TrackSettings
 
 
@@ -42,18 +43,6 @@ class SegmentationConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class MetricsConfig:
-    pixel_size_mm: float = field(default=25.4 / 2400, metadata={"doc": "pixel size, mm (2400 dpi = 0.01058 mm)"})
-    grain_height_mm: float = field(default=15.0, metadata={"doc": "cylinder height, mm (stress = force / (piston length x height))"})
-    contact_tolerance: float = field(default=2.0, metadata={"doc": "boundaries closer than this touch, px"})
-    box: tuple | None = field(default=None, metadata={"doc": "[x_min, x_max, y_min, y_max] of the box in frame 0, px (none: the particles' extent)"})
-    piston_wall: str = field(default="x_max", metadata={"doc": "the wall that moves: x_min, x_max, y_min or y_max"})
-    piston_step: float = field(default=0.0, metadata={"doc": "piston advance per frame, px (0: follow the particles' extent)"})
-    piston_length_mm: float | None = field(default=None, metadata={"doc": "piston length, mm (none: the box side it faces)"})
-    jamming_pressure: float = field(default=1000.0, metadata={"doc": "jamming = first frame with P above this, Pa"})
-
-
-@dataclass(frozen=True, kw_only=True)
 class ForceConfig:
     time_column: int = field(default=0, metadata={"doc": "column of the time in the force log"})
     force_columns: tuple | None = field(default=None, metadata={"doc": "columns of the force sensors (none: all others)"})
@@ -78,7 +67,7 @@ SECTIONS = {
     "grid": GridConfig,
     "segmentation": SegmentationConfig,
     "tracking": TrackSettings,
-    "metrics": MetricsConfig,
+    "metrics": MetricsSettings,
     "force": ForceConfig,
     "laws": LawsConfig,
 }
@@ -107,7 +96,7 @@ class RunConfig:
     grid: GridConfig = field(default_factory=GridConfig)
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     tracking: TrackSettings = field(default_factory=TrackSettings)
-    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    metrics: MetricsSettings = field(default_factory=MetricsSettings)
     force: ForceConfig = field(default_factory=ForceConfig)
     laws: LawsConfig = field(default_factory=LawsConfig)
 
@@ -117,10 +106,6 @@ class RunConfig:
                 raise ValueError(f"sequence.{key}={getattr(self.sequence, key)!r}: must be auto, incremental or fixed")
         if self.grid.step < 1:
             raise ValueError(f"grid.step={self.grid.step!r}: must be >= 1")
-        if self.metrics.piston_wall not in ("x_min", "x_max", "y_min", "y_max"):
-            raise ValueError(f"metrics.piston_wall={self.metrics.piston_wall!r}: must be x_min, x_max, y_min or y_max")
-        if self.metrics.box is not None and len(self.metrics.box) != 4:
-            raise ValueError("metrics.box must be [x_min, x_max, y_min, y_max]")
 
     def to_dict(self) -> dict:
         return {name: asdict(getattr(self, name)) for name in SECTIONS}

@@ -35,8 +35,6 @@ from pathlib import Path
 import numpy as np
 
 import metrics
-from dic.status import Status
-from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from pipeline.config import RunConfig
 from pipeline.store import Store, particle_key, put
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
@@ -54,10 +52,15 @@ class _Particle:
 
     index: int
     pid: int
-    kind: str
-    points: np.ndarray  # (P, 2) reference DIC points, frame px
-    contour: np.ndarray  # (M, 2) reference contour, frame px
-    diameter: float
+    grain: metrics.Grain  # kind, reference DIC points and contour, diameter (frame px)
+
+    @property
+    def kind(self) -> str:
+        return self.grain.kind
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.grain.points
 
 
 # ------------------------------------------------------------------------------------------------ inputs
@@ -304,7 +307,7 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
     _correlate_all(store, tasks, progress, executor)
     store.f.attrs["seconds_correlation_wall"] = time.perf_counter() - t
     pts = store.f["particles"]["points"]
-    parts = [_Particle(i, p.id, p.kind, pts[particle_key(p.id)][()], p.contour, 2.0 * p.radius)
+    parts = [_Particle(i, p.id, metrics.Grain(p.kind, pts[particle_key(p.id)][()], p.contour, 2.0 * p.radius))
              for i, p in enumerate(particles)]
     done = set(store.complete_frames())
     bar = _Progress("frames", "frame", len(paths), len(done), progress)
@@ -324,7 +327,7 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
             grp.attrs["seconds_per_particle"] = (t_io + t_dic + t_metrics) / max(len(parts), 1)
             grp.attrs["n_points"] = int(sum(len(p.points) for p in parts))
             store.mark_complete(grp)
-            bar.update(f"frame {k}: phi={obs['phi']:.4f} Z={obs['Z']:.2f} <vm> soft={obs['vm_mean_soft']:.4f}")
+            bar.update(f"frame {k}: phi={obs.phi:.4f} Z={obs.Z:.2f} <vm> soft={obs.vm_mean_soft:.4f}")
     finally:
         bar.close()
     from pipeline.report import finish
@@ -332,86 +335,40 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
     finish(store, parts, cfg, forces, time.perf_counter() - t_start)
 
 
-def _frame_metrics(grp, parts: list[_Particle], cfg: RunConfig, k: int) -> dict:
-    """Strain fields of every particle and the observables of frame k, from its stored displacements."""
+def _frame_metrics(grp, parts: list[_Particle], cfg: RunConfig, k: int) -> metrics.FrameObservables:
+    """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements, stored."""
     pg = grp["particles"]
-    boundaries, stats_soft, asph_soft = [], [], []
-    areas = np.full(len(parts), np.nan)
-    for part in parts:
-        g = pg[particle_key(part.pid)]
-        u, v, status = g["u"][()], g["v"][()], g["status"][()]
-        ok = status == int(Status.CONVERGED)
-        grad_ls = least_squares_gradient(part.points, np.column_stack([u, v]), window=cfg.grid.strain_window,
-                                         valid=ok)
-        C = right_cauchy_green(grad_ls)
-        vm = von_mises(C)
-        put(g, "grad", grad_ls, "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares window")
-        put(g, "C", C, "1", "right Cauchy-Green tensor F^T F")
-        put(g, "von_mises", vm, "1", "von Mises measure of C (1 at rest)")
-        n_ok = int(ok.sum())
-        if n_ok >= 3:
-            boundary = metrics.deformed_boundary(part.contour, part.points, u, v, status=status)
-        else:
-            boundary = np.full((len(part.contour), 2), np.nan)
-        put(g, "boundary", boundary, "px", "deformed boundary (x, y)")
-        if np.all(np.isfinite(boundary)):
-            s_, p_, a_ = (float(d[0]) for d in metrics.shape_descriptors([boundary]))
-        else:  # too few converged points to place the boundary: flagged, the frame's phi and Z become NaN
-            log.warning("frame %d: particle %d has %d converged points of %d; no boundary", k, part.pid, n_ok, len(ok))
-            s_ = p_ = a_ = float("nan")
-        areas[part.index] = s_
-        g.attrs["area"], g.attrs["perimeter"], g.attrs["asphericity"] = s_, p_, a_
-        g.attrs["converged_fraction"] = n_ok / max(len(ok), 1)
-        st = metrics.particle_strain(grad_ls, status=np.where(np.isfinite(vm), 0, int(Status.NOT_COMPUTED)))
-        g.attrs["vm_mean"], g.attrs["vm_std"] = st.mean, st.std
-        boundaries.append(boundary)
-        if part.kind == "soft":
-            stats_soft.append(st)
-            asph_soft.append(a_)
-    valid_b = [b for b in boundaries if np.all(np.isfinite(b))]
-    box = _box(cfg, valid_b, k)
-    obs = {"frame": k, "n_particles": len(parts), "n_lost": len(parts) - len(valid_b)}
-    obs["phi"] = metrics.packing_fraction(areas, box) if len(valid_b) == len(parts) else float("nan")
-    obs["box"] = np.array([box.x_min, box.x_max, box.y_min, box.y_max])
-    diam = np.array([p.diameter for p in parts])
-    if len(valid_b) == len(parts):
-        contacts = metrics.find_contacts(boundaries, box=box, tolerance=cfg.metrics.contact_tolerance, diameters=diam)
-        coord = metrics.coordination(contacts)
-        obs["Z"], obs["Z_no_rattlers"] = coord.z, coord.z_no_rattlers
-        obs["n_contacts"] = coord.n_contacts
-        obs["rel_contact_length"] = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
+    fields = [pg[particle_key(p.pid)] for p in parts]
+    obs = metrics.frame_observables(
+        [p.grain for p in parts],
+        [np.column_stack([g["u"][()], g["v"][()]]) for g in fields],
+        [g["status"][()] for g in fields],
+        strain_window=cfg.grid.strain_window,
+        settings=cfg.metrics,
+        frame=k,
+    )
+    for g, go in zip(fields, obs.grains, strict=True):
+        put(g, "grad", go.grad, "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares window")
+        put(g, "C", go.C, "1", "right Cauchy-Green tensor F^T F")
+        put(g, "von_mises", go.von_mises, "1", "von Mises measure of C (1 at rest)")
+        put(g, "boundary", go.boundary, "px", "deformed boundary (x, y)")
+        g.attrs["area"], g.attrs["perimeter"], g.attrs["asphericity"] = go.area, go.perimeter, go.asphericity
+        g.attrs["converged_fraction"] = go.converged_fraction
+        g.attrs["vm_mean"], g.attrs["vm_std"] = go.vm_mean, go.vm_std
+    if obs.contacts is not None:
+        c = obs.contacts
         cg = grp.require_group("contacts")
-        put(cg, "pairs", contacts.pairs, "1", "particle indices (i, j) in contact")
-        put(cg, "lengths", contacts.lengths, "px", "contact length l")
-        put(cg, "relative_lengths", contacts.relative_lengths, "1", "l over the mean diameter of the pair")
-        put(cg, "wall_particles", contacts.wall_particles, "1", "particle of each wall contact")
-        put(cg, "walls", np.array(contacts.walls, dtype=str), "1", "wall of each wall contact")
-        put(cg, "wall_lengths", contacts.wall_lengths, "px", "length of each wall contact")
-    else:
-        obs["Z"] = obs["Z_no_rattlers"] = obs["rel_contact_length"] = float("nan")
-        obs["n_contacts"] = -1
-    pooled = metrics.frame_strain(stats_soft) if stats_soft else None
-    obs["vm_mean_soft"] = pooled.mean if pooled is not None else float("nan")
-    obs["vm_std_soft"] = pooled.std if pooled is not None else float("nan")
-    obs["asphericity_soft"] = float(np.nanmean(asph_soft)) if asph_soft else float("nan")
+        put(cg, "pairs", c.pairs, "1", "particle indices (i, j) in contact")
+        put(cg, "lengths", c.lengths, "px", "contact length l")
+        put(cg, "relative_lengths", c.relative_lengths, "1", "l over the mean diameter of the pair")
+        put(cg, "wall_particles", c.wall_particles, "1", "particle of each wall contact")
+        put(cg, "walls", np.array(c.walls, dtype=str), "1", "wall of each wall contact")
+        put(cg, "wall_lengths", c.wall_lengths, "px", "length of each wall contact")
     og = grp.require_group("observables")
-    for key, value in obs.items():
+    og.attrs["frame"], og.attrs["n_particles"] = k, len(parts)
+    for key, value in obs.scalars().items():
         og.attrs[key] = value
+    og.attrs["box"] = np.array([obs.box.x_min, obs.box.x_max, obs.box.y_min, obs.box.y_max])
     og.attrs["units"] = json.dumps({"phi": "1", "box": "px", "Z": "1", "vm_mean_soft": "1", "vm_std_soft": "1",
                                     "asphericity_soft": "1", "rel_contact_length": "1"})
     return obs
-
-
-def _box(cfg: RunConfig, boundaries, k: int) -> metrics.Box:
-    m = cfg.metrics
-    if m.box is not None:
-        x0, x1, y0, y1 = (float(v) for v in m.box)
-        b = metrics.Box(x0, x1, y0, y1)
-        if m.piston_step:
-            wall = m.piston_wall
-            pos = getattr(b, wall) + (-1 if wall.endswith("max") else 1) * m.piston_step * k
-            b = b.with_piston(pos, wall=wall)
-        return b
-    pts = np.vstack(boundaries)
-    return metrics.Box(float(pts[:, 0].min()), float(pts[:, 0].max()), float(pts[:, 1].min()),
-                       float(pts[:, 1].max()))

@@ -9,7 +9,8 @@ deterministic and the results are written by the run, in particle order).
 
 Soft grains go through the large-strain path (``sequence.soft_reference``, automatic reference updating by
 default); rigid grains through a fixed reference (no drift, no large-strain machinery). Background pixels
-are never correlated: the DIC points lie inside the particle's mask, ``grid.rim`` px from its edge.
+are never correlated: the DIC points lie inside the particle's mask, ``grid.rim`` px from its edge
+(:func:`tracking.roi.dic_points`).
 """
 
 from __future__ import annotations
@@ -19,11 +20,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from dic.frames import open_frame
 from dic.sequence import SequenceCorrelator, Window
-from tracking import extract_roi, open_frame
+from tracking import dic_points, extract_roi
 from tracking.motion import ParticleMotion
 from tracking.segment import Particle
 from tracking.track import TrackStatus
@@ -61,23 +62,6 @@ class ParticleResult:
     iterations: np.ndarray  # (T, P)
     seconds_io: np.ndarray  # (T,) reading the ROI
     seconds_dic: np.ndarray  # (T,) correlating it
-
-
-def dic_points(mask: np.ndarray, origin: np.ndarray, step: int, rim: float) -> tuple[np.ndarray, np.ndarray]:
-    """Grid points (frame px, on the frame's ``step`` grid) inside ``mask`` eroded by ``rim`` px, and that
-    eroded mask (the DIC mask: the rim mixes particle and background in the deformed frames)."""
-    # distance to the nearest background pixel (OpenCV's exact L2 transform: ~20x faster than scipy's EDT on
-    # a 2400-dpi grain's 9 Mpx ROI); the ROI's border counts as background
-    m = np.pad(np.asarray(mask, dtype=np.uint8), 1)
-    inner = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > rim
-    ys, xs = np.nonzero(inner)
-    if len(xs) == 0:
-        return np.empty((0, 2)), inner
-    gx = (xs + int(origin[0])) % step == 0
-    gy = (ys + int(origin[1])) % step == 0
-    keep = gx & gy
-    pts = np.column_stack([xs[keep], ys[keep]]).astype(np.float64) + origin
-    return pts, inner
 
 
 def _motion(task: ParticleTask, k: int) -> ParticleMotion | None:

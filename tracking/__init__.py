@@ -13,7 +13,7 @@ Typical use::
 
 from dic.frames import FrameReader, frame_list, natural_key, open_frame, write_tiled_tiff
 from tracking.motion import ParticleMotion, polar_angle, rotation_matrix
-from tracking.roi import ParticleROI, extract_roi, extract_rois
+from tracking.roi import ParticleROI, dic_points, extract_roi, extract_rois
 from tracking.segment import KindRule, Particle, ParticleTable, classify, segment
 from tracking.track import Tracks, TrackSettings, TrackStatus, track
 
@@ -27,6 +27,7 @@ __all__ = [
     "polar_angle",
     "rotation_matrix",
     "ParticleROI",
+    "dic_points",
     "extract_roi",
     "extract_rois",
     "KindRule",

@@ -17,7 +17,8 @@ ROI pixel coordinates and frame coordinates. Three ways to cut it (``correct=``)
     reference, up to its deformation. float32.
 
 The reference ROI is ``extract_roi(reference_frame, particle)`` (no motion): bounding box plus ``margin``.
-The DIC starting guess comes from :meth:`ParticleROI.init_displacement` (in frame or ROI coordinates).
+The DIC starting guess comes from :meth:`ParticleROI.init_displacement` (in frame or ROI coordinates), the
+DIC points inside the particle from :func:`dic_points`.
 Coordinates are ``(x, y)`` with ``y`` down (DESIGN.md); ROI pixel ``[i, j]`` is at ROI point ``(j, i)``.
 """
 
@@ -35,7 +36,7 @@ from dic.frames import FrameReader, open_frame
 from tracking.motion import ParticleMotion
 from tracking.segment import Particle, ParticleTable
 
-__all__ = ["CORRECTIONS", "ParticleROI", "extract_roi", "extract_rois"]
+__all__ = ["CORRECTIONS", "ParticleROI", "dic_points", "extract_roi", "extract_rois"]
 
 CORRECTIONS = ("none", "translation", "rigid")
 
@@ -261,3 +262,44 @@ def extract_rois(
     finally:
         if not isinstance(frame, FrameReader):
             reader.close()
+
+
+def dic_points(mask: np.ndarray, origin, step: int, rim: float) -> tuple[np.ndarray, np.ndarray]:
+    """DIC points inside a particle: the nodes of the frame's ``step`` px grid that lie inside ``mask``
+    eroded by ``rim`` px, and that eroded mask (the DIC mask: the rim mixes particle and background in the
+    deformed frames).
+
+    Parameters
+    ----------
+    mask : ndarray of bool, shape (h, w)
+        The particle in its ROI (e.g. :attr:`ParticleROI.mask` of the reference ROI).
+    origin : (float, float)
+        Frame point ``(x, y)`` of ROI pixel ``[0, 0]`` (whole pixels): the grid is the frame's, so that
+        neighbouring particles' points share one lattice.
+    step : int
+        Grid spacing, px.
+    rim : float
+        Band along the particle's edge (and the ROI's border) left out, px.
+
+    Returns
+    -------
+    points : ndarray of shape (P, 2)
+        Frame coordinates ``(x, y)``.
+    inner : ndarray of bool, shape (h, w)
+        The eroded mask.
+    """
+    if int(step) < 1:
+        raise ValueError(f"step={step!r}: must be >= 1")
+    origin = np.asarray(origin, dtype=np.float64)
+    # distance to the nearest background pixel (OpenCV's exact L2 transform: ~20x faster than scipy's EDT on
+    # a 2400-dpi grain's 9 Mpx ROI); the ROI's border counts as background
+    m = np.pad(np.asarray(mask, dtype=np.uint8), 1)
+    inner = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > rim
+    ys, xs = np.nonzero(inner)
+    if len(xs) == 0:
+        return np.empty((0, 2)), inner
+    gx = (xs + int(origin[0])) % step == 0
+    gy = (ys + int(origin[1])) % step == 0
+    keep = gx & gy
+    pts = np.column_stack([xs[keep], ys[keep]]).astype(np.float64) + origin
+    return pts, inner

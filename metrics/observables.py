@@ -1,0 +1,259 @@
+"""The observables of one frame, from every grain's displacement field: one function, one typed result.
+
+:func:`frame_observables` is what ``dic-run`` computes per frame, callable from a notebook on any fields:
+
+1. per grain: the least-squares displacement gradient over a strain window (:mod:`dic.strain`), the
+   right Cauchy-Green tensor C and its von Mises measure at every point, the deformed boundary (the
+   reference contour moved by the field), its area, perimeter and asphericity, and the mean and standard
+   deviation of the von Mises measure;
+2. per frame: the box (with the piston where the frame's step put it), the packing fraction, the contacts
+   between deformed boundaries and with the walls, the coordination with and without rattlers, the mean
+   relative contact length, and the soft grains' pooled von Mises statistics and mean asphericity.
+
+A grain with fewer than 3 converged points has no boundary: its geometry is NaN and so are the frame's
+packing fraction and contact figures (leaving it out would bias them), with a warning in the log.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dic.status import Status
+from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
+from metrics.config import MetricsSettings
+from metrics.contacts import Contacts, coordination, find_contacts
+from metrics.fields import StrainStats, deformed_boundary, frame_strain, particle_strain
+from metrics.geometry import Box, packing_fraction, shape_descriptors
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["Grain", "GrainObservables", "FrameObservables", "frame_box", "frame_observables"]
+
+
+@dataclass(frozen=True)
+class Grain:
+    """One grain's reference geometry.
+
+    Attributes
+    ----------
+    kind : str
+        ``"soft"`` or ``"rigid"``.
+    points : ndarray of shape (P, 2)
+        Reference positions of its DIC points, px.
+    contour : ndarray of shape (M, 2)
+        Reference boundary, px.
+    diameter : float
+        Reference equivalent diameter, px (the scale of its relative contact lengths).
+    """
+
+    kind: str
+    points: np.ndarray
+    contour: np.ndarray
+    diameter: float
+
+
+@dataclass(frozen=True)
+class GrainObservables:
+    """One grain in one frame (arrays at its reference points).
+
+    Attributes
+    ----------
+    grad : ndarray of shape (P, 2, 2)
+        Displacement gradient ``[[du/dx, du/dy], [dv/dx, dv/dy]]`` from the least-squares window.
+    C : ndarray of shape (P, 2, 2)
+        Right Cauchy-Green tensor ``F^T F``.
+    von_mises : ndarray of shape (P,)
+        Its von Mises measure (1 at rest).
+    boundary : ndarray of shape (M, 2)
+        Deformed boundary, px (NaN when the grain has fewer than 3 converged points).
+    area, perimeter, asphericity : float
+        Of the deformed boundary (px², px, ``p² / (4 pi s)``).
+    vm_mean, vm_std : float
+        Mean and standard deviation of the von Mises measure over the grain.
+    converged_fraction : float
+        Fraction of its points whose correlation converged.
+    strain : StrainStats
+        The von Mises statistics (``vm_mean``, ``vm_std`` and the counts behind them).
+    """
+
+    grad: np.ndarray
+    C: np.ndarray
+    von_mises: np.ndarray
+    boundary: np.ndarray
+    area: float
+    perimeter: float
+    asphericity: float
+    vm_mean: float
+    vm_std: float
+    converged_fraction: float
+    strain: StrainStats
+
+
+@dataclass(frozen=True)
+class FrameObservables:
+    """The observables of one frame.
+
+    Attributes
+    ----------
+    frame : int
+    grains : tuple of GrainObservables
+        In the order the grains were given.
+    box : Box
+        The compression box in this frame, px.
+    phi : float
+        Packing fraction (NaN when a grain has no boundary).
+    Z, Z_no_rattlers : float
+        Coordination number with and without rattlers (NaN when a grain has no boundary).
+    n_contacts : int
+        Grain-grain contacts (-1 when they could not be found).
+    rel_contact_length : float
+        Mean contact length over the pair's mean diameter (0 without contacts, NaN when not found).
+    vm_mean_soft, vm_std_soft : float
+        The letter's ``<C>`` and ``sigma_C``: von Mises statistics pooled over every point of the soft grains.
+    asphericity_soft : float
+        Mean asphericity of the soft grains.
+    n_lost : int
+        Grains without a boundary in this frame.
+    contacts : Contacts or None
+        The contacts themselves (None when they could not be found).
+    """
+
+    frame: int
+    grains: tuple[GrainObservables, ...]
+    box: Box
+    phi: float
+    Z: float
+    Z_no_rattlers: float
+    n_contacts: int
+    rel_contact_length: float
+    vm_mean_soft: float
+    vm_std_soft: float
+    asphericity_soft: float
+    n_lost: int
+    contacts: Contacts | None
+
+    #: the per-frame scalars, in the order they are reported
+    SCALARS = ("phi", "Z", "Z_no_rattlers", "n_contacts", "rel_contact_length", "vm_mean_soft", "vm_std_soft",
+               "asphericity_soft", "n_lost")
+
+    @property
+    def n_grains(self) -> int:
+        return len(self.grains)
+
+    def scalars(self) -> dict[str, float | int]:
+        """``{name: value}`` of :attr:`SCALARS`."""
+        return {name: getattr(self, name) for name in self.SCALARS}
+
+
+def frame_box(settings: MetricsSettings, frame: int, boundaries: Sequence[np.ndarray] = ()) -> Box:
+    """The compression box in ``frame``: ``settings.box`` with the piston moved by ``piston_step`` per frame,
+    or (no box given) the extent of the grains' ``boundaries``."""
+    if settings.box is not None:
+        box = Box(*(float(v) for v in settings.box))
+        if settings.piston_step:
+            wall = settings.piston_wall
+            inward = -1.0 if wall.endswith("max") else 1.0
+            box = box.with_piston(getattr(box, wall) + inward * settings.piston_step * frame, wall=wall)
+        return box
+    found = [b for b in boundaries if np.all(np.isfinite(b))]
+    if not found:
+        raise ValueError(f"frame {frame}: no box given (settings.box) and no grain has a boundary to span one")
+    pts = np.vstack(found)
+    return Box(float(pts[:, 0].min()), float(pts[:, 0].max()), float(pts[:, 1].min()), float(pts[:, 1].max()))
+
+
+def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, frame: int) -> GrainObservables:
+    ok = status == Status.CONVERGED
+    grad = least_squares_gradient(grain.points, disp, window=window, valid=ok)
+    C = right_cauchy_green(grad)
+    vm = von_mises(C)
+    n_ok = int(ok.sum())
+    boundary = np.full((len(grain.contour), 2), np.nan)
+    if n_ok >= 3:
+        boundary = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
+    if np.all(np.isfinite(boundary)):
+        area, perimeter, asph = (float(d[0]) for d in shape_descriptors([boundary]))
+    else:
+        logger.warning("frame %d: a %s grain has %d converged points of %d; no boundary", frame, grain.kind, n_ok,
+                       len(ok))
+        area = perimeter = asph = float("nan")
+    st = particle_strain(grad, status=np.where(np.isfinite(vm), Status.CONVERGED, Status.NOT_COMPUTED))
+    return GrainObservables(grad=grad, C=C, von_mises=vm, boundary=boundary, area=area, perimeter=perimeter,
+                            asphericity=asph, vm_mean=st.mean, vm_std=st.std,
+                            converged_fraction=n_ok / max(len(ok), 1), strain=st)
+
+
+def frame_observables(
+    grains: Sequence[Grain],
+    displacements: Sequence[np.ndarray],
+    statuses: Sequence[np.ndarray],
+    *,
+    strain_window: float,
+    settings: MetricsSettings | None = None,
+    frame: int = 0,
+) -> FrameObservables:
+    """Strain fields of every grain and the observables of one frame (module docstring).
+
+    Parameters
+    ----------
+    grains : sequence of Grain
+        Reference geometry of every grain of the packing.
+    displacements : sequence of ndarray of shape (P_i, 2)
+        Cumulative displacement ``(u, v)`` from the reference frame at each grain's points, px (NaN where
+        not measured).
+    statuses : sequence of ndarray of shape (P_i,)
+        :class:`dic.Status` of each point; only converged points enter the fits.
+    strain_window : float
+        Radius of the least-squares strain window, px.
+    settings : MetricsSettings, optional
+        Box, piston, contact tolerance (default ``MetricsSettings()``).
+    frame : int
+        Index of the frame (moves the piston by ``frame * settings.piston_step``).
+
+    Returns
+    -------
+    FrameObservables
+    """
+    if not (len(grains) == len(displacements) == len(statuses)):
+        raise ValueError(f"{len(grains)} grains, {len(displacements)} displacement fields and {len(statuses)} "
+                         "status arrays: give one of each per grain")
+    if len(grains) == 0:
+        raise ValueError("frame_observables needs at least one grain")
+    settings = MetricsSettings() if settings is None else settings
+    per = tuple(
+        _grain(g, np.asarray(d, dtype=np.float64).reshape(-1, 2), np.asarray(s), strain_window, frame)
+        for g, d, s in zip(grains, displacements, statuses, strict=True)
+    )
+    boundaries = [p.boundary for p in per]
+    n_lost = sum(not np.all(np.isfinite(b)) for b in boundaries)
+    box = frame_box(settings, frame, boundaries)
+    nan = float("nan")
+    phi, z, z_nr, n_contacts, rel, contacts = nan, nan, nan, -1, nan, None
+    if n_lost == 0:
+        phi = packing_fraction([p.area for p in per], box)
+        contacts = find_contacts(boundaries, box=box, tolerance=settings.contact_tolerance,
+                                 diameters=np.array([g.diameter for g in grains], dtype=np.float64))
+        coord = coordination(contacts)
+        z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
+        rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
+    soft = [p for g, p in zip(grains, per, strict=True) if g.kind == "soft"]
+    pooled = frame_strain([p.strain for p in soft]) if soft else None
+    return FrameObservables(
+        frame=int(frame),
+        grains=per,
+        box=box,
+        phi=phi,
+        Z=z,
+        Z_no_rattlers=z_nr,
+        n_contacts=int(n_contacts),
+        rel_contact_length=rel,
+        vm_mean_soft=pooled.mean if pooled is not None else nan,
+        vm_std_soft=pooled.std if pooled is not None else nan,
+        asphericity_soft=float(np.nanmean([p.asphericity for p in soft])) if soft else nan,
+        n_lost=int(n_lost),
+        contacts=contacts,
+    )
