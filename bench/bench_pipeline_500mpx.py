@@ -87,14 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"pipeline failed (exit code {child.exitcode})")
     res = json.loads(result.read_text())
 
-    import h5py
-
     from pipeline.demo import compare_with_truth
+    from pipeline.store import Store
 
-    with h5py.File(out, "r") as f:
-        a = dict(f.attrs)
-        n_points = int(f["frames"]["00001"].attrs["n_points"])
-        n_particles = len(f["particles"]["id"])
+    with Store(out) as store:
+        a = store.attrs
+        n_points = int(store.frame_attrs(1)["n_points"])
+        n_particles = store.n_particles
     truth = compare_with_truth(out, scene, steps=[0, args.step])["frames"][1]
     rows = [
         {"phase": "segmentation (frame 0)", "s": a["seconds_segmentation"]},

@@ -216,16 +216,15 @@ def _executor(args):
 
 def timing_line(out: Path) -> str:
     """Run time per frame and per particle, as stored in the output."""
-    import h5py
+    from pipeline.store import Store
 
-    with h5py.File(out, "r") as f:
-        a = f.attrs
-        n = len(f["particles"]["id"])
-        return (f"dic-run: run time {a['seconds_per_frame']:.2f} s per frame, "
-                f"{a['seconds_per_particle_frame'] * 1e3:.0f} ms per particle and frame ({n} particles); "
-                f"segmentation {a['seconds_segmentation']:.1f} s, tracking {a['seconds_tracking']:.1f} s, "
-                f"reading ROIs {a['seconds_io']:.1f} s, DIC {a['seconds_dic']:.1f} s "
-                f"({a['poi_per_second']:,.0f} POI/s), metrics {a['seconds_metrics']:.1f} s")
+    with Store(out) as store:
+        a, n = store.attrs, store.n_particles
+    return (f"dic-run: run time {a['seconds_per_frame']:.2f} s per frame, "
+            f"{a['seconds_per_particle_frame'] * 1e3:.0f} ms per particle and frame ({n} particles); "
+            f"segmentation {a['seconds_segmentation']:.1f} s, tracking {a['seconds_tracking']:.1f} s, "
+            f"reading ROIs {a['seconds_io']:.1f} s, DIC {a['seconds_dic']:.1f} s "
+            f"({a['poi_per_second']:,.0f} POI/s), metrics {a['seconds_metrics']:.1f} s")
 
 
 def _demo(args) -> int:

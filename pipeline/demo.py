@@ -20,6 +20,7 @@ import metrics
 from dic.strain import right_cauchy_green, von_mises
 from pipeline.config import build
 from pipeline.run import run_particles
+from pipeline.store import Store
 from synthetic.scene import SpeckleStyle, make_scene
 
 log = logging.getLogger("pipeline")
@@ -57,7 +58,7 @@ DEMO_STYLES = {
 
 def demo_scene(*, px_per_mm: float = 4.0, n_steps: int = 10, seed: int = 3, box_mm=(170.0, 120.0),
                n_particles: int | None = None):
-    """The demo's synthetic experiment (a :class:`tracking.Scene`)."""
+    """The demo's synthetic experiment (a :class:`synthetic.scene.Scene`)."""
     return make_scene(px_per_mm=px_per_mm, n_steps=n_steps, seed=seed, rigid_fraction=0.3, box_mm=box_mm,
                       n_particles=n_particles, styles=DEMO_STYLES, noise=1.5)
 
@@ -115,38 +116,31 @@ def run_demo(out_dir: Path, *, px_per_mm: float = 4.0, n_steps: int = 10, seed: 
 def compare_with_truth(out: Path, scene, steps=None) -> dict:
     """Per-frame measured-against-true figures of a run on ``scene``'s frames; frame ``k`` of the run is the
     scene's step ``steps[k]`` (default: step ``k``)."""
-    import h5py
-
-    with h5py.File(out, "r") as f:
-        cents = f["particles"]["centroid"][()]
-        kinds = f["particles"]["kind"].asstr()[()]
+    with Store(out) as store:
+        kinds = store.kinds()
         # the scene's particle behind every segmented one: the nearest reference centre
+        cents = store.centroids()
         match = np.argmin(np.hypot(*(cents[:, None, :] - scene.centers[None]).transpose(2, 0, 1)), axis=1)
         x_left, y_top, width, height = scene.box_px
         rows = []
-        for key in sorted(f["frames"]):
-            k = int(key)
-            g = f["frames"][key]
+        for k in store.frames():
             step = int(steps[k]) if steps is not None else k
             pose = scene.pose(step)
             errs, vm_errs, conv = [], [], []
             true_bounds = []
             for i, sid in enumerate(match):
-                pk = f"{i:04d}"
-                X = f["particles"]["points"][pk][()]
-                pg = g["particles"][pk]
+                X = store.points(i)
+                got = store.fields(k, i, ("u", "v", "von_mises"))
                 field = scene.field(sid, step)
                 true = field.displacement(X)
-                u, v = pg["u"][()], pg["v"][()]
-                ok = np.isfinite(u)
+                ok = np.isfinite(got["u"])
                 conv.append(ok.mean() if len(ok) else 1.0)
-                errs.append(np.hypot(u - true[:, 0], v - true[:, 1])[ok])
+                errs.append(np.hypot(got["u"] - true[:, 0], got["v"] - true[:, 1])[ok])
                 if kinds[i] == "soft":
                     vm_true = float(von_mises(right_cauchy_green((pose.F[sid] - np.eye(2))[None]))[0])
-                    vm = pg["von_mises"][()]
+                    vm = got["von_mises"]
                     vm_errs.append((vm - vm_true)[np.isfinite(vm)])
-                c0 = f["particles"]["contours"][pk][()]
-                true_bounds.append(field.forward(c0))
+                true_bounds.append(field.forward(store.contour(i)))
             e = np.concatenate(errs) if errs else np.zeros(0)
             ev = np.concatenate(vm_errs) if vm_errs else np.zeros(0)
             box = metrics.Box(x_left, x_left + width * float(scene.squeeze[step]), y_top, y_top + height)
@@ -154,7 +148,7 @@ def compare_with_truth(out: Path, scene, steps=None) -> dict:
             phi_true = metrics.packing_fraction(areas_true, box)
             diam = 2 * scene.radii[match]
             z_true = metrics.coordination(metrics.find_contacts(true_bounds, box=box, diameters=diam)).z
-            obs = g["observables"].attrs
+            obs = store.observables(k)
             rows.append({
                 "frame": k, "converged": float(np.mean(conv)),
                 "disp_rms": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),

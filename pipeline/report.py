@@ -14,41 +14,17 @@ from pathlib import Path
 import numpy as np
 
 import metrics
-from pipeline.store import Store, put
+from pipeline.store import SUMMARY_COLUMNS, Store
 
 log = logging.getLogger("pipeline")
 
-SUMMARY_COLUMNS = [
-    ("frame", "1", "frame index"),
-    ("phi", "1", "packing fraction"),
-    ("Z", "1", "coordination number"),
-    ("Z_no_rattlers", "1", "coordination without rattlers"),
-    ("n_contacts", "1", "particle-particle contacts"),
-    ("rel_contact_length", "1", "mean contact length over the mean diameter of the pair"),
-    ("vm_mean_soft", "1", "mean von Mises measure of C in soft particles"),
-    ("vm_std_soft", "1", "standard deviation of the von Mises measure in soft particles"),
-    ("asphericity_soft", "1", "mean asphericity p^2 / (4 pi s) of soft particles"),
-    ("force", "N", "global force (mean over the relaxed window)"),
-    ("P", "Pa", "global stress f / (piston length x grain height)"),
-    ("strain", "1", "global strain of the box along the piston axis"),
-    ("seconds", "s", "run time of the frame"),
-]
-
-
 def _summary(store: Store) -> dict[str, np.ndarray]:
-    frames = store.f["frames"]
-    keys = sorted(frames)
-    out: dict[str, list] = {c: [] for c, _, _ in SUMMARY_COLUMNS}
-    out["box"] = []
-    for key in keys:
-        a = frames[key]["observables"].attrs
-        for c, _, _ in SUMMARY_COLUMNS:
-            if c in a:
-                out[c].append(float(a[c]))
-        out["seconds"].append(float(frames[key].attrs["seconds"]))
-        out["box"].append(np.asarray(a["box"]))
-    res = {c: np.asarray(v, dtype=np.float64) for c, v in out.items() if c != "box" and len(v)}
-    res["box"] = np.asarray(out["box"])
+    """The per-frame observables of every frame, as columns (plus ``seconds`` and ``box``)."""
+    keys = store.frames()
+    obs = [store.observables(k) for k in keys]
+    res = {c: np.array([float(o[c]) for o in obs]) for c, _, _ in SUMMARY_COLUMNS if obs and c in obs[0]}
+    res["seconds"] = np.array([float(store.frame_attrs(k)["seconds"]) for k in keys])
+    res["box"] = np.array([np.asarray(o["box"]) for o in obs])
     return res
 
 
@@ -68,33 +44,26 @@ def finish(store: Store, parts, cfg, forces, seconds_total: float) -> dict:
     else:
         s["force"] = np.full(n, np.nan)
         s["P"] = np.full(n, np.nan)
-    sg = store.f.require_group("summary")
-    for c, unit, desc in SUMMARY_COLUMNS:
-        if c in s:
-            put(sg, c, s[c], unit, desc)
+    store.write_summary(s)
     kinds = [p.kind for p in parts]
     kappa = kinds.count("soft") / max(len(kinds), 1)
     fits = _fits(s, cfg, kappa)
-    fg = store.f.require_group("fits")
-    for name, fit in fits.items():
-        if name in fg:
-            del fg[name]
-        g = fg.create_group(name)
-        for k, v in fit.items():
-            g.attrs[k] = v if not isinstance(v, (dict, list)) else json.dumps(v)
-    store.f.attrs["seconds_total"] = seconds_total
+    store.write_fits(fits)
     n_part = max(len(parts), 1)
-    store.f.attrs["seconds_per_frame"] = float(np.mean(s["seconds"])) if n else float("nan")
-    store.f.attrs["seconds_per_particle_frame"] = float(np.mean(s["seconds"])) / n_part if n else float("nan")
-    frames = store.f["frames"]
-    for phase in ("io", "dic", "metrics"):  # summed over frames (and over workers for a cluster run)
-        store.f.attrs[f"seconds_{phase}"] = float(sum(frames[key].attrs[f"seconds_{phase}"] for key in frames))
-    n_pts = sum(int(frames[key].attrs["n_points"]) for key in frames if int(key) > 0)  # frame 0 is the reference
-    dic_s = store.f.attrs["seconds_dic"]
-    store.f.attrs["poi_per_second"] = n_pts / dic_s if dic_s > 0 else float("nan")
-    store.f.attrs["kappa"] = kappa
-    store.f.attrs["complete"] = True
-    store.f.flush()
+    frames = [store.frame_attrs(k) for k in store.frames()]
+    # summed over frames (and over workers for a cluster run)
+    phases = {f"seconds_{phase}": float(sum(a[f"seconds_{phase}"] for a in frames)) for phase in ("io", "dic", "metrics")}
+    n_pts = sum(int(a["n_points"]) for k, a in zip(store.frames(), frames, strict=True) if k > 0)  # 0: reference
+    dic_s = phases["seconds_dic"]
+    store.set_attrs(
+        seconds_total=seconds_total,
+        seconds_per_frame=float(np.mean(s["seconds"])) if n else float("nan"),
+        seconds_per_particle_frame=float(np.mean(s["seconds"])) / n_part if n else float("nan"),
+        **phases,
+        poi_per_second=n_pts / dic_s if dic_s > 0 else float("nan"),
+        kappa=kappa,
+        complete=True,
+    )
     base = store.path.with_suffix("")
     _write_csv(base.with_name(base.name + "_summary.csv"), s)
     figs = _figures(store, s, fits, kappa, base)
@@ -199,19 +168,13 @@ def _figures(store: Store, s: dict, fits: dict, kappa: float, base: Path) -> lis
 def _field_map(store: Store, path: Path) -> list[Path]:
     from metrics import figures
 
-    frames = store.f["frames"]
-    last = frames[sorted(frames)[-1]]
-    kinds = store.f["particles"]["kind"].asstr()[()]
-    pts = store.f["particles"]["points"]
+    last = store.frames()[-1]
+    kinds = store.kinds()
     parts = []
-    for key in sorted(last["particles"]):
-        g = last["particles"][key]
-        if "boundary" not in g:
-            continue
-        i = int(key)
-        X = pts[key][()]
-        x = X + np.column_stack([g["u"][()], g["v"][()]])
-        parts.append({"boundary": g["boundary"][()], "rigid": kinds[i] == "rigid", "points": x, "vm": g["von_mises"][()]})
+    for i in range(store.n_particles):
+        f = store.fields(last, i, ("u", "v", "boundary", "von_mises"))
+        x = store.points(i) + np.column_stack([f["u"], f["v"]])
+        parts.append({"boundary": f["boundary"], "rigid": kinds[i] == "rigid", "points": x, "vm": f["von_mises"]})
     try:
         return figures.plot_field_map(parts, path, formats=("png",))
     except (ValueError, KeyError) as e:
@@ -221,7 +184,7 @@ def _field_map(store: Store, path: Path) -> list[Path]:
 
 def _write_report(path: Path, store: Store, s: dict, fits: dict, figs, kappa, seconds_total) -> None:
     n_frames = len(s["frame"])
-    n_part = len(store.f["particles"]["id"])
+    n_part = store.n_particles
     lines = [
         f"# dic-run report: {store.path.name}",
         "",

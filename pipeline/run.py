@@ -23,7 +23,6 @@ This module wires the layers; it computes nothing itself beyond bookkeeping.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -36,7 +35,7 @@ import numpy as np
 
 import metrics
 from pipeline.config import RunConfig
-from pipeline.store import Store, particle_key, put
+from pipeline.store import Store
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
 from tracking import Tracks, open_frame, segment, track
 
@@ -191,46 +190,22 @@ def _segment_and_track(store: Store, paths, cfg: RunConfig):
     t_seg = time.perf_counter() - t
     if len(particles) == 0:
         raise ValueError(f"no particle found in {paths[0]} (check segmentation.threshold)")
-    if not store.f.attrs.get("tracked", False):  # a run stopped before its tracks were written: redo them
-        for name in ("particles", "tracks"):
-            if name in store.f:
-                del store.f[name]
-    g = store.f.get("particles")
-    if g is not None:  # resuming: the segmentation is deterministic, check it
-        if not np.array_equal(g["centroid"][()], particles.centroids):
+    if not store.tracked:  # a run stopped before its tracks were written: redo them
+        store.drop_tracks()
+    if store.has_particles():  # resuming: the segmentation is deterministic, check it
+        if not np.array_equal(store.centroids(), particles.centroids):
             raise ValueError("--resume: the reference frame's segmentation differs from the stored one")
-        tg = store.f["tracks"]
-        tracks = Tracks(ids=particles.ids, kinds=particles.kinds, centers=particles.centroids,
-                        translation=tg["translation"][()], matrix=tg["matrix"][()], zncc=tg["zncc"][()],
-                        status=tg["status"][()], frames=tuple(paths))
+        tracks = Tracks(ids=particles.ids, kinds=particles.kinds, centers=particles.centroids, **store.tracks(),
+                        frames=tuple(paths))
         return particles, tracks
     log.info("segmented %d particles (%d soft, %d rigid) in %.1f s", len(particles),
              particles.kinds.count("soft"), particles.kinds.count("rigid"), t_seg)
-    g = store.f.create_group("particles")
-    put(g, "id", particles.ids, "1", "particle id (index in this table)")
-    put(g, "kind", np.array(particles.kinds), "1", "soft or rigid")
-    put(g, "centroid", particles.centroids, "px", "reference centroid (x, y)")
-    put(g, "radius", particles.radii, "px", "equivalent radius sqrt(area / pi)")
-    put(g, "area", particles.areas, "px^2", "reference mask area")
-    put(g, "bbox", particles.bboxes, "px", "reference bounding box (x0, y0, x1, y1), half-open")
-    cg = g.create_group("contours")
-    for p in particles:
-        put(cg, particle_key(p.id), p.contour, "px", "reference contour (x, y)")
-    g.create_group("points")
+    store.write_particles(particles)
     t = time.perf_counter()
     tracks = track(paths, particles, settings=cfg.tracking)
     t_track = time.perf_counter() - t
     log.info("tracked %d particles through %d frames in %.1f s", len(particles), len(paths), t_track)
-    tg = store.f.create_group("tracks")
-    put(tg, "translation", tracks.translation, "px", "rigid translation t of each particle: x = c + t + M (X - c)")
-    put(tg, "matrix", tracks.matrix, "1", "matrix M of the tracked motion (rotation; affine for soft grains)")
-    put(tg, "zncc", tracks.zncc, "1", "correlation of the tracked particle")
-    put(tg, "status", tracks.status, "1", "tracking.TrackStatus code")
-    store.f.attrs["seconds_segmentation"] = t_seg
-    store.f.attrs["seconds_tracking"] = t_track
-    store.f.flush()
-    store.f.attrs["tracked"] = True
-    store.f.flush()
+    store.write_tracks(tracks, seconds_segmentation=t_seg, seconds_tracking=t_track)
     return particles, tracks
 
 
@@ -242,30 +217,8 @@ def _tasks(particles, tracks: Tracks, paths, cfg: RunConfig) -> list[ParticleTas
     ]
 
 
-def _write_particle(store: Store, res: ParticleResult, pid: int) -> None:
-    """A particle's fields in every frame, then its ``done`` mark (written last, flushed)."""
-    key = particle_key(pid)
-    for k in range(res.u.shape[0]):
-        g = store.frame_group(k).require_group("particles").require_group(key)
-        put(g, "u", res.u[k], "px", "cumulative displacement along x from frame 0 (Lagrangian)")
-        put(g, "v", res.v[k], "px", "cumulative displacement along y from frame 0 (Lagrangian)")
-        put(g, "grad_subset", res.grad[k], "1", "displacement gradient from the subset shape functions")
-        put(g, "zncc", res.zncc[k], "1", "ZNCC of the last increment")
-        put(g, "status", res.status[k], "1", "dic.Status code (0 = converged; values NaN otherwise)")
-        put(g, "reference", res.reference[k], "1", "frame the last increment was measured against (-1: none)")
-        put(g, "iterations", res.iterations[k], "1", "Gauss-Newton iterations of the last increment")
-        g.attrs["seconds_io"] = float(res.seconds_io[k])
-        g.attrs["seconds_dic"] = float(res.seconds_dic[k])
-    pg = store.f["particles"]["points"]
-    ds = put(pg, key, res.points, "px", "reference DIC points (x, y)")
-    store.f.flush()
-    ds.attrs["done"] = True
-    store.f.flush()
-
-
 def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) -> None:
-    pg = store.f["particles"]["points"]
-    todo = [t for t in tasks if not (particle_key(t.index) in pg and pg[particle_key(t.index)].attrs.get("done"))]
+    todo = [t for t in tasks if not store.particle_done(t.particle.id)]
     if len(todo) < len(tasks):
         log.info("resuming: %d of %d particles already correlated", len(tasks) - len(todo), len(tasks))
     stop_after = int(os.environ.get(STOP_AFTER_ENV, "0") or 0)
@@ -274,7 +227,7 @@ def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) 
 
     def done(res: ParticleResult) -> None:
         nonlocal written
-        _write_particle(store, res, tasks[res.index].particle.id)
+        store.write_particle(res, tasks[res.index].particle.id)
         ok = np.mean(res.status[-1] == 0) if res.status.size else float("nan")
         bar.update(f"particle {res.index} ({tasks[res.index].particle.kind}): {res.points.shape[0]} points, "
                    f"{ok:.0%} converged in the last frame, {res.seconds_dic.sum():.1f} s")
@@ -305,9 +258,8 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
     tasks = _tasks(particles, tracks, paths, cfg)
     t = time.perf_counter()
     _correlate_all(store, tasks, progress, executor)
-    store.f.attrs["seconds_correlation_wall"] = time.perf_counter() - t
-    pts = store.f["particles"]["points"]
-    parts = [_Particle(i, p.id, metrics.Grain(p.kind, pts[particle_key(p.id)][()], p.contour, 2.0 * p.radius))
+    store.set_attrs(seconds_correlation_wall=time.perf_counter() - t)
+    parts = [_Particle(i, p.id, metrics.Grain(p.kind, store.points(p.id), p.contour, 2.0 * p.radius))
              for i, p in enumerate(particles)]
     done = set(store.complete_frames())
     bar = _Progress("frames", "frame", len(paths), len(done), progress)
@@ -316,17 +268,8 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
             if k in done:
                 continue
             t0 = time.perf_counter()
-            grp = store.frame_group(k)
-            obs = _frame_metrics(grp, parts, cfg, k)
-            t_metrics = time.perf_counter() - t0
-            pg = grp["particles"]
-            t_io = sum(float(pg[key].attrs["seconds_io"]) for key in pg)
-            t_dic = sum(float(pg[key].attrs["seconds_dic"]) for key in pg)
-            grp.attrs["seconds_io"], grp.attrs["seconds_dic"], grp.attrs["seconds_metrics"] = t_io, t_dic, t_metrics
-            grp.attrs["seconds"] = t_io + t_dic + t_metrics
-            grp.attrs["seconds_per_particle"] = (t_io + t_dic + t_metrics) / max(len(parts), 1)
-            grp.attrs["n_points"] = int(sum(len(p.points) for p in parts))
-            store.mark_complete(grp)
+            obs = _frame_metrics(store, parts, cfg, k)
+            store.write_frame(k, obs, [p.pid for p in parts], seconds_metrics=time.perf_counter() - t0)
             bar.update(f"frame {k}: phi={obs.phi:.4f} Z={obs.Z:.2f} <vm> soft={obs.vm_mean_soft:.4f}")
     finally:
         bar.close()
@@ -335,40 +278,14 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
     finish(store, parts, cfg, forces, time.perf_counter() - t_start)
 
 
-def _frame_metrics(grp, parts: list[_Particle], cfg: RunConfig, k: int) -> metrics.FrameObservables:
-    """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements, stored."""
-    pg = grp["particles"]
-    fields = [pg[particle_key(p.pid)] for p in parts]
-    obs = metrics.frame_observables(
+def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int) -> metrics.FrameObservables:
+    """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
+    fields = [store.fields(k, p.pid) for p in parts]
+    return metrics.frame_observables(
         [p.grain for p in parts],
-        [np.column_stack([g["u"][()], g["v"][()]]) for g in fields],
-        [g["status"][()] for g in fields],
+        [np.column_stack([f["u"], f["v"]]) for f in fields],
+        [f["status"] for f in fields],
         strain_window=cfg.grid.strain_window,
         settings=cfg.metrics,
         frame=k,
     )
-    for g, go in zip(fields, obs.grains, strict=True):
-        put(g, "grad", go.grad, "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares window")
-        put(g, "C", go.C, "1", "right Cauchy-Green tensor F^T F")
-        put(g, "von_mises", go.von_mises, "1", "von Mises measure of C (1 at rest)")
-        put(g, "boundary", go.boundary, "px", "deformed boundary (x, y)")
-        g.attrs["area"], g.attrs["perimeter"], g.attrs["asphericity"] = go.area, go.perimeter, go.asphericity
-        g.attrs["converged_fraction"] = go.converged_fraction
-        g.attrs["vm_mean"], g.attrs["vm_std"] = go.vm_mean, go.vm_std
-    if obs.contacts is not None:
-        c = obs.contacts
-        cg = grp.require_group("contacts")
-        put(cg, "pairs", c.pairs, "1", "particle indices (i, j) in contact")
-        put(cg, "lengths", c.lengths, "px", "contact length l")
-        put(cg, "relative_lengths", c.relative_lengths, "1", "l over the mean diameter of the pair")
-        put(cg, "wall_particles", c.wall_particles, "1", "particle of each wall contact")
-        put(cg, "walls", np.array(c.walls, dtype=str), "1", "wall of each wall contact")
-        put(cg, "wall_lengths", c.wall_lengths, "px", "length of each wall contact")
-    og = grp.require_group("observables")
-    og.attrs["frame"], og.attrs["n_particles"] = k, len(parts)
-    for key, value in obs.scalars().items():
-        og.attrs[key] = value
-    og.attrs["box"] = np.array([obs.box.x_min, obs.box.x_max, obs.box.y_min, obs.box.y_max])
-    og.attrs["units"] = json.dumps({"phi": "1", "box": "px", "Z": "1", "vm_mean_soft": "1", "vm_std_soft": "1",
-                                    "asphericity_soft": "1", "rel_contact_length": "1"})
-    return obs

@@ -1,40 +1,196 @@
-"""The HDF5 output of a run: layout, units, and what makes it resumable.
+"""The HDF5 output of a run: its one owner. Every read and write of a run file goes through :class:`Store`.
 
-Layout (every dataset has ``units`` and ``description`` attributes)::
+:data:`LAYOUT` is the one table of the file's contents: every dataset and attribute, with its shape, unit
+and description. Datasets are written with their ``units`` and ``description`` attributes taken from it
+(a name the table does not list cannot be written), and the README's "Output (HDF5)" table is generated
+from it (``python -m pipeline.store --readme README.md`` rewrites that section; a test checks they agree).
 
-    /                          attrs: software, version, config (JSON), frames (JSON list), n_frames,
-                               complete (bool: the whole run finished), created
-    /particles/                id, kind, centroid, radius, area, bbox (reference frame)
-    /particles/contours/NNNN   reference contour of particle NNNN, px
-    /particles/points/NNNN     reference DIC points of particle NNNN, px; attr done (its fields are all
-                               written in every frame)
-    /tracks/                   translation (T, N, 2), matrix (T, N, 2, 2), zncc (T, N), status (T, N)
-    /frames/KKKKK/             attrs: complete (bool), seconds, seconds_per_particle, seconds_io,
-                               seconds_dic, seconds_metrics, n_points
-        particles/NNNN/        u, v, grad_subset, zncc, status, reference, iterations (from the particle's
-                               task); grad, C, von_mises, boundary (from the frame's metrics);
-                               attrs area, perimeter, asphericity, vm_mean, vm_std, seconds_io, seconds_dic
-        observables            attrs phi, Z, Z_no_rattlers, n_contacts, box, ... (one scalar each)
-        contacts/              pairs, lengths, relative_lengths; wall_particles, walls, wall_lengths
-    /summary/                  per-frame observables as arrays (written when the run completes)
-    /fits/NAME                 attrs: model, parameter values and standard errors
-
-Particles are correlated first (each particle through every frame, marked ``done`` once all its frames
-are written), then the frames' metrics; a frame is complete only once its ``complete`` attribute is True,
+Particles are correlated first (each particle through every frame, marked ``done`` once all its frames are
+written), then the frames' metrics; a frame is complete only once its ``complete`` attribute is True,
 which is written last, after every particle's fields and the frame's observables, and flushed: a reader
-(or ``--resume``) never takes a partial frame for a complete one.
+(or ``--resume``) never takes a partial frame for a complete one. Placeholders in paths: ``KKKKK`` a frame
+index (5 digits), ``NNNN`` a particle id (4 digits), ``NAME`` a fit; shapes use ``T`` frames, ``N``
+particles, ``P`` points of a particle, ``M`` contour points, ``C`` contacts, ``W`` wall contacts.
 """
 
 from __future__ import annotations
 
 import json
+import re
+import sys
 import time
+from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
 import numpy as np
 
 import dic
+
+__all__ = ["Item", "LAYOUT", "Store", "frame_key", "particle_key", "readme_table", "update_readme"]
+
+
+@dataclass(frozen=True)
+class Item:
+    """One dataset (``attr`` empty) or attribute of the layout."""
+
+    where: str  #: the dataset's group, or the object holding the attribute
+    name: str
+    shape: str
+    units: str
+    description: str
+    attr: bool = False
+
+    @property
+    def path(self) -> str:
+        return f"{self.where.rstrip('/')}/{self.name}" if not self.attr else self.where
+
+
+def _d(where: str, rows: Iterable[tuple[str, str, str, str]]) -> list[Item]:
+    return [Item(where, n, shape, units, desc) for n, shape, units, desc in rows]
+
+
+def _a(where: str, rows: Iterable[tuple[str, str, str]]) -> list[Item]:
+    return [Item(where, n, "", units, desc, attr=True) for n, units, desc in rows]
+
+
+ROOT, PARTICLES, CONTOURS, POINTS, TRACKS = "/", "/particles", "/particles/contours", "/particles/points", "/tracks"
+FRAME, FIELDS = "/frames/KKKKK", "/frames/KKKKK/particles/NNNN"
+OBSERVABLES, CONTACTS, SUMMARY, FIT = "/frames/KKKKK/observables", "/frames/KKKKK/contacts", "/summary", "/fits/NAME"
+
+#: per-frame scalars of ``/frames/KKKKK/observables`` and ``/summary`` (and the CSV summary)
+OBSERVABLE_SCALARS = (
+    ("phi", "1", "packing fraction"),
+    ("Z", "1", "coordination number"),
+    ("Z_no_rattlers", "1", "coordination without rattlers"),
+    ("n_contacts", "1", "particle-particle contacts (-1: not found, a particle has no boundary)"),
+    ("rel_contact_length", "1", "mean contact length over the mean diameter of the pair"),
+    ("vm_mean_soft", "1", "mean von Mises measure of C in soft particles"),
+    ("vm_std_soft", "1", "standard deviation of the von Mises measure in soft particles"),
+    ("asphericity_soft", "1", "mean asphericity p^2 / (4 pi s) of soft particles"),
+    ("n_lost", "1", "particles without a boundary in this frame"),
+)
+
+#: every dataset and attribute of a run file
+LAYOUT: tuple[Item, ...] = tuple(
+    _a(ROOT, [
+        ("software", "", "granular-dic"),
+        ("version", "", "dic.__version__ of the run"),
+        ("config", "", "JSON of every setting (pipeline.config.RunConfig)"),
+        ("frames", "", "JSON list of the frame files"),
+        ("n_frames", "1", "number of frames T"),
+        ("created", "", "start of the run, ISO 8601"),
+        ("tracked", "", "the particles and their tracks are written (resume redoes them otherwise)"),
+        ("complete", "", "the whole run finished"),
+        ("kappa", "1", "softness ratio: fraction of soft particles"),
+        ("seconds_total", "s", "run time"),
+        ("seconds_per_frame", "s", "mean run time of a frame"),
+        ("seconds_per_particle_frame", "s", "mean run time of a particle in a frame"),
+        ("seconds_segmentation", "s", "segmenting the reference frame"),
+        ("seconds_tracking", "s", "tracking every particle through the frames"),
+        ("seconds_io", "s", "reading the particles' ROIs, summed over frames (and workers)"),
+        ("seconds_dic", "s", "correlating, summed over frames (and workers)"),
+        ("seconds_metrics", "s", "per-frame metrics, summed over frames"),
+        ("seconds_correlation_wall", "s", "wall time of the correlation of every particle"),
+        ("poi_per_second", "1/s", "DIC points per second of correlation (frames after the reference)"),
+    ])
+    + _d(PARTICLES, [
+        ("id", "(N,)", "1", "particle id (index in this table)"),
+        ("kind", "(N,)", "1", "soft or rigid"),
+        ("centroid", "(N, 2)", "px", "reference centroid (x, y)"),
+        ("radius", "(N,)", "px", "equivalent radius sqrt(area / pi)"),
+        ("area", "(N,)", "px^2", "reference mask area"),
+        ("bbox", "(N, 4)", "px", "reference bounding box (x0, y0, x1, y1), half-open"),
+    ])
+    + _d(CONTOURS, [("NNNN", "(M, 2)", "px", "reference sub-pixel contour (x, y) of particle NNNN")])
+    + _d(POINTS, [("NNNN", "(P, 2)", "px", "reference DIC points (x, y) of particle NNNN")])
+    + _a(f"{POINTS}/NNNN", [("done", "", "the particle's fields are written in every frame")])
+    + _d(TRACKS, [
+        ("translation", "(T, N, 2)", "px", "tracked rigid motion x = c + t + M (X - c): translation t"),
+        ("matrix", "(T, N, 2, 2)", "1", "tracked motion: M (a rotation; affine for soft grains)"),
+        ("zncc", "(T, N)", "1", "correlation of the tracked particle"),
+        ("status", "(T, N)", "1", "tracking.TrackStatus code (0: tracked)"),
+    ])
+    + _a(FRAME, [
+        ("complete", "", "written last: a frame without it is partial"),
+        ("seconds", "s", "run time of the frame (reading ROIs, DIC, metrics)"),
+        ("seconds_per_particle", "s", "the same per particle"),
+        ("seconds_io", "s", "reading the ROIs of the frame"),
+        ("seconds_dic", "s", "correlating the frame"),
+        ("seconds_metrics", "s", "the frame's metrics"),
+        ("n_points", "1", "DIC points of the frame"),
+    ])
+    + _d(FIELDS, [
+        ("u", "(P,)", "px", "cumulative displacement along x from frame 0 (Lagrangian)"),
+        ("v", "(P,)", "px", "cumulative displacement along y from frame 0 (Lagrangian)"),
+        ("grad_subset", "(P, 2, 2)", "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]] from the subset "
+                                          "shape functions"),
+        ("zncc", "(P,)", "1", "ZNCC of the last increment"),
+        ("status", "(P,)", "1", "dic.Status code (0 converged; values of other points are NaN)"),
+        ("reference", "(P,)", "1", "frame the last increment was measured against (-1: none)"),
+        ("iterations", "(P,)", "1", "Gauss-Newton iterations of the last increment"),
+        ("grad", "(P, 2, 2)", "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares "
+                                   "window"),
+        ("C", "(P, 2, 2)", "1", "right Cauchy-Green tensor F^T F"),
+        ("von_mises", "(P,)", "1", "von Mises measure of C (1 at rest)"),
+        ("boundary", "(M, 2)", "px", "deformed boundary (x, y)"),
+    ])
+    + _a(FIELDS, [
+        ("seconds_io", "s", "reading this particle's ROI"),
+        ("seconds_dic", "s", "correlating it"),
+        ("area", "px^2", "area of the deformed boundary"),
+        ("perimeter", "px", "perimeter of the deformed boundary"),
+        ("asphericity", "1", "p^2 / (4 pi s) of the deformed boundary"),
+        ("vm_mean", "1", "mean von Mises measure over the particle"),
+        ("vm_std", "1", "standard deviation of the von Mises measure over the particle"),
+        ("converged_fraction", "1", "fraction of its points that converged"),
+    ])
+    + _a(OBSERVABLES, [
+        ("frame", "1", "frame index"),
+        ("n_particles", "1", "particles N"),
+        *OBSERVABLE_SCALARS,
+        ("box", "px", "(x_min, x_max, y_min, y_max) of the box in this frame"),
+        ("units", "", "JSON {name: unit} of these attributes"),
+    ])
+    + _d(CONTACTS, [
+        ("pairs", "(C, 2)", "1", "particle indices (i, j) in contact"),
+        ("lengths", "(C,)", "px", "contact length l"),
+        ("relative_lengths", "(C,)", "1", "l over the mean diameter of the pair"),
+        ("wall_particles", "(W,)", "1", "particle of each wall contact"),
+        ("walls", "(W,)", "1", "wall of each wall contact (x_min, x_max, y_min, y_max)"),
+        ("wall_lengths", "(W,)", "px", "length of each wall contact"),
+    ])
+    + _d(SUMMARY, [
+        ("frame", "(T,)", "1", "frame index"),
+        *((n, "(T,)", u, d) for n, u, d in OBSERVABLE_SCALARS if n != "n_lost"),
+        ("force", "(T,)", "N", "global force (mean over the relaxed window)"),
+        ("P", "(T,)", "Pa", "global stress f / (piston length x grain height)"),
+        ("strain", "(T,)", "1", "global strain of the box along the piston axis"),
+        ("seconds", "(T,)", "s", "run time of the frame"),
+    ])
+    + _a(FIT, [
+        ("fitted", "", "whether the fit was made: jamming, coordination, compaction, asphericity_vs_P, "
+                       "contact_length_vs_dphi, crossover, vm_std_regime"),
+        ("reason", "", "why it was not fitted"),
+        ("model", "", "the fitted law"),
+        ("params", "", "JSON {parameter: value}"),
+        ("stderr", "", "JSON {parameter: standard error}"),
+        ("n_points", "1", "frames the fit used"),
+        ("index", "1", "jamming: first frame with P above metrics.jamming_pressure"),
+        ("phi_J", "1", "jamming: packing fraction there"),
+        ("Z_J", "1", "jamming: coordination there"),
+        ("P_J", "Pa", "jamming: stress there"),
+        ("C_c", "1", "crossover: von Mises measure between the two linear regimes"),
+        ("C_c_stderr", "1", "crossover: its standard error"),
+    ])
+)
+
+_DATASETS = {(i.where, i.name): i for i in LAYOUT if not i.attr}
+_ATTRS = {(i.where, i.name): i for i in LAYOUT if i.attr}
+#: the per-particle datasets written by the particle's task, and by the frame's metrics
+TASK_FIELDS = ("u", "v", "grad_subset", "zncc", "status", "reference", "iterations")
+SUMMARY_COLUMNS = tuple((i.name, i.units, i.description) for i in LAYOUT if i.where == SUMMARY)
 
 
 def frame_key(k: int) -> str:
@@ -45,37 +201,66 @@ def particle_key(i: int) -> str:
     return f"{i:04d}"
 
 
-def put(group: h5py.Group, name: str, data, units: str, description: str) -> h5py.Dataset:
-    """Write (or replace) a dataset with its unit and description."""
+def _template(path: str) -> str:
+    """The layout location of a concrete path: frame and particle keys become KKKKK and NNNN."""
+    parts = path.strip("/").split("/")
+    out = []
+    for j, p in enumerate(parts):
+        parent = parts[j - 1] if j else ""
+        if parent == "frames" and re.fullmatch(r"\d{5}", p):
+            p = "KKKKK"
+        elif parent in ("particles", "contours", "points") and re.fullmatch(r"\d{4}", p):
+            p = "NNNN"
+        elif parent == "fits":
+            p = "NAME"
+        out.append(p)
+    return "/" + "/".join(out)
+
+
+def _attr_item(obj: h5py.HLObject, name: str) -> Item:
+    key = (_template(obj.name), name)
+    if key not in _ATTRS:
+        raise KeyError(f"attribute {name!r} of {obj.name} is not in pipeline.store.LAYOUT")
+    return _ATTRS[key]
+
+
+def _put(group: h5py.Group, name: str, data) -> h5py.Dataset:
+    """Write (or replace) dataset ``name`` of ``group`` with the unit and description of the layout."""
+    where = _template(group.name)
+    item = _DATASETS.get((where, "NNNN" if re.fullmatch(r"\d{4}", name) else name))
+    if item is None:
+        raise KeyError(f"dataset {name!r} of {group.name} is not in pipeline.store.LAYOUT")
     if name in group:
         del group[name]
     arr = np.asarray(data)
     if arr.dtype.kind == "U":
         arr = arr.astype(h5py.string_dtype())
     ds = group.create_dataset(name, data=arr)
-    ds.attrs["units"] = units
-    ds.attrs["description"] = description
+    ds.attrs["units"] = item.units
+    ds.attrs["description"] = item.description
     return ds
 
 
-class Store:
-    """An open run file."""
+def _set(obj: h5py.HLObject, **values) -> None:
+    """Set attributes of ``obj``, each of which must be in the layout (dicts and lists as JSON)."""
+    for name, value in values.items():
+        _attr_item(obj, name)
+        obj.attrs[name] = json.dumps(value) if isinstance(value, (dict, list)) else value
 
-    def __init__(self, path: Path, *, mode: str):
+
+class Store:
+    """An open run file (``mode`` as h5py's: ``"r"`` to read, ``"r+"`` to continue, ``"w"`` to create)."""
+
+    def __init__(self, path: Path, *, mode: str = "r"):
         self.path = Path(path)
         self.f = h5py.File(self.path, mode)
 
     @classmethod
     def create(cls, path: Path, *, config: dict, frames: list[str]) -> Store:
         s = cls(path, mode="w")
-        a = s.f.attrs
-        a["software"] = "granular-dic"
-        a["version"] = dic.__version__
-        a["config"] = json.dumps(config, sort_keys=True)
-        a["frames"] = json.dumps(frames)
-        a["n_frames"] = len(frames)
-        a["complete"] = False
-        a["created"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        _set(s.f, software="granular-dic", version=dic.__version__, config=json.dumps(config, sort_keys=True),
+             frames=json.dumps(frames), n_frames=len(frames), complete=False,
+             created=time.strftime("%Y-%m-%dT%H:%M:%S"))
         s.f.flush()
         return s
 
@@ -95,20 +280,138 @@ class Store:
     def close(self) -> None:
         self.f.close()
 
-    # ---------------------------------------------------------------------------------------- frames
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------------- the run
+    @property
+    def attrs(self) -> dict:
+        """The root attributes (run metadata and timings)."""
+        return dict(self.f.attrs)
+
+    def set_attrs(self, **values) -> None:
+        """Set root attributes (names from :data:`LAYOUT`), flushed."""
+        _set(self.f, **values)
+        self.f.flush()
+
+    @property
+    def config(self) -> dict:
+        return json.loads(self.f.attrs["config"])
+
+    # ------------------------------------------------------------------------------- particles and tracks
+    @property
+    def tracked(self) -> bool:
+        """Whether the particles and their tracks are written (a run stopped before: they are redone)."""
+        return bool(self.f.attrs.get("tracked", False))
+
+    def drop_tracks(self) -> None:
+        """Forget particles and tracks written by a run stopped before it marked them written."""
+        for name in ("particles", "tracks"):
+            if name in self.f:
+                del self.f[name]
+
+    def has_particles(self) -> bool:
+        return "particles" in self.f
+
+    def write_particles(self, table) -> None:
+        """The reference table (a :class:`tracking.ParticleTable`): geometry and contours."""
+        g = self.f.create_group("particles")
+        _put(g, "id", table.ids)
+        _put(g, "kind", np.array(table.kinds))
+        _put(g, "centroid", table.centroids)
+        _put(g, "radius", table.radii)
+        _put(g, "area", table.areas)
+        _put(g, "bbox", table.bboxes)
+        cg = g.create_group("contours")
+        for p in table:
+            _put(cg, particle_key(p.id), p.contour)
+        g.create_group("points")
+
+    def write_tracks(self, tracks, *, seconds_segmentation: float, seconds_tracking: float) -> None:
+        """The tracked motion (a :class:`tracking.Tracks`), then the ``tracked`` mark (flushed last)."""
+        tg = self.f.create_group("tracks")
+        for name in ("translation", "matrix", "zncc", "status"):
+            _put(tg, name, getattr(tracks, name))
+        _set(self.f, seconds_segmentation=seconds_segmentation, seconds_tracking=seconds_tracking)
+        self.f.flush()
+        _set(self.f, tracked=True)
+        self.f.flush()
+
+    def tracks(self) -> dict[str, np.ndarray]:
+        """``{translation, matrix, zncc, status}`` as stored."""
+        return {name: self.f["tracks"][name][()] for name in ("translation", "matrix", "zncc", "status")}
+
+    @property
+    def n_particles(self) -> int:
+        return len(self.f["particles"]["id"])
+
+    def centroids(self) -> np.ndarray:
+        return self.f["particles"]["centroid"][()]
+
+    def kinds(self) -> list[str]:
+        return list(self.f["particles"]["kind"].asstr()[()])
+
+    def contour(self, pid: int) -> np.ndarray:
+        return self.f["particles"]["contours"][particle_key(pid)][()]
+
+    # ------------------------------------------------------------------------------- per-particle fields
+    def particle_done(self, pid: int) -> bool:
+        """Whether particle ``pid``'s fields are written in every frame."""
+        pg = self.f["particles"]["points"]
+        key = particle_key(pid)
+        return key in pg and bool(pg[key].attrs.get("done", False))
+
+    def write_particle(self, res, pid: int) -> None:
+        """A particle's task result (:class:`pipeline.tasks.ParticleResult`) in every frame, then its points and
+        their ``done`` mark (written last, flushed)."""
+        key = particle_key(pid)
+        for k in range(res.u.shape[0]):
+            g = self._frame(k).require_group("particles").require_group(key)
+            _put(g, "u", res.u[k])
+            _put(g, "v", res.v[k])
+            _put(g, "grad_subset", res.grad[k])
+            for name in ("zncc", "status", "reference", "iterations"):
+                _put(g, name, getattr(res, name)[k])
+            _set(g, seconds_io=float(res.seconds_io[k]), seconds_dic=float(res.seconds_dic[k]))
+        ds = _put(self.f["particles"]["points"], key, res.points)
+        self.f.flush()
+        _set(ds, done=True)
+        self.f.flush()
+
+    def points(self, pid: int) -> np.ndarray:
+        """Reference DIC points of particle ``pid``, ``(P, 2)``."""
+        return self.f["particles"]["points"][particle_key(pid)][()]
+
+    def fields(self, k: int, pid: int, names: Iterable[str] = ("u", "v", "status")) -> dict[str, np.ndarray]:
+        """Datasets ``names`` of particle ``pid`` in frame ``k``."""
+        g = self.f["frames"][frame_key(k)]["particles"][particle_key(pid)]
+        return {name: g[name][()] for name in names}
+
+    def particle_attrs(self, k: int, pid: int) -> dict:
+        return dict(self.f["frames"][frame_key(k)]["particles"][particle_key(pid)].attrs)
+
+    # ---------------------------------------------------------------------------------------------- frames
+    def _frame(self, k: int) -> h5py.Group:
+        """Group of frame ``k`` (created incomplete when new)."""
+        g = self.f.require_group("frames")
+        key = frame_key(k)
+        if key not in g:
+            _set(g.create_group(key), complete=False)
+        return g[key]
+
+    def frames(self) -> list[int]:
+        """Indices of the frames with a group (complete or not)."""
+        g = self.f.get("frames")
+        return [] if g is None else sorted(int(k) for k in g)
+
     def complete_frames(self) -> list[int]:
         g = self.f.get("frames")
         if g is None:
             return []
         return sorted(int(k) for k in g if g[k].attrs.get("complete", False))
-
-    def frame_group(self, k: int) -> h5py.Group:
-        """Group of frame ``k`` (created incomplete when new)."""
-        g = self.f.require_group("frames")
-        key = frame_key(k)
-        if key not in g:
-            g.create_group(key).attrs["complete"] = False
-        return g[key]
 
     def drop_incomplete(self) -> None:
         """Forget the per-frame products (observables, contacts) of frames that were not marked complete;
@@ -122,7 +425,95 @@ class Store:
                     if name in g[key]:
                         del g[key][name]
 
-    def mark_complete(self, grp: h5py.Group) -> None:
+    def write_frame(self, k: int, obs, pids: list[int], *, seconds_metrics: float) -> None:
+        """Frame ``k``'s metrics (a :class:`metrics.FrameObservables` of the particles ``pids``, in order) and
+        timings, then its ``complete`` mark (written last, flushed)."""
+        grp = self._frame(k)
+        pg = grp["particles"]
+        for pid, go in zip(pids, obs.grains, strict=True):
+            g = pg[particle_key(pid)]
+            for name in ("grad", "C", "von_mises", "boundary"):
+                _put(g, name, getattr(go, name))
+            _set(g, area=go.area, perimeter=go.perimeter, asphericity=go.asphericity, vm_mean=go.vm_mean,
+                 vm_std=go.vm_std, converged_fraction=go.converged_fraction)
+        if obs.contacts is not None:
+            c, cg = obs.contacts, grp.require_group("contacts")
+            for name in ("pairs", "lengths", "relative_lengths", "wall_particles", "wall_lengths"):
+                _put(cg, name, getattr(c, name))
+            _put(cg, "walls", np.array(c.walls, dtype=str))
+        og = grp.require_group("observables")
+        b = obs.box
+        _set(og, frame=int(k), n_particles=len(pids), box=np.array([b.x_min, b.x_max, b.y_min, b.y_max]),
+             units=json.dumps({i.name: i.units for i in LAYOUT if i.where == OBSERVABLES and i.units}),
+             **obs.scalars())
+        t_io = sum(float(pg[particle_key(p)].attrs["seconds_io"]) for p in pids)
+        t_dic = sum(float(pg[particle_key(p)].attrs["seconds_dic"]) for p in pids)
+        total = t_io + t_dic + seconds_metrics
+        _set(grp, seconds_io=t_io, seconds_dic=t_dic, seconds_metrics=seconds_metrics, seconds=total,
+             seconds_per_particle=total / max(len(pids), 1),
+             n_points=int(sum(len(pg[particle_key(p)]["u"]) for p in pids)))
         self.f.flush()
-        grp.attrs["complete"] = True
+        _set(grp, complete=True)
         self.f.flush()
+
+    def frame_attrs(self, k: int) -> dict:
+        return dict(self.f["frames"][frame_key(k)].attrs)
+
+    def observables(self, k: int) -> dict:
+        """The stored observables of frame ``k`` (its scalars and ``box``)."""
+        return dict(self.f["frames"][frame_key(k)]["observables"].attrs)
+
+    # --------------------------------------------------------------------------------------- end of run
+    def write_summary(self, columns: dict[str, np.ndarray]) -> None:
+        """``/summary``: the per-frame columns of :data:`SUMMARY_COLUMNS` present in ``columns``."""
+        sg = self.f.require_group("summary")
+        for name, _, _ in SUMMARY_COLUMNS:
+            if name in columns:
+                _put(sg, name, columns[name])
+
+    def summary(self) -> dict[str, np.ndarray]:
+        return {name: ds[()] for name, ds in self.f["summary"].items()}
+
+    def write_fits(self, fits: dict[str, dict]) -> None:
+        """``/fits/NAME`` for every fit: its attributes (``fitted``, and parameters or the reason)."""
+        fg = self.f.require_group("fits")
+        for name, fit in fits.items():
+            if name in fg:
+                del fg[name]
+            _set(fg.create_group(name), **fit)
+
+    def fits(self) -> dict[str, dict]:
+        return {name: dict(g.attrs) for name, g in self.f["fits"].items()}
+
+
+# ---------------------------------------------------------------------------------------------- the README
+README_BEGIN = "<!-- hdf5-layout: generated by `python -m pipeline.store --readme README.md`; edit LAYOUT -->"
+README_END = "<!-- /hdf5-layout -->"
+
+
+def readme_table() -> str:
+    """The README's table of the layout, one row per dataset or attribute, in :data:`LAYOUT` order."""
+    lines = ["| path | shape | units | content |", "|---|---|---|---|"]
+    for i in LAYOUT:
+        where = f"`{i.where}` attr `{i.name}`" if i.attr else f"`{i.path}`"
+        lines.append(f"| {where} | {i.shape} | {i.units} | {i.description} |")
+    return "\n".join(lines)
+
+
+def update_readme(path: Path) -> bool:
+    """Rewrite the generated section of the README at ``path``; returns whether it changed."""
+    text = Path(path).read_text()
+    if README_BEGIN not in text or README_END not in text:
+        raise ValueError(f"{path}: no generated layout section ({README_BEGIN!r} ... {README_END!r})")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    new = f"{head}{README_BEGIN}\n{readme_table()}\n{README_END}{tail}"
+    if new != text:
+        Path(path).write_text(new)
+    return new != text
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m pipeline.store --readme README.md
+    if len(sys.argv) != 3 or sys.argv[1] != "--readme":
+        sys.exit("usage: python -m pipeline.store --readme README.md")
+    print("rewrote" if update_readme(Path(sys.argv[2])) else "unchanged", sys.argv[2])

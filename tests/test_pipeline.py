@@ -69,6 +69,40 @@ def test_small_demo_meets_error_bounds(experiment, full_run):
     assert (base.parent / "run_figures" / "fig1b_field_map.png").stat().st_size > 1000
 
 
+def test_every_dataset_and_attribute_of_a_run_is_in_the_layout(full_run):
+    """The README's table (pipeline.store.LAYOUT) is the file: nothing in a run is left out of it, and every
+    dataset carries the unit and description the table gives it."""
+    from pipeline.store import LAYOUT, _template
+
+    datasets = {(i.where, i.name): i for i in LAYOUT if not i.attr}
+    attrs = {(i.where, i.name) for i in LAYOUT if i.attr}
+    seen = set()
+
+    def check_attrs(obj, where):
+        for k in obj.attrs:
+            if isinstance(obj, h5py.Dataset) and k in ("units", "description"):
+                continue
+            assert (where, k) in attrs, f"attribute {k} of {obj.name} not in LAYOUT"
+            seen.add((where, k))
+
+    def visit(name, obj):
+        where = _template("/" + name)
+        if isinstance(obj, h5py.Dataset):
+            group, leaf = where.rsplit("/", 1)
+            item = datasets.get((group or "/", leaf))
+            assert item is not None, f"dataset /{name} not in LAYOUT"
+            assert obj.attrs["units"] == item.units and obj.attrs["description"] == item.description, name
+            seen.add((item.where, item.name))
+        check_attrs(obj, where)
+
+    with h5py.File(full_run, "r") as f:
+        check_attrs(f, "/")
+        f.visititems(visit)
+    # and the table lists nothing a run does not write (the fits' optional attributes aside)
+    unused = {(i.where, i.name) for i in LAYOUT} - seen
+    assert {w for w, _ in unused} <= {"/fits/NAME", "/frames/KKKKK/contacts"}, sorted(unused)
+
+
 def _cli_sets(cfg) -> list[str]:
     """``--set`` arguments for every setting of ``cfg`` that differs from the default."""
     sets = []
