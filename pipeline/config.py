@@ -8,6 +8,9 @@ the output file.
 
 from __future__ import annotations
 
+import inspect
+import re
+import textwrap
 import tomllib
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -19,46 +22,124 @@ from tracking.track import TrackSettings
 
 @dataclass(frozen=True, kw_only=True)
 class SequenceConfig:
-    soft_reference: str = field(default="auto", metadata={"doc": "reference strategy of soft grains: auto, incremental or fixed"})
-    rigid_reference: str = field(default="fixed", metadata={"doc": "reference strategy of rigid grains (fixed: no drift)"})
-    update_zncc: float = field(default=0.95, metadata={"doc": "auto: move the reference when the 5th-percentile ZNCC falls below this"})
-    update_strain: float = field(default=0.05, metadata={"doc": "auto: ... or when the 95th-percentile principal strain increment exceeds this"})
+    """How each particle is followed through the frames (:class:`dic.sequence.SequenceCorrelator`).
+
+    Parameters
+    ----------
+    soft_reference : str
+        Reference strategy of soft grains: auto, incremental or fixed.
+    rigid_reference : str
+        Reference strategy of rigid grains (fixed: no drift).
+    update_zncc : float
+        auto: move the reference when the 5th-percentile ZNCC falls below this.
+    update_strain : float
+        auto: ... or when the 95th-percentile principal strain increment exceeds this.
+    """
+
+    soft_reference: str = "auto"
+    rigid_reference: str = "fixed"
+    update_zncc: float = 0.95
+    update_strain: float = 0.05
 
 
 @dataclass(frozen=True, kw_only=True)
 class GridConfig:
-    step: int = field(default=12, metadata={"doc": "spacing of the DIC points inside each particle, px"})
-    rim: float = field(default=3.0, metadata={"doc": "band along the particle edge left out of the DIC mask, px"})
-    strain_window: float = field(default=30.0, metadata={"doc": "radius of the least-squares strain window, px"})
-    roi_margin: int = field(default=24, metadata={"doc": "margin around a particle's box when its ROI is cut, px"})
+    """Where the DIC points of a particle go (:func:`tracking.roi.dic_points`) and the strain window.
+
+    Parameters
+    ----------
+    step : int
+        Spacing of the DIC points inside each particle, px.
+    rim : float
+        Band along the particle edge left out of the DIC mask, px.
+    strain_window : float
+        Radius of the least-squares strain window, px.
+    roi_margin : int
+        Margin around a particle's box when its ROI is cut, px.
+    """
+
+    step: int = 12
+    rim: float = 3.0
+    strain_window: float = 30.0
+    roi_margin: int = 24
 
 
 @dataclass(frozen=True, kw_only=True)
 class SegmentationConfig:
-    threshold: float | None = field(default=None, metadata={"doc": "grey threshold particles/background (none: Otsu)"})
-    dark_particles: bool = field(default=False, metadata={"doc": "particles darker than the background"})
-    min_radius: float | None = field(default=None, metadata={"doc": "smallest particle radius kept, px (none: automatic)"})
-    max_radius: float | None = field(default=None, metadata={"doc": "largest particle radius kept, px (none: no limit)"})
-    kinds: str | None = field(default=None, metadata={"doc": "CSV file 'id,kind' overriding the soft/rigid rule"})
+    """Segmentation of the reference frame (:func:`tracking.segment`).
+
+    Parameters
+    ----------
+    threshold : float or None
+        Grey threshold particles/background (none: Otsu).
+    dark_particles : bool
+        Particles darker than the background.
+    min_radius : float or None
+        Smallest particle radius kept, px (none: automatic).
+    max_radius : float or None
+        Largest particle radius kept, px (none: no limit).
+    kinds : str or None
+        CSV file 'id,kind' overriding the soft/rigid rule.
+    """
+
+    threshold: float | None = None
+    dark_particles: bool = False
+    min_radius: float | None = None
+    max_radius: float | None = None
+    kinds: str | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
 class ForceConfig:
-    time_column: int = field(default=0, metadata={"doc": "column of the time in the force log"})
-    force_columns: tuple | None = field(default=None, metadata={"doc": "columns of the force sensors (none: all others)"})
-    time_scale: float = field(default=1.0, metadata={"doc": "factor from the log's time unit to s"})
-    force_scale: float = field(default=1.0, metadata={"doc": "factor from the log's force unit to N"})
-    frame_times: tuple | None = field(default=None, metadata={"doc": "time of every frame, s (none: one frame at the end of each loading step)"})
-    window: float = field(default=30.0, metadata={"doc": "relaxed interval averaged before each frame, s"})
+    """The force log and its synchronisation with the frames (:mod:`metrics.loading`).
+
+    Parameters
+    ----------
+    time_column : int
+        Column of the time in the force log.
+    force_columns : tuple or None
+        Columns of the force sensors (none: all others).
+    time_scale : float
+        Factor from the log's time unit to s.
+    force_scale : float
+        Factor from the log's force unit to N.
+    frame_times : tuple or None
+        Time of every frame, s (none: one frame at the end of each loading step).
+    window : float
+        Relaxed interval averaged before each frame, s.
+    """
+
+    time_column: int = 0
+    force_columns: tuple | None = None
+    time_scale: float = 1.0
+    force_scale: float = 1.0
+    frame_times: tuple | None = None
+    window: float = 30.0
 
 
 @dataclass(frozen=True, kw_only=True)
 class LawsConfig:
-    E0: float = field(default=0.45e6, metadata={"doc": "Young modulus of the soft grains, Pa"})
-    nu: float = field(default=0.5, metadata={"doc": "Poisson ratio of the soft grains"})
-    mu_M: float = field(default=0.25, metadata={"doc": "macroscopic friction of eq. (1)"})
-    Gamma: float = field(default=1.0, metadata={"doc": "geometrical parameter of eq. (1)"})
-    alpha: float = field(default=0.7, metadata={"doc": "exponent of Z - Z_J = k (phi - phi_J)^alpha (fixed in eq. 1)"})
+    """Material and model constants of the letter's compaction law (eq. 1, :mod:`metrics.laws`).
+
+    Parameters
+    ----------
+    E0 : float
+        Young modulus of the soft grains, Pa.
+    nu : float
+        Poisson ratio of the soft grains.
+    mu_M : float
+        Macroscopic friction of eq. (1).
+    Gamma : float
+        Geometrical parameter of eq. (1).
+    alpha : float
+        Exponent of Z - Z_J = k (phi - phi_J)^alpha (fixed in eq. 1).
+    """
+
+    E0: float = 0.45e6
+    nu: float = 0.5
+    mu_M: float = 0.25
+    Gamma: float = 1.0
+    alpha: float = 0.7
 
 
 SECTIONS = {
@@ -71,23 +152,6 @@ SECTIONS = {
     "force": ForceConfig,
     "laws": LawsConfig,
 }
-
-DIC_DOCS = {
-    "subset": "subset side, px (odd)",
-    "shape": "subset shape function: affine or quadratic",
-    "interpolation": "B-spline interpolation: bicubic or quintic",
-    "max_iterations": "Gauss-Newton iterations before a point is flagged",
-    "tolerance": "convergence on the warp increment, px",
-    "min_zncc": "points below this ZNCC are flagged LOW_ZNCC",
-    "min_valid_fraction": "fewest valid pixels of a subset (fraction)",
-    "search_radius": "FFT search half-width around the start, px",
-    "seed_spacing": "spacing of FFT seed points, px (none: 2 x subset)",
-    "max_condition": "largest accepted Hessian condition number",
-    "threads": "numba threads (none: all cores)",
-    "feature_start": "feature-matching start: auto, always or never",
-    "backend": "where IC-GN runs: cpu, cuda or auto (the GPU when there is one)",
-}
-
 
 @dataclass(frozen=True)
 class RunConfig:
@@ -178,15 +242,54 @@ def load(path: Path | None = None, overrides: list[str] | None = None) -> RunCon
     return build(sections)
 
 
-def describe() -> str:
-    """Every setting with its default and meaning, for ``dic-run --help``."""
+def option_docs(cls) -> dict[str, str]:
+    """``{name: description}`` from the numpydoc ``Parameters`` section of ``cls``'s docstring (a line
+    ``a, b : type`` documents both ``a`` and ``b``); the one source of every option's meaning."""
+    lines = inspect.cleandoc(cls.__doc__ or "").splitlines()
+    try:
+        start = next(i for i, ln in enumerate(lines[:-1]) if ln.strip() == "Parameters" and set(lines[i + 1].strip()) == {"-"})
+    except StopIteration:
+        return {}
+    docs: dict[str, str] = {}
+    names: list[str] = []
+    for ln in lines[start + 2 :]:
+        if not ln.strip():
+            continue
+        if not ln.startswith(" "):
+            if set(ln.strip()) == {"-"}:  # the underline of the next section: its title was taken as a name
+                for n in names:
+                    docs.pop(n, None)
+                break
+            names = [n.strip() for n in ln.split(" : ")[0].split(",")]
+            for n in names:
+                docs[n] = ""
+        else:
+            for n in names:
+                docs[n] = f"{docs[n]} {ln.strip()}".strip()
+    return docs
+
+
+def describe(width: int = 100) -> str:
+    """Every setting with its default and meaning, for ``dic-run --help``: the meanings are the docstrings of
+    the settings classes (``dic.Settings``, ``tracking.TrackSettings``, ``metrics.MetricsSettings``, ...)."""
     lines = ["settings (TOML [section] key = value, or --set section.key=value):"]
     for sec, cls in SECTIONS.items():
-        lines.append(f"  [{sec}]")
+        docs = option_docs(cls)
+        lines.append(f"  [{sec}]  ({cls.__module__}.{cls.__qualname__})")
         base = cls()
         for f in fields(cls):
-            doc = DIC_DOCS.get(f.name, "") if sec == "dic" else f.metadata.get("doc", "")
-            if sec == "tracking":
-                doc = "see tracking.TrackSettings"
-            lines.append(f"    {f.name} = {getattr(base, f.name)!r}  {doc}")
+            lines.append(f"    {f.name} = {getattr(base, f.name)!r}")
+            lines += textwrap.wrap(docs.get(f.name, ""), width, initial_indent=" " * 8, subsequent_indent=" " * 8)
     return "\n".join(lines)
+
+
+def settings_table(cls=Settings) -> str:
+    """The README's table of ``cls``'s options (section ``dic-settings``, :mod:`pipeline.readme`): name,
+    default and the meaning its docstring gives."""
+    docs = option_docs(cls)
+    base = cls()
+    rows = ["| name | default | meaning |", "|---|---|---|"]
+    for f in fields(cls):
+        text = re.sub(r":\w+:`~?([^`]+)`", r"`\1`", docs[f.name]).replace("``", "`")  # reST roles -> code
+        rows.append(f"| `{f.name}` | `{getattr(base, f.name)!r}` | {text} |")
+    return "\n".join(rows)

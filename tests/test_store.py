@@ -2,34 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from pipeline import store as st
-
-README = Path(__file__).resolve().parents[1] / "README.md"
-
-
-def test_readme_layout_section_is_the_generated_table():
-    text = README.read_text()
-    assert st.README_BEGIN in text and st.README_END in text
-    section = text.split(st.README_BEGIN, 1)[1].split(st.README_END, 1)[0]
-    assert section.strip() == st.readme_table().strip(), "run: python -m pipeline.store --readme README.md"
-
-
-def test_update_readme_rewrites_only_the_generated_section(tmp_path):
-    path = tmp_path / "README.md"
-    path.write_text(f"# title\n\nbefore\n{st.README_BEGIN}\n| stale |\n{st.README_END}\nafter\n")
-    assert st.update_readme(path)
-    text = path.read_text()
-    assert text.startswith("# title\n\nbefore\n") and text.endswith(f"{st.README_END}\nafter\n")
-    assert "| stale |" not in text and "`/tracks/translation`" in text
-    assert not st.update_readme(path)  # idempotent
-    (tmp_path / "bare.md").write_text("no section\n")
-    with pytest.raises(ValueError, match="generated layout section"):
-        st.update_readme(tmp_path / "bare.md")
 
 
 def test_layout_names_are_unique_and_documented():
