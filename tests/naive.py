@@ -31,14 +31,25 @@ def zncc_map(ref: np.ndarray, deformed: np.ndarray, center, half: int, radius: i
     return out
 
 
-def znssd_fit(ref: np.ndarray, deformed: np.ndarray, center, half: int, p0, order: int = 3) -> np.ndarray:
-    """Affine warp ``[u, ux, uy, v, vx, vy]`` (px) minimising the ZNSSD directly (scipy least squares).
+def _warp(p: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Displacement of local offsets ``(dx, dy)`` under a pixel-unit warp: affine ``[u, ux, uy, v, vx, vy]``
+    or quadratic ``[u, ux, uy, uxx, uxy, uyy, v, vx, vy, vxx, vxy, vyy]`` (the kernel's parameter order)."""
+    n = len(p) // 2
+    basis = [np.ones_like(dx), dx, dy] + ([0.5 * dx * dx, dx * dy, 0.5 * dy * dy] if n == 6 else [])
+    return sum(c * b for c, b in zip(p[:n], basis, strict=True)), sum(c * b for c, b in zip(p[n:], basis, strict=True))
 
-    A forward-additive formulation with scipy's own B-spline interpolation: independent of the IC-GN
-    kernel but aiming at the same optimum.
+
+def znssd_fit(ref: np.ndarray, deformed: np.ndarray, center, half: int, p0, order: int = 3) -> np.ndarray:
+    """The warp (pixel units, about ``center``) minimising the ZNSSD directly (scipy least squares).
+
+    ``p0`` has 6 entries (affine, ``[u, ux, uy, v, vx, vy]``) or 12 (quadratic,
+    ``[u, ux, uy, uxx, uxy, uyy, v, vx, vy, vxx, vxy, vyy]``, the kernel's order and units). A
+    forward-additive formulation with scipy's own B-spline interpolation and scipy's optimiser: independent
+    of the IC-GN kernel (no inverse composition, no Hessian of its own, no normalised coordinates) but
+    aiming at the same optimum.
     """
     cx, cy = center
-    dy, dx = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float64)
+    dy, dx = (a.ravel() for a in np.mgrid[-half : half + 1, -half : half + 1].astype(np.float64))
     f = ref[cy - half : cy + half + 1, cx - half : cx + half + 1].astype(np.float64).ravel()
     f = (f - f.mean()) / np.linalg.norm(f - f.mean())
     coef = ndimage.spline_filter(
@@ -46,10 +57,33 @@ def znssd_fit(ref: np.ndarray, deformed: np.ndarray, center, half: int, p0, orde
     )
 
     def residual(p):
-        x = cx + dx + p[0] + p[1] * dx + p[2] * dy
-        y = cy + dy + p[3] + p[4] * dx + p[5] * dy
-        g = spline_value(coef, x.ravel(), y.ravel(), order)
+        u, v = _warp(p, dx, dy)
+        g = spline_value(coef, cx + dx + u, cy + dy + v, order)
         g = (g - g.mean()) / np.linalg.norm(g - g.mean())
         return f - g
 
     return optimize.least_squares(residual, np.asarray(p0, dtype=np.float64), xtol=1e-12, ftol=1e-12).x
+
+
+def plane_fit_gradient(points: np.ndarray, displacement: np.ndarray, *, window: float, valid=None, labels=None,
+                       min_points: int = 6) -> np.ndarray:
+    """Pointwise least-squares displacement gradient, one ``numpy.linalg.lstsq`` per point.
+
+    For every valid point, the valid points of its region within ``window`` (itself included) are fitted
+    with ``u = a + b (x - x_i) + c (y - y_i)`` (and likewise ``v``); ``(b, c)`` is its gradient row. NaN
+    where fewer than ``min_points`` neighbours or a rank-deficient fit. All pairs are compared: O(N^2).
+    """
+    X = np.asarray(points, dtype=np.float64)
+    U = np.asarray(displacement, dtype=np.float64)
+    ok = np.isfinite(U).all(1) & (np.ones(len(X), bool) if valid is None else np.asarray(valid, bool))
+    lab = np.zeros(len(X), int) if labels is None else np.asarray(labels)
+    out = np.full((len(X), 2, 2), np.nan)
+    for i in np.flatnonzero(ok):
+        near = ok & (lab == lab[i]) & (np.hypot(*(X - X[i]).T) <= window)
+        if near.sum() < min_points:
+            continue
+        A = np.column_stack([np.ones(near.sum()), X[near] - X[i]])
+        coef, _, rank, _ = np.linalg.lstsq(A, U[near], rcond=None)
+        if rank == 3:
+            out[i] = coef[1:].T
+    return out

@@ -164,3 +164,45 @@ def test_status_codes_in_the_kernel_match_the_enum():
     in_kernels = {name: value for name, value in vars(codes).items() if name.isupper()}
     assert in_kernels == {s.name: int(s) for s in Status}
     assert [int(s) for s in Status] == list(range(len(Status)))  # stored in files: values never move
+
+
+def test_quadratic_icgn_matches_a_direct_znssd_minimisation():
+    """The 12-parameter warp of the kernel (inverse-compositional, normalised units) against the naive
+    forward-additive least-squares fit of the same criterion (tests/naive.py), on a second-order field."""
+    B = (((2e-4, -1e-4), (-1e-4, 1.5e-4)), ((-1.2e-4, 0.8e-4), (0.8e-4, 2.5e-4)))
+    field = sy.Quadratic(t=(0.45, -0.3), A=((0.012, -0.006), (0.004, -0.01)), B=B, center=(75.0, 65.0))
+    ref, de, _ = sy.image_pair((140, 160), field, noise=0.0, seed=24, bits=None)
+    pts = np.array([[75.0, 65.0], [60.0, 80.0], [95.0, 52.0]])
+    r = dic.correlate(ref, de, pts, settings=dic.Settings(subset=29, shape="quadratic", tolerance=1e-7))
+    assert r.converged.all()
+    for k, c in enumerate(pts.astype(int)):
+        pref = naive.znssd_fit(ref, de, c, 14, np.zeros(12))
+        # the fit recovers the field (so the comparison is about the same optimum) ...
+        g = field.gradient(c[None].astype(float))[0]
+        np.testing.assert_allclose(pref[[1, 2, 7, 8]], g.ravel(), atol=3e-4)
+        np.testing.assert_allclose(pref[[3, 4, 5, 9, 10, 11]], np.asarray(B)[[0, 0, 0, 1, 1, 1], [0, 0, 1, 0, 0, 1],
+                                                                              [0, 1, 1, 0, 1, 1]], atol=3e-5)
+        # ... and the kernel lands on it: displacement and gradients to 1e-4, curvatures to 1e-5
+        np.testing.assert_allclose(r.params[k][[0, 1, 2, 6, 7, 8]], pref[[0, 1, 2, 6, 7, 8]], atol=1e-4)
+        np.testing.assert_allclose(r.params[k][[3, 4, 5, 9, 10, 11]], pref[[3, 4, 5, 9, 10, 11]], atol=1e-5)
+
+
+def test_least_squares_strain_kernel_matches_the_naive_fit(rng):
+    """dic.strain.least_squares_gradient (cell lists, numba) against one lstsq per point (tests/naive.py), on a
+    non-affine field with two regions, failed points and isolated points."""
+    from dic.strain import least_squares_gradient
+
+    X = rng.uniform(0, 200, (1500, 2))
+    U = np.column_stack([0.01 * X[:, 0] + 2e-4 * X[:, 1] ** 2, -0.02 * X[:, 1] + 1e-4 * X[:, 0] * X[:, 1]])
+    U[rng.random(len(X)) < 0.08] = np.nan
+    labels = (X[:, 0] + 0.3 * X[:, 1] > 110).astype(int)
+    valid = rng.random(len(X)) > 0.05
+    X = np.vstack([X, [[400.0, 400.0], [401.0, 400.0]]])  # two points with too few neighbours
+    U = np.vstack([U, np.zeros((2, 2))])
+    labels, valid = np.concatenate([labels, [0, 0]]), np.concatenate([valid, [True, True]])
+    for window in (9.0, 17.5):
+        got = least_squares_gradient(X, U, window=window, valid=valid, labels=labels)
+        want = naive.plane_fit_gradient(X, U, window=window, valid=valid, labels=labels)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10, equal_nan=True)
+        assert np.isfinite(got[:, 0, 0]).mean() > 0.6 and np.all(np.isnan(got[-2:]))  # most points are fitted

@@ -43,7 +43,6 @@ def test_equation_1_at_three_points_by_hand():
     assert effective_modulus(0.45e6, 0.5, 0.5) == pytest.approx(600000.0, rel=1e-15)
     # prefactor E* / (4 Gamma) (1 + mu_M) (phi_max - phi_J) / phi_J, with phi_J = phi_0 = 0.80:
     #   600000 / 8 = 75000;  * 1.25 = 93750;  * 0.15 / 0.80 = 0.1875  ->  17578.125 Pa
-    pre = 17578.125
     # phi = 0.85: (0.05)^0.7 = 0.1228228026;  Z = 3.8 + 4.8 * 0.1228228026 = 4.3895494525
     #             ln((0.95 - 0.80) / (0.95 - 0.85)) = ln(1.5) = 0.4054651081
     #             P = 17578.125 * 4.3895494525 * 0.85 * 0.4054651081 = 26592.85146 Pa
@@ -51,7 +50,6 @@ def test_equation_1_at_three_points_by_hand():
     #             P = 17578.125 * 4.7577259112 * 0.90 * 1.0986122887 = 82691.13053 Pa
     # phi = 0.94: (0.14)^0.7 = 0.2525164208;  Z = 5.0120788199;  ln(15) = 2.7080502011
     #             P = 17578.125 * 5.0120788199 * 0.94 * 2.7080502011 = 224271.97370 Pa
-    assert pre * 4.3895494525 * 0.85 * 0.4054651081 == pytest.approx(26592.85146, rel=1e-9)
     want = np.array([26592.85146, 82691.13053, 224271.97370])
     got = compaction_pressure(np.array([0.85, 0.90, 0.94]), **LETTER)
     np.testing.assert_allclose(got, want, rtol=1e-9)
@@ -60,6 +58,24 @@ def test_equation_1_at_three_points_by_hand():
     assert compaction_pressure(0.80, **LETTER) == 0.0
     # outside the domain phi_J <= phi < phi_max: NaN, not a number that looks like a pressure
     assert np.all(np.isnan(compaction_pressure(np.array([0.79, 0.95, 0.97]), **LETTER)))
+
+
+def test_equation_1_scales_as_the_letter_writes_it():
+    """Properties of eq. (1) that do not depend on how it is evaluated: P is proportional to E0 (1 + mu_M),
+    inversely proportional to Gamma and to kappa (through E* = E0 / (2 kappa (1 - nu^2))), grows with phi and
+    diverges logarithmically at phi_max: P / ln((phi_max - phi_0) / (phi_max - phi)) tends to a constant."""
+    phi = np.array([0.82, 0.88, 0.93])
+    base = compaction_pressure(phi, **LETTER)
+    for name, factor, power in (("E0", 3.0, 1), ("Gamma", 2.5, -1), ("kappa", 0.4, -1)):
+        other = compaction_pressure(phi, **{**LETTER, name: LETTER[name] * factor})
+        np.testing.assert_allclose(other, base * factor**power, rtol=1e-12, err_msg=name)
+    more = compaction_pressure(phi, **{**LETTER, "mu_M": 0.5})
+    np.testing.assert_allclose(more, base * 1.5 / 1.25, rtol=1e-12)
+    assert np.all(np.diff(compaction_pressure(np.linspace(0.801, 0.949, 50), **LETTER)) > 0)
+    near = LETTER["phi_max"] - np.array([1e-6, 1e-9])
+    log = np.log((LETTER["phi_max"] - LETTER["phi_0"]) / (LETTER["phi_max"] - near))
+    ratio = compaction_pressure(near, **LETTER) / log
+    assert ratio[1] == pytest.approx(ratio[0], rel=1e-5)
 
 
 # ------------------------------------------------------------------------------------------------ fits

@@ -107,13 +107,23 @@ def test_soft_disk_fixed_reference_flags_what_it_loses(soft_frames, decorrelatin
     true = _soft(N).displacement(pts)
     e = np.hypot(steady.u - true[:, 0], steady.v - true[:, 1])[steady.converged]
     assert np.sqrt(np.mean(e**2)) <= 0.05
-    last = list(correlate_sequence(decorrelating_frames, pts, mask=mask, reference="fixed"))[-1]
-    lost = ~last.converged
-    assert lost.mean() > 0.3  # the pattern has decorrelated from frame 0 ...
-    assert np.all(np.isnan(last.u[lost])) and np.all(np.isnan(last.grad[lost]))
-    e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])[last.converged]
-    assert e.size == 0 or e.max() < 0.5  # ... and what it still reports is no garbage
-    assert np.all(last.reference[last.converged] == 0)
+    results = list(correlate_sequence(decorrelating_frames, pts, mask=mask, reference="fixed"))
+    frac = np.array([r.converged.mean() for r in results])
+    # the pattern decorrelates from frame 0: the points are lost over the sequence (all of them by the end) ...
+    assert frac[:4].min() >= 0.95 and frac[-1] <= 0.05 and np.all(np.diff(frac) <= 0.01)
+    # ... what is lost is flagged, and what is still reported on the way is no garbage: every converged point
+    # of every frame (thousands, among them hundreds in the frames where most are already lost) is within
+    # 0.5 px of the truth and measured against frame 0
+    fading = 0
+    for r in results[1:]:
+        lost = ~r.converged
+        assert np.all(np.isnan(r.u[lost])) and np.all(np.isnan(r.grad[lost]))
+        true_k = _soft(r.frame).displacement(pts)
+        e = np.hypot(r.u - true_k[:, 0], r.v - true_k[:, 1])[r.converged]
+        assert e.size == 0 or e.max() < 0.5, (r.frame, e.max())
+        assert np.all(r.reference[r.converged] == 0)
+        fading += int(r.converged.sum()) if r.converged.mean() < 0.6 else 0
+    assert fading >= 200, fading
 
 
 def test_soft_disk_incremental_reference(soft_frames):

@@ -16,14 +16,35 @@ from dic.strain import (
 
 def test_strain_measures_of_a_known_gradient():
     g = np.array([[[0.1, 0.02], [-0.03, -0.05]]])
-    F = np.eye(2) + g[0]
-    np.testing.assert_allclose(deformation_gradient(g)[0], F)
-    C = F.T @ F
-    np.testing.assert_allclose(right_cauchy_green(g)[0], C)
-    np.testing.assert_allclose(green_lagrange(g)[0], 0.5 * (C - np.eye(2)))
-    assert von_mises(C[None])[0] == pytest.approx(
-        np.sqrt(C[0, 0] ** 2 + C[1, 1] ** 2 - C[0, 0] * C[1, 1] + 3 * C[0, 1] ** 2)
-    )
+    # worked by hand: F = [[1.1, 0.02], [-0.03, 0.95]];  C = F^T F = [[1.21 + 0.0009, 0.022 - 0.0285],
+    # [., 0.0004 + 0.9025]]
+    np.testing.assert_allclose(deformation_gradient(g)[0], [[1.1, 0.02], [-0.03, 0.95]], atol=1e-15)
+    np.testing.assert_allclose(right_cauchy_green(g)[0], [[1.2109, -0.0065], [-0.0065, 0.9029]], atol=1e-15)
+    np.testing.assert_allclose(green_lagrange(g)[0], [[0.10545, -0.00325], [-0.00325, -0.04855]], atol=1e-15)
+
+
+# von Mises measure of C for deformations whose value follows from the deformation itself, not from the formula:
+# F = s I (isotropic scaling, area ratio s^2): C = s^2 I, and the measure is the area ratio s^2;
+# F = [[1, g], [0, 1]] (simple shear): C = [[1, g], [g, 1 + g^2]], measure^2 = 1 + 4 g^2 + g^4 (worked by hand);
+# F = diag(l, 1/l) (isochoric pure shear, l = 1.1): C = diag(1.21, 1/1.21), measure^2 = 1.21^2 + 1.21^-2 - 1.
+KNOWN = [
+    (np.diag([0.98, 0.98]), 0.98**2),
+    (np.diag([1.05, 1.05]), 1.05**2),
+    (np.array([[1.0, 0.3], [0.0, 1.0]]), np.sqrt(1.3681)),
+    (np.diag([1.1, 1 / 1.1]), np.sqrt(1.4641 + 1 / 1.4641 - 1.0)),
+]
+
+
+@pytest.mark.parametrize(("F", "want"), KNOWN)
+def test_von_mises_of_known_deformations(F, want):
+    C = right_cauchy_green((F - np.eye(2))[None])
+    assert von_mises(C)[0] == pytest.approx(want, rel=1e-13)
+    # objective: turning the deformed body (F -> R F) leaves C, hence the measure, unchanged; describing the
+    # same body in turned axes (C -> Q^T C Q) leaves the measure unchanged too (an invariant of C)
+    a = np.deg2rad(23.0)
+    Q = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    assert von_mises(right_cauchy_green((Q @ F - np.eye(2))[None]))[0] == pytest.approx(want, rel=1e-13)
+    assert von_mises((Q.T @ C[0] @ Q)[None])[0] == pytest.approx(want, rel=1e-13)
 
 
 def test_von_mises_is_one_for_rotations_and_below_one_in_compression():

@@ -53,8 +53,16 @@ def test_ptracker_rods_tracked_into_second_photo():
     # every grain of the photo is followed (most move ~2 px right; the one at (147, 257) jumps by ~(10, 9) px
     # and turns ~5 deg, which the rotation-aware template search recovers)
     assert tracks.ok[1].all()
-    assert np.hypot(*tracks.translation[1, nearest].T).max() < 15.0
     assert tracks.zncc[1].min() > 0.9
+    # there is no truth for the second photo: check against an independent measurement, the segmentation of
+    # the second photo itself (its centroids are good to ~1 px, less than any grain moves)
+    second = segment(RODS / "TEST02.tiff")
+    d = np.hypot(*(tracks.centroid[1][:, None] - second.centroids[None]).transpose(2, 0, 1)).min(axis=1)
+    assert d.max() <= 2.0, d
+    assert np.median(d) <= 0.3, d
+    jump = nearest[np.argmin(np.hypot(*(truth[:, :2] - [147.1, 256.9]).T))]
+    np.testing.assert_allclose(tracks.translation[1, jump], [9.8, 9.05], atol=0.5)
+    assert abs(tracks.angle[1, jump]) > 3.0
 
 
 def test_pegs_photoelastic_disks_segmented(record_property):

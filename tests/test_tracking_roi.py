@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import ndimage as ndi
 
+from dic.rotation import polar_rotation
 from synthetic.scene import make_scene
 from tracking import extract_roi, extract_rois, segment, track
 from tracking.motion import ParticleMotion
@@ -102,8 +103,14 @@ def test_init_displacement_matches_truth(kind):
         G = roi.init_gradient(len(P), reference_roi=ref_roi)
         assert G.shape == (len(P), 2, 2)
         if correct == "rigid":
-            # corrected ROI: the particle sits as in the reference ROI, up to its deformation
-            assert np.abs(u_roi).max() < (0.06 if kind == "rigid" else 0.1 * p.radius)
+            # corrected ROI: the particle sits as in the reference ROI up to its deformation, i.e. what is
+            # left is the stretch U of the true F = R U about the centroid (none for a rigid particle)
+            F = scene.pose(STEP).F[j[i]]
+            U = polar_rotation(F).T @ F
+            c = ref_roi.frame_to_roi(np.asarray(p.centroid)[None])[0]
+            stretch = (P - c) @ (U - np.eye(2)).T
+            assert np.abs(u_roi - stretch).max() < 0.06
+            assert kind == "rigid" or np.abs(stretch).max() > 0.5  # the soft grain's stretch is not negligible
             both = ref_roi.mask & roi.mask
             both = ndi.binary_erosion(both, iterations=3)
             assert _zncc(ref_roi.image[both].astype(float), roi.image[both].astype(float)) > (

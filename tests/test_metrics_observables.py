@@ -1,0 +1,112 @@
+"""metrics.frame_observables against frames whose every observable is known in closed form: disks moved by
+exact affine maps (an affine field is what the least-squares window and the boundary extrapolation reproduce
+exactly), in a box whose piston steps in."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dic.status import Status
+from metrics import Grain, MetricsSettings, frame_box, frame_observables
+from metrics.geometry import asphericity, polygon_area
+
+RADIUS = 20.0
+#: two soft grains (squeezed along x) touching with a 0.5 px gap after the squeeze, and a rigid one far off
+CENTRES = np.array([[60.0, 60.0], [100.0, 60.0], [60.0, 140.0]])
+F_SOFT = np.array([[0.98, 0.0], [0.0, 1.01]])
+KINDS = ("soft", "soft", "rigid")
+
+
+def _grain(c: np.ndarray, kind: str) -> Grain:
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    contour = c + RADIUS * np.column_stack([np.cos(t), np.sin(t)])
+    g = np.arange(-RADIUS, RADIUS + 1, 3.0)
+    xx, yy = np.meshgrid(g, g)
+    pts = np.column_stack([xx.ravel(), yy.ravel()])
+    pts = c + pts[np.hypot(*pts.T) < RADIUS - 3]
+    return Grain(kind, pts, contour, 2 * RADIUS)
+
+
+def _maps():
+    """(F, translation) of each grain: the soft ones squeezed about their centres and moved so that their
+    gap is 0.5 px, the rigid one turned by 5 degrees."""
+    a = np.deg2rad(5.0)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    gap = CENTRES[1, 0] - CENTRES[0, 0] - 2 * RADIUS * F_SOFT[0, 0]  # 0.8 px after the squeeze
+    return [(F_SOFT, np.zeros(2)), (F_SOFT, np.array([-(gap - 0.5), 0.0])), (rot, np.array([1.0, -2.0]))]
+
+
+def _fields(grains, fail=()):
+    disp, status = [], []
+    for i, (g, (F, t)) in enumerate(zip(grains, _maps(), strict=True)):
+        c = CENTRES[i]
+        u = (g.points - c) @ (F - np.eye(2)).T + t
+        st = np.zeros(len(u), np.int8)
+        if i in fail:
+            st[:] = Status.DIVERGED
+            u[:] = np.nan
+        disp.append(u)
+        status.append(st)
+    return disp, status
+
+
+SETTINGS = MetricsSettings(box=(30.0, 140.0, 20.0, 180.0), piston_wall="x_max", piston_step=2.5,
+                           contact_tolerance=2.0)
+
+
+def test_every_observable_of_an_affine_frame():
+    grains = [_grain(c, k) for c, k in zip(CENTRES, KINDS, strict=True)]
+    disp, status = _fields(grains)
+    obs = frame_observables(grains, disp, status, strain_window=8.0, settings=SETTINGS, frame=4)
+    # the piston has moved in by 4 steps of 2.5 px
+    assert (obs.box.x_min, obs.box.x_max, obs.box.y_min, obs.box.y_max) == (30.0, 130.0, 20.0, 180.0)
+    assert obs.frame == 4 and obs.n_grains == 3 and obs.n_lost == 0
+    areas = []
+    for i, (go, (F, t)) in enumerate(zip(obs.grains, _maps(), strict=True)):
+        np.testing.assert_allclose(go.grad, np.broadcast_to(F - np.eye(2), go.grad.shape), atol=1e-12)
+        np.testing.assert_allclose(go.C, np.broadcast_to(F.T @ F, go.C.shape), atol=1e-12)
+        # boundary: the contour carried by the exact map
+        want = CENTRES[i] + (grains[i].contour - CENTRES[i]) @ F.T + t
+        np.testing.assert_allclose(go.boundary, want, atol=1e-9)
+        assert go.area == pytest.approx(np.linalg.det(F) * polygon_area(grains[i].contour), rel=1e-12)
+        areas.append(go.area)
+        assert go.converged_fraction == 1.0 and go.vm_std == pytest.approx(0.0, abs=1e-12)
+    # von Mises of the squeeze diag(0.98, 1.01): C = diag(0.9604, 1.0201), measure^2 = 0.9604^2 + 1.0201^2
+    # - 0.9604 * 1.0201 (worked by hand: 0.92236816 + 1.04060401 - 0.97970404); 1 for the rotation
+    vm_soft = np.sqrt(0.92236816 + 1.04060401 - 0.97970404)
+    assert obs.grains[0].vm_mean == pytest.approx(vm_soft, rel=1e-12)
+    assert obs.grains[2].vm_mean == pytest.approx(1.0, abs=1e-12)
+    assert obs.vm_mean_soft == pytest.approx(vm_soft, rel=1e-12) and obs.vm_std_soft == pytest.approx(0, abs=1e-12)
+    assert obs.phi == pytest.approx(sum(areas) / (100.0 * 160.0), rel=1e-12)
+    # one contact between the two soft grains (0.5 px apart), none with the walls; Z = 2 * 1 / 3
+    assert obs.n_contacts == 1 and obs.Z == pytest.approx(2 / 3)
+    assert obs.contacts.pairs.tolist() == [[0, 1]] and len(obs.contacts.wall_particles) == 0
+    assert 0 < obs.rel_contact_length < 0.5
+    # the rigid grain keeps its (polygonal) circle's asphericity; the squeezed circles are ellipses of semi-axes
+    # a = 0.98 r, b = 1.01 r: p^2 / (4 pi s) with Ramanujan's perimeter, relative to the same polygon's circle
+    assert obs.grains[2].asphericity == pytest.approx(asphericity(grains[2].contour), rel=1e-12)
+    a, b = 0.98, 1.01
+    p = np.pi * (3 * (a + b) - np.sqrt((3 * a + b) * (a + 3 * b)))
+    ellipse = p**2 / (4 * np.pi * np.pi * a * b)
+    assert obs.asphericity_soft / obs.grains[2].asphericity == pytest.approx(ellipse, rel=1e-6)
+    assert ellipse - 1 > 1e-5  # ... which differs from a circle's at this tolerance
+    assert set(obs.scalars()) == set(obs.SCALARS)
+
+
+def test_a_grain_without_boundary_makes_the_frame_figures_nan():
+    grains = [_grain(c, k) for c, k in zip(CENTRES, KINDS, strict=True)]
+    disp, status = _fields(grains, fail=(1,))
+    obs = frame_observables(grains, disp, status, strain_window=8.0, settings=SETTINGS)
+    assert obs.n_lost == 1 and np.all(np.isnan(obs.grains[1].boundary)) and np.isnan(obs.grains[1].area)
+    assert np.isnan(obs.phi) and np.isnan(obs.Z) and obs.n_contacts == -1 and obs.contacts is None
+    assert obs.grains[1].converged_fraction == 0.0
+    # the soft statistics pool the soft grain that has values
+    assert np.isfinite(obs.vm_mean_soft)
+    # without a box the frame's box is the extent of the boundaries, which needs at least one of them
+    box = frame_box(MetricsSettings(), 0, [g.boundary for g in obs.grains])
+    assert box.x_min == pytest.approx(obs.grains[0].boundary[:, 0].min())
+    with pytest.raises(ValueError, match="no box"):
+        frame_box(MetricsSettings(), 0, [np.full((3, 2), np.nan)])
+    with pytest.raises(ValueError, match="one of each"):
+        frame_observables(grains, disp[:2], status, strain_window=8.0)
