@@ -206,3 +206,27 @@ def test_least_squares_strain_kernel_matches_the_naive_fit(rng):
         np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-10, equal_nan=True)
         assert np.isfinite(got[:, 0, 0]).mean() > 0.6 and np.all(np.isnan(got[-2:]))  # most points are fitted
+
+
+@njit(cache=True)
+def _rows(p, nparam, half, dxs, dys):
+    row = np.empty(6)
+    out = np.empty((len(dys), len(dxs), 2))
+    for a in range(len(dys)):
+        K.warp_row(p, nparam, dys[a], half, row)
+        for b in range(len(dxs)):
+            dx = dxs[b]
+            out[a, b, 0] = row[0] + dx * (row[1] + dx * row[2])
+            out[a, b, 1] = row[3] + dx * (row[4] + dx * row[5])
+    return out
+
+
+@pytest.mark.parametrize("nparam", [6, 12])
+def test_row_form_of_the_warp_is_the_point_form(nparam, rng):
+    """The kernel warps a subset row by row (warp_row); that is warp_point's map, in pixels."""
+    p = rng.normal(0, 0.05, nparam)
+    half = 15
+    d = np.arange(-half, half + 1, dtype=np.float64)
+    got = _rows(p, nparam, half, d, d)
+    want = np.array([[np.array(K.warp_point(p, nparam, dx / half, dy / half)) * half for dx in d] for dy in d])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)

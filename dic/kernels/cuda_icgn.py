@@ -109,7 +109,7 @@ def icgn_kernel(nparam: int, order: int, max_registers: int | None = None):
         work = cuda.local.array((NP, NP2), float64)
         W = cuda.local.array((4, NW, NW), float64)
         wwork = cuda.local.array((NW, NW2), float64)
-        wxy = cuda.local.array((2, 6), float64)
+        wxy = cuda.local.array((3, 6), float64)
         for k in range(NP):
             vec[P, k] = p0[k, i]
             vec[P0, k] = p0[k, i]

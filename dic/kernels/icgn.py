@@ -1,7 +1,6 @@
 """Inverse-compositional Gauss-Newton (IC-GN) subset refinement with the ZNSSD criterion.
 
-For every point the reference subset, its gradients, the steepest-descent images and the Hessian are
-computed once; each iteration interpolates the deformed image at the warped subset, solves
+For every point the Hessian of the reference subset is computed once; each iteration interpolates the deformed image at the warped subset, solves
 ``dp = -H^-1 sum J^T [(f - fm) - (df / dg)(g - gm)]`` and composes ``W(p) <- W(p) o W(dp)^-1``.
 First-order warps compose as 3 x 3 matrices; second-order warps as the 6 x 6 matrices of Gao et al.
 
@@ -240,6 +239,31 @@ def warp_point(p, nparam, xi, eta):
 
 
 @scalar
+def warp_row(p, nparam, dy, half, row):
+    """Coefficients of the warp along one subset row, in pixels: the pixel at offset ``(dx, dy)`` from the
+    subset centre goes to offset ``(row[0] + dx (row[1] + dx row[2]), row[3] + dx (row[4] + dx row[5]))``.
+
+    The same map as :func:`warp_point` (times ``half``), written as a polynomial in ``dx`` whose coefficients
+    are computed once per row: one or two multiply-adds per pixel and coordinate.
+    """
+    eta = dy / half
+    if nparam == 6:
+        row[0] = half * (p[0] + p[2] * eta)
+        row[1] = 1.0 + p[1]
+        row[2] = 0.0
+        row[3] = dy + half * (p[3] + p[5] * eta)
+        row[4] = p[4]
+        row[5] = 0.0
+        return
+    row[0] = half * (p[0] + p[2] * eta + 0.5 * p[5] * eta * eta)
+    row[1] = 1.0 + p[1] + p[4] * eta
+    row[2] = 0.5 * p[3] / half
+    row[3] = dy + half * (p[6] + p[8] * eta + 0.5 * p[11] * eta * eta)
+    row[4] = p[7] + p[10] * eta
+    row[5] = 0.5 * p[9] / half
+
+
+@scalar
 def steepest_descent(gx, gy, xi, eta, nparam, J):
     """Row of the steepest-descent image: ``grad f . dW/dp`` at local point ``(xi, eta)``."""
     if nparam == 6:
@@ -393,7 +417,7 @@ def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
 
 
 @scalar
-def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy):
+def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     """One pass over the deformed subset at the warp ``vec[V_P]``: ``sum J (g - fm)`` into ``vec``.
 
     Returns ``(status, sum g', sum g'^2, sum (f - fm) g')`` with ``g' = g - fm`` (shifted by the reference
@@ -415,14 +439,16 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy):
     for dy in range(dy0, dy1 + 1):
         yy = cy + dy
         eta = dy * inv_h
+        warp_row(p, nparam, dy, half, row)
+        x0, x1, x2 = cx + row[0], row[1], row[2]
+        y0, y1, y2 = cy + row[3], row[4], row[5]
         for dx in range(dx0, dx1 + 1):
             xx = cx + dx
             if images.ref_valid[yy, xx] == 0:
                 continue
+            x = x0 + dx * (x1 + dx * x2)
+            y = y0 + dx * (y1 + dx * y2)
             xi = dx * inv_h
-            xw, yw = warp_point(p, nparam, xi, eta)
-            x = cx + xw * half
-            y = cy + yw * half
             if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
                 return S.OUT_OF_BOUNDS, sg, sgg, sfg
             if check_bad and images.def_bad[int(y + 0.5), int(x + 0.5)] != 0:
@@ -446,7 +472,7 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
     (:mod:`dic.kernels.cuda_icgn`): they differ only in how points are spread over threads and where the
     workspaces live. Workspaces: ``vec`` ``(VEC_ROWS, nparam)``, ``H``, ``Hinv`` ``(nparam, nparam)``, ``work``
     ``(nparam, 2 nparam)``, ``W`` ``(4, nw, nw)`` and ``wwork`` ``(nw, 2 nw)`` with ``nw`` 3 (affine) or 6
-    (quadratic), ``wxy`` ``(2, 6)``.
+    (quadratic), ``wxy`` ``(3, 6)``.
 
     Returns ``(status, zncc, iterations)``; the final warp is left in ``vec[V_P]`` (meaningful only when
     the status is CONVERGED).
@@ -469,7 +495,7 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
     last_zncc = math.nan
     while it < opts.max_iterations:
         it += 1
-        bad, sg, sgg, sfg = deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wxy[0], wxy[1])
+        bad, sg, sgg, sfg = deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wxy[0], wxy[1], wxy[2])
         if bad != 0:
             st = bad
             break
@@ -539,7 +565,7 @@ def icgn(images, centers, p0, opts):
         work = np.empty((nparam, 2 * nparam))
         W = np.empty((4, nw, nw))
         wwork = np.empty((nw, 2 * nw))
-        wxy = np.empty((2, 6))
+        wxy = np.empty((3, 6))
         for i in range(chunk * CHUNK, min(n_points, (chunk + 1) * CHUNK)):
             for k in range(nparam):
                 vec[V_P, k] = p0[i, k]
