@@ -11,8 +11,9 @@ The story of :func:`run_particles`:
    motion), here one after the other or on a dask.distributed cluster (``executor``); each particle's
    fields are written and the particle marked done as its task returns, so ``--resume`` skips it;
 4. per frame: strain (least-squares window), C and its von Mises measure, deformed boundaries, area,
-   perimeter, asphericity, packing fraction, contacts and coordination (:mod:`metrics`); the frame is
-   marked complete last;
+   perimeter, asphericity, packing fraction, contacts and coordination, all from
+   :func:`metrics.frame_observables`; the frame is stored (:class:`pipeline.store.Store`, which owns the file)
+   and marked complete last;
 5. at the end: force log -> stress, jamming point, the letter's laws and figures, a CSV and a report.
 
 Particle-major order keeps memory bounded by one particle's ROIs (not by the frame or the number of
