@@ -35,10 +35,11 @@ from pathlib import Path
 import numpy as np
 
 import metrics
+from dic.frames import open_frame
 from pipeline.config import RunConfig
 from pipeline.store import Store
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
-from tracking import Tracks, open_frame, segment, track
+from tracking import Tracks, segment, track
 
 log = logging.getLogger("pipeline")
 
