@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -126,3 +127,171 @@ class Store:
         self.f.flush()
         grp.attrs["complete"] = True
         self.f.flush()
+
+
+# ------------------------------------------------------------------------------------------------ reading
+@dataclass(frozen=True)
+class RunData:
+    """What a finished (or interrupted) run file holds at the run level; see :func:`read_run`.
+
+    Attributes
+    ----------
+    path : Path
+    software, version, created : str
+        Root attributes (empty when missing).
+    complete : bool
+        The whole run finished (``/`` attr ``complete``).
+    kappa : float
+        Fraction of soft particles (root attr ``kappa``, written when the run completes; NaN before).
+    config : dict
+        Every setting of the run (``{section: {key: value}}``).
+    frames : list of str
+        The frame files, in order.
+    complete_frames : list of int
+        Frames whose ``complete`` attribute is True.
+    kinds : tuple of str
+        ``"soft"`` or ``"rigid"`` per particle (empty before segmentation).
+    summary : dict of str to ndarray of shape (T,)
+        ``/summary`` (empty until the run completes).
+    fits : dict of str to dict
+        ``/fits/NAME`` attributes, JSON values decoded.
+    """
+
+    path: Path
+    software: str
+    version: str
+    created: str
+    complete: bool
+    kappa: float
+    config: dict
+    frames: list[str]
+    complete_frames: list[int]
+    kinds: tuple[str, ...]
+    summary: dict[str, np.ndarray]
+    fits: dict[str, dict]
+
+
+@dataclass(frozen=True)
+class FrameFields:
+    """The deformed particles of one frame of a run, for a field map; see :func:`read_frame_fields`.
+
+    Attributes
+    ----------
+    frame : int
+    frame_path : str
+        The frame's image file as the run read it.
+    complete : bool
+        The frame's ``complete`` attribute.
+    kinds : tuple of str
+        Per particle.
+    boundaries : list of ndarray of shape (M, 2)
+        Deformed boundaries, px (NaN where the boundary could not be placed; absent particles: shape (0, 2)).
+    points : list of ndarray of shape (P, 2)
+        Deformed positions ``X + (u, v)`` of the DIC points, px (NaN where the point failed).
+    von_mises : list of ndarray of shape (P,)
+        von Mises measure of C at those points (NaN where unknown).
+    diameters : ndarray of shape (N,)
+        Reference diameters ``2 radius``, px.
+    box : ndarray of shape (4,) or None
+        ``x_min, x_max, y_min, y_max`` of the frame's box, px (None without observables).
+    """
+
+    frame: int
+    frame_path: str
+    complete: bool
+    kinds: tuple[str, ...]
+    boundaries: list[np.ndarray]
+    points: list[np.ndarray]
+    von_mises: list[np.ndarray]
+    diameters: np.ndarray
+    box: np.ndarray | None
+
+
+def _open_run(path: Path) -> h5py.File:
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"run file not found: {p}")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as e:
+        raise ValueError(f"{p}: not an HDF5 run file ({e})") from e
+    if "config" not in f.attrs or "frames" not in f.attrs:
+        f.close()
+        raise ValueError(f"{p}: not a dic-run output (no config or frames attribute)")
+    return f
+
+
+def _decoded(value):
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, str) and value[:1] in "{[":
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError:
+            return value
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def read_run(path: Path) -> RunData:
+    """The run-level content of a run file (attributes, configuration, summary, fits), read only.
+
+    Raises
+    ------
+    ValueError
+        The file is missing, not HDF5, or not a dic-run output.
+    """
+    with _open_run(path) as f:
+        a = f.attrs
+        frames = f.get("frames")
+        done = sorted(int(k) for k in frames if frames[k].attrs.get("complete", False)) if frames else []
+        kinds = tuple(f["particles"]["kind"].asstr()[()]) if "particles" in f else ()
+        summary = {k: np.asarray(v[()], dtype=np.float64) for k, v in f["summary"].items()} if "summary" in f else {}
+        fits = {name: {k: _decoded(v) for k, v in g.attrs.items()} for name, g in f["fits"].items()} if "fits" in f else {}
+        return RunData(
+            path=Path(path), software=str(a.get("software", "")), version=str(a.get("version", "")),
+            created=str(a.get("created", "")), complete=bool(a.get("complete", False)),
+            kappa=float(a.get("kappa", np.nan)), config=json.loads(a["config"]), frames=json.loads(a["frames"]),
+            complete_frames=done, kinds=kinds, summary=summary, fits=fits,
+        )  # fmt: skip
+
+
+def read_frame_fields(path: Path, frame: int) -> FrameFields:
+    """Deformed boundaries, DIC points and von Mises values of every particle in frame ``frame`` of a run.
+
+    ``frame`` counts from 0; negative values count from the end (-1: the last frame).
+
+    Raises
+    ------
+    ValueError
+        The file is not a run, or the frame is not in it.
+    """
+    with _open_run(path) as f:
+        frames = json.loads(f.attrs["frames"])
+        k = int(frame) + (len(frames) if int(frame) < 0 else 0)
+        grp = f.get("frames")
+        if grp is None or not 0 <= k < len(frames) or frame_key(k) not in grp:
+            raise ValueError(f"{path}: no frame {frame} (the run has {len(frames)} frames)")
+        g = grp[frame_key(k)]
+        parts = f["particles"]
+        kinds = tuple(parts["kind"].asstr()[()])
+        pts = parts["points"]
+        boundaries, points, vms = [], [], []
+        for i in parts["id"][()]:
+            key = particle_key(int(i))
+            pg = g["particles"].get(key) if "particles" in g else None
+            if pg is None or key not in pts or "u" not in pg:
+                boundaries.append(np.zeros((0, 2)))
+                points.append(np.zeros((0, 2)))
+                vms.append(np.zeros(0))
+                continue
+            X = pts[key][()]
+            points.append(X + np.column_stack([pg["u"][()], pg["v"][()]]))
+            vms.append(pg["von_mises"][()] if "von_mises" in pg else np.full(len(X), np.nan))
+            boundaries.append(pg["boundary"][()] if "boundary" in pg else np.zeros((0, 2)))
+        box = np.asarray(g["observables"].attrs["box"], dtype=np.float64) if "observables" in g else None
+        return FrameFields(
+            frame=k, frame_path=frames[k], complete=bool(g.attrs.get("complete", False)), kinds=kinds,
+            boundaries=boundaries, points=points, von_mises=vms, diameters=2.0 * parts["radius"][()], box=box,
+        )  # fmt: skip
