@@ -9,13 +9,15 @@ Modules
   with and without rattlers.
 - `metrics.loading`: force log, synchronisation with the frames, stress, global strain, jamming point.
 - `metrics.laws`: compaction law (eq. 1) and the fits, each returning a frozen `FitResult`.
-- `metrics.figures`: the letter's figures (imported on demand: ``from metrics import figures``).
+- `metrics.kappa`: several runs, one per softness ratio κ: per-run and joint fits, κ series, truth comparison.
+- `metrics.figures`: the letter's figures, for one run or several (imported on demand: ``from metrics import
+  figures``).
 - `metrics.config`: tunables and calibration defaults.
 
 Lengths are in px unless a function says otherwise; forces in N, stresses in Pa.
 """
 
-from metrics import config
+from metrics import config, kappa
 from metrics.contacts import Contacts, Coordination, contact_length_along, coordination, find_contacts
 from metrics.fields import (
     StrainStats,
@@ -66,6 +68,7 @@ from metrics.loading import (
 
 __all__ = [
     "config",
+    "kappa",
     "Contacts",
     "Coordination",
     "contact_length_along",
