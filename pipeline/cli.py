@@ -7,9 +7,12 @@ Commands
     ``FRAMES`` is a folder, a glob or the frame files. ``--resume`` continues an interrupted run.
     ``--scheduler ADDRESS`` runs the particles as tasks on a dask.distributed cluster, ``--workers N`` on
     a local one (same results).
-``dic-run --demo OUT_DIR``
-    A synthetic compaction experiment with known truth through the same pipeline; prints measured
-    against true values.
+``dic-run --demo OUT_DIR [--set scene.kappa=0,0.5,1] [--config demo.toml] [--set section.key=value]``
+    Synthetic compaction experiments with known truth (one per κ of ``[scene]``) through the same
+    pipeline; prints measured against true values; with several κ, then the κ report.
+``dic-run --report RUN1.h5 RUN2.h5 ... --out DIR [--frame K] [--allow-mixed] [--set report.kappa=...]``
+    Several runs, one per softness ratio κ, in the letter's figures (one curve per κ), the joint fits and a
+    report; ``--frame K`` adds Fig. 1b of frame K of every run.
 ``dic-run --pair REF DEF [--step N] [--subset N] [--out FILE.csv]``
     Correlate two image files on a regular grid and write the points, displacements, gradients, ZNCC and
     status as CSV.
@@ -30,13 +33,15 @@ log = logging.getLogger("dic.cli")
 
 
 def _parser() -> argparse.ArgumentParser:
+    from pipeline.compare import describe_report
     from pipeline.config import describe
+    from pipeline.demo import describe_scene
 
     p = argparse.ArgumentParser(
         prog="dic-run",
         description="Digital image correlation for 2-D granular packings.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=describe(),
+        epilog="\n\n".join([describe(), describe_scene(), describe_report()]),
     )
     mode = p.add_mutually_exclusive_group(required=True)
     mode.add_argument(
@@ -47,6 +52,8 @@ def _parser() -> argparse.ArgumentParser:
         help="run the particle pipeline on a built-in synthetic experiment with known truth (default OUT_DIR: dic_demo)",
     )
     mode.add_argument("--particles", nargs="+", metavar="FRAMES", help="frames: a folder, a glob or files")
+    mode.add_argument("--report", nargs="+", metavar="RUN", type=Path,
+                      help="compare finished runs (RUN.h5 files, one per kappa) in the letter's figures")
     mode.add_argument("--pair-demo", action="store_true", help="correlate one synthetic image pair with known truth")
     mode.add_argument("--pair", nargs=2, metavar=("REF", "DEF"), help="correlate two image files on a grid")
     p.add_argument("--subset", type=int, default=31, help="subset size in px (odd)")
@@ -61,6 +68,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, default=None, help="TOML configuration (see the settings below)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one setting")
     p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run")
+    p.add_argument("--frame", type=int, default=None, metavar="K",
+                   help="--report: also draw Fig. 1b of frame K of every run (negative: from the end)")
+    p.add_argument("--allow-mixed", action="store_true",
+                   help="--report: go on without the runs that cannot be compared (they are named)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run the particles as tasks on this dask.distributed scheduler (e.g. tcp://host:8786)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
@@ -229,13 +240,34 @@ def timing_line(out: Path) -> str:
 
 
 def _demo(args) -> int:
-    from pipeline.demo import run_demo
+    from pipeline import config
+    from pipeline.demo import run_demo, scene_config
 
-    out_dir = Path(args.demo)
-    errors = run_demo(out_dir, progress=False if args.no_progress else None)
-    print(timing_line(out_dir / "run.h5"))
-    worst = max(r["disp_rms"] for r in errors["frames"])
-    return 0 if np.isfinite(worst) else 1
+    sections = config.read_sections(args.config, args.set)
+    scene = scene_config(sections.pop("scene", {}))
+    config.build(sections)  # every other setting checked before any work
+    res = run_demo(Path(args.demo), scene=scene, sections=sections, progress=False if args.no_progress else None)
+    worst = []
+    for run in res["runs"].values():
+        print(timing_line(run["run"]))
+        worst.append(max(r["disp_rms"] for r in run["frames"]))
+    return 0 if np.all(np.isfinite(worst)) else 1
+
+
+def _report(args) -> int:
+    from pipeline import config
+    from pipeline.compare import report_config, report_runs
+
+    if args.out is None:
+        raise ValueError("--report needs --out DIR")
+    sections = config.read_sections(args.config, args.set)
+    other = sorted(set(sections) - {"report"})
+    if other:
+        raise ValueError(f"--report takes only [report] settings, not [{other[0]}]")
+    report = report_runs(args.report, args.out, config=report_config(sections.get("report", {})),
+                         allow_mixed=args.allow_mixed, frame=args.frame)  # fmt: skip
+    print(f"dic-run: wrote {report}")
+    return 0
 
 
 def _error_map(path: Path, pts, err, ok) -> None:
@@ -307,9 +339,12 @@ def main(argv: list[str] | None = None) -> int:
             return _pair_demo(args)
         if args.particles is not None:
             return _particles(args)
+        if args.report is not None:
+            return _report(args)
         return _pair(args)
-    except (ValueError, FileNotFoundError) as e:  # bad settings or input: one clear line, non-zero exit
-        print(f"dic-run: {e}", file=sys.stderr)
+    except (ValueError, FileNotFoundError) as e:  # bad settings or input: one clear line each, non-zero exit
+        for line in str(e).splitlines():
+            print(f"dic-run: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
         where = f" ({e})" if str(e) else ""

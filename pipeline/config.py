@@ -174,6 +174,12 @@ def parse_assignment(text: str) -> tuple[str, str, object]:
 
 def load(path: Path | None = None, overrides: list[str] | None = None) -> RunConfig:
     """Configuration from an optional TOML file and ``section.key=value`` overrides."""
+    return build(read_sections(path, overrides))
+
+
+def read_sections(path: Path | None = None, overrides: list[str] | None = None) -> dict[str, dict]:
+    """``{section: {key: value}}`` from an optional TOML file and ``section.key=value`` overrides (which win),
+    not yet checked against any section (see :func:`build`)."""
     sections: dict[str, dict] = {}
     if path is not None:
         p = Path(path)
@@ -190,7 +196,7 @@ def load(path: Path | None = None, overrides: list[str] | None = None) -> RunCon
     for text in overrides or []:
         sec, key, value = parse_assignment(text)
         sections.setdefault(sec, {})[key] = value
-    return build(sections)
+    return sections
 
 
 def describe() -> str:

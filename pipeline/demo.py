@@ -1,16 +1,23 @@
-"""``dic-run --demo OUT_DIR``: a synthetic compaction experiment with known truth, through the whole pipeline.
+"""``dic-run --demo OUT_DIR``: synthetic compaction experiments with known truth, through the whole pipeline.
 
-The scene (:func:`synthetic.scene.make_scene`) is a bidisperse packing of soft and rigid disks compressed by a
-piston, each particle with its own analytically rendered speckle and an exactly known affine motion. The
-demo writes the frames as TIFFs and a force log, runs the same pipeline as ``--particles``, and compares
-what it measured with the truth: displacement and von Mises errors, packing fraction and coordination,
-per frame, in ``demo_truth.md`` (and the run's own report beside it).
+One experiment per softness ratio κ of the ``[scene]`` section (:class:`SceneConfig`; ``--set
+scene.kappa=0,0.5,1``). Each is made by :func:`make_experiment` (today the kinematic scene of
+:func:`synthetic.scene.make_scene`: a bidisperse packing of soft and rigid disks compressed by a piston, each
+particle with its own analytically rendered speckle and an exactly known affine motion), written as TIFF
+frames and a force log, run through the same pipeline as ``--particles``, and compared with its truth:
+displacement and von Mises errors, packing fraction and coordination, per frame, in ``demo_truth.md`` (and
+the run's own report beside it). With several κ, the runs are then compared in the letter's κ figures
+(:func:`pipeline.compare.report_runs`, PNG only: ``dic-run --report`` on the runs adds the PDFs) in
+``OUT_DIR/report``.
 """
 
 from __future__ import annotations
 
+import csv
 import logging
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -18,11 +25,65 @@ import tifffile
 
 import metrics
 from dic.strain import right_cauchy_green, von_mises
-from pipeline.config import build
+from pipeline.compare import describe_section, numbers, report_runs
+from pipeline.config import RunConfig, build
 from pipeline.run import run_particles
 from synthetic.scene import SpeckleStyle, make_scene
 
 log = logging.getLogger("pipeline")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SceneConfig:
+    """The ``[scene]`` section of ``dic-run --demo`` (``--set scene.KEY=VALUE`` or ``--config``)."""
+
+    kappa: tuple[float, ...] = field(default=(0.7,), metadata={
+        "doc": "softness ratio(s): one experiment per value, e.g. 0,0.5,1 (then the κ report)"})
+    n_particles: int | None = field(default=None, metadata={"doc": "particles per experiment (none: fill the box)"})
+    n_steps: int = field(default=10, metadata={"doc": "piston steps after the reference frame"})
+    px_per_mm: float = field(default=4.0, metadata={"doc": "scale of the frames, px per mm"})
+    box_mm: tuple[float, float] = field(default=(170.0, 120.0), metadata={"doc": "box width and height, mm"})
+    seed: int = field(default=3, metadata={"doc": "packing, speckles, noise (the same packing for every κ)"})
+
+    def __post_init__(self) -> None:
+        bad = [k for k in self.kappa if not 0.0 <= k <= 1.0]
+        if bad:
+            raise ValueError(f"scene.kappa={bad}: must be fractions in [0, 1]")
+        if len(set(self.kappa)) != len(self.kappa):
+            raise ValueError(f"scene.kappa={list(self.kappa)}: a value is repeated")
+        if self.n_particles is not None and self.n_particles < 2:
+            raise ValueError(f"scene.n_particles={self.n_particles}: must be >= 2")
+        if self.n_steps < 1:
+            raise ValueError(f"scene.n_steps={self.n_steps}: must be >= 1")
+        if not self.px_per_mm > 0:
+            raise ValueError(f"scene.px_per_mm={self.px_per_mm}: must be > 0")
+        if len(self.box_mm) != 2 or not min(self.box_mm) > 0:
+            raise ValueError(f"scene.box_mm={self.box_mm}: must be [width, height] in mm, both > 0")
+
+
+def scene_config(values: dict) -> SceneConfig:
+    """A SceneConfig from ``{key: value}`` (``--set``/TOML values); unknown keys raise ValueError naming them."""
+    known = {f.name: f for f in fields(SceneConfig)}
+    unknown = [k for k in values if k not in known]
+    if unknown:
+        raise ValueError(f"unknown config key scene.{unknown[0]} (known: {', '.join(known)})")
+    kw = dict(values)
+    if "kappa" in kw:
+        kw["kappa"] = numbers(kw["kappa"], "scene.kappa")
+    if "box_mm" in kw:
+        kw["box_mm"] = numbers(kw["box_mm"], "scene.box_mm")
+    for key in ("n_steps", "seed", "n_particles"):
+        if kw.get(key) is not None and (isinstance(kw[key], bool) or not isinstance(kw[key], int)):
+            raise ValueError(f"scene.{key}={kw[key]!r}: expected an integer")
+    if "px_per_mm" in kw and not isinstance(kw["px_per_mm"], int | float):
+        raise ValueError(f"scene.px_per_mm={kw['px_per_mm']!r}: expected a number")
+    return replace(SceneConfig(), **kw)
+
+
+def describe_scene() -> str:
+    """The ``[scene]`` section for ``dic-run --help``."""
+    return "\n".join(["demo settings (dic-run --demo; other sections go to each run's configuration):",
+                      *describe_section("scene", SceneConfig)])  # fmt: skip
 
 
 def _force_log(path: Path, strain: np.ndarray, *, seed: int = 0) -> None:
@@ -56,9 +117,9 @@ DEMO_STYLES = {
 
 
 def demo_scene(*, px_per_mm: float = 4.0, n_steps: int = 10, seed: int = 3, box_mm=(170.0, 120.0),
-               n_particles: int | None = None):
-    """The demo's synthetic experiment (a :class:`tracking.Scene`)."""
-    return make_scene(px_per_mm=px_per_mm, n_steps=n_steps, seed=seed, rigid_fraction=0.3, box_mm=box_mm,
+               n_particles: int | None = None, kappa: float = 0.7):
+    """The demo's kinematic scene (a :class:`synthetic.scene.Scene`) with a fraction ``kappa`` of soft grains."""
+    return make_scene(px_per_mm=px_per_mm, n_steps=n_steps, seed=seed, rigid_fraction=1.0 - kappa, box_mm=box_mm,
                       n_particles=n_particles, styles=DEMO_STYLES, noise=1.5)
 
 
@@ -91,25 +152,103 @@ def write_demo_inputs(scene, out_dir: Path) -> tuple[list[Path], Path]:
     return paths, force
 
 
-def run_demo(out_dir: Path, *, px_per_mm: float = 4.0, n_steps: int = 10, seed: int = 3, box_mm=(170.0, 120.0),
-             n_particles: int | None = None, progress: bool | None = None) -> dict:
-    """Render, run, compare; returns the per-frame errors."""
+def _kinds_table(frame: Path, scene, cfg: RunConfig, path: Path) -> Path:
+    """``id,kind`` of every particle the run's segmentation will find, from the scene's truth.
+
+    The grey-level rule cannot tell the kinds apart when there is one kind only (κ = 0 or 1): the table gives
+    the run the true kinds, so its κ is right.
+    """
+    from tracking import segment
+
+    sc = cfg.segmentation
+    table = segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
+                    max_radius=sc.max_radius)  # fmt: skip
+    d = np.hypot(*(table.centroids[:, None, :] - scene.centers[None]).transpose(2, 0, 1))
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["id", "kind"])
+        for pid, j in zip(table.ids, np.argmin(d, axis=1), strict=True):
+            w.writerow([int(pid), scene.kinds[j]])
+    return path
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One synthetic experiment, ready for the pipeline: what the demo needs from whatever makes it.
+
+    Attributes
+    ----------
+    frames : list of Path
+    force : Path
+        The force log.
+    config : RunConfig
+        The run's configuration (the experiment's own settings, then the user's sections).
+    summary : str
+        One line describing it.
+    truth : callable
+        ``truth(run_path) -> dict`` with a list ``"frames"`` of per-frame rows measured against true.
+    """
+
+    frames: list[Path]
+    force: Path
+    config: RunConfig
+    summary: str
+    truth: Callable[[Path], dict]
+
+
+def make_experiment(kappa: float, scene: SceneConfig, out_dir: Path, sections: dict | None = None) -> Experiment:
+    """The demo's experiment at softness ratio ``kappa``, its inputs written under ``out_dir``.
+
+    Today the kinematic scene (:func:`demo_scene`); the one place to swap in another experiment.
+    """
+    t = time.perf_counter()
+    sc = demo_scene(px_per_mm=scene.px_per_mm, n_steps=scene.n_steps, seed=scene.seed, box_mm=scene.box_mm,
+                    n_particles=scene.n_particles, kappa=kappa)  # fmt: skip
+    paths, force = write_demo_inputs(sc, out_dir)
+    user = {sec: dict(v) for sec, v in (sections or {}).items()}
+    cfg = demo_config(sc, **user)
+    if cfg.segmentation.kinds is None:
+        table = _kinds_table(paths[0], sc, cfg, Path(out_dir) / "kinds.csv")
+        cfg = demo_config(sc, **dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
+    line = (f"{sc.n_particles} particles ({int(sc.rigid.sum())} rigid, kappa {kappa:g}), {sc.n_steps} steps, frames "
+            f"{sc.shape[1]} x {sc.shape[0]} px, rendered in {time.perf_counter() - t:.1f} s")  # fmt: skip
+    return Experiment(paths, force, cfg, line, lambda run: compare_with_truth(run, sc))
+
+
+def run_demo(out_dir: Path, *, scene: SceneConfig | None = None, sections: dict | None = None,
+             progress: bool | None = None) -> dict:
+    """Render, run, compare each κ of ``scene``, then report on them all when there are several.
+
+    ``sections``: settings passed on to every run's configuration (``{section: {key: value}}``). One κ writes
+    into ``out_dir`` itself, several into ``out_dir/kappa_<κ>/`` and the κ report into ``out_dir/report/``.
+
+    Returns
+    -------
+    dict
+        ``"runs"``: κ -> ``{"run": path, "frames": rows measured against true}``; ``"report"``: the κ report
+        (None for one κ).
+    """
+    scene = scene or SceneConfig()
     out_dir = Path(out_dir)
-    t = time.perf_counter()
-    scene = demo_scene(px_per_mm=px_per_mm, n_steps=n_steps, seed=seed, box_mm=box_mm, n_particles=n_particles)
-    paths, force = write_demo_inputs(scene, out_dir)
-    print(f"demo: {scene.n_particles} particles ({int(scene.rigid.sum())} rigid), {n_steps} steps, frames "
-          f"{scene.shape[1]} x {scene.shape[0]} px, rendered in {time.perf_counter() - t:.1f} s")
-    cfg = demo_config(scene)
-    out = out_dir / "run.h5"
-    if out.exists():
-        out.unlink()
-    t = time.perf_counter()
-    run_particles(paths, out, config=cfg, force=force, progress=progress)
-    print(f"demo: pipeline ran in {time.perf_counter() - t:.1f} s; output {out}")
-    errors = compare_with_truth(out, scene)
-    _write_truth_report(out_dir / "demo_truth.md", errors)
-    return errors
+    runs = {}
+    for kappa in scene.kappa:
+        d = out_dir if len(scene.kappa) == 1 else out_dir / f"kappa_{kappa:g}"
+        exp = make_experiment(kappa, scene, d, sections)
+        print(f"demo: {exp.summary}")
+        out = d / "run.h5"
+        if out.exists():
+            out.unlink()
+        t = time.perf_counter()
+        run_particles(exp.frames, out, config=exp.config, force=exp.force, progress=progress)
+        print(f"demo: pipeline ran in {time.perf_counter() - t:.1f} s; output {out}")
+        errors = exp.truth(out)
+        _write_truth_report(d / "demo_truth.md", errors)
+        runs[kappa] = {"run": out, **errors}
+    report = None
+    if len(runs) > 1:
+        report = report_runs([r["run"] for r in runs.values()], out_dir / "report", formats=("png",))
+        print(f"demo: kappa report {report}")
+    return {"runs": runs, "report": report}
 
 
 def compare_with_truth(out: Path, scene, steps=None) -> dict:

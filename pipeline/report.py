@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -74,7 +75,8 @@ def finish(store: Store, parts, cfg, forces, seconds_total: float) -> dict:
             put(sg, c, s[c], unit, desc)
     kinds = [p.kind for p in parts]
     kappa = kinds.count("soft") / max(len(kinds), 1)
-    fits = _fits(s, cfg, kappa)
+    comparison = metrics.kappa.fit_runs({kappa: s}, jamming_pressure=m.jamming_pressure, laws=asdict(cfg.laws))
+    fits = _fits(comparison.runs[kappa])
     fg = store.f.require_group("fits")
     for name, fit in fits.items():
         if name in fg:
@@ -97,7 +99,7 @@ def finish(store: Store, parts, cfg, forces, seconds_total: float) -> dict:
     store.f.flush()
     base = store.path.with_suffix("")
     _write_csv(base.with_name(base.name + "_summary.csv"), s)
-    figs = _figures(store, s, fits, kappa, base)
+    figs = _figures(store, comparison, base)
     _write_report(base.with_name(base.name + "_report.md"), store, s, fits, figs, kappa, seconds_total)
     return fits
 
@@ -107,50 +109,25 @@ def _fit_dict(f: metrics.FitResult) -> dict:
             "stderr": {k: float(v) for k, v in f.stderr.items()}, "n_points": int(f.n_points)}
 
 
-def _fits(s: dict, cfg, kappa: float) -> dict:
-    fits: dict[str, dict] = {}
+#: /fits/NAME of a run file -> the fit of metrics.kappa.RunFits it stores
+FIT_NAMES = {"coordination": "coordination", "compaction": "compaction", "asphericity_vs_P": "asphericity",
+             "contact_length_vs_dphi": "contact_length", "crossover": "crossover", "vm_std_regime": "vm_std"}
 
-    def attempt(name, fn):
-        try:
-            fits[name] = fn()
-        except (ValueError, RuntimeError) as e:
-            fits[name] = {"fitted": False, "reason": str(e)}
-            log.info("fit %s not done: %s", name, e)
 
-    P, phi, Z = s["P"], s["phi"], s["Z"]
-    jp = None
-    try:
-        jp = metrics.jamming_point(phi, P, Z, threshold=cfg.metrics.jamming_pressure)
-        fits["jamming"] = {"fitted": True, "index": int(jp.index), "phi_J": float(jp.phi_J), "Z_J": float(jp.Z_J),
-                           "P_J": float(jp.P_J)}
-    except ValueError as e:
-        fits["jamming"] = {"fitted": False, "reason": str(e)}
-    if jp is None:
-        for name in ("coordination", "compaction", "asphericity_vs_P", "contact_length_vs_dphi", "crossover",
-                     "vm_std_regime"):
-            fits[name] = {"fitted": False, "reason": "no jamming point (needs a force log above the threshold)"}
-        return fits
-    after = np.arange(len(phi)) > jp.index
-    dphi = phi - jp.phi_J
-    attempt("coordination", lambda: _fit_dict(metrics.fit_power_law(dphi[after], (Z - jp.Z_J)[after])))
-    lw = cfg.laws
-
-    def compaction():
-        k = fits["coordination"]["params"]["k"] if fits["coordination"].get("fitted") else 4.8
-        params = {"E0": lw.E0, "nu": lw.nu, "kappa": kappa, "Gamma": lw.Gamma, "mu_M": lw.mu_M, "phi_max": 0.95,
-                  "phi_0": jp.phi_J, "Z_0": jp.Z_J, "k": k, "alpha": lw.alpha}
-        return _fit_dict(metrics.fit_compaction(phi[after], P[after], params=params, free=("phi_max",)))
-
-    attempt("compaction", compaction)
-    attempt("asphericity_vs_P", lambda: _fit_dict(metrics.fit_linear(P[after], s["asphericity_soft"][after])))
-    attempt("contact_length_vs_dphi", lambda: _fit_dict(metrics.fit_linear(dphi[after], s["rel_contact_length"][after])))
-
-    def crossover():
-        c = metrics.fit_crossover(s["vm_mean_soft"][after], dphi[after], P[after])
-        return {"fitted": True, "C_c": float(c.C_c), "C_c_stderr": float(c.C_c_stderr)}
-
-    attempt("crossover", crossover)
-    attempt("vm_std_regime", lambda: _fit_dict(metrics.fit_linear_regime_end(dphi[after], s["vm_std_soft"][after])))
+def _fits(rf: metrics.kappa.RunFits) -> dict:
+    """The run's fits as the /fits attributes: numbers when fitted, else the reason."""
+    jp = rf.jamming
+    fits: dict[str, dict] = {"jamming": {"fitted": True, "index": int(jp.index), "phi_J": float(jp.phi_J),
+                                         "Z_J": float(jp.Z_J), "P_J": float(jp.P_J)} if jp is not None
+                             else {"fitted": False, "reason": rf.reasons["jamming"]}}  # fmt: skip
+    for name, attr in FIT_NAMES.items():
+        fit = getattr(rf, attr)
+        if fit is None:
+            fits[name] = {"fitted": False, "reason": rf.reasons[attr]}
+        elif isinstance(fit, metrics.Crossover):
+            fits[name] = {"fitted": True, "C_c": float(fit.C_c), "C_c_stderr": float(fit.C_c_stderr)}
+        else:
+            fits[name] = _fit_dict(fit)
     return fits
 
 
@@ -163,60 +140,21 @@ def _write_csv(path: Path, s: dict) -> None:
             w.writerow([f"{s[c][i]:.8g}" for c in cols])
 
 
-def _figures(store: Store, s: dict, fits: dict, kappa: float, base: Path) -> list[Path]:
+def _figures(store: Store, comparison, base: Path) -> list:
+    """The letter's figures of this run (one curve) and Fig. 1b of its last frame, as PNG."""
     from metrics import figures
+    from pipeline.fieldmap import draw_field_map
 
-    out: list[Path] = []
     fig_dir = base.with_name(base.name + "_figures")
-    fig_dir.mkdir(exist_ok=True)
-    curves = {kappa: {"eps": s["strain"], "f": s["force"]}}
+    drawn = figures.draw_letter_figures(comparison, fig_dir, formats=("png",), insets=False)
+    for name, reason in drawn.skipped.items():
+        log.info("figure %s not drawn: %s", name, reason)
+    out = list(drawn.drawn.values())
     try:
-        out += figures.plot_force_strain(curves, fig_dir / "fig1c_force_strain", formats=("png",))
-    except (ValueError, KeyError) as e:
-        log.info("figure 1c not drawn: %s", e)
-    out += _field_map(store, fig_dir / "fig1b_field_map")
-    jam = fits.get("jamming", {})
-    if jam.get("fitted"):
-        dphi = s["phi"] - jam["phi_J"]
-        c = {kappa: {"dphi": dphi, "dz": s["Z"] - jam["Z_J"], "P": s["P"], "a": s["asphericity_soft"],
-                     "l": s["rel_contact_length"], "c_mean": s["vm_mean_soft"], "c_std": s["vm_std_soft"]}}
-        for name, fn, kw in (
-            ("fig2a_coordination", figures.plot_coordination, {}),
-            ("fig2b_compaction", figures.plot_compaction, {}),
-            ("fig3a_asphericity", figures.plot_asphericity, {}),
-            ("fig3b_contact_length", figures.plot_contact_length, {}),
-            ("fig4a_strain_pressure", figures.plot_strain_pressure, {}),
-            ("fig4b_strain_packing", figures.plot_strain_packing, {}),
-            ("fig4c_strain_std", figures.plot_strain_std, {}),
-        ):
-            try:
-                out += fn(c, fig_dir / name, formats=("png",), **kw)
-            except (ValueError, KeyError, TypeError) as e:
-                log.info("figure %s not drawn: %s", name, e)
-    return out
-
-
-def _field_map(store: Store, path: Path) -> list[Path]:
-    from metrics import figures
-
-    frames = store.f["frames"]
-    last = frames[sorted(frames)[-1]]
-    kinds = store.f["particles"]["kind"].asstr()[()]
-    pts = store.f["particles"]["points"]
-    parts = []
-    for key in sorted(last["particles"]):
-        g = last["particles"][key]
-        if "boundary" not in g:
-            continue
-        i = int(key)
-        X = pts[key][()]
-        x = X + np.column_stack([g["u"][()], g["v"][()]])
-        parts.append({"boundary": g["boundary"][()], "rigid": kinds[i] == "rigid", "points": x, "vm": g["von_mises"][()]})
-    try:
-        return figures.plot_field_map(parts, path, formats=("png",))
-    except (ValueError, KeyError) as e:
+        out.insert(0, draw_field_map(store.path, -1, fig_dir / "fig1b_field_map", formats=("png",)))
+    except ValueError as e:
         log.info("field map not drawn: %s", e)
-        return []
+    return out
 
 
 def _write_report(path: Path, store: Store, s: dict, fits: dict, figs, kappa, seconds_total) -> None:
@@ -247,5 +185,8 @@ def _write_report(path: Path, store: Store, s: dict, fits: dict, figs, kappa, se
             lines.append(f"- **{name}**: {json.dumps(body)}")
         else:
             lines.append(f"- **{name}**: not fitted ({f.get('reason')})")
-    lines += ["", "## Figures", ""] + [f"- `{Path(p).name}`" for p in figs]
+    lines += ["", "## Figures", ""]
+    for d in figs:
+        lines.append(f"- `{Path(d[0]).name}`")
+        lines += [f"  - not drawn: {n}" for n in d.notes]
     path.write_text("\n".join(lines) + "\n")

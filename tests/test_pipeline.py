@@ -192,13 +192,11 @@ def test_toml_config_is_read_and_help_lists_every_setting(experiment, tmp_path, 
     assert "update_zncc" in text and "contact_tolerance" in text
 
 
-def test_demo_command_is_the_same_pipeline(tmp_path, monkeypatch, capsys):
-    """``dic-run --demo`` renders, runs and prints measured against true (here on the small scene)."""
-    import pipeline.demo as demo
-
-    real = demo.run_demo
-    monkeypatch.setattr(demo, "run_demo", lambda out_dir, progress=None: real(out_dir, progress=progress, **SCENE))
-    assert main(["--demo", str(tmp_path / "demo"), "--no-progress"]) == 0
+def test_demo_command_is_the_same_pipeline(tmp_path, capsys):
+    """``dic-run --demo`` renders, runs and prints measured against true (here on the small scene, set through
+    its [scene] section)."""
+    sets = [f"--set=scene.{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}" for k, v in SCENE.items()]
+    assert main(["--demo", str(tmp_path / "demo"), "--no-progress", *sets]) == 0
     out = capsys.readouterr().out
     assert "measured against true" in out and "per particle and frame" in out
     assert (tmp_path / "demo" / "demo_truth.md").read_text().count("\n| ") == SCENE["n_steps"] + 2
