@@ -116,6 +116,20 @@ def main() -> None:
     _plot(rows)
 
 
+def _readable_log_ticks(ax) -> None:
+    """Log axes labelled at 1, 2, 5 x 10^n in plain numbers (20k, 0.005), minor ticks unlabelled: matplotlib's
+    default labels every minor tick of a span under a decade in 10^n notation, and they overlap."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    def plain(v, _pos):
+        return f"{v / 1000:g}k" if v >= 1000 else f"{v:g}"
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+        axis.set_major_formatter(FuncFormatter(plain))
+        axis.set_minor_formatter(NullFormatter())
+
+
 def _plot(rows) -> None:
     import matplotlib
 
@@ -151,6 +165,7 @@ def _plot(rows) -> None:
     for ax, title in zip(axes, ("translation 0.27, -0.41 px", "sinusoid 0.35 px, period 64 px"), strict=True):
         ax.set_xscale("log")
         ax.set_yscale("log")
+        _readable_log_ticks(ax)
         ax.set_xlabel("POI/s (2 cores)")
         ax.set_ylabel("RMS error (px)")
         ax.set_title(title + " (labels: subset px)")
