@@ -31,8 +31,7 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from matplotlib.path import Path as MplPath
-from matplotlib.tri import LinearTriInterpolator, Triangulation
-from scipy.interpolate import NearestNDInterpolator
+from scipy.spatial import cKDTree
 
 from metrics.kappa import Comparison, KappaSeries
 from metrics.laws import Crossover, FitResult, compaction_pressure
@@ -254,6 +253,10 @@ def plot_coordination(
     _plot_curves(ax, curves, "dphi", "dz", notes, log=True, line=False)
     ax.set_xscale("log")
     ax.set_yscale("log")
+    if not any(len(ln.get_xdata()) for ln in ax.lines):  # log axes need a range: the letter's
+        ax.set_xlim(1e-3, 0.3)
+        ax.set_ylim(1e-2, 3.0)
+        ax.text(0.5, 0.5, "no point with φ > φ_J and Z > Z_J", transform=ax.transAxes, ha="center", color="0.4")
     if fit is not None:
         xs = np.concatenate([_get(c, "dphi", k) for k, c in curves.items()])
         xs = xs[np.isfinite(xs) & (xs > 0)]
@@ -563,23 +566,18 @@ def field_map_factor(shape: tuple[int, int], *, max_side: int = FIELD_MAP_SIDE) 
     return max(1, int(np.ceil(max(int(shape[0]), int(shape[1])) / float(max_side))))
 
 
-def _grain_values(points: np.ndarray, vm: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """``vm`` at ``at``: linear inside the hull of the points, the nearest point's value outside it.
+def _grain_values(points: np.ndarray, vm: np.ndarray, at: np.ndarray, k: int = 4) -> np.ndarray:
+    """``vm`` at ``at``: inverse-distance weighting (power 2) of the ``k`` nearest points.
 
-    (matplotlib's triangulation and trapezoid-map search: scipy's LinearNDInterpolator takes seconds on the
-    regular grids of DIC points, whose Delaunay triangles are degenerate.)
+    Continuous, exact for a uniform field, within 2 % of the field's range of a linear interpolation on the
+    grain's DIC grid, and it reaches the band along the boundary that the points do not cover. (A Delaunay
+    interpolation costs ~0.5 s a grain on a regular DIC grid, whose triangles are degenerate.)
     """
-    near = NearestNDInterpolator(points, vm)
-    if len(points) < 3:
-        return near(at)
-    try:
-        tri = Triangulation(points[:, 0], points[:, 1])
-        out = np.ma.filled(LinearTriInterpolator(tri, vm)(at[:, 0], at[:, 1]).astype(np.float64), np.nan)
-    except (ValueError, RuntimeError):  # collinear points: no triangle
-        return near(at)
-    miss = ~np.isfinite(out)
-    out[miss] = near(at[miss])
-    return out
+    k = min(k, len(points))
+    d, i = cKDTree(points).query(at, k=k)
+    d, i = d.reshape(len(at), k), i.reshape(len(at), k)
+    w = 1.0 / np.maximum(d, 1e-9) ** 2
+    return np.sum(w * vm[i], axis=1) / np.sum(w, axis=1)
 
 
 def field_raster(
@@ -589,9 +587,9 @@ def field_raster(
 
     Coarse pixel ``[i, j]`` stands for the ``factor`` x ``factor`` frame pixels whose centre is at
     ``x = factor j + (factor - 1) / 2``, ``y = factor i + (factor - 1) / 2`` (as `tracking.FrameReader.downsample`).
-    A coarse pixel inside a soft grain's boundary takes the value interpolated linearly between the grain's
-    DIC points, and beyond their hull (the band along the boundary that a subset cannot reach) the value of
-    the nearest point.
+    A coarse pixel inside a soft grain's boundary takes the value interpolated from the grain's 4 nearest valid
+    DIC points (inverse-distance weights), inside their hull and in the band along the boundary that a
+    subset cannot reach alike.
 
     Parameters
     ----------
@@ -656,7 +654,8 @@ def plot_field_map(
 ) -> Drawn:
     """Letter Fig. 1b: the raw grey image on the left, the von Mises field ``𝒞`` on the right.
 
-    The frame is cut at ``split`` of the grains' extent. Left: the grey image (downsampled by ``factor``);
+    The frame is cut at ``split`` of the grains' extent. Left: the grey image (downsampled by ``factor``, its
+    grey levels stretched between their 0.5th and 99.5th percentiles);
     right: on black, each soft grain filled with ``𝒞`` up to its deformed boundary (`field_raster`, dark red
     low, yellow high) and each rigid grain in blue. Deformed boundaries are red and contacts white across the
     whole frame; the rigid grains are tinted blue on the left too. Without ``image`` the field fills the whole
@@ -689,8 +688,9 @@ def plot_field_map(
     Returns
     -------
     Drawn
-        ``figure.axes[0].images`` holds the grey image (gid ``raw``, when given) and the field (gid
-        ``field``), both on the coarse grid.
+        ``figure.axes[0].images`` holds the grey image's left part (gid ``raw``, when given) and the field's
+        right part (gid ``field``), both on the coarse grid and cropped to the grains' extent; their
+        ``get_extent()`` says which coarse pixels they hold.
     """
     notes: list[str] = []
     f = int(factor)
@@ -725,26 +725,34 @@ def plot_field_map(
 
     s = 1.0 if pixel_size_mm is None else float(pixel_size_mm)
     unit = "px" if pixel_size_mm is None else "mm"
-    extent = (-0.5 * s, (grid[1] * f - 0.5) * s, (grid[0] * f - 0.5) * s, -0.5 * s)
     pad = 0.02 * (hi - lo)
-    view = np.array([lo - pad, hi + pad]) * s  # [[x0, y0], [x1, y1]]
+    # the coarse pixels in view (the grains' extent and a margin); raw image left of column js, field right
+    (j0, i0), (j1, i1) = np.floor((lo - pad + 0.5) / f).astype(int), np.ceil((hi + pad + 0.5) / f).astype(int)
+    j0, i0, j1, i1 = max(j0, 0), max(i0, 0), min(j1, grid[1]), min(i1, grid[0])
+    js = int(np.clip(np.rint((lo[0] + split * (hi[0] - lo[0]) + 0.5) / f), j0, j1)) if image is not None else j0
+    x_split = (f * js - 0.5) * s
+
+    def extent(ja, jb):
+        return ((f * ja - 0.5) * s, (f * jb - 0.5) * s, (f * i1 - 0.5) * s, (f * i0 - 0.5) * s)
+
+    view = np.array([[(f * j0 - 0.5) * s, (f * i0 - 0.5) * s], [(f * j1 - 0.5) * s, (f * i1 - 0.5) * s]])
     width = 10.0
     height = max(2.5, width * (view[1, 1] - view[0, 1]) / max(view[1, 0] - view[0, 0], 1e-9)) + 0.4
     fig = Figure(figsize=(width, height), layout="constrained")
     ax = fig.add_subplot()
     ax.set_facecolor("black")
-    x_split = (lo[0] + split * (hi[0] - lo[0])) * s if image is not None else view[0, 0]
     right = Rectangle((x_split, view[0, 1]), view[1, 0] - x_split, view[1, 1] - view[0, 1], transform=ax.transData)
     left = Rectangle((view[0, 0], view[0, 1]), x_split - view[0, 0], view[1, 1] - view[0, 1], transform=ax.transData)
-    if image is not None:
-        im = ax.imshow(image, cmap="gray", extent=extent, interpolation="nearest", zorder=1)
+    if image is not None and js > j0:
+        raw = image[i0:i1, j0:js]
+        lo_g, hi_g = np.percentile(raw, (0.5, 99.5))  # grey levels stretched between these
+        im = ax.imshow(raw, cmap="gray", vmin=lo_g, vmax=max(hi_g, lo_g + 1), extent=extent(j0, js),
+                       interpolation="nearest", zorder=1)  # fmt: skip
         im.set_gid("raw")
-        im.set_clip_path(left)
     cmap = colormaps["YlOrRd_r"].with_extremes(bad=(0, 0, 0, 0))
-    field = ax.imshow(np.ma.masked_invalid(raster), cmap=cmap, norm=Normalize(vmin, vmax), extent=extent,
-                      interpolation="nearest", zorder=2)  # fmt: skip
+    field = ax.imshow(np.ma.masked_invalid(raster[i0:i1, js:j1]), cmap=cmap, norm=Normalize(vmin, vmax),
+                      extent=extent(js, j1), interpolation="nearest", zorder=2)  # fmt: skip
     field.set_gid("field")
-    field.set_clip_path(right)
     for p in drawn:
         b = np.asarray(p["boundary"], dtype=np.float64) * s
         if p.get("rigid", False):

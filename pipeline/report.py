@@ -140,21 +140,23 @@ def _write_csv(path: Path, s: dict) -> None:
             w.writerow([f"{s[c][i]:.8g}" for c in cols])
 
 
-def _figures(store: Store, comparison, base: Path) -> list:
-    """The letter's figures of this run (one curve) and Fig. 1b of its last frame, as PNG."""
+def _figures(store: Store, comparison, base: Path) -> tuple[list, dict[str, str]]:
+    """The letter's figures of this run (one curve) and Fig. 1b of its last frame, as PNG; and the figures
+    not drawn, with the reason."""
     from metrics import figures
     from pipeline.fieldmap import draw_field_map
 
     fig_dir = base.with_name(base.name + "_figures")
     drawn = figures.draw_letter_figures(comparison, fig_dir, formats=("png",), insets=False)
-    for name, reason in drawn.skipped.items():
-        log.info("figure %s not drawn: %s", name, reason)
+    skipped = dict(drawn.skipped)
     out = list(drawn.drawn.values())
     try:
         out.insert(0, draw_field_map(store.path, -1, fig_dir / "fig1b_field_map", formats=("png",)))
     except ValueError as e:
-        log.info("field map not drawn: %s", e)
-    return out
+        skipped["fig1b_field_map"] = str(e)
+    for name, reason in skipped.items():
+        log.info("figure %s not drawn: %s", name, reason)
+    return out, skipped
 
 
 def _write_report(path: Path, store: Store, s: dict, fits: dict, figs, kappa, seconds_total) -> None:
@@ -186,7 +188,9 @@ def _write_report(path: Path, store: Store, s: dict, fits: dict, figs, kappa, se
         else:
             lines.append(f"- **{name}**: not fitted ({f.get('reason')})")
     lines += ["", "## Figures", ""]
-    for d in figs:
+    drawn, skipped = figs
+    for d in drawn:
         lines.append(f"- `{Path(d[0]).name}`")
         lines += [f"  - not drawn: {n}" for n in d.notes]
+    lines += [f"- {name}: not drawn ({reason})" for name, reason in skipped.items()]
     path.write_text("\n".join(lines) + "\n")

@@ -122,7 +122,9 @@ def test_field_map_of_a_run_frame(tmp_path):
     imgs = {im.get_gid(): im for im in ax.images}
     frame, f = downsampled_frame(tmp_path / "frame_001.tif", max_side=200)
     assert f == 2 and frame.shape == (125, 165)
-    np.testing.assert_array_equal(imgs["raw"].get_array(), frame)
+    x0, x1, y1, y0 = imgs["raw"].get_extent()
+    j0, j1, i0, i1 = (int(round((v / (25.4 / 2400) + 0.5) / f)) for v in (x0, x1, y0, y1))
+    np.testing.assert_array_equal(imgs["raw"].get_array(), frame[i0:i1, j0:j1])
     # the downsampled frame is the block mean of the frame (rounded)
     import tifffile
 
@@ -131,10 +133,14 @@ def test_field_map_of_a_run_frame(tmp_path):
     field = np.ma.filled(imgs["field"].get_array().astype(float), np.nan)
     bl = [ln.get_xydata()[:-1] / (25.4 / 2400) for ln in ax.lines if ln.get_gid() == "boundary"]  # mm -> px
     vals = field[np.isfinite(field)]
+    x_field = imgs["field"].get_extent()[0] / (25.4 / 2400)  # px: the field's side starts there
+    n_right = 0
     for row, drawn in zip(truth[1], bl, strict=True):
         np.testing.assert_allclose(drawn, row["boundary"], rtol=1e-9)
-        if row["kind"] == "soft":  # each soft grain's (uniform) value is drawn
-            assert np.isclose(vals, row["vm"], rtol=0, atol=1e-12).sum() > 500
+        if row["kind"] == "soft" and row["boundary"][:, 0].max() > x_field + 40:  # its (uniform) value is drawn
+            n_right += 1
+            assert np.isclose(vals, row["vm"], rtol=0, atol=1e-12).sum() > 300
+    assert n_right >= 1
     soft = np.array([r["vm"] for r in truth[1] if r["kind"] == "soft"])
     assert np.all(np.isclose(vals[:, None], soft[None], rtol=0, atol=1e-12).any(axis=1))  # and nothing else
     assert any(c.get_gid() == "contacts" for c in ax.collections)

@@ -151,6 +151,8 @@ def test_nan_is_logged_and_a_curve_without_points_is_named(tmp_path, caplog):
     # on log axes, points that are not positive are dropped and named the same way
     d = fg.plot_coordination({0.5: {"dphi": [0.0, 0.01, 0.02], "dz": [0.0, 0.1, -0.1]}}, tmp_path / "c", formats=("png",))
     assert data_lines(d.figure.axes[0])["data:0.5"].get_label() == "κ = 0.5 (2 not positive not drawn)"
+    d = fg.plot_coordination({0.5: {"dphi": [-0.01, 0.0], "dz": [0.1, 0.2]}}, tmp_path / "c0", formats=("png",))
+    assert d.notes == ["κ = 0.5: 2 not positive of 2 points of dz against dphi not drawn"]  # drawn, empty
 
 
 def test_missing_curve_key_is_reported(tmp_path):
@@ -189,19 +191,32 @@ def _grains():
     return out
 
 
+def _cols_rows(im, f: int, s: float) -> tuple[slice, slice]:
+    """The coarse pixels an image artist holds, from its extent (mm) and the factor."""
+    x0, x1, y1, y0 = im.get_extent()
+    j = [int(round((v / s + 0.5) / f)) for v in (x0, x1)]
+    i = [int(round((v / s + 0.5) / f)) for v in (y0, y1)]
+    return slice(*i), slice(*j)
+
+
 def test_field_map_fills_each_grain_to_its_boundary(tmp_path):
     parts = _grains()
-    f = 2
-    image = np.arange(100 * 110, dtype=np.uint16).reshape(100, 110)  # a frame of 200 x 220 px, downsampled
+    f, s = 2, 0.1
+    image = np.arange(110 * 120, dtype=np.uint16).reshape(110, 120)  # a frame of 220 x 240 px, downsampled
     contacts = find_contacts([p["boundary"] for p in parts], tolerance=3.0)
     assert contacts.n_contacts >= 2
-    d = fg.plot_field_map(parts, tmp_path / "fig1b", image=image, factor=f, contacts=contacts, pixel_size_mm=0.1)
+    d = fg.plot_field_map(parts, tmp_path / "fig1b", image=image, factor=f, contacts=contacts, pixel_size_mm=s)
     ax = d.figure.axes[0]
     imgs = {im.get_gid(): im for im in ax.images}
-    np.testing.assert_array_equal(imgs["raw"].get_array(), image)  # the raw frame, on the left
+    rows, cols = _cols_rows(imgs["raw"], f, s)
+    np.testing.assert_array_equal(imgs["raw"].get_array(), image[rows, cols])  # the raw frame, on the left
+    frows, fcols = _cols_rows(imgs["field"], f, s)
+    assert frows == rows and fcols.start == cols.stop  # the field takes over where the frame stops
+    b_all = np.concatenate([p["boundary"] for p in parts])
+    assert cols.start * f <= b_all[:, 0].min() and fcols.stop * f >= b_all[:, 0].max()  # every grain in view
+    assert abs(cols.stop * f - b_all[:, 0].mean()) < 0.2 * np.ptp(b_all[:, 0])  # split near the middle
     field = np.ma.filled(imgs["field"].get_array().astype(float), np.nan)
-    assert field.shape == image.shape
-    jj, ii = np.meshgrid(np.arange(110), np.arange(100))
+    jj, ii = np.meshgrid(np.arange(fcols.start, fcols.stop), np.arange(frows.start, frows.stop))
     centres = np.column_stack([f * jj.ravel() + 0.5, f * ii.ravel() + 0.5])  # coarse pixel centres, frame px
     covered = np.zeros(field.size, bool)
     for p in parts:
@@ -209,18 +224,17 @@ def test_field_map_fills_each_grain_to_its_boundary(tmp_path):
         covered |= inside
         if p["rigid"]:
             assert np.all(np.isnan(field.ravel()[inside]))
-        else:  # every coarse pixel inside the boundary, the band beyond the DIC points too, holds the grain's value
+        elif inside.any():  # every coarse pixel inside the boundary, the band beyond the DIC points too
             np.testing.assert_allclose(field.ravel()[inside], np.nanmax(p["vm"]), rtol=0, atol=1e-12)
     assert np.all(np.isnan(field.ravel()[~covered]))
-    # extent in mm, raw left and field right of the split, boundaries red over everything
-    x0, x1, y1, y0 = imgs["field"].get_extent()
-    assert (x0, x1, y0, y1) == pytest.approx((-0.05, 21.95, -0.05, 19.95))
+    assert covered.sum() > 1000
+    # boundaries red over everything, in mm; rigid grains blue (opaque right, tinted left); contacts white
     bl = [ln for ln in ax.lines if ln.get_gid() == "boundary"]
     assert len(bl) == 4
     for ln, p in zip(bl, parts, strict=True):
-        np.testing.assert_allclose(ln.get_xydata()[:-1], p["boundary"] * 0.1)
+        np.testing.assert_allclose(ln.get_xydata()[:-1], p["boundary"] * s)
         assert ln.get_color() == "#d62728"
-    assert sum(pa.get_gid() == "rigid" for pa in ax.patches) == 2  # opaque on the right, tinted on the left
+    assert sum(pa.get_gid() == "rigid" for pa in ax.patches) == 2
     seg = next(c for c in ax.collections if isinstance(c, LineCollection) and c.get_gid() == "contacts")
     assert len(seg.get_segments()) == len([a for a in contacts.arcs if len(a) >= 2])
     assert d.notes == [] and imread(d[0]).shape[1] >= 1000
