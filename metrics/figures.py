@@ -258,8 +258,7 @@ def plot_coordination(
         ax.set_ylim(1e-2, 3.0)
         ax.text(0.5, 0.5, "no point with φ > φ_J and Z > Z_J", transform=ax.transAxes, ha="center", color="0.4")
     if fit is not None:
-        xs = np.concatenate([_get(c, "dphi", k) for k, c in curves.items()])
-        xs = xs[np.isfinite(xs) & (xs > 0)]
+        xs = np.concatenate([ln.get_xdata() for ln in ax.lines]) if ax.lines else np.zeros(0)  # the points drawn
         if xs.size:
             xx = np.geomspace(xs.min(), xs.max(), 100)
             a, da, kk, dk = fit["alpha"], fit.stderr["alpha"], fit["k"], fit.stderr["k"]
@@ -329,6 +328,19 @@ def _linear_fits(ax, curves: Curves, fits: Mapping[float, FitResult] | None, xke
                     label=f"_fit, {_label(kappa)}")  # fmt: skip
 
 
+def _linear_laws(curves, path, xkey, ykey, xlabel, ylabel, fits, inset, formats, *, xscale=1.0) -> Drawn:
+    """Figs. 3a-b: one curve per κ, each κ's linear law dashed, an optional inset."""
+    fig, ax = _new()
+    notes: list[str] = []
+    _plot_curves(ax, curves, xkey, ykey, notes, xscale=xscale)
+    _linear_fits(ax, curves, fits, xkey, xscale=xscale)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    _legend(ax, loc="upper left")
+    _inset(ax, inset, notes, loc=(0.58, 0.12, 0.38, 0.3))
+    return _save(fig, path, formats, notes)
+
+
 def plot_asphericity(
     curves: Curves,
     path: str | Path,
@@ -353,15 +365,7 @@ def plot_asphericity(
     -------
     Drawn
     """
-    fig, ax = _new()
-    notes: list[str] = []
-    _plot_curves(ax, curves, "P", "a", notes, xscale=1e-3)
-    _linear_fits(ax, curves, fits, "P", xscale=1e-3)
-    ax.set_xlabel("P (kPa)")
-    ax.set_ylabel(r"$\langle a\rangle$")
-    _legend(ax, loc="upper left")
-    _inset(ax, inset, notes, loc=(0.58, 0.12, 0.38, 0.3))
-    return _save(fig, path, formats, notes)
+    return _linear_laws(curves, path, "P", "a", "P (kPa)", r"$\langle a\rangle$", fits, inset, formats, xscale=1e-3)
 
 
 def plot_contact_length(
@@ -388,15 +392,8 @@ def plot_contact_length(
     -------
     Drawn
     """
-    fig, ax = _new()
-    notes: list[str] = []
-    _plot_curves(ax, curves, "dphi", "l", notes)
-    _linear_fits(ax, curves, fits, "dphi")
-    ax.set_xlabel(r"$\phi-\phi_J$")
-    ax.set_ylabel(r"$\langle l\rangle$ (relative)")
-    _legend(ax, loc="upper left")
-    _inset(ax, inset, notes, loc=(0.58, 0.12, 0.38, 0.3))
-    return _save(fig, path, formats, notes)
+    return _linear_laws(curves, path, "dphi", "l", r"$\phi-\phi_J$", r"$\langle l\rangle$ (relative)", fits, inset,
+                        formats)  # fmt: skip
 
 
 def _crossover_band(ax, crossover: Crossover | None) -> None:

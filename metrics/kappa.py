@@ -58,6 +58,7 @@ __all__ = [
     "fit_run",
     "fit_runs",
     "compare_fits",
+    "compare_summaries",
 ]
 
 #: per-frame arrays a summary must hold (the names of a run file's /summary)
@@ -529,3 +530,30 @@ def compare_fits(measured: RunFits, truth: RunFits, *, n_sigma: float = 2.0) -> 
             ns = abs(m - t) / sigma
             out.append(Agreement(q, m, em, t, et, float(ns), bool(ns <= n_sigma)))
     return out
+
+
+def compare_summaries(
+    measured: Mapping[str, object],
+    truth: Mapping[str, object],
+    *,
+    kappa: float,
+    jamming_pressure: float = JAMMING_PRESSURE_PA,
+    laws: Mapping[str, float] | None = None,
+    n_sigma: float = 2.0,
+) -> list[Agreement]:
+    """`fit_run` of a run's summary and of its truth's summary (same names), then `compare_fits`.
+
+    Parameters
+    ----------
+    measured, truth : mapping of str to ndarray of shape (T,)
+        E.g. a run file's ``/summary`` and the synthetic experiment's exact observables per frame.
+    kappa, jamming_pressure, laws
+        As `fit_run`, the same for both.
+    n_sigma : float, default 2
+
+    Returns
+    -------
+    list of Agreement
+    """
+    kw = {"kappa": kappa, "jamming_pressure": jamming_pressure, "laws": laws}
+    return compare_fits(fit_run(measured, **kw), fit_run(truth, **kw), n_sigma=n_sigma)

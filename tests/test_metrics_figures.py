@@ -138,6 +138,15 @@ def test_insets_are_figures_of_their_own(drawn, name, quantity):
     assert ax.get_xlabel() == r"$\kappa$"
 
 
+def test_an_inset_inside_its_figure(drawn, tmp_path):
+    comp = drawn[0]
+    ser = comp.series["asphericity_slope"]
+    d = fg.plot_asphericity(comp.curves(), tmp_path / "a", inset=ser, formats=("png",))
+    (sub,) = d.figure.axes[0].child_axes
+    pts = next(ln for ln in sub.lines if ln.get_gid() == "data:series")
+    np.testing.assert_array_equal(pts.get_xydata(), np.column_stack([ser.kappa, ser.value]))
+
+
 def test_nan_is_logged_and_a_curve_without_points_is_named(tmp_path, caplog):
     curves = {0.3: {"eps": [0.0, 0.01, np.nan, 0.03], "f": [0.0, 1.0, 2.0, np.nan]},
               0.7: {"eps": [np.nan, np.nan], "f": [1.0, 2.0]}}  # fmt: skip

@@ -109,6 +109,8 @@ def test_compare_fits_against_truth():
     truth = mk.fit_run(kr.summary(0.6, noise=0.01), kappa=0.6, jamming_pressure=kr.THRESHOLD, laws=kr.LAWS)
     measured = mk.fit_run(kr.summary(0.6, seed=4), kappa=0.6, jamming_pressure=kr.THRESHOLD, laws=kr.LAWS)
     rows = {a.quantity: a for a in mk.compare_fits(measured, truth, n_sigma=5.0)}
+    kw = {"kappa": 0.6, "jamming_pressure": kr.THRESHOLD, "laws": kr.LAWS, "n_sigma": 5.0}
+    assert mk.compare_summaries(kr.summary(0.6, seed=4), kr.summary(0.6, noise=0.01), **kw) == list(rows.values())
     assert list(rows) == list(mk.QUANTITIES)
     for q in ("phi_max", "asphericity_slope", "contact_length_slope", "C_c", "vm_std_slope", "vm_std_cutoff", "k"):
         assert rows[q].agree, rows[q]
