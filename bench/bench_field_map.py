@@ -42,7 +42,9 @@ def _grains(ppm: float) -> list[tuple[float, float, float, str]]:
             d = 30.0 if n % 2 == 0 else 20.0
             if x + d > MARGIN_MM + BOX_MM[0]:
                 break
-            out.append(((x + d / 2) * ppm, y * ppm, d / 2 * ppm * (1 - 4e-4), "rigid" if n % 4 == 3 else "soft"))
+            out.append(
+                ((x + d / 2) * ppm, y * ppm, d / 2 * ppm * (1 - 4e-4), "rigid" if n % 4 == 3 else "soft")
+            )
             x += d
             n += 1
         y += 30.0
@@ -60,8 +62,12 @@ def _write_frame(path: Path, shape: tuple[int, int], grains, tile: int = 512) ->
             for c0 in range(0, shape[1], tile):
                 t = np.full((min(tile, shape[0] - r0), min(tile, shape[1] - c0)), 10, np.uint8)
                 yy, xx = np.mgrid[r0 : r0 + t.shape[0], c0 : c0 + t.shape[1]]
-                near = np.nonzero((g[:, 0] + g[:, 2] > c0) & (g[:, 0] - g[:, 2] < c0 + tile)
-                                  & (g[:, 1] + g[:, 2] > r0) & (g[:, 1] - g[:, 2] < r0 + tile))[0]  # fmt: skip
+                near = np.nonzero(
+                    (g[:, 0] + g[:, 2] > c0)
+                    & (g[:, 0] - g[:, 2] < c0 + tile)
+                    & (g[:, 1] + g[:, 2] > r0)
+                    & (g[:, 1] - g[:, 2] < r0 + tile)
+                )[0]
                 for i in near:
                     t[(xx - g[i, 0]) ** 2 + (yy - g[i, 1]) ** 2 <= g[i, 2] ** 2] = grey[i]
                 yield t
@@ -72,8 +78,9 @@ def _write_frame(path: Path, shape: tuple[int, int], grains, tile: int = 512) ->
 def _write_run(path: Path, frame: Path, grains, ppm: float, grid_step: float) -> int:
     from pipeline.store import Store, put
 
-    st = Store.create(path, config={"metrics": {"pixel_size_mm": 1.0 / ppm, "contact_tolerance": 2.0}},
-                      frames=[str(frame)])  # fmt: skip
+    st = Store.create(
+        path, config={"metrics": {"pixel_size_mm": 1.0 / ppm, "contact_tolerance": 2.0}}, frames=[str(frame)]
+    )
     n_pts = 0
     try:
         f = st.f
@@ -92,7 +99,13 @@ def _write_run(path: Path, frame: Path, grains, ppm: float, grid_step: float) ->
             q = fg.require_group(f"{i:04d}")
             put(q, "u", np.zeros(len(X)), "px", "u")
             put(q, "v", np.zeros(len(X)), "px", "v")
-            put(q, "von_mises", 0.99 - 0.01 * ((X[:, 0] - x) ** 2 + (X[:, 1] - y) ** 2) / r**2, "1", "von Mises")
+            put(
+                q,
+                "von_mises",
+                0.99 - 0.01 * ((X[:, 0] - x) ** 2 + (X[:, 1] - y) ** 2) / r**2,
+                "1",
+                "von Mises",
+            )
             put(q, "boundary", np.column_stack([x + r * np.cos(t), y + r * np.sin(t)]), "px", "boundary")
         box = np.array([MARGIN_MM, MARGIN_MM + BOX_MM[0], MARGIN_MM, MARGIN_MM + BOX_MM[1]]) * ppm
         st.frame_group(0).create_group("observables").attrs["box"] = box
@@ -117,12 +130,21 @@ def _draw(run: str, out: str, result: str) -> None:
 
     png = imread(drawn[0]).shape
     arcs = [c for c in drawn.figure.axes[0].collections if c.get_gid() == "contacts"]
-    Path(result).write_text(json.dumps({
-        "read_run": t1 - t0, "read_frame": t2 - t1, "draw_total": t3 - t2, "factor": factor,
-        "image": list(image.shape), "png": list(png[:2]), "notes": drawn.notes,
-        "arcs": len(arcs[0].get_segments()) if arcs else 0,
-        "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-    }))  # fmt: skip
+    Path(result).write_text(
+        json.dumps(
+            {
+                "read_run": t1 - t0,
+                "read_frame": t2 - t1,
+                "draw_total": t3 - t2,
+                "factor": factor,
+                "image": list(image.shape),
+                "png": list(png[:2]),
+                "notes": drawn.notes,
+                "arcs": len(arcs[0].get_segments()) if arcs else 0,
+                "rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+            }
+        )
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -143,24 +165,36 @@ def main(argv: list[str] | None = None) -> int:
     run.unlink(missing_ok=True)
     n_pts = _write_run(run, frame, grains, ppm, args.grid_step)
     result = CACHE / "fieldmap_result.json"
-    child = mp.get_context("spawn").Process(target=_draw, args=(str(run), str(CACHE / "fieldmap_fig1b"), str(result)))
+    child = mp.get_context("spawn").Process(
+        target=_draw, args=(str(run), str(CACHE / "fieldmap_fig1b"), str(result))
+    )
     child.start()
     child.join()
     if child.exitcode != 0:
         raise SystemExit(f"drawing failed (exit code {child.exitcode})")
     r = json.loads(result.read_text())
     print(f"\nmachine: {machine()}")
-    print(f"frame {shape[1]} x {shape[0]} px = {shape[0] * shape[1] / 1e6:.0f} Mpx uint8 tiled BigTIFF, {len(grains)} "
-          f"grains, {n_pts} DIC points")
-    rows = [{"step": "read the run's frame fields", "s": r["read_run"]},
-            {"step": f"read the frame downsampled x{r['factor']} ({r['image'][1]} x {r['image'][0]} px)",
-             "s": r["read_frame"]},
-            {"step": "Fig. 1b in all (fields, frame again, contacts, raster, PNG)", "s": r["draw_total"]}]  # fmt: skip
+    print(
+        f"frame {shape[1]} x {shape[0]} px = {shape[0] * shape[1] / 1e6:.0f} Mpx uint8 tiled BigTIFF, {len(grains)} "
+        f"grains, {n_pts} DIC points"
+    )
+    rows = [
+        {"step": "read the run's frame fields", "s": r["read_run"]},
+        {
+            "step": f"read the frame downsampled x{r['factor']} ({r['image'][1]} x {r['image'][0]} px)",
+            "s": r["read_frame"],
+        },
+        {"step": "Fig. 1b in all (fields, frame again, contacts, raster, PNG)", "s": r["draw_total"]},
+    ]
     print(table(rows, [("step", ""), ("s", ".1f")]).replace("| s |", "| time (s) |"))
     d_small = 20.0 * ppm / r["factor"]
-    print(f"PNG {r['png'][1]} x {r['png'][0]} px; a 20 mm grain is {d_small:.0f} frame-image px across; "
-          f"{r['arcs']} contact arcs drawn; notes: {r['notes'] or 'none'}")
-    print(f"peak RSS of the drawing process {r['rss']:.2f} GB (the frame as uint8: {shape[0] * shape[1] / 2**30:.2f} GB)")
+    print(
+        f"PNG {r['png'][1]} x {r['png'][0]} px; a 20 mm grain is {d_small:.0f} frame-image px across; "
+        f"{r['arcs']} contact arcs drawn; notes: {r['notes'] or 'none'}"
+    )
+    print(
+        f"peak RSS of the drawing process {r['rss']:.2f} GB (the frame as uint8: {shape[0] * shape[1] / 2**30:.2f} GB)"
+    )
     return 0
 
 

@@ -99,8 +99,15 @@ def _get(curve: Mapping[str, Any], key: str, kappa: float) -> np.ndarray:
     return np.asarray(curve[key], dtype=np.float64).ravel()
 
 
-def _save(fig: Figure, path: str | Path, formats: Sequence[str], notes: Sequence[str], *, dpi: float = 150,
-          tight: bool = False) -> Drawn:
+def _save(
+    fig: Figure,
+    path: str | Path,
+    formats: Sequence[str],
+    notes: Sequence[str],
+    *,
+    dpi: float = 150,
+    tight: bool = False,
+) -> Drawn:
     base = Path(path)
     base.parent.mkdir(parents=True, exist_ok=True)
     out = []
@@ -158,8 +165,16 @@ def _plot_curves(
             text = " and ".join(dropped)
             label += f" ({text} not drawn)" if ok.any() else " (no point to draw)"
             _note(notes, f"{_label(kappa)}: {text} of {x.size} points of {ykey} against {xkey} not drawn")
-        ax.plot(x[ok], y[ok], marker=marker, ms=3, lw=0.8 if line else 0, color=colours[kappa], label=label,
-                gid=f"data:{kappa:.3g}")  # fmt: skip
+        ax.plot(
+            x[ok],
+            y[ok],
+            marker=marker,
+            ms=3,
+            lw=0.8 if line else 0,
+            color=colours[kappa],
+            label=label,
+            gid=f"data:{kappa:.3g}",
+        )
 
 
 def _legend(ax, **kw) -> None:
@@ -173,7 +188,13 @@ def _series_arrays(series: Series) -> tuple[np.ndarray, np.ndarray, np.ndarray |
     k = np.asarray(series["kappa"], dtype=np.float64)
     v = np.asarray(series["value"], dtype=np.float64)
     e = series.get("stderr")
-    return k, v, None if e is None else np.asarray(e, dtype=np.float64), series.get("fit"), series.get("label", "")
+    return (
+        k,
+        v,
+        None if e is None else np.asarray(e, dtype=np.float64),
+        series.get("fit"),
+        series.get("label", ""),
+    )
 
 
 def _draw_series(ax, series: Series, notes: list[str], *, fontsize: float = 8) -> None:
@@ -190,8 +211,14 @@ def _draw_series(ax, series: Series, notes: list[str], *, fontsize: float = 8) -
             xs, dxs = fit["x_s"], fit.stderr["x_s"]
             if np.isfinite(dxs):
                 ax.axvspan(xs - dxs, xs + dxs, color="0.9", zorder=0)
-            ax.axvline(xs, color="0.5", ls=":", lw=1, gid="saturation",
-                       label=rf"saturation $\kappa_s$ = {xs:.2f} ± {dxs:.2f}")  # fmt: skip
+            ax.axvline(
+                xs,
+                color="0.5",
+                ls=":",
+                lw=1,
+                gid="saturation",
+                label=rf"saturation $\kappa_s$ = {xs:.2f} ± {dxs:.2f}",
+            )
     ax.set_xlabel(r"$\kappa$", fontsize=fontsize)
     ax.tick_params(labelsize=fontsize - 1)
 
@@ -256,14 +283,24 @@ def plot_coordination(
     if not any(len(ln.get_xdata()) for ln in ax.lines):  # log axes need a range: the letter's
         ax.set_xlim(1e-3, 0.3)
         ax.set_ylim(1e-2, 3.0)
-        ax.text(0.5, 0.5, "no point with φ > φ_J and Z > Z_J", transform=ax.transAxes, ha="center", color="0.4")
+        ax.text(
+            0.5, 0.5, "no point with φ > φ_J and Z > Z_J", transform=ax.transAxes, ha="center", color="0.4"
+        )
     if fit is not None:
-        xs = np.concatenate([ln.get_xdata() for ln in ax.lines]) if ax.lines else np.zeros(0)  # the points drawn
+        xs = (
+            np.concatenate([ln.get_xdata() for ln in ax.lines]) if ax.lines else np.zeros(0)
+        )  # the points drawn
         if xs.size:
             xx = np.geomspace(xs.min(), xs.max(), 100)
             a, da, kk, dk = fit["alpha"], fit.stderr["alpha"], fit["k"], fit.stderr["k"]
-            ax.plot(xx, fit.predict(xx), "k--", lw=1, gid="fit",
-                    label=rf"$k(\phi-\phi_J)^\alpha$: $\alpha$ = {a:.2f} ± {da:.2f}, k = {kk:.2f} ± {dk:.2f}")  # fmt: skip
+            ax.plot(
+                xx,
+                fit.predict(xx),
+                "k--",
+                lw=1,
+                gid="fit",
+                label=rf"$k(\phi-\phi_J)^\alpha$: $\alpha$ = {a:.2f} ± {da:.2f}, k = {kk:.2f} ± {dk:.2f}",
+            )
     ax.set_xlabel(r"$\phi-\phi_J$")
     ax.set_ylabel(r"$Z-Z_J$")
     _legend(ax)
@@ -304,8 +341,15 @@ def plot_compaction(
         x = _get(curves[kappa], "dphi", kappa)
         xmax = np.nanmax(x) if np.isfinite(x).any() else 0.0
         xx = np.linspace(0.0, xmax, 200)
-        ax.plot(xx, compaction_pressure(phi_j + xx, **p) / 1e3, "-", color=colours[kappa], lw=1,
-                gid=f"eq1:{kappa:.3g}", label=f"_eq. (1), {_label(kappa)}")  # fmt: skip
+        ax.plot(
+            xx,
+            compaction_pressure(phi_j + xx, **p) / 1e3,
+            "-",
+            color=colours[kappa],
+            lw=1,
+            gid=f"eq1:{kappa:.3g}",
+            label=f"_eq. (1), {_label(kappa)}",
+        )
     if models:
         ax.plot([], [], "-", color="0.3", lw=1, label="eq. (1)")
     ax.set_xlabel(r"$\phi-\phi_J$")
@@ -314,7 +358,9 @@ def plot_compaction(
     return _save(fig, path, formats, notes)
 
 
-def _linear_fits(ax, curves: Curves, fits: Mapping[float, FitResult] | None, xkey: str, *, xscale=1.0) -> None:
+def _linear_fits(
+    ax, curves: Curves, fits: Mapping[float, FitResult] | None, xkey: str, *, xscale=1.0
+) -> None:
     """Each κ's fitted straight line, dashed in the curve's colour, over that curve's x range."""
     colours = _colours(curves)
     for kappa, fit in (fits or {}).items():
@@ -324,8 +370,15 @@ def _linear_fits(ax, curves: Curves, fits: Mapping[float, FitResult] | None, xke
         x = x[np.isfinite(x)]
         if x.size:
             xx = np.linspace(x.min(), x.max(), 50)
-            ax.plot(xx * xscale, fit.predict(xx), "--", color=colours[kappa], lw=0.8, gid=f"fit:{kappa:.3g}",
-                    label=f"_fit, {_label(kappa)}")  # fmt: skip
+            ax.plot(
+                xx * xscale,
+                fit.predict(xx),
+                "--",
+                color=colours[kappa],
+                lw=0.8,
+                gid=f"fit:{kappa:.3g}",
+                label=f"_fit, {_label(kappa)}",
+            )
 
 
 def _linear_laws(curves, path, xkey, ykey, xlabel, ylabel, fits, inset, formats, *, xscale=1.0) -> Drawn:
@@ -365,7 +418,9 @@ def plot_asphericity(
     -------
     Drawn
     """
-    return _linear_laws(curves, path, "P", "a", "P (kPa)", r"$\langle a\rangle$", fits, inset, formats, xscale=1e-3)
+    return _linear_laws(
+        curves, path, "P", "a", "P (kPa)", r"$\langle a\rangle$", fits, inset, formats, xscale=1e-3
+    )
 
 
 def plot_contact_length(
@@ -392,8 +447,9 @@ def plot_contact_length(
     -------
     Drawn
     """
-    return _linear_laws(curves, path, "dphi", "l", r"$\phi-\phi_J$", r"$\langle l\rangle$ (relative)", fits, inset,
-                        formats)  # fmt: skip
+    return _linear_laws(
+        curves, path, "dphi", "l", r"$\phi-\phi_J$", r"$\langle l\rangle$ (relative)", fits, inset, formats
+    )
 
 
 def _crossover_band(ax, crossover: Crossover | None) -> None:
@@ -440,7 +496,9 @@ def plot_strain_pressure(
         cs = cs[cs < crossover.C_c]
         if cs.size:
             xx = np.linspace(cs.min(), crossover.C_c, 50)
-            ax.plot(xx, crossover.large_strain.predict(xx) / 1e3, "k--", lw=1, gid="fit", label="large-strain law")
+            ax.plot(
+                xx, crossover.large_strain.predict(xx) / 1e3, "k--", lw=1, gid="fit", label="large-strain law"
+            )
     ax.set_xlabel(r"$\langle\mathcal{C}\rangle$")
     ax.set_ylabel("P (kPa)")
     _legend(ax)
@@ -578,7 +636,11 @@ def _grain_values(points: np.ndarray, vm: np.ndarray, at: np.ndarray, k: int = 4
 
 
 def field_raster(
-    particles: Sequence[Mapping[str, Any]], shape: tuple[int, int], *, factor: int = 1, notes: list[str] | None = None
+    particles: Sequence[Mapping[str, Any]],
+    shape: tuple[int, int],
+    *,
+    factor: int = 1,
+    notes: list[str] | None = None,
 ) -> np.ndarray:
     """The von Mises measure on a coarse pixel grid, filling every soft grain up to its deformed boundary.
 
@@ -612,10 +674,16 @@ def field_raster(
         b = np.asarray(p["boundary"], dtype=np.float64)
         pts = np.asarray(p.get("points", np.zeros((0, 2))), dtype=np.float64).reshape(-1, 2)
         vm = np.asarray(p.get("vm", np.zeros(0)), dtype=np.float64).ravel()
-        ok = np.all(np.isfinite(pts), axis=1) & np.isfinite(vm) if len(vm) == len(pts) else np.zeros(len(pts), bool)
+        ok = (
+            np.all(np.isfinite(pts), axis=1) & np.isfinite(vm)
+            if len(vm) == len(pts)
+            else np.zeros(len(pts), bool)
+        )
         if len(b) < 3 or not np.all(np.isfinite(b)) or not ok.any():
             if notes is not None:
-                why = "no boundary" if len(b) < 3 or not np.all(np.isfinite(b)) else "no valid von Mises value"
+                why = (
+                    "no boundary" if len(b) < 3 or not np.all(np.isfinite(b)) else "no valid von Mises value"
+                )
                 _note(notes, f"soft particle {n}: {why}, left unfilled")
             continue
         j0, i0 = np.floor((b.min(axis=0) - half) / f).astype(int)
@@ -710,7 +778,9 @@ def plot_field_map(
             raise ValueError(f"image must be 2-D grey, got shape {image.shape}")
         grid = image.shape
     else:
-        rows, cols = frame_shape if frame_shape is not None else (int(np.ceil(hi[1])) + 1, int(np.ceil(hi[0])) + 1)
+        rows, cols = (
+            frame_shape if frame_shape is not None else (int(np.ceil(hi[1])) + 1, int(np.ceil(hi[0])) + 1)
+        )
         grid = (int(np.ceil(rows / f)), int(np.ceil(cols / f)))
         _note(notes, "no frame image: the field fills the whole map")
     raster = field_raster(drawn, grid, factor=f, notes=notes)
@@ -726,7 +796,11 @@ def plot_field_map(
     # the coarse pixels in view (the grains' extent and a margin); raw image left of column js, field right
     (j0, i0), (j1, i1) = np.floor((lo - pad + 0.5) / f).astype(int), np.ceil((hi + pad + 0.5) / f).astype(int)
     j0, i0, j1, i1 = max(j0, 0), max(i0, 0), min(j1, grid[1]), min(i1, grid[0])
-    js = int(np.clip(np.rint((lo[0] + split * (hi[0] - lo[0]) + 0.5) / f), j0, j1)) if image is not None else j0
+    js = (
+        int(np.clip(np.rint((lo[0] + split * (hi[0] - lo[0]) + 0.5) / f), j0, j1))
+        if image is not None
+        else j0
+    )
     x_split = (f * js - 0.5) * s
 
     def extent(ja, jb):
@@ -738,17 +812,34 @@ def plot_field_map(
     fig = Figure(figsize=(width, height), layout="constrained")
     ax = fig.add_subplot()
     ax.set_facecolor("black")
-    right = Rectangle((x_split, view[0, 1]), view[1, 0] - x_split, view[1, 1] - view[0, 1], transform=ax.transData)
-    left = Rectangle((view[0, 0], view[0, 1]), x_split - view[0, 0], view[1, 1] - view[0, 1], transform=ax.transData)
+    right = Rectangle(
+        (x_split, view[0, 1]), view[1, 0] - x_split, view[1, 1] - view[0, 1], transform=ax.transData
+    )
+    left = Rectangle(
+        (view[0, 0], view[0, 1]), x_split - view[0, 0], view[1, 1] - view[0, 1], transform=ax.transData
+    )
     if image is not None and js > j0:
         raw = image[i0:i1, j0:js]
         lo_g, hi_g = np.percentile(raw, (0.5, 99.5))  # grey levels stretched between these
-        im = ax.imshow(raw, cmap="gray", vmin=lo_g, vmax=max(hi_g, lo_g + 1), extent=extent(j0, js),
-                       interpolation="nearest", zorder=1)  # fmt: skip
+        im = ax.imshow(
+            raw,
+            cmap="gray",
+            vmin=lo_g,
+            vmax=max(hi_g, lo_g + 1),
+            extent=extent(j0, js),
+            interpolation="nearest",
+            zorder=1,
+        )
         im.set_gid("raw")
     cmap = colormaps["YlOrRd_r"].with_extremes(bad=(0, 0, 0, 0))
-    field = ax.imshow(np.ma.masked_invalid(raster[i0:i1, js:j1]), cmap=cmap, norm=Normalize(vmin, vmax),
-                      extent=extent(js, j1), interpolation="nearest", zorder=2)  # fmt: skip
+    field = ax.imshow(
+        np.ma.masked_invalid(raster[i0:i1, js:j1]),
+        cmap=cmap,
+        norm=Normalize(vmin, vmax),
+        extent=extent(js, j1),
+        interpolation="nearest",
+        zorder=2,
+    )
     field.set_gid("field")
     for p in drawn:
         b = np.asarray(p["boundary"], dtype=np.float64) * s
@@ -771,7 +862,9 @@ def plot_field_map(
     fig.colorbar(field, ax=ax, label=r"$\mathcal{C}$ (von Mises measure of C)", shrink=0.8)
     # enough dots for the coarse grid across the axes (~80 % of the width), never fewer than 150 dpi
     cols_shown = (view[1, 0] - view[0, 0]) / (s * f)
-    return _save(fig, path, formats, notes, dpi=float(np.clip(cols_shown / (0.8 * width), 150, 400)), tight=True)
+    return _save(
+        fig, path, formats, notes, dpi=float(np.clip(cols_shown / (0.8 * width), 150, 400)), tight=True
+    )
 
 
 # ------------------------------------------------------------------------------------------ all at once
@@ -797,8 +890,11 @@ class LetterFigures:
 
 
 def _models(comparison: Comparison) -> dict[float, dict[str, float]]:
-    return {k: dict(rf.compaction.fixed, **rf.compaction.params) for k, rf in comparison.runs.items()
-            if rf.compaction is not None}  # fmt: skip
+    return {
+        k: dict(rf.compaction.fixed, **rf.compaction.params)
+        for k, rf in comparison.runs.items()
+        if rf.compaction is not None
+    }
 
 
 def draw_letter_figures(
@@ -832,33 +928,50 @@ def draw_letter_figures(
     after = "frames after each run's jamming point"
     jobs = {
         "fig1c_force_strain": (
-            lambda p: plot_force_strain(cv, p, formats=formats), "global force f against global strain ε (every frame)"),
+            lambda p: plot_force_strain(cv, p, formats=formats),
+            "global force f against global strain ε (every frame)",
+        ),
         "fig2a_coordination": (
             lambda p: plot_coordination(cv, p, fit=comparison.power_law, formats=formats),
-            f"Z - Z_J against φ - φ_J, log-log, {after}; dashed: the joint power law over all runs"),
+            f"Z - Z_J against φ - φ_J, log-log, {after}; dashed: the joint power law over all runs",
+        ),
         "fig2b_compaction": (
             lambda p: plot_compaction(cv, p, models=_models(comparison), formats=formats),
-            f"P against φ - φ_J, {after}; lines: eq. (1) with each run's fitted φ_max"),
+            f"P against φ - φ_J, {after}; lines: eq. (1) with each run's fitted φ_max",
+        ),
         "fig3a_asphericity": (
-            lambda p: plot_asphericity(cv, p, fits={k: r.asphericity for k, r in runs.items()}, formats=formats),
-            f"<a> of the soft grains against P, {after}; dashed: each run's linear law"),
+            lambda p: plot_asphericity(
+                cv, p, fits={k: r.asphericity for k, r in runs.items()}, formats=formats
+            ),
+            f"<a> of the soft grains against P, {after}; dashed: each run's linear law",
+        ),
         "fig3b_contact_length": (
-            lambda p: plot_contact_length(cv, p, fits={k: r.contact_length for k, r in runs.items()}, formats=formats),
-            f"<l> against φ - φ_J, {after}; dashed: each run's linear law"),
+            lambda p: plot_contact_length(
+                cv, p, fits={k: r.contact_length for k, r in runs.items()}, formats=formats
+            ),
+            f"<l> against φ - φ_J, {after}; dashed: each run's linear law",
+        ),
         "fig4a_strain_pressure": (
             lambda p: plot_strain_pressure(cv, p, crossover=comparison.crossover, formats=formats),
-            f"P against <C> of the soft grains, {after}; grey: the joint cross-over C_c and its standard error"),
+            f"P against <C> of the soft grains, {after}; grey: the joint cross-over C_c and its standard error",
+        ),
         "fig4b_strain_packing": (
             lambda p: plot_strain_packing(cv, p, crossover=comparison.crossover, formats=formats),
-            f"φ - φ_J against <C>, {after}; grey: C_c; dashed: the small-strain law"),
+            f"φ - φ_J against <C>, {after}; grey: C_c; dashed: the small-strain law",
+        ),
         "fig4c_strain_std": (
-            lambda p: plot_strain_std(cv, p, fit=comparison.vm_std_linear, x_end=_max_cutoff(comparison),
-                                      formats=formats),
-            f"σ_C against φ - φ_J, {after}; dashed: the joint linear law up to the largest cut-off"),
-    }  # fmt: skip
+            lambda p: plot_strain_std(
+                cv, p, fit=comparison.vm_std_linear, x_end=_max_cutoff(comparison), formats=formats
+            ),
+            f"σ_C against φ - φ_J, {after}; dashed: the joint linear law up to the largest cut-off",
+        ),
+    }
     labels = {
         "asphericity_slope": ("fig3a_inset_asphericity_slope", r"slope of $\langle a\rangle(P)$ (1/Pa)"),
-        "contact_length_slope": ("fig3b_inset_contact_length_slope", r"slope of $\langle l\rangle(\phi-\phi_J)$"),
+        "contact_length_slope": (
+            "fig3b_inset_contact_length_slope",
+            r"slope of $\langle l\rangle(\phi-\phi_J)$",
+        ),
         "vm_std_cutoff": ("fig4c_inset_vm_std_cutoff", r"cut-off of $\sigma_\mathcal{C}$ ($\phi-\phi_J$)"),
     }
     if insets:
@@ -867,10 +980,15 @@ def draw_letter_figures(
             if len(runs) < 2:
                 res.skipped[name] = f"needs two runs or more (has {len(runs)})"
                 continue
-            sat = "dashed: saturation fit, dotted: its saturation point" if ser.saturation is not None else (
-                f"no saturation fit ({ser.reason})")  # fmt: skip
-            jobs[name] = (lambda p, ser=ser, ylabel=ylabel: plot_kappa_series(ser, p, ylabel=ylabel, formats=formats),
-                          f"{ylabel.replace('$', '')} against κ; {sat}")  # fmt: skip
+            sat = (
+                "dashed: saturation fit, dotted: its saturation point"
+                if ser.saturation is not None
+                else (f"no saturation fit ({ser.reason})")
+            )
+            jobs[name] = (
+                lambda p, ser=ser, ylabel=ylabel: plot_kappa_series(ser, p, ylabel=ylabel, formats=formats),
+                f"{ylabel.replace('$', '')} against κ; {sat}",
+            )
     no_jam = [k for k, r in runs.items() if r.jamming is None]
     for name, (job, caption) in jobs.items():
         if no_jam and name != "fig1c_force_strain":

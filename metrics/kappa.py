@@ -241,24 +241,58 @@ def fit_run(
     if jp is None:
         for name in ("coordination", "compaction", "asphericity", "contact_length", "crossover", "vm_std"):
             reasons[name] = _NO_JAMMING
-        return RunFits(float(kappa), None, np.nan, np.nan, None, None, None, None, None, None,
-                       np.zeros(n, dtype=bool), reasons)  # fmt: skip
+        return RunFits(
+            float(kappa),
+            None,
+            np.nan,
+            np.nan,
+            None,
+            None,
+            None,
+            None,
+            None,
+            None,
+            np.zeros(n, dtype=bool),
+            reasons,
+        )
     after = np.arange(n) > jp.index
     phi, P = s["phi"][after], s["P"][after]
     dphi = phi - jp.phi_J
     coordination = _attempt("coordination", lambda: fit_power_law(dphi, s["Z"][after] - jp.Z_J), reasons)
     k_eq1 = k if k is not None else coordination["k"] if coordination is not None else LETTER_K
-    params = {"E0": lw["E0"], "nu": lw["nu"], "kappa": kappa, "Gamma": lw["Gamma"], "mu_M": lw["mu_M"],
-              "phi_max": 0.95, "phi_0": jp.phi_J, "Z_0": jp.Z_J, "k": k_eq1, "alpha": lw["alpha"]}  # fmt: skip
-    compaction = _attempt("compaction", lambda: fit_compaction(phi, P, params=params, free=("phi_max",)), reasons)
+    params = {
+        "E0": lw["E0"],
+        "nu": lw["nu"],
+        "kappa": kappa,
+        "Gamma": lw["Gamma"],
+        "mu_M": lw["mu_M"],
+        "phi_max": 0.95,
+        "phi_0": jp.phi_J,
+        "Z_0": jp.Z_J,
+        "k": k_eq1,
+        "alpha": lw["alpha"],
+    }
+    compaction = _attempt(
+        "compaction", lambda: fit_compaction(phi, P, params=params, free=("phi_max",)), reasons
+    )
     asph = _attempt("asphericity", lambda: fit_linear(P, s["asphericity_soft"][after]), reasons)
     contact = _attempt("contact_length", lambda: fit_linear(dphi, s["rel_contact_length"][after]), reasons)
     cross = _attempt("crossover", lambda: fit_crossover(s["vm_mean_soft"][after], dphi, P), reasons)
     vm_std = _attempt("vm_std", lambda: fit_linear_regime_end(dphi, s["vm_std_soft"][after]), reasons)
     return RunFits(
-        float(kappa), jp, _step_stderr(s["phi"], jp.index), _step_stderr(s["Z"], jp.index), coordination,
-        compaction, asph, contact, cross, vm_std, after, reasons,
-    )  # fmt: skip
+        float(kappa),
+        jp,
+        _step_stderr(s["phi"], jp.index),
+        _step_stderr(s["Z"], jp.index),
+        coordination,
+        compaction,
+        asph,
+        contact,
+        cross,
+        vm_std,
+        after,
+        reasons,
+    )
 
 
 @dataclass(frozen=True)
@@ -349,8 +383,15 @@ class Comparison:
             a = rf.after
             phi_j = rf.jamming.phi_J if rf.jamming is not None else np.nan
             z_j = rf.jamming.Z_J if rf.jamming is not None else np.nan
-            c.update(dphi=s["phi"][a] - phi_j, dz=s["Z"][a] - z_j, P=s["P"][a], a=s["asphericity_soft"][a],
-                     l=s["rel_contact_length"][a], c_mean=s["vm_mean_soft"][a], c_std=s["vm_std_soft"][a])  # fmt: skip
+            c.update(
+                dphi=s["phi"][a] - phi_j,
+                dz=s["Z"][a] - z_j,
+                P=s["P"][a],
+                a=s["asphericity_soft"][a],
+                l=s["rel_contact_length"][a],
+                c_mean=s["vm_mean_soft"][a],
+                c_std=s["vm_std_soft"][a],
+            )
             out[kappa] = c
         return out
 
@@ -361,12 +402,24 @@ class Comparison:
         out: list[dict[str, object]] = []
 
         def row(scope, kappa, quantity, value, stderr, unit, n_points, reason):
-            out.append({"scope": scope, "kappa": kappa, "quantity": quantity, "value": value, "stderr": stderr,
-                        "unit": unit, "n_points": n_points, "reason": reason or ""})  # fmt: skip
+            out.append(
+                {
+                    "scope": scope,
+                    "kappa": kappa,
+                    "quantity": quantity,
+                    "value": value,
+                    "stderr": stderr,
+                    "unit": unit,
+                    "n_points": n_points,
+                    "reason": reason or "",
+                }
+            )
 
         nan = float("nan")
-        for name, fit, pars in (("power_law", self.power_law, ("k", "alpha")),
-                                ("vm_std_linear", self.vm_std_linear, ("slope", "intercept"))):  # fmt: skip
+        for name, fit, pars in (
+            ("power_law", self.power_law, ("k", "alpha")),
+            ("vm_std_linear", self.vm_std_linear, ("slope", "intercept")),
+        ):
             for p in pars:
                 if fit is None:
                     row("joint", nan, f"{name}.{p}", nan, nan, "1", 0, self.reasons.get(name))
@@ -439,8 +492,13 @@ def fit_runs(
     sums = {k: _summary(summaries[k], f"fit_runs(kappa={k:g})") for k in kappas}
 
     def fit(kappa, k=None):
-        return fit_run(sums[kappa], kappa=kappa, jamming_pressure=_of_kappa(jamming_pressure, kappa, "jamming_pressure"),
-                       laws=_of_kappa(laws, kappa, "laws"), k=k)  # fmt: skip
+        return fit_run(
+            sums[kappa],
+            kappa=kappa,
+            jamming_pressure=_of_kappa(jamming_pressure, kappa, "jamming_pressure"),
+            laws=_of_kappa(laws, kappa, "laws"),
+            k=k,
+        )
 
     reasons: dict[str, str] = {}
     first = {k: fit(k) for k in kappas}
@@ -522,7 +580,11 @@ def compare_fits(measured: RunFits, truth: RunFits, *, n_sigma: float = 2.0) -> 
         (m, em), (t, et) = qm[q], qt[q]
         sigma = float(np.hypot(np.nan_to_num(em), np.nan_to_num(et)))
         if not (np.isfinite(m) and np.isfinite(t)):
-            why = "; ".join(f"{who}: {r}" for who, r in (("measured", measured.reason(q)), ("truth", truth.reason(q))) if r)
+            why = "; ".join(
+                f"{who}: {r}"
+                for who, r in (("measured", measured.reason(q)), ("truth", truth.reason(q)))
+                if r
+            )
             out.append(Agreement(q, m, em, t, et, np.nan, None, why or "not a finite value"))
         elif not (np.isfinite(em) or np.isfinite(et)) or sigma == 0:
             out.append(Agreement(q, m, em, t, et, np.nan, None, "no standard error"))

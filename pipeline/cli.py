@@ -265,7 +265,7 @@ def _report(args) -> int:
     if other:
         raise ValueError(f"--report takes only [report] settings, not [{other[0]}]")
     report = report_runs(args.report, args.out, config=report_config(sections.get("report", {})),
-                         allow_mixed=args.allow_mixed, frame=args.frame)  # fmt: skip
+                         allow_mixed=args.allow_mixed, frame=args.frame)
     print(f"dic-run: wrote {report}")
     return 0
 

@@ -39,8 +39,12 @@ MATTERS = (("metrics", "pixel_size_mm"), ("metrics", "grain_height_mm"), ("metri
 class ReportConfig:
     """The ``[report]`` section of ``dic-run --report`` (``--set report.KEY=VALUE`` or ``--config``)."""
 
-    kappa: tuple[float, ...] | None = field(default=None, metadata={
-        "doc": "softness ratio of each run, in the order given (a number or a list; none: each run's attribute)"})
+    kappa: tuple[float, ...] | None = field(
+        default=None,
+        metadata={
+            "doc": "softness ratio of each run, in the order given (a number or a list; none: each run's attribute)"
+        },
+    )
 
 
 def describe_section(name: str, cls) -> list[str]:
@@ -59,7 +63,9 @@ def describe_report() -> str:
 
 def numbers(value, what: str) -> tuple[float, ...]:
     """A number, a list of numbers or ``"0,0.5,1"`` as a tuple of floats; ValueError naming ``what``."""
-    items = value.split(",") if isinstance(value, str) else value if isinstance(value, list | tuple) else [value]
+    items = (
+        value.split(",") if isinstance(value, str) else value if isinstance(value, list | tuple) else [value]
+    )
     try:
         out = tuple(float(v) for v in items)
     except (TypeError, ValueError):
@@ -88,26 +94,37 @@ def check_runs(runs: Sequence[RunData], kappas: Sequence[float]) -> dict[int, st
     problems: dict[int, str] = {}
     for i, r in enumerate(runs):
         if r.software != "granular-dic" or r.version != dic.__version__:
-            problems[i] = f"{r.path}: written by {r.software or 'unknown software'} {r.version or '(no version)'}, " \
-                          f"this is granular-dic {dic.__version__}"  # fmt: skip
+            problems[i] = (
+                f"{r.path}: written by {r.software or 'unknown software'} {r.version or '(no version)'}, "
+                f"this is granular-dic {dic.__version__}"
+            )
         elif not r.complete or not r.summary:
             n = len(r.frames)
-            problems[i] = f"{r.path}: incomplete ({len(r.complete_frames)} of {n} frames complete); finish it with " \
-                          "dic-run --particles ... --resume"  # fmt: skip
+            problems[i] = (
+                f"{r.path}: incomplete ({len(r.complete_frames)} of {n} frames complete); finish it with "
+                "dic-run --particles ... --resume"
+            )
         elif not np.isfinite(kappas[i]) or not 0 <= kappas[i] <= 1:
-            problems[i] = f"{r.path}: kappa {kappas[i]} is not a fraction in [0, 1] (give it with --set report.kappa=...)"
+            problems[i] = (
+                f"{r.path}: kappa {kappas[i]} is not a fraction in [0, 1] (give it with --set report.kappa=...)"
+            )
     ref = next((i for i in range(len(runs)) if i not in problems), None)
     seen: dict[float, int] = {}
     for i, r in enumerate(runs):
         if i in problems or ref is None:
             continue
-        diff = [f"{s}.{k} = {_setting(r, s, k)!r} (in {runs[ref].path.name}: {_setting(runs[ref], s, k)!r})"
-                for s, k in MATTERS if _setting(r, s, k) != _setting(runs[ref], s, k)]  # fmt: skip
+        diff = [
+            f"{s}.{k} = {_setting(r, s, k)!r} (in {runs[ref].path.name}: {_setting(runs[ref], s, k)!r})"
+            for s, k in MATTERS
+            if _setting(r, s, k) != _setting(runs[ref], s, k)
+        ]
         if diff:
             problems[i] = f"{r.path}: settings differ from the first run's: {'; '.join(diff)}"
         elif kappas[i] in seen:
-            problems[i] = f"{r.path}: kappa {kappas[i]:.3g} again (also {runs[seen[kappas[i]]].path.name}); " \
-                          "give each run its own with --set report.kappa=..."  # fmt: skip
+            problems[i] = (
+                f"{r.path}: kappa {kappas[i]:.3g} again (also {runs[seen[kappas[i]]].path.name}); "
+                "give each run its own with --set report.kappa=..."
+            )
         else:
             seen[kappas[i]] = i
     return problems
@@ -127,46 +144,94 @@ def write_csv(path: Path, comparison: mk.Comparison, runs: dict[float, RunData])
         w.writerow(["scope", "kappa", "run", "quantity", "value", "stderr", "unit", "n_points", "reason"])
         for r in rows:
             run = runs[r["kappa"]].path.name if r["scope"] == "run" else ""
-            w.writerow([r["scope"], f"{r['kappa']:.6g}" if r["scope"] == "run" else "", run, r["quantity"], f"{r['value']:.8g}", f"{r['stderr']:.3g}",
-                        r["unit"], r["n_points"], r["reason"]])  # fmt: skip
+            w.writerow(
+                [
+                    r["scope"],
+                    f"{r['kappa']:.6g}" if r["scope"] == "run" else "",
+                    run,
+                    r["quantity"],
+                    f"{r['value']:.8g}",
+                    f"{r['stderr']:.3g}",
+                    r["unit"],
+                    r["n_points"],
+                    r["reason"],
+                ]
+            )
 
 
-_COLUMNS = [("phi_J", ".4f"), ("Z_J", ".3f"), ("k", ".3g"), ("alpha", ".3f"), ("phi_max", ".4f"),
-            ("asphericity_slope", ".3g"), ("contact_length_slope", ".3g"), ("C_c", ".5f"), ("vm_std_slope", ".3g"),
-            ("vm_std_cutoff", ".4f")]  # fmt: skip
+_COLUMNS = [
+    ("phi_J", ".4f"),
+    ("Z_J", ".3f"),
+    ("k", ".3g"),
+    ("alpha", ".3f"),
+    ("phi_max", ".4f"),
+    ("asphericity_slope", ".3g"),
+    ("contact_length_slope", ".3g"),
+    ("C_c", ".5f"),
+    ("vm_std_slope", ".3g"),
+    ("vm_std_cutoff", ".4f"),
+]
 
 
-def markdown(comparison: mk.Comparison, runs: dict[float, RunData], left_out: Sequence[str], figs, field_maps) -> str:
+def markdown(
+    comparison: mk.Comparison, runs: dict[float, RunData], left_out: Sequence[str], figs, field_maps
+) -> str:
     """The Markdown report (see :func:`report_runs`)."""
     c = comparison
     ks = ", ".join(f"{k:.3g}" for k in c.runs)
-    lines = [f"# dic-run report: {len(c.runs)} run{'s' if len(c.runs) > 1 else ''}, κ = {ks}", "", "## Runs", "",
-             "| κ | run | frames | particles (soft) | software | created |", "|---|---|---|---|---|---|"]  # fmt: skip
+    lines = [
+        f"# dic-run report: {len(c.runs)} run{'s' if len(c.runs) > 1 else ''}, κ = {ks}",
+        "",
+        "## Runs",
+        "",
+        "| κ | run | frames | particles (soft) | software | created |",
+        "|---|---|---|---|---|---|",
+    ]
     for k, r in runs.items():
         n_soft = sum(x == "soft" for x in r.kinds)
-        lines.append(f"| {k:.3g} | `{r.path}` | {len(r.frames)} | {len(r.kinds)} ({n_soft}) | {r.software} {r.version} "
-                     f"| {r.created} |")  # fmt: skip
+        lines.append(
+            f"| {k:.3g} | `{r.path}` | {len(r.frames)} | {len(r.kinds)} ({n_soft}) | {r.software} {r.version} "
+            f"| {r.created} |"
+        )
     if left_out:
         lines += ["", "Left out (`--allow-mixed`):", ""] + [f"- {line}" for line in left_out]
     lines += ["", "## Joint fits (all runs)", ""]
     p = c.power_law
-    lines.append(f"- Z - Z_J = k (φ - φ_J)^α: k = {_pm(p['k'], p.stderr['k'])}, α = {_pm(p['alpha'], p.stderr['alpha'])}"
-                 f" ({p.n_points} frames)" if p else f"- Z - Z_J = k (φ - φ_J)^α: not fitted ({c.reasons.get('power_law')})")
+    lines.append(
+        f"- Z - Z_J = k (φ - φ_J)^α: k = {_pm(p['k'], p.stderr['k'])}, α = {_pm(p['alpha'], p.stderr['alpha'])}"
+        f" ({p.n_points} frames)"
+        if p
+        else f"- Z - Z_J = k (φ - φ_J)^α: not fitted ({c.reasons.get('power_law')})"
+    )
     x = c.crossover
-    lines.append(f"- cross-over C_c = {_pm(x.C_c, x.C_c_stderr, '.5f')} ({x.two_regime.n_points} frames)" if x
-                 else f"- cross-over C_c: not fitted ({c.reasons.get('crossover')})")
+    lines.append(
+        f"- cross-over C_c = {_pm(x.C_c, x.C_c_stderr, '.5f')} ({x.two_regime.n_points} frames)"
+        if x
+        else f"- cross-over C_c: not fitted ({c.reasons.get('crossover')})"
+    )
     v = c.vm_std_linear
-    lines.append(f"- σ_C = intercept + slope (φ - φ_J) in the linear regimes: slope = {_pm(v['slope'], v.stderr['slope'])}"
-                 f", intercept = {_pm(v['intercept'], v.stderr['intercept'])} ({v.n_points} frames)" if v
-                 else f"- σ_C linear regime: not fitted ({c.reasons.get('vm_std_linear')})")  # fmt: skip
+    lines.append(
+        f"- σ_C = intercept + slope (φ - φ_J) in the linear regimes: slope = {_pm(v['slope'], v.stderr['slope'])}"
+        f", intercept = {_pm(v['intercept'], v.stderr['intercept'])} ({v.n_points} frames)"
+        if v
+        else f"- σ_C linear regime: not fitted ({c.reasons.get('vm_std_linear')})"
+    )
     lines += ["", "## Saturation against κ", ""]
     for q, ser in c.series.items():
         s = ser.saturation
-        lines.append(f"- {mk.QUANTITIES[q][1]}: saturation point κ_s = {_pm(s['x_s'], s.stderr['x_s'], '.3f')}, plateau "
-                     f"{_pm(s['plateau'], s.stderr['plateau'])}, slope below {_pm(s['slope'], s.stderr['slope'])}" if s
-                     else f"- {mk.QUANTITIES[q][1]}: no saturation fit ({ser.reason})")  # fmt: skip
-    lines += ["", "## Per κ", "", "| κ | " + " | ".join(f"{q} ({mk.QUANTITIES[q][0]})" for q, _ in _COLUMNS) + " |",
-              "|---" * (len(_COLUMNS) + 1) + "|"]  # fmt: skip
+        lines.append(
+            f"- {mk.QUANTITIES[q][1]}: saturation point κ_s = {_pm(s['x_s'], s.stderr['x_s'], '.3f')}, plateau "
+            f"{_pm(s['plateau'], s.stderr['plateau'])}, slope below {_pm(s['slope'], s.stderr['slope'])}"
+            if s
+            else f"- {mk.QUANTITIES[q][1]}: no saturation fit ({ser.reason})"
+        )
+    lines += [
+        "",
+        "## Per κ",
+        "",
+        "| κ | " + " | ".join(f"{q} ({mk.QUANTITIES[q][0]})" for q, _ in _COLUMNS) + " |",
+        "|---" * (len(_COLUMNS) + 1) + "|",
+    ]
     why = []
     for k, rf in c.runs.items():
         qs = rf.quantities()
@@ -183,7 +248,9 @@ def markdown(comparison: mk.Comparison, runs: dict[float, RunData], left_out: Se
         if isinstance(d, str):
             lines.append(f"- Fig. 1b of κ = {k:.3g}: not drawn ({d})")
             continue
-        lines.append(f"- `{Path(d[0]).name}`: Fig. 1b of κ = {k:.3g} ({name}): raw frame left, von Mises field right")
+        lines.append(
+            f"- `{Path(d[0]).name}`: Fig. 1b of κ = {k:.3g} ({name}): raw frame left, von Mises field right"
+        )
         lines += [f"  - {n}" for n in d.notes]
     return "\n".join(lines) + "\n"
 
@@ -249,10 +316,15 @@ def report_runs(
     keep = dict(sorted(keep.items()))
     comparison = mk.fit_runs(
         {k: r.summary for k, r in keep.items()},
-        jamming_pressure={k: float(_setting(r, "metrics", "jamming_pressure") or JAMMING_PRESSURE_PA)
-                          for k, r in keep.items()},
-        laws={k: {n: v for n, v in r.config.get("laws", {}).items() if n in mk.LETTER_LAWS} for k, r in keep.items()},
-    )  # fmt: skip
+        jamming_pressure={
+            k: float(_setting(r, "metrics", "jamming_pressure") or JAMMING_PRESSURE_PA)
+            for k, r in keep.items()
+        },
+        laws={
+            k: {n: v for n, v in r.config.get("laws", {}).items() if n in mk.LETTER_LAWS}
+            for k, r in keep.items()
+        },
+    )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     from metrics import figures
@@ -263,7 +335,9 @@ def report_runs(
         from pipeline.fieldmap import draw_field_map
 
         for k, r in keep.items():
-            name = f"fig1b_field_map_kappa{k:.3g}_frame{frame}".replace(".", "p")  # the suffix goes after a dot
+            name = f"fig1b_field_map_kappa{k:.3g}_frame{frame}".replace(
+                ".", "p"
+            )  # the suffix goes after a dot
             try:
                 field_maps[(k, r.path.name)] = draw_field_map(r.path, frame, out / name, formats=formats)
             except ValueError as e:

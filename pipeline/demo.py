@@ -83,7 +83,7 @@ def scene_config(values: dict) -> SceneConfig:
 def describe_scene() -> str:
     """The ``[scene]`` section for ``dic-run --help``."""
     return "\n".join(["demo settings (dic-run --demo; other sections go to each run's configuration):",
-                      *describe_section("scene", SceneConfig)])  # fmt: skip
+                      *describe_section("scene", SceneConfig)])
 
 
 def _force_log(path: Path, strain: np.ndarray, *, seed: int = 0) -> None:
@@ -162,7 +162,7 @@ def _kinds_table(frame: Path, scene, cfg: RunConfig, path: Path) -> Path:
 
     sc = cfg.segmentation
     table = segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
-                    max_radius=sc.max_radius)  # fmt: skip
+                    max_radius=sc.max_radius)
     d = np.hypot(*(table.centroids[:, None, :] - scene.centers[None]).transpose(2, 0, 1))
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
@@ -203,7 +203,7 @@ def make_experiment(kappa: float, scene: SceneConfig, out_dir: Path, sections: d
     """
     t = time.perf_counter()
     sc = demo_scene(px_per_mm=scene.px_per_mm, n_steps=scene.n_steps, seed=scene.seed, box_mm=scene.box_mm,
-                    n_particles=scene.n_particles, kappa=kappa)  # fmt: skip
+                    n_particles=scene.n_particles, kappa=kappa)
     paths, force = write_demo_inputs(sc, out_dir)
     user = {sec: dict(v) for sec, v in (sections or {}).items()}
     cfg = demo_config(sc, **user)
@@ -211,7 +211,7 @@ def make_experiment(kappa: float, scene: SceneConfig, out_dir: Path, sections: d
         table = _kinds_table(paths[0], sc, cfg, Path(out_dir) / "kinds.csv")
         cfg = demo_config(sc, **dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
     line = (f"{sc.n_particles} particles ({int(sc.rigid.sum())} rigid, kappa {kappa:g}), {sc.n_steps} steps, frames "
-            f"{sc.shape[1]} x {sc.shape[0]} px, rendered in {time.perf_counter() - t:.1f} s")  # fmt: skip
+            f"{sc.shape[1]} x {sc.shape[0]} px, rendered in {time.perf_counter() - t:.1f} s")
     return Experiment(paths, force, cfg, line, lambda run: compare_with_truth(run, sc))
 
 

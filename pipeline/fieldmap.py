@@ -59,7 +59,12 @@ def _frame_file(run: Path, name: str) -> Path | None:
 
 
 def draw_field_map(
-    run: str | Path, frame: int, path: str | Path, *, formats: Sequence[str] = ("png", "pdf"), max_side: int | None = None
+    run: str | Path,
+    frame: int,
+    path: str | Path,
+    *,
+    formats: Sequence[str] = ("png", "pdf"),
+    max_side: int | None = None,
 ):
     """Draw Fig. 1b of frame ``frame`` of ``run`` (negative: from the end) to ``path`` (suffix replaced).
 
@@ -96,12 +101,26 @@ def draw_field_map(
     contacts = None
     if len(ok) >= 2:
         box = metrics.Box(*ff.box) if ff.box is not None else None
-        contacts = metrics.find_contacts([ff.boundaries[i] for i in ok], box=box, diameters=ff.diameters[ok],
-                                         tolerance=cfg.get("contact_tolerance", metrics.config.CONTACT_TOLERANCE_PX))
-    parts = [{"boundary": b, "rigid": k == "rigid", "points": x, "vm": vm}
-             for b, k, x, vm in zip(ff.boundaries, ff.kinds, ff.points, ff.von_mises, strict=True)]  # fmt: skip
-    drawn = figures.plot_field_map(parts, path, image=image, factor=factor, frame_shape=shape, contacts=contacts,
-                                   pixel_size_mm=cfg.get("pixel_size_mm"), formats=formats)  # fmt: skip
+        contacts = metrics.find_contacts(
+            [ff.boundaries[i] for i in ok],
+            box=box,
+            diameters=ff.diameters[ok],
+            tolerance=cfg.get("contact_tolerance", metrics.config.CONTACT_TOLERANCE_PX),
+        )
+    parts = [
+        {"boundary": b, "rigid": k == "rigid", "points": x, "vm": vm}
+        for b, k, x, vm in zip(ff.boundaries, ff.kinds, ff.points, ff.von_mises, strict=True)
+    ]
+    drawn = figures.plot_field_map(
+        parts,
+        path,
+        image=image,
+        factor=factor,
+        frame_shape=shape,
+        contacts=contacts,
+        pixel_size_mm=cfg.get("pixel_size_mm"),
+        formats=formats,
+    )
     drawn.notes[:0] = notes
     for n in notes:
         log.info("field map of %s frame %d: %s", run.name, ff.frame, n)

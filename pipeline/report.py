@@ -119,7 +119,7 @@ def _fits(rf: metrics.kappa.RunFits) -> dict:
     jp = rf.jamming
     fits: dict[str, dict] = {"jamming": {"fitted": True, "index": int(jp.index), "phi_J": float(jp.phi_J),
                                          "Z_J": float(jp.Z_J), "P_J": float(jp.P_J)} if jp is not None
-                             else {"fitted": False, "reason": rf.reasons["jamming"]}}  # fmt: skip
+                             else {"fitted": False, "reason": rf.reasons["jamming"]}}
     for name, attr in FIT_NAMES.items():
         fit = getattr(rf, attr)
         if fit is None:

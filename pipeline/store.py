@@ -247,14 +247,30 @@ def read_run(path: Path) -> RunData:
         frames = f.get("frames")
         done = sorted(int(k) for k in frames if frames[k].attrs.get("complete", False)) if frames else []
         kinds = tuple(f["particles"]["kind"].asstr()[()]) if "particles" in f else ()
-        summary = {k: np.asarray(v[()], dtype=np.float64) for k, v in f["summary"].items()} if "summary" in f else {}
-        fits = {name: {k: _decoded(v) for k, v in g.attrs.items()} for name, g in f["fits"].items()} if "fits" in f else {}
+        summary = (
+            {k: np.asarray(v[()], dtype=np.float64) for k, v in f["summary"].items()}
+            if "summary" in f
+            else {}
+        )
+        fits = (
+            {name: {k: _decoded(v) for k, v in g.attrs.items()} for name, g in f["fits"].items()}
+            if "fits" in f
+            else {}
+        )
         return RunData(
-            path=Path(path), software=str(a.get("software", "")), version=str(a.get("version", "")),
-            created=str(a.get("created", "")), complete=bool(a.get("complete", False)),
-            kappa=float(a.get("kappa", np.nan)), config=json.loads(a["config"]), frames=json.loads(a["frames"]),
-            complete_frames=done, kinds=kinds, summary=summary, fits=fits,
-        )  # fmt: skip
+            path=Path(path),
+            software=str(a.get("software", "")),
+            version=str(a.get("version", "")),
+            created=str(a.get("created", "")),
+            complete=bool(a.get("complete", False)),
+            kappa=float(a.get("kappa", np.nan)),
+            config=json.loads(a["config"]),
+            frames=json.loads(a["frames"]),
+            complete_frames=done,
+            kinds=kinds,
+            summary=summary,
+            fits=fits,
+        )
 
 
 def read_frame_fields(path: Path, frame: int) -> FrameFields:
@@ -292,6 +308,13 @@ def read_frame_fields(path: Path, frame: int) -> FrameFields:
             boundaries.append(pg["boundary"][()] if "boundary" in pg else np.zeros((0, 2)))
         box = np.asarray(g["observables"].attrs["box"], dtype=np.float64) if "observables" in g else None
         return FrameFields(
-            frame=k, frame_path=frames[k], complete=bool(g.attrs.get("complete", False)), kinds=kinds,
-            boundaries=boundaries, points=points, von_mises=vms, diameters=2.0 * parts["radius"][()], box=box,
-        )  # fmt: skip
+            frame=k,
+            frame_path=frames[k],
+            complete=bool(g.attrs.get("complete", False)),
+            kinds=kinds,
+            boundaries=boundaries,
+            points=points,
+            von_mises=vms,
+            diameters=2.0 * parts["radius"][()],
+            box=box,
+        )

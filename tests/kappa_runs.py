@@ -59,35 +59,66 @@ def summary(kappa: float, *, seed: int = 0, n: int = 30, noise: float = 1.0) -> 
     d = np.where(above, dphi, 0.0)
     law = dict(LAWS, kappa=kappa, phi_max=phi_max(kappa), phi_0=PHI_J, Z_0=Z_J, k=K)
     P = np.where(above, compaction_pressure(np.where(above, phi, PHI_J), **law), 0.0)
-    P = P * (1 + 0.02 * noise * rng.standard_normal(P.size)) + np.where(above, 0.0, np.abs(rng.normal(0, 1, P.size)))
+    P = P * (1 + 0.02 * noise * rng.standard_normal(P.size)) + np.where(
+        above, 0.0, np.abs(rng.normal(0, 1, P.size))
+    )
     Z = Z_J + K * d**ALPHA + 0.02 * noise * rng.standard_normal(P.size)
     Z[~above] = Z_J - 0.5  # below jamming: loose
     Z[2] = Z_J  # the jamming frame
     d_c = SMALL_SLOPE * (C_C - 1.0)
-    c = np.where(d <= d_c, 1.0 + d / SMALL_SLOPE, C_C + (d - d_c) / LARGE_SLOPE) + 1e-5 * noise * rng.standard_normal(P.size)
+    c = np.where(
+        d <= d_c, 1.0 + d / SMALL_SLOPE, C_C + (d - d_c) / LARGE_SLOPE
+    ) + 1e-5 * noise * rng.standard_normal(P.size)
     x_e = cutoff(kappa)
-    c_std = 1e-3 + VM_STD_SLOPE * d + 0.08 * np.maximum(d - x_e, 0.0) + 2e-5 * noise * rng.standard_normal(P.size)
+    c_std = (
+        1e-3 + VM_STD_SLOPE * d + 0.08 * np.maximum(d - x_e, 0.0) + 2e-5 * noise * rng.standard_normal(P.size)
+    )
     a = 1.001 + rise(kappa, A_PLATEAU) * P + 1e-5 * noise * rng.standard_normal(P.size)
     l = 0.02 + rise(kappa, L_PLATEAU) * d + 2e-4 * noise * rng.standard_normal(P.size)
     strain = np.linspace(0.0, 0.05, P.size)
     return {
-        "frame": np.arange(P.size, dtype=np.float64), "phi": phi, "Z": Z, "Z_no_rattlers": Z, "n_contacts": Z * 15,
-        "rel_contact_length": l, "vm_mean_soft": c, "vm_std_soft": c_std, "asphericity_soft": a,
-        "force": 50.0 * P / P.max(), "P": P, "strain": strain, "seconds": np.ones(P.size),
-    }  # fmt: skip
+        "frame": np.arange(P.size, dtype=np.float64),
+        "phi": phi,
+        "Z": Z,
+        "Z_no_rattlers": Z,
+        "n_contacts": Z * 15,
+        "rel_contact_length": l,
+        "vm_mean_soft": c,
+        "vm_std_soft": c_std,
+        "asphericity_soft": a,
+        "force": 50.0 * P / P.max(),
+        "P": P,
+        "strain": strain,
+        "seconds": np.ones(P.size),
+    }
 
 
 def config(**metrics) -> dict:
     """A run configuration (the sections the report reads), the jamming threshold of these runs."""
-    m = {"pixel_size_mm": 25.4 / 2400, "grain_height_mm": 15.0, "piston_wall": "x_max", "jamming_pressure": THRESHOLD}
+    m = {
+        "pixel_size_mm": 25.4 / 2400,
+        "grain_height_mm": 15.0,
+        "piston_wall": "x_max",
+        "jamming_pressure": THRESHOLD,
+    }
     m.update(metrics)
     return {"metrics": m, "laws": dict(LAWS)}
 
 
-def write_run(path: Path, s: dict[str, np.ndarray], *, kappa: float, complete: bool = True, cfg: dict | None = None,
-              version: str | None = None, n_particles: int = 12) -> Path:
+def write_run(
+    path: Path,
+    s: dict[str, np.ndarray],
+    *,
+    kappa: float,
+    complete: bool = True,
+    cfg: dict | None = None,
+    version: str | None = None,
+    n_particles: int = 12,
+) -> Path:
     """A run file with this summary: root attributes, particles, complete frames, /summary and /fits."""
-    st = Store.create(Path(path), config=cfg or config(), frames=[f"frame_{k:03d}.tif" for k in range(len(s["phi"]))])
+    st = Store.create(
+        Path(path), config=cfg or config(), frames=[f"frame_{k:03d}.tif" for k in range(len(s["phi"]))]
+    )
     try:
         f = st.f
         n_soft = int(round(kappa * n_particles))

@@ -35,10 +35,22 @@ def test_report_of_run_files(runs, tmp_path, capsys):
     text = (out / "report.md").read_text()
     assert "5 runs, κ = 0.2, 0.4, 0.6, 0.8, 1" in text and "Z - Z_J = k (φ - φ_J)^α: k = 4." in text
     assert "saturation point κ_s = 0.8" in text and "Fits not made:\n\n- none" in text
-    for name in ("fig2a_coordination", "fig2b_compaction", "fig3a_asphericity", "fig3b_contact_length",
-                 "fig4a_strain_pressure", "fig4b_strain_packing", "fig4c_strain_std", "fig3a_inset_asphericity_slope",
-                 "fig3b_inset_contact_length_slope", "fig4c_inset_vm_std_cutoff", "fig1c_force_strain"):  # fmt: skip
-        assert (out / f"{name}.png").stat().st_size > 1000 and (out / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
+    for name in (
+        "fig2a_coordination",
+        "fig2b_compaction",
+        "fig3a_asphericity",
+        "fig3b_contact_length",
+        "fig4a_strain_pressure",
+        "fig4b_strain_packing",
+        "fig4c_strain_std",
+        "fig3a_inset_asphericity_slope",
+        "fig3b_inset_contact_length_slope",
+        "fig4c_inset_vm_std_cutoff",
+        "fig1c_force_strain",
+    ):
+        assert (out / f"{name}.png").stat().st_size > 1000 and (out / f"{name}.pdf").read_bytes()[
+            :5
+        ] == b"%PDF-"
         assert f"`{name}.png`" in text
     with open(out / "fits.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -86,9 +98,14 @@ def test_runs_that_cannot_be_compared_are_refused(runs, tmp_path, capsys):
     out = d / "out"
     err = _bad(capsys, ["--report", *map(str, runs), *map(str, bad.values()), "--out", str(out)])
     assert len(err) == len(bad) + 1 and "--allow-mixed" in err[-1]
-    want = {"incomplete": "incomplete (2 of 33 frames complete)", "version": "written by granular-dic 0.0.1",
-            "pixel": "metrics.pixel_size_mm = 0.02", "height": "metrics.grain_height_mm = 10.0",
-            "wall": "metrics.piston_wall = 'y_max'", "again": "kappa 0.4 again (also run_k0.4.h5)"}  # fmt: skip
+    want = {
+        "incomplete": "incomplete (2 of 33 frames complete)",
+        "version": "written by granular-dic 0.0.1",
+        "pixel": "metrics.pixel_size_mm = 0.02",
+        "height": "metrics.grain_height_mm = 10.0",
+        "wall": "metrics.piston_wall = 'y_max'",
+        "again": "kappa 0.4 again (also run_k0.4.h5)",
+    }
     for line, (name, text) in zip(err, want.items(), strict=False):
         assert line.startswith(f"dic-run: {bad[name]}: ") and text in line, (name, line)
     assert not out.exists()  # nothing written
@@ -97,7 +114,9 @@ def test_runs_that_cannot_be_compared_are_refused(runs, tmp_path, capsys):
     assert "1 run, κ = 0.4" in text and all(f"- {p}: " in text for p in bad.values())
     # a file that is not a run, a missing one
     (d / "junk.h5").write_bytes(b"junk")
-    err = _bad(capsys, ["--report", str(runs[0]), str(d / "junk.h5"), str(d / "missing.h5"), "--out", str(d / "o2")])
+    err = _bad(
+        capsys, ["--report", str(runs[0]), str(d / "junk.h5"), str(d / "missing.h5"), "--out", str(d / "o2")]
+    )
     assert "junk.h5: not an HDF5 run file" in err[0] and "run file not found" in err[1]
 
 
@@ -106,11 +125,20 @@ def test_report_settings(runs, tmp_path, capsys):
     # the kinds of a run were overridden: give κ by hand, one per run (as --set report.kappa=[0.25, 0.45] does)
     cfg = report_config(read_sections(None, ["report.kappa=[0.25, 0.45]"])["report"])
     assert "κ = 0.25, 0.45" in report_runs(runs[:2], out, config=cfg, formats=("png",)).read_text()
-    assert "2 values for 3 runs" in _bad(capsys, ["--report", *map(str, runs[:3]), "--out", str(out),
-                                                  "--set", "report.kappa=0.1,0.2"])[0]  # fmt: skip
-    assert "unknown config key report.kapa" in _bad(capsys, ["--report", str(runs[0]), "--out", str(out),
-                                                             "--set", "report.kapa=1"])[0]  # fmt: skip
-    assert "not [dic]" in _bad(capsys, ["--report", str(runs[0]), "--out", str(out), "--set", "dic.subset=21"])[0]
+    assert (
+        "2 values for 3 runs"
+        in _bad(
+            capsys, ["--report", *map(str, runs[:3]), "--out", str(out), "--set", "report.kappa=0.1,0.2"]
+        )[0]
+    )
+    assert (
+        "unknown config key report.kapa"
+        in _bad(capsys, ["--report", str(runs[0]), "--out", str(out), "--set", "report.kapa=1"])[0]
+    )
+    assert (
+        "not [dic]"
+        in _bad(capsys, ["--report", str(runs[0]), "--out", str(out), "--set", "dic.subset=21"])[0]
+    )
     assert "--out" in _bad(capsys, ["--report", str(runs[0])])[0]
 
 
@@ -137,7 +165,9 @@ def test_field_map_of_a_run_frame(tmp_path):
     n_right = 0
     for row, drawn in zip(truth[1], bl, strict=True):
         np.testing.assert_allclose(drawn, row["boundary"], rtol=1e-9)
-        if row["kind"] == "soft" and row["boundary"][:, 0].max() > x_field + 40:  # its (uniform) value is drawn
+        if (
+            row["kind"] == "soft" and row["boundary"][:, 0].max() > x_field + 40
+        ):  # its (uniform) value is drawn
             n_right += 1
             assert np.isclose(vals, row["vm"], rtol=0, atol=1e-12).sum() > 300
     assert n_right >= 1
@@ -150,14 +180,28 @@ def test_field_map_of_a_run_frame(tmp_path):
     assert main(["--report", str(run), str(other), "--out", str(out), "--frame", "1", "--allow-mixed"]) == 0
     assert (out / "fig1b_field_map_kappa0p75_frame1.png").stat().st_size > 1000
     text = (out / "report.md").read_text()
-    assert "`fig1b_field_map_kappa0p75_frame1.png`: Fig. 1b of κ = 0.75" in text and f"- {other}: incomplete" in text
+    assert (
+        "`fig1b_field_map_kappa0p75_frame1.png`: Fig. 1b of κ = 0.75" in text
+        and f"- {other}: incomplete" in text
+    )
 
 
 def test_demo_with_several_kappa(tmp_path, capsys):
     """``dic-run --demo DIR --set scene.kappa=0,1``: one experiment per κ (right κ even with one kind only), then
     the κ report."""
-    argv = ["--demo", str(tmp_path), "--no-progress", "--set", "scene.kappa=0,1", "--set", "scene.n_steps=3",
-            "--set", "scene.box_mm=[90, 60]", "--set", "scene.n_particles=6"]  # fmt: skip
+    argv = [
+        "--demo",
+        str(tmp_path),
+        "--no-progress",
+        "--set",
+        "scene.kappa=0,1",
+        "--set",
+        "scene.n_steps=3",
+        "--set",
+        "scene.box_mm=[90, 60]",
+        "--set",
+        "scene.n_particles=6",
+    ]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert out.count("measured against true") == 2 and "kappa report" in out
@@ -169,9 +213,14 @@ def test_demo_with_several_kappa(tmp_path, capsys):
     assert "2 runs, κ = 0, 1" in text and "κ = 0, compaction: kappa must be positive" in text
     # the true kinds went to the segmentation (a single grey level is otherwise all "soft")
     assert read_run(tmp_path / "kappa_0" / "run.h5").config["segmentation"]["kinds"].endswith("kinds.csv")
-    assert "unknown config key scene.kapa" in _bad(capsys, ["--demo", str(tmp_path), "--set", "scene.kapa=1"])[0]
+    assert (
+        "unknown config key scene.kapa" in _bad(capsys, ["--demo", str(tmp_path), "--set", "scene.kapa=1"])[0]
+    )
     assert "scene.kappa=[1.5]" in _bad(capsys, ["--demo", str(tmp_path), "--set", "scene.kappa=1.5"])[0]
-    assert "unknown config key dic.subsetz" in _bad(capsys, ["--demo", str(tmp_path), "--set", "dic.subsetz=3"])[0]
+    assert (
+        "unknown config key dic.subsetz"
+        in _bad(capsys, ["--demo", str(tmp_path), "--set", "dic.subsetz=3"])[0]
+    )
 
 
 def test_help_lists_the_demo_and_report_sections(capsys):

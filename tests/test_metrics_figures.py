@@ -43,9 +43,15 @@ def expected(comp, kappa, x, y, *, xscale=1.0, yscale=1.0, log=False):
     """What must be drawn for one κ: the run's frames after jamming, finite (and positive on log axes)."""
     s, rf = comp.summaries[kappa], comp.runs[kappa]
     a = rf.after
-    cols = {"dphi": s["phi"][a] - rf.jamming.phi_J, "dz": s["Z"][a] - rf.jamming.Z_J, "P": s["P"][a],
-            "a": s["asphericity_soft"][a], "l": s["rel_contact_length"][a], "c_mean": s["vm_mean_soft"][a],
-            "c_std": s["vm_std_soft"][a]}  # fmt: skip
+    cols = {
+        "dphi": s["phi"][a] - rf.jamming.phi_J,
+        "dz": s["Z"][a] - rf.jamming.Z_J,
+        "P": s["P"][a],
+        "a": s["asphericity_soft"][a],
+        "l": s["rel_contact_length"][a],
+        "c_mean": s["vm_mean_soft"][a],
+        "c_std": s["vm_std_soft"][a],
+    }
     xx, yy = cols[x] * xscale, cols[y] * yscale
     ok = np.isfinite(xx) & np.isfinite(yy)
     if log:
@@ -95,12 +101,16 @@ def test_the_fits_drawn_are_the_fits_made(drawn):
     # 2a: the joint power law, quoted in the legend
     ln = fit["fig2a_coordination"]["fit"]
     np.testing.assert_allclose(ln.get_ydata(), comp.power_law.predict(ln.get_xdata()))
-    assert f"$\\alpha$ = {comp.power_law['alpha']:.2f} ± {comp.power_law.stderr['alpha']:.2f}" in ln.get_label()
+    assert (
+        f"$\\alpha$ = {comp.power_law['alpha']:.2f} ± {comp.power_law.stderr['alpha']:.2f}" in ln.get_label()
+    )
     # 2b: eq. (1) per κ with that run's phi_J, Z_J, the joint k and its fitted phi_max
     for k, rf in comp.runs.items():
         ln = fit["fig2b_compaction"][f"eq1:{k:.3g}"]
         p = dict(rf.compaction.fixed, **rf.compaction.params)
-        np.testing.assert_allclose(ln.get_ydata(), compaction_pressure(rf.jamming.phi_J + ln.get_xdata(), **p) / 1e3)
+        np.testing.assert_allclose(
+            ln.get_ydata(), compaction_pressure(rf.jamming.phi_J + ln.get_xdata(), **p) / 1e3
+        )
         assert p["k"] == comp.power_law["k"] and f"κ = {k:.3g}" in ln.get_label()
         # 3a, 3b: each run's linear laws
         ln = fit["fig3a_asphericity"][f"fit:{k:.3g}"]
@@ -113,7 +123,9 @@ def test_the_fits_drawn_are_the_fits_made(drawn):
         ax = figs.drawn[name].figure.axes[0]
         assert fit[name]["C_c"].get_xdata()[0] == c.C_c
         band = next(p for p in ax.patches if p.get_gid() == "C_c band")
-        np.testing.assert_allclose([band.get_x(), band.get_x() + band.get_width()], [c.C_c - c.C_c_stderr, c.C_c + c.C_c_stderr])
+        np.testing.assert_allclose(
+            [band.get_x(), band.get_x() + band.get_width()], [c.C_c - c.C_c_stderr, c.C_c + c.C_c_stderr]
+        )
     ln = fit["fig4b_strain_packing"]["fit"]
     np.testing.assert_allclose(ln.get_ydata(), c.small_strain.predict(ln.get_xdata()))
     # 4c: the joint linear law, up to the largest cut-off
@@ -123,9 +135,14 @@ def test_the_fits_drawn_are_the_fits_made(drawn):
     assert ln.get_xdata().max() == pytest.approx(max(r.vm_std["x_end"] for r in comp.runs.values()))
 
 
-@pytest.mark.parametrize("name,quantity", [("fig3a_inset_asphericity_slope", "asphericity_slope"),
-                                           ("fig3b_inset_contact_length_slope", "contact_length_slope"),
-                                           ("fig4c_inset_vm_std_cutoff", "vm_std_cutoff")])  # fmt: skip
+@pytest.mark.parametrize(
+    "name,quantity",
+    [
+        ("fig3a_inset_asphericity_slope", "asphericity_slope"),
+        ("fig3b_inset_contact_length_slope", "contact_length_slope"),
+        ("fig4c_inset_vm_std_cutoff", "vm_std_cutoff"),
+    ],
+)
 def test_insets_are_figures_of_their_own(drawn, name, quantity):
     comp, figs, _ = drawn
     ax = figs.drawn[name].figure.axes[0]
@@ -148,19 +165,28 @@ def test_an_inset_inside_its_figure(drawn, tmp_path):
 
 
 def test_nan_is_logged_and_a_curve_without_points_is_named(tmp_path, caplog):
-    curves = {0.3: {"eps": [0.0, 0.01, np.nan, 0.03], "f": [0.0, 1.0, 2.0, np.nan]},
-              0.7: {"eps": [np.nan, np.nan], "f": [1.0, 2.0]}}  # fmt: skip
+    curves = {
+        0.3: {"eps": [0.0, 0.01, np.nan, 0.03], "f": [0.0, 1.0, 2.0, np.nan]},
+        0.7: {"eps": [np.nan, np.nan], "f": [1.0, 2.0]},
+    }
     with caplog.at_level(logging.INFO, logger="metrics.figures"):
         d = fg.plot_force_strain(curves, tmp_path / "f", formats=("png",))
     lines = data_lines(d.figure.axes[0])
     assert lines["data:0.3"].get_label() == "κ = 0.3 (2 NaN not drawn)"
     np.testing.assert_array_equal(lines["data:0.3"].get_xydata(), [[0.0, 0.0], [0.01, 1.0]])
-    assert lines["data:0.7"].get_label() == "κ = 0.7 (no point to draw)" and len(lines["data:0.7"].get_xdata()) == 0
+    assert (
+        lines["data:0.7"].get_label() == "κ = 0.7 (no point to draw)"
+        and len(lines["data:0.7"].get_xdata()) == 0
+    )
     assert len(d.notes) == 2 and all(n in caplog.text for n in d.notes)
     # on log axes, points that are not positive are dropped and named the same way
-    d = fg.plot_coordination({0.5: {"dphi": [0.0, 0.01, 0.02], "dz": [0.0, 0.1, -0.1]}}, tmp_path / "c", formats=("png",))
+    d = fg.plot_coordination(
+        {0.5: {"dphi": [0.0, 0.01, 0.02], "dz": [0.0, 0.1, -0.1]}}, tmp_path / "c", formats=("png",)
+    )
     assert data_lines(d.figure.axes[0])["data:0.5"].get_label() == "κ = 0.5 (2 not positive not drawn)"
-    d = fg.plot_coordination({0.5: {"dphi": [-0.01, 0.0], "dz": [0.1, 0.2]}}, tmp_path / "c0", formats=("png",))
+    d = fg.plot_coordination(
+        {0.5: {"dphi": [-0.01, 0.0], "dz": [0.1, 0.2]}}, tmp_path / "c0", formats=("png",)
+    )
     assert d.notes == ["κ = 0.5: 2 not positive of 2 points of dz against dphi not drawn"]  # drawn, empty
 
 
@@ -172,8 +198,13 @@ def test_missing_curve_key_is_reported(tmp_path):
 def test_one_run_and_no_jamming(tmp_path):
     """One run: no κ series figure (named); a run without a jamming point: no curve, and the caption says so."""
     s = kr.summary(0.5)
-    one = fg.draw_letter_figures(mk.fit_runs({0.5: s}, jamming_pressure=kr.THRESHOLD), tmp_path / "one", formats=("png",))
-    assert "two runs or more" in one.skipped["fig3a_inset_asphericity_slope"] and "fig2a_coordination" in one.drawn
+    one = fg.draw_letter_figures(
+        mk.fit_runs({0.5: s}, jamming_pressure=kr.THRESHOLD), tmp_path / "one", formats=("png",)
+    )
+    assert (
+        "two runs or more" in one.skipped["fig3a_inset_asphericity_slope"]
+        and "fig2a_coordination" in one.drawn
+    )
     none = mk.fit_runs({0.5: dict(s, P=np.full(s["P"].size, np.nan))})
     res = fg.draw_letter_figures(none, tmp_path / "none", formats=("png",), insets=False)
     assert list(res.drawn) == ["fig1c_force_strain"] and "jamming point" in res.skipped["fig2a_coordination"]
@@ -189,7 +220,9 @@ def _grains():
     """Three soft grains with a known, uniform von Mises value each, one rigid; DIC points well inside."""
     rng = np.random.default_rng(2)
     out = []
-    for i, (cx, cy, r) in enumerate([(60.0, 60.0, 40.0), (141.0, 60.0, 40.0), (60.0, 148.0, 45.0), (150.0, 150.0, 45.0)]):
+    for i, (cx, cy, r) in enumerate(
+        [(60.0, 60.0, 40.0), (141.0, 60.0, 40.0), (60.0, 148.0, 45.0), (150.0, 150.0, 45.0)]
+    ):
         t = np.linspace(0, 2 * np.pi, 300, endpoint=False)
         b = np.column_stack([cx + r * np.cos(t), cy + 1.02 * r * np.sin(t)])
         rr, th = (r - 9.0) * np.sqrt(rng.uniform(0, 1, 150)), rng.uniform(0, 2 * np.pi, 150)
@@ -214,7 +247,9 @@ def test_field_map_fills_each_grain_to_its_boundary(tmp_path):
     image = np.arange(110 * 120, dtype=np.uint16).reshape(110, 120)  # a frame of 220 x 240 px, downsampled
     contacts = find_contacts([p["boundary"] for p in parts], tolerance=3.0)
     assert contacts.n_contacts >= 2
-    d = fg.plot_field_map(parts, tmp_path / "fig1b", image=image, factor=f, contacts=contacts, pixel_size_mm=s)
+    d = fg.plot_field_map(
+        parts, tmp_path / "fig1b", image=image, factor=f, contacts=contacts, pixel_size_mm=s
+    )
     ax = d.figure.axes[0]
     imgs = {im.get_gid(): im for im in ax.images}
     rows, cols = _cols_rows(imgs["raw"], f, s)
@@ -269,7 +304,11 @@ def test_field_map_of_a_500_mpx_frame_is_legible(tmp_path):
     cols = shape[1] // f
     t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     r = 945.0  # one row of grains across the frame (a band of it, to keep the test small)
-    parts = [{"boundary": np.column_stack([cx + r * np.cos(t), 1000.0 + r * np.sin(t)]), "rigid": True}
-             for cx in np.arange(1000.0, 25000.0, 1900.0)]  # fmt: skip
-    d = fg.plot_field_map(parts, tmp_path / "big", image=np.zeros((2000 // f, cols), np.uint8), factor=f, formats=("png",))
+    parts = [
+        {"boundary": np.column_stack([cx + r * np.cos(t), 1000.0 + r * np.sin(t)]), "rigid": True}
+        for cx in np.arange(1000.0, 25000.0, 1900.0)
+    ]
+    d = fg.plot_field_map(
+        parts, tmp_path / "big", image=np.zeros((2000 // f, cols), np.uint8), factor=f, formats=("png",)
+    )
     assert imread(d[0]).shape[1] >= 0.95 * cols  # the grains' extent: ~97 % of the frame's width

@@ -55,8 +55,11 @@ def test_per_kappa_fits_recover_each_run(comparison):
 
 
 def test_saturation_points_of_the_kappa_series(comparison):
-    for name, plateau in (("asphericity_slope", kr.A_PLATEAU), ("contact_length_slope", kr.L_PLATEAU),
-                          ("vm_std_cutoff", kr.cutoff(1.0))):  # fmt: skip
+    for name, plateau in (
+        ("asphericity_slope", kr.A_PLATEAU),
+        ("contact_length_slope", kr.L_PLATEAU),
+        ("vm_std_cutoff", kr.cutoff(1.0)),
+    ):
         ser = comparison.series[name]
         np.testing.assert_array_equal(ser.kappa, sorted(kr.KAPPAS))
         sat = ser.saturation
@@ -87,8 +90,12 @@ def test_fits_that_cannot_be_made_say_why():
     assert all(np.isnan(v) and np.isnan(e) for v, e in rf.quantities().values())
     assert rf.reason("phi_max") == rf.reasons["compaction"]
     # kappa = 0: no soft grain, so no eq. (1), no asphericity, no strain
-    rigid = dict(s, asphericity_soft=np.full(s["P"].size, np.nan), vm_mean_soft=np.full(s["P"].size, np.nan),
-                 vm_std_soft=np.full(s["P"].size, np.nan))  # fmt: skip
+    rigid = dict(
+        s,
+        asphericity_soft=np.full(s["P"].size, np.nan),
+        vm_mean_soft=np.full(s["P"].size, np.nan),
+        vm_std_soft=np.full(s["P"].size, np.nan),
+    )
     c = mk.fit_runs({0.0: rigid, 1.0: kr.summary(1.0)}, jamming_pressure=kr.THRESHOLD, laws=kr.LAWS)
     r0 = c.runs[0.0]
     assert "kappa must be positive" in r0.reasons["compaction"]
@@ -110,9 +117,19 @@ def test_compare_fits_against_truth():
     measured = mk.fit_run(kr.summary(0.6, seed=4), kappa=0.6, jamming_pressure=kr.THRESHOLD, laws=kr.LAWS)
     rows = {a.quantity: a for a in mk.compare_fits(measured, truth, n_sigma=5.0)}
     kw = {"kappa": 0.6, "jamming_pressure": kr.THRESHOLD, "laws": kr.LAWS, "n_sigma": 5.0}
-    assert mk.compare_summaries(kr.summary(0.6, seed=4), kr.summary(0.6, noise=0.01), **kw) == list(rows.values())
+    assert mk.compare_summaries(kr.summary(0.6, seed=4), kr.summary(0.6, noise=0.01), **kw) == list(
+        rows.values()
+    )
     assert list(rows) == list(mk.QUANTITIES)
-    for q in ("phi_max", "asphericity_slope", "contact_length_slope", "C_c", "vm_std_slope", "vm_std_cutoff", "k"):
+    for q in (
+        "phi_max",
+        "asphericity_slope",
+        "contact_length_slope",
+        "C_c",
+        "vm_std_slope",
+        "vm_std_cutoff",
+        "k",
+    ):
         assert rows[q].agree, rows[q]
     assert rows["phi_J"].n_sigma == 0.0 and rows["phi_J"].agree
     # a measurement whose asphericity slope is 20 % off disagrees, and says by how much
@@ -122,6 +139,8 @@ def test_compare_fits_against_truth():
     a = {x.quantity: x for x in mk.compare_fits(bad, truth)}["asphericity_slope"]
     assert a.agree is False and a.n_sigma > 10
     # a quantity one side could not fit: no verdict, and the reason
-    none = mk.fit_run(dict(kr.summary(0.6), vm_std_soft=np.full(33, np.nan)), kappa=0.6, jamming_pressure=kr.THRESHOLD)
+    none = mk.fit_run(
+        dict(kr.summary(0.6), vm_std_soft=np.full(33, np.nan)), kappa=0.6, jamming_pressure=kr.THRESHOLD
+    )
     v = {x.quantity: x for x in mk.compare_fits(none, truth)}["vm_std_cutoff"]
     assert v.agree is None and "measured: fit_linear_regime_end" in v.reason
