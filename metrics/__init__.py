@@ -11,13 +11,15 @@ Modules
 - `metrics.observables`: everything one frame yields (strain fields, boundaries, packing fraction,
   contacts, coordination, soft-grain statistics) as one typed `FrameObservables`.
 - `metrics.laws`: compaction law (eq. 1) and the fits, each returning a frozen `FitResult`.
-- `metrics.figures`: the letter's figures (imported on demand: ``from metrics import figures``).
+- `metrics.kappa`: several runs, one per softness ratio κ: per-run and joint fits, κ series, truth comparison.
+- `metrics.figures`: the letter's figures, for one run or several (imported on demand: ``from metrics import
+  figures``).
 - `metrics.config`: tunables and calibration defaults (`MetricsSettings`: those a run chooses).
 
 Lengths are in px unless a function says otherwise; forces in N, stresses in Pa.
 """
 
-from metrics import config
+from metrics import config, kappa
 from metrics.config import MetricsSettings
 from metrics.contacts import Contacts, Coordination, contact_length_along, coordination, find_contacts
 from metrics.fields import (
@@ -76,6 +78,7 @@ __all__ = [
     "GrainObservables",
     "frame_box",
     "frame_observables",
+    "kappa",
     "Contacts",
     "Coordination",
     "contact_length_along",
