@@ -99,8 +99,11 @@ class IcgnOptions(NamedTuple):
 
 
 _INT_OPTIONS = ("half", "order", "max_iterations", "min_valid")
-#: reassociation and contraction only: NaN/inf checks must survive (no "nnan"/"ninf")
-FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
+#: reassociation only: NaN/inf checks must survive (no "nnan"/"ninf"), and no "contract": whether LLVM fuses a
+#: multiply-add into an FMA differed between the freshly JIT-compiled kernel and the same kernel loaded from
+#: numba's cache (u differed by ~1e-15 px between a cold-cache run and a warm one, so a run resumed or sent to
+#: dask workers did not reproduce the local run bit for bit); without it both give identical results
+FASTMATH = {"reassoc", "arcp", "nsz"}
 
 
 # ----------------------------------------------------------------------------------- small linear algebra
