@@ -7,6 +7,7 @@ from scipy import ndimage
 
 from dic.kernels.bspline import PAD
 from dic.kernels.nodes import node_gradients
+from dic.kernels.prefilter import spline_coefficients, spline_coefficients_serial
 
 __all__ = ["coefficients", "gradients", "PAD"]
 
@@ -18,14 +19,36 @@ def coefficients(image: np.ndarray, order: int) -> np.ndarray:
     coefficient ``[i + PAD, j + PAD]`` belongs to pixel ``[i, j]``. Non-finite pixels must be replaced before
     calling (the recursive filter would spread them along their row and column).
 
+    The filter is :func:`dic.kernels.prefilter.spline_coefficients` (parallel; scipy's ``spline_filter`` runs
+    on one thread and was the largest cost of preparing a particle's ROI), which agrees with
+    :func:`coefficients_reference` to ~1e-13.
+
     Returns
     -------
     ndarray of shape (rows + 2 PAD, cols + 2 PAD), float64, C-contiguous
     """
-    img = np.asarray(image, dtype=np.float64)
-    padded = np.pad(img, PAD, mode="reflect")
-    c = ndimage.spline_filter(padded, order=order, mode="mirror", output=np.float64)
-    return np.ascontiguousarray(c)
+    img = np.asarray(image)
+    if img.dtype not in _KERNEL_DTYPES:
+        img = img.astype(np.float64)
+    kernel = spline_coefficients if img.size >= _PARALLEL_FROM else spline_coefficients_serial
+    return kernel(np.ascontiguousarray(img), _POLES[int(order)], PAD)
+
+
+def coefficients_reference(image: np.ndarray, order: int) -> np.ndarray:
+    """The same by ``scipy.ndimage.spline_filter`` (single-threaded; kept as the kernel's check)."""
+    padded = np.pad(np.asarray(image, dtype=np.float64), PAD, mode="reflect")
+    return np.ascontiguousarray(ndimage.spline_filter(padded, order=order, mode="mirror", output=np.float64))
+
+
+#: poles of the B-spline prefilters (scipy's ``ni_splines.c``)
+_POLES = {
+    3: np.array([np.sqrt(3.0) - 2.0]),
+    5: np.array([-0.430575347099973791851434783493520110, -0.043096288203264653822712376822550182]),
+}
+#: images of at least this many pixels are filtered on the numba thread pool
+_PARALLEL_FROM = 1 << 16
+#: image dtypes the prefilter kernel reads directly (others are converted to float64 first)
+_KERNEL_DTYPES = (np.dtype(np.float64), np.dtype(np.float32), np.dtype(np.uint8), np.dtype(np.uint16))
 
 
 #: derivative of the centred B-spline at the integer offsets -2..2 (cubic and quintic)

@@ -61,6 +61,23 @@ def test_bspline_interpolation_matches_scipy(order, rng):
 
 
 @pytest.mark.parametrize("order", [3, 5])
+@pytest.mark.parametrize("shape", [(8, 8), (9, 61), (70, 11), (300, 257)])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.uint8, np.uint16, np.int16])
+def test_parallel_prefilter_is_scipys_spline_filter(order, shape, dtype, rng):
+    img = (rng.random(shape) * 250).astype(dtype)
+    c = bspline.coefficients(img, order)
+    ref = bspline.coefficients_reference(img, order)
+    assert c.shape == ref.shape and c.dtype == np.float64 and c.flags.c_contiguous
+    np.testing.assert_allclose(c, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    # the thread-pool and the calling-thread versions are the same function
+    from dic.kernels.prefilter import spline_coefficients, spline_coefficients_serial
+
+    a = np.ascontiguousarray(img.astype(np.float64))
+    p = bspline._POLES[order]
+    np.testing.assert_array_equal(spline_coefficients(a, p, bspline.PAD), spline_coefficients_serial(a, p, bspline.PAD))
+
+
+@pytest.mark.parametrize("order", [3, 5])
 def test_bspline_gradients_match_finite_differences_of_the_spline(order, rng):
     img = ndimage.gaussian_filter(rng.random((30, 41)), 2.0) * 200
     c = bspline.coefficients(img, order)
