@@ -6,6 +6,7 @@ Requirements of issue 4: >= 30 touching particles, every one found and classifie
 
 from __future__ import annotations
 
+import logging
 from functools import lru_cache
 
 import numpy as np
@@ -116,6 +117,28 @@ def test_tracking_ten_steps_meets_accuracy():
     soft = np.array([kd == "soft" for kd in table.kinds])
     F_true = scene.pose(10).F[j]
     assert np.abs(tracks.matrix[10][soft] - F_true[soft]).max() < 2e-3
+
+
+def test_prediction_alone_from_the_third_frame(caplog):
+    """From the third frame on a steadily moving particle is tracked by the final IC-GN from its prediction
+    alone (no search), with the same result as the searches give, within the accuracy bounds."""
+    scene, frames, table = _scene(), _frames()[:5], _table()
+    with caplog.at_level(logging.INFO, logger="tracking.track"):
+        fast = track(frames, table)
+    lines = [r.getMessage() for r in caplog.records if "searched" in r.getMessage()]
+    n = len(table)
+    assert f" {n} searched" in lines[0], lines  # frame 1: only the reference to extrapolate from
+    assert len(lines) == 4 and all(" 0 searched" in ln for ln in lines[1:]), lines
+    slow = track(frames, table, settings=TrackSettings(predicted_zncc=1.0))
+    assert np.all(fast.ok) and np.all(slow.ok)
+    assert np.abs(fast.centroid - slow.centroid).max() < 0.02
+    assert np.abs(fast.angle - slow.angle).max() < 0.01
+    j = _match(table.centroids, scene.centers)
+    for k in range(len(frames)):
+        assert np.hypot(*(fast.centroid[k] - scene.pose(k).centroid[j]).T).max() <= 0.1
+        assert np.abs(fast.angle[k] - scene.pose(k).angle[j]).max() <= 0.05
+    with pytest.raises(ValueError, match="predicted_zncc"):
+        TrackSettings(predicted_zncc=1.5)
 
 
 def test_coarse_level_path_matches_truth():

@@ -5,6 +5,10 @@ Method (per particle, per frame):
 1. **Prediction** from the previous frames: linear extrapolation of the translation and of ``M`` (see
    :mod:`tracking.motion`) from the last two successfully tracked frames (the last one alone when there is
    only one, identity at the start).
+   From the third frame on, the prediction is tried first by the final IC-GN alone (step 5); when that
+   converges with a correlation of at least ``predicted_zncc`` the searches of steps 3-4 are skipped (a
+   steadily moving particle costs one window read and one IC-GN), and the frame's coarse level is made only
+   if some particle needs it.
 2. **Out of frame**: when less than ``min_inside`` of the predicted contour lies inside the frame, the
    particle is flagged ``OUT_OF_FRAME`` and skipped.
 3. **Coarse level** (frames longer than ``coarse_max_side``): on block-mean images of the reference and
@@ -111,6 +115,10 @@ class TrackSettings:
         The final IC-GN uses at most this many mask pixels (a regular subsample).
     gauss_size : int
         ECC's Gaussian pre-filter (odd kernel size in px, OpenCV's default is 5).
+    predicted_zncc : float
+        From a particle's third frame on (two tracked frames to extrapolate from), the final IC-GN runs
+        first from the prediction alone; when it converges with at least this correlation the searches
+        (coarse level, pyramid ECC, rotations) are skipped. 1 always searches.
     """
 
     coarse_max_side: int = 2048
@@ -128,6 +136,7 @@ class TrackSettings:
     tolerance: float = 1e-4
     max_points: int = 200_000
     gauss_size: int = 5
+    predicted_zncc: float = 0.9
 
     def __post_init__(self) -> None:
         for name in ("coarse_max_side", "max_window", "min_level_side", "max_iterations", "gauss_size"):
@@ -135,6 +144,8 @@ class TrackSettings:
                 raise ValueError(f"TrackSettings.{name}={getattr(self, name)!r}: must be >= 1")
         if self.gauss_size % 2 == 0:
             raise ValueError(f"TrackSettings.gauss_size={self.gauss_size!r}: must be odd")
+        if not 0 <= self.predicted_zncc <= 1:
+            raise ValueError(f"TrackSettings.predicted_zncc={self.predicted_zncc!r}: must be in [0, 1]")
         if self.search_margin < 0 or self.rotation_search_deg < 0 or not 0 < self.min_inside <= 1:
             raise ValueError("TrackSettings: search_margin, rotation_search_deg >= 0 and 0 < min_inside <= 1")
 
@@ -480,8 +491,15 @@ def _register(
             except cv2.error:
                 pass
         H = _frame_from(W, T_in, T_tm)
-    # finish: the engine's IC-GN (ZNSSD, cubic B-spline) at full resolution, the particle as one subset; a
-    # rigid particle keeps the rotation of the fitted affine map (its polar rotation), about the centroid
+    return _finish(tm, cur, (ix, iy), H, rigid, s)
+
+
+def _finish(tm: _Template, cur: np.ndarray, at: tuple[int, int], H: np.ndarray, rigid: bool, s: TrackSettings):
+    """The engine's IC-GN (ZNSSD, cubic B-spline) at full resolution from the frame map ``H``, the particle as
+    one subset, on ``cur`` (the current frame's window at ``at``); a rigid particle keeps the rotation of the
+    fitted affine map (its polar rotation), about the centroid. Returns ``(H, zncc, status)``."""
+    ox, oy = tm.origin
+    ix, iy = at
     T_tm, T_in = _T(ox, oy, 1.0), _T(ix, iy, 1.0)
     W0 = _warp_from(H, T_in, T_tm).astype(np.float64)
     centre = tm.center - np.array([ox, oy], dtype=np.float64)
@@ -670,10 +688,10 @@ def track(
             try:
                 if tuple(cur.shape) != tuple(ref.shape):
                     raise ValueError(f"frame {k} has shape {cur.shape}, the reference {ref.shape}")
-                coarse_cur = cur.downsample(f).astype(np.float32) if f > 1 else None
+                coarse_cur = _Lazy(lambda cur=cur: cur.downsample(f).astype(np.float32) if f > 1 else None)
                 for i, tm in enumerate(templates):
                     pred = _predict(histories[i], k, tm.center)
-                    st, H, rho = _track_one(tm, cur, coarse_cur, pred, f, s)
+                    st, H, rho = _track_one(tm, cur, coarse_cur, pred, f, s, predicted=len(histories[i]) >= 2)
                     status[k, i] = st
                     if st == TrackStatus.OK:
                         mo = ParticleMotion.from_homogeneous(H, tm.center)
@@ -687,13 +705,15 @@ def track(
             finally:
                 if not isinstance(frames[k], FrameReader):
                     cur.close()
+            n_searched = coarse_cur.calls
             bad = int(np.sum(status[k] != TrackStatus.OK))
             logger.info(
-                "frame %d/%d: %d particles tracked, %d flagged (%.2f s)",
+                "frame %d/%d: %d particles tracked, %d flagged, %d searched (%.2f s)",
                 k + 1,
                 T,
                 n - bad,
                 bad,
+                n_searched,
                 time.perf_counter() - t0,
             )
     finally:
@@ -711,13 +731,51 @@ def track(
     )
 
 
-def _track_one(tm: _Template, cur: FrameReader, coarse_cur, pred: ParticleMotion, f: int, s: TrackSettings):
+def _from_prediction(tm: _Template, cur: FrameReader, H: np.ndarray, s: TrackSettings):
+    """The final IC-GN alone, from the predicted map ``H`` (no search); ``(H, zncc, status)``."""
+    hgt, wid = tm.image.shape
+    ox, oy = tm.origin
+    mid = np.array([ox + (wid - 1) / 2.0, oy + (hgt - 1) / 2.0, 1.0])
+    d = (H @ mid)[:2] - mid[:2]
+    win, at = _read_input(cur, (ox + int(round(d[0])), oy + int(round(d[1]))), (hgt, wid))
+    return _finish(tm, win, at, H, tm.rigid or not s.affine_soft, s)
+
+
+class _Lazy:
+    """A value made on the first call (the frame's coarse level, needed only by the particles that search);
+    ``calls`` counts the calls."""
+
+    def __init__(self, make):
+        self.make, self.calls, self.done, self.value = make, 0, False, None
+
+    def __call__(self):
+        self.calls += 1
+        if not self.done:
+            self.value, self.done = self.make(), True
+        return self.value
+
+
+def _track_one(tm: _Template, cur: FrameReader, coarse_cur, pred: ParticleMotion, f: int, s: TrackSettings,
+               predicted: bool = False):
+    """Track one particle in one frame from the prediction ``pred``; ``coarse_cur()`` gives the frame's coarse
+    level (made on first use). ``predicted``: ``pred`` extrapolates tracked motion, so the final IC-GN is tried
+    from it first, and the searches run only when it does not converge to ``predicted_zncc``."""
     if _inside_fraction(pred.apply(tm.contour), cur.shape) < s.min_inside:
         return TrackStatus.OUT_OF_FRAME, None, float("nan")
     H = pred.homogeneous()
-    if coarse_cur is not None:
-        H = _coarse_step(tm, coarse_cur, H, f, s)
-    H, rho, st = _register(tm, cur, H, s)
+    st = None
+    if predicted and s.predicted_zncc < 1.0:
+        Hp, rho, st = _from_prediction(tm, cur, H, s)
+        if st == TrackStatus.OK and np.isfinite(rho) and rho >= s.predicted_zncc:
+            H = Hp
+        else:
+            logger.debug("particle %d: the prediction alone gives zncc %.3f; searching", tm.index, rho)
+            st = None
+    if st is None:
+        coarse = coarse_cur()
+        if coarse is not None:
+            H = _coarse_step(tm, coarse, H, f, s)
+        H, rho, st = _register(tm, cur, H, s)
     if st != TrackStatus.OK:
         return st, None, rho
     if not np.isfinite(rho) or rho < s.min_zncc:
