@@ -1,18 +1,26 @@
-"""Throughput of the per-particle pipeline on a synthetic 500 Mpx BigTIFF frame pair, read by tiles.
+"""Throughput of the per-particle pipeline on a synthetic 500 Mpx BigTIFF sequence, read by tiles.
 
-    python bench/bench_pipeline_500mpx.py                     # 25 704 x 19 467 px (94.5 px/mm, 2400 dpi)
-    python bench/bench_pipeline_500mpx.py --px-per-mm 20      # ~22 Mpx, a quick run
+    python bench/bench_pipeline_500mpx.py                     # 4 frames of 25 704 x 19 467 px (94.5 px/mm)
+    python bench/bench_pipeline_500mpx.py --quick             # 4 frames at 20 px/mm (~22 Mpx), a few minutes
+    python bench/bench_pipeline_500mpx.py --grid-step 12      # the default DIC grid of dic-run
+    python bench/bench_pipeline_500mpx.py --threads 1         # one numba thread (parallel efficiency)
 
 The frames are :func:`synthetic.scene.make_scene`'s compaction experiment with the letter's box (73 speckled
-particles of 20 and 30 mm, 22 rigid) at piston steps 0 and 2, uint8 tiled (512 px) BigTIFF, rendered once in
-a separate process and cached under ``bench/cache/`` (shared with ``bench_tracking_memory.py``).
+particles of 20 and 30 mm, 22 rigid) at piston steps 0, 2, 4, ... (``--frames``, at least 4 so that the
+per-frame costs separate from the reference's), uint8 tiled (512 px) BigTIFF, rendered once in a separate
+process and cached under ``bench/cache/`` (shared with ``bench_tracking_memory.py``).
 
 The measured process (a fresh child, so its peak resident memory is the pipeline's alone) runs
-``pipeline.run_particles`` on the pair: segmentation, tracking, one task per particle (its ROI windows
-only), metrics, report. Reported: time per phase (segmentation, tracking, reading ROIs, DIC, metrics),
-points of interest and POI/s, and the child's peak RSS (``getrusage``), which must stay under 4 GB; no step
-loads the whole frame as floats (segmentation works on a downsampled level, ROIs are cut by windows).
-The DIC displacement error against the scene's exact motion is printed as a check.
+``pipeline.run_particles`` on the sequence: segmentation, tracking, one task per particle (its ROI windows
+only), metrics, report. Reported: time per phase and per frame (tracking from its log, reading ROIs, DIC and
+metrics from the run file's per-frame timings), the steady frame time (the mean over the frames after the
+first tracked one: from there tracking runs from its predictions) and the projection of a 90-frame
+experiment at this grid step and at the other one (12 <-> 24 px: the DIC part scaled by the number of points,
+the rest unchanged), the DIC phase broken down (the IC-GN kernel itself, B-spline prefilter, node gradients,
+FFT starts, the rest) with the kernel's share of it (the DIC phase's POI/s over the bare kernel's on the same
+points), and the child's peak RSS (``getrusage``), which must stay under 4 GB. The DIC displacement error
+against the scene's exact motion is printed as a check. Numba compiles on the first use of a kernel (cached
+on disk): run once to warm the cache, the second run is the measurement (the warm-up is printed apart).
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import argparse
 import json
 import logging
 import multiprocessing as mp
+import re
 import resource
 import sys
 import time
@@ -35,31 +44,95 @@ from bench.bench_tracking_memory import CACHE, _paths, _render, _scene  # noqa: 
 logger = logging.getLogger("bench_pipeline_500mpx")
 
 
-def _run(paths: list[str], out: str, sets: dict, result: str) -> None:
-    """Child process: the pipeline, then its peak RSS."""
+class _FrameLog(logging.Handler):
+    """Collects tracking's per-frame lines: ``frame k/T: ... (x s)``."""
+
+    def __init__(self):
+        super().__init__()
+        self.seconds: dict[int, float] = {}
+        self.searched: dict[int, int] = {}
+
+    def emit(self, record):
+        m = re.match(r"frame (\d+)/\d+: .*?(?:(\d+) searched )?\(([\d.]+) s\)", record.getMessage())
+        if m:
+            self.seconds[int(m.group(1)) - 1] = float(m.group(3))
+            if m.group(2) is not None:
+                self.searched[int(m.group(1)) - 1] = int(m.group(2))
+
+
+def _timed(module, name: str, spent: dict, phase: list) -> None:
+    """Replace ``module.name`` by a wrapper adding its run time to ``spent[name]`` while ``phase[0]`` is true
+    (the DIC breakdown: the correlation of the particles, not tracking's calls)."""
+    fn = getattr(module, name)
+
+    def wrapper(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            if phase[0]:
+                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+
+    setattr(module, name, wrapper)
+
+
+def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | None) -> None:
+    """Child process: the pipeline, then its peak RSS, tracking's per-frame times and the DIC breakdown."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for noisy in ("matplotlib", "PIL", "numba"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
+    if threads:
+        import numba
+
+        numba.set_num_threads(threads)
+    from importlib import import_module
+
+    import pipeline.run as prun
     from pipeline.config import build
     from pipeline.run import run_particles
 
+    correlate, bspline = import_module("dic.correlate"), import_module("dic.bspline")  # the modules
+    spent: dict[str, float] = {}
+    phase = [False]
+    for module, name in ((correlate, "icgn"), (correlate, "integer_search"), (bspline, "coefficients"),
+                         (bspline, "gradients")):
+        _timed(module, name, spent, phase)
+    correlate_all = prun._correlate_all
+
+    def in_dic(*a, **k):
+        phase[0] = True
+        try:
+            return correlate_all(*a, **k)
+        finally:
+            phase[0] = False
+
+    prun._correlate_all = in_dic
+    frames = _FrameLog()
+    logging.getLogger("tracking.track").addHandler(frames)
     t = time.perf_counter()
     run_particles(paths, Path(out), config=build(sets), progress=False)
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    Path(result).write_text(json.dumps({"wall": wall, "rss": rss}))
+    Path(result).write_text(json.dumps({"wall": wall, "rss": rss, "spent": spent, "track": frames.seconds,
+                                        "searched": frames.searched}))
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--px-per-mm", type=float, default=94.5, help="scale (94.5 = 2400 dpi: ~500 Mpx frames)")
-    ap.add_argument("--step", type=int, default=2, help="piston steps (0.5 mm each) between the two frames")
+    ap.add_argument("--frames", type=int, default=4, help="frames in the sequence (reference included, >= 3)")
+    ap.add_argument("--step", type=int, default=2, help="piston steps (0.5 mm each) between frames")
     ap.add_argument("--grid-step", type=int, default=24, help="grid.step: px between DIC points in a particle")
     ap.add_argument("--subset", type=int, default=31, help="dic.subset, px")
+    ap.add_argument("--threads", type=int, default=None, help="numba threads of the pipeline (default all)")
     ap.add_argument("--compression", default=None, help="tifffile compression of the frames (default raw)")
+    ap.add_argument("--quick", action="store_true", help="20 px/mm (~22 Mpx frames): minutes, not half an hour")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    args.frames = 2
+    if args.quick:
+        args.px_per_mm = 20.0
+    if args.frames < 3:
+        ap.error("--frames must be at least 3 (the reference, the first tracked frame, a steady one)")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
 
     CACHE.mkdir(parents=True, exist_ok=True)
@@ -80,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     result = CACHE / "pipeline_result.json"
     sets = {"dic": {"subset": args.subset}, "grid": {"step": args.grid_step, "strain_window": 3.0 * args.grid_step}}
     logger.info("pipeline on %d x %d px (%.0f Mpx) frames, %d particles", *scene.shape, n_mpx, scene.n_particles)
-    child = ctx.Process(target=_run, args=([str(p) for p in paths], str(out), sets, str(result)))
+    child = ctx.Process(target=_run, args=([str(p) for p in paths], str(out), sets, str(result), args.threads))
     child.start()
     child.join()
     if child.exitcode != 0:
@@ -90,31 +163,77 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.demo import compare_with_truth
     from pipeline.store import Store
 
+    T = args.frames
     with Store(out) as store:
         a = store.attrs
-        n_points = int(store.frame_attrs(1)["n_points"])
+        fa = [store.frame_attrs(k) for k in range(T)]
         n_particles = store.n_particles
-    truth = compare_with_truth(out, scene, steps=[0, args.step])["frames"][1]
-    rows = [
-        {"phase": "segmentation (frame 0)", "s": a["seconds_segmentation"]},
-        {"phase": "tracking (frame 1)", "s": a["seconds_tracking"]},
-        {"phase": "reading ROIs (2 frames)", "s": a["seconds_io"]},
-        {"phase": "DIC (reference + 1 frame)", "s": a["seconds_dic"]},
-        {"phase": "metrics (2 frames)", "s": a["seconds_metrics"]},
-        {"phase": "total (wall)", "s": res["wall"]},
-    ]
-    print(f"\nmachine: {machine()}")
-    print(f"frames: 2 x {scene.shape[1]} x {scene.shape[0]} px = {n_mpx:.0f} Mpx uint8, tiled BigTIFF "
-          f"({args.compression or 'raw'}); {n_particles} particles found of {scene.n_particles}; subset "
-          f"{args.subset} px, grid step {args.grid_step} px")
-    print(table(rows, [("phase", ""), ("s", ".1f")]).replace("| s |", "| time (s) |"))
-    print(f"points of interest: {n_points} in frame 1 ({truth['converged']:.1%} converged); DIC "
-          f"{a['poi_per_second']:,.0f} POI/s (including each ROI's B-spline and FFT start); displacement error "
-          f"against the exact motion: RMS {truth['disp_rms']:.4f} px, max {truth['disp_max']:.3f} px; von Mises "
-          f"RMS {truth['vm_rms']:.1e}")
+    n_points = int(fa[1]["n_points"])
+    truth = compare_with_truth(out, scene, steps=[k * args.step for k in range(T)])["frames"]
+    track_s = {int(k): v for k, v in res["track"].items()}
+    searched = {int(k): v for k, v in res["searched"].items()}
+    rows = []
+    for k in range(T):
+        tr = track_s.get(k, 0.0)
+        row = {"frame": str(k), "track": tr, "io": fa[k]["seconds_io"], "dic": fa[k]["seconds_dic"],
+               "metrics": fa[k]["seconds_metrics"], "searched": str(searched.get(k, "-"))}
+        row["total"] = row["track"] + row["io"] + row["dic"] + row["metrics"]
+        rows.append(row)
+    steady = rows[2:]
+    mean = {c: sum(r[c] for r in steady) / len(steady) for c in ("track", "io", "dic", "metrics", "total")}
+    rows.append({"frame": f"mean of {len(steady)} steady", "searched": "", **mean})
+    cols = [("frame", ""), ("track", ".1f"), ("searched", ""), ("io", ".1f"), ("dic", ".1f"), ("metrics", ".1f"),
+            ("total", ".1f")]
+    seg = float(a["seconds_segmentation"])
+    first = rows[0]["total"] + rows[1]["total"]
+    other = 12 if args.grid_step == 24 else 24
+    scale = (args.grid_step / other) ** 2
+    proj = seg + first + 88 * mean["total"]
+    proj_other = seg + first + (rows[0]["dic"] + rows[1]["dic"]) * (scale - 1) + 88 * (
+        mean["total"] + mean["dic"] * (scale - 1))
+    sp = res["spent"]
+    dic_total = float(a["seconds_dic"])
+    kernel = sp.get("icgn", 0.0)
+    poi_steady = sum(int(f["n_points"]) for f in fa[2:]) / max(sum(r["dic"] for r in steady), 1e-9)
+    print(f"\nmachine: {machine()}; load average before the run {_load()}")
+    print(f"frames: {T} x {scene.shape[1]} x {scene.shape[0]} px = {n_mpx:.0f} Mpx uint8, tiled BigTIFF "
+          f"({args.compression or 'raw'}), piston steps 0..{(T - 1) * args.step} by {args.step}; {n_particles} "
+          f"particles found of {scene.n_particles}; subset {args.subset} px, grid step {args.grid_step} px, "
+          f"numba threads {args.threads or 'all'}")
+    print(f"segmentation (frame 0): {seg:.1f} s; whole run (wall): {res['wall']:.1f} s")
+    print(table(rows, cols).replace("| track |", "| tracking (s) |").replace("| io |", "| reading ROIs (s) |")
+          .replace("| dic |", "| DIC (s) |").replace("| metrics |", "| metrics (s) |").replace("| total |",
+                                                                                             "| frame (s) |"))
+    print(f"steady frame time {mean['total']:.1f} s at grid step {args.grid_step} "
+          f"(floor: <= 40 s at step 24 on 2 cores, 500 Mpx)")
+    print(f"90-frame experiment: {proj / 3600:.2f} h at grid step {args.grid_step} (measured), "
+          f"{proj_other / 3600:.2f} h at grid step {other} (DIC scaled by the points, x{scale:.2f})")
+    rest = dic_total - kernel - sp.get("integer_search", 0.0) - sp.get("coefficients", 0.0) - sp.get(
+        "gradients", 0.0)
+    brk = [{"part": "IC-GN kernel (DIC points)", "s": kernel},
+           {"part": "B-spline prefilter", "s": sp.get("coefficients", 0.0)},
+           {"part": "node gradients", "s": sp.get("gradients", 0.0)},
+           {"part": "FFT starts", "s": sp.get("integer_search", 0.0)},
+           {"part": "DIC phase (sum of the tasks)", "s": dic_total},
+           {"part": "rest (conversions, masks, bookkeeping)", "s": rest}]
+    print(table(brk, [("part", ""), ("s", ".1f")]).replace("| s |", "| DIC phase, all frames (s) |"))
+    print(f"points of interest: {n_points} per frame; DIC phase {poi_steady:,.0f} POI/s in the steady frames; "
+          f"the kernel is {kernel / max(dic_total, 1e-9):.0%} of the DIC phase over all frames (the DIC phase "
+          f"runs at that fraction of the bare kernel's POI/s on the same points; floor 80 %)")
+    for k in range(1, T):
+        tk = truth[k]
+        print(f"frame {k}: {tk['converged']:.1%} converged; displacement error against the exact motion RMS "
+              f"{tk['disp_rms']:.4f} px, max {tk['disp_max']:.3f} px; von Mises RMS {tk['vm_rms']:.1e}")
     peak = res["rss"]
     print(f"peak RSS of the pipeline process {peak:.2f} GB -> {'PASS' if peak < 4.0 else 'FAIL'} (< 4 GB)")
     return 0 if peak < 4.0 else 1
+
+
+def _load() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "?"
 
 
 if __name__ == "__main__":
