@@ -48,6 +48,8 @@ __all__ = [
     "frame_list",
     "natural_key",
     "write_tiled_tiff",
+    "chunked_copy",
+    "striped_compressed",
     "downsampled_shape",
     "to_grey",
 ]
@@ -473,3 +475,42 @@ def write_tiled_tiff(
         )
     os.replace(tmp, path)
     return path
+
+
+def striped_compressed(reader: FrameReader) -> bool:
+    """Whether ``reader`` reads a TIFF of compressed full-width strips (a scanner's file), where every window
+    decodes whole strips of the frame's width: the layout :func:`chunked_copy` transcodes."""
+    if reader.mode != "segments" or reader._page.is_tiled:
+        return False
+    return int(reader._page.compression) != 1
+
+
+def chunked_copy(path: str | os.PathLike, cache_dir: str | os.PathLike, *, tile: int = 512) -> Path:
+    """``path`` itself, or, for a striped compressed TIFF (:func:`striped_compressed`), its tiled uncompressed
+    BigTIFF copy in ``cache_dir`` (written once, band by band, each strip decoded once; reused while the
+    source's size and modification time are the same: a run that resumes finds it).
+
+    The copy holds the grey frame by the colour rule of this module (what every reader of the source gets
+    without ``channel=``), so reading a window of it returns the same pixels as reading the source.
+    """
+    src = Path(path)
+    with open_frame(src) as reader:
+        if not striped_compressed(reader):
+            return src
+        st = src.stat()
+        out = Path(cache_dir) / f"{src.stem}_{st.st_size:x}_{st.st_mtime_ns:x}_tiled.tif"
+        if out.exists():
+            return out
+        out.parent.mkdir(parents=True, exist_ok=True)
+        rows, cols = reader.shape
+
+        def tiles() -> Iterator[np.ndarray]:
+            for r0 in range(0, rows, tile):
+                band = reader.read(r0, min(r0 + tile, rows), 0, cols)
+                for c0 in range(0, cols, tile):
+                    yield band[:, c0 : c0 + tile]
+
+        write_tiled_tiff(out, (rows, cols), tiles(), dtype=reader.dtype, tile=tile,
+                         description=f"tiled copy of {src.name}")
+    logger.info("%s: striped and compressed; tiled copy written to %s", src, out)
+    return out

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import metrics
-from dic.frames import open_frame
+from dic.frames import chunked_copy, open_frame, striped_compressed
 from pipeline.config import RunConfig
 from pipeline.store import Store
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
@@ -174,10 +174,31 @@ def run_particles(
         out.parent.mkdir(parents=True, exist_ok=True)
         store = Store.create(out, config=cfg.to_dict(), frames=paths)
     try:
-        _run(store, paths, cfg, forces, progress, executor, t_start)
+        _run(store, _readable(paths, out, progress), cfg, forces, progress, executor, t_start)
     finally:
         store.close()
     return out
+
+
+def _readable(paths: list[str], out: Path, progress) -> list[str]:
+    """The frames as the tasks read them: a striped compressed TIFF (a scanner's file, where every particle's
+    window would decode full-width strips) is transcoded once to a tiled copy in ``<out stem>_frames/`` beside
+    the output (:func:`dic.frames.chunked_copy`; ``--resume`` reuses it), other frames are read in place."""
+    with open_frame(paths[0]) as reader:
+        if not striped_compressed(reader):  # frames of one run come from one scanner: the first tells
+            return paths
+    cache = out.with_name(out.stem + "_frames")
+    log.info("frames are striped and compressed: transcoding each once to a tiled copy in %s", cache)
+    bar = _Progress("transcoding", "frame", len(paths), 0, progress)
+    done = []
+    try:
+        for p in paths:
+            t = time.perf_counter()
+            done.append(str(chunked_copy(p, cache)))
+            bar.update(f"{Path(p).name} in {time.perf_counter() - t:.1f} s")
+    finally:
+        bar.close()
+    return done
 
 
 def _segment_and_track(store: Store, paths, cfg: RunConfig):

@@ -176,3 +176,30 @@ def test_scene_write_equals_render(tmp_path):
     with open_frame(path) as reader:
         np.testing.assert_array_equal(reader.read_full(), frame)
         np.testing.assert_array_equal(reader.read(60, 200, 35, 301), frame[60:200, 35:301])
+
+
+@pytest.mark.parametrize("colour", [False, True])
+def test_striped_compressed_frames_get_one_tiled_copy(tmp_path, colour):
+    """A scanner's striped LZW/Deflate TIFF is transcoded once to a tiled copy that reads the same pixels
+    (colour by the grey rule); the copy is reused; tiled, raw and non-TIFF frames are read in place."""
+    from dic.frames import chunked_copy, striped_compressed
+
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 65535, (700, 530, 3) if colour else (700, 530), dtype=np.uint16)
+    src = tmp_path / "scan.tif"
+    tifffile.imwrite(src, img, rowsperstrip=16, compression="lzw", photometric="rgb" if colour else None)
+    with open_frame(src) as r:
+        assert striped_compressed(r)
+        whole = r.read_full()
+    cache = tmp_path / "cache"
+    copy = chunked_copy(src, cache)
+    assert copy.parent == cache and copy != src
+    with open_frame(copy) as r:
+        assert not striped_compressed(r) and r.shape == (700, 530) and r.dtype == np.uint16
+        np.testing.assert_array_equal(r.read_full(), whole)
+        np.testing.assert_array_equal(r.read(123, 456, 7, 519), whole[123:456, 7:519])
+    mtime = copy.stat().st_mtime_ns
+    assert chunked_copy(src, cache) == copy and copy.stat().st_mtime_ns == mtime  # reused, not rewritten
+    for name, opts in [("raw.tif", {"rowsperstrip": 16}), ("tiled.tif", {"tile": (64, 64), "compression": "zlib"})]:
+        tifffile.imwrite(tmp_path / name, img, photometric="rgb" if colour else None, **opts)
+        assert chunked_copy(tmp_path / name, cache) == tmp_path / name
