@@ -4,6 +4,7 @@
     python bench/bench_pipeline_500mpx.py --quick             # 4 frames at 20 px/mm (~22 Mpx), a few minutes
     python bench/bench_pipeline_500mpx.py --grid-step 12      # the default DIC grid of dic-run
     python bench/bench_pipeline_500mpx.py --threads 1         # one numba thread (parallel efficiency)
+    python bench/bench_pipeline_500mpx.py --workers 2         # the particles on 2 dask worker processes
 
 The frames are :func:`synthetic.scene.make_scene`'s compaction experiment with the letter's box (73 speckled
 particles of 20 and 30 mm, 22 rigid) at piston steps 0, 2, 4, ... (``--frames``, at least 4 so that the
@@ -76,7 +77,7 @@ def _timed(module, name: str, spent: dict, phase: list) -> None:
     setattr(module, name, wrapper)
 
 
-def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | None) -> None:
+def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | None, workers: int | None) -> None:
     """Child process: the pipeline, then its peak RSS, tracking's per-frame times and the DIC breakdown."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for noisy in ("matplotlib", "PIL", "numba"):
@@ -110,10 +111,18 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
     frames = _FrameLog()
     logging.getLogger("tracking.track").addHandler(frames)
     t = time.perf_counter()
-    run_particles(paths, Path(out), config=build(sets), progress=False)
+    if workers:  # as dic-run --workers N: a local cluster of N single-threaded worker processes
+        from dask.distributed import Client, LocalCluster
+
+        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                          dashboard_address=None) as cluster, Client(cluster) as client:
+            run_particles(paths, Path(out), config=build(sets), progress=False, executor=client)
+    else:
+        run_particles(paths, Path(out), config=build(sets), progress=False)
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-    Path(result).write_text(json.dumps({"wall": wall, "rss": rss, "spent": spent, "track": frames.seconds,
+    rss_workers = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # the largest finished child
+    Path(result).write_text(json.dumps({"wall": wall, "rss": rss, "rss_workers": rss_workers, "spent": spent, "track": frames.seconds,
                                         "searched": frames.searched}))
 
 
@@ -125,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--grid-step", type=int, default=24, help="grid.step: px between DIC points in a particle")
     ap.add_argument("--subset", type=int, default=31, help="dic.subset, px")
     ap.add_argument("--threads", type=int, default=None, help="numba threads of the pipeline (default all)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="run the particles on a local dask cluster of N worker processes (as dic-run --workers N)")
     ap.add_argument("--compression", default=None, help="tifffile compression of the frames (default raw)")
     ap.add_argument("--quick", action="store_true", help="20 px/mm (~22 Mpx frames): minutes, not half an hour")
     ap.add_argument("--seed", type=int, default=0)
@@ -153,7 +164,8 @@ def main(argv: list[str] | None = None) -> int:
     result = CACHE / "pipeline_result.json"
     sets = {"dic": {"subset": args.subset}, "grid": {"step": args.grid_step, "strain_window": 3.0 * args.grid_step}}
     logger.info("pipeline on %d x %d px (%.0f Mpx) frames, %d particles", *scene.shape, n_mpx, scene.n_particles)
-    child = ctx.Process(target=_run, args=([str(p) for p in paths], str(out), sets, str(result), args.threads))
+    child = ctx.Process(target=_run, args=([str(p) for p in paths], str(out), sets, str(result), args.threads,
+                                               args.workers))
     child.start()
     child.join()
     if child.exitcode != 0:
@@ -199,7 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"frames: {T} x {scene.shape[1]} x {scene.shape[0]} px = {n_mpx:.0f} Mpx uint8, tiled BigTIFF "
           f"({args.compression or 'raw'}), piston steps 0..{(T - 1) * args.step} by {args.step}; {n_particles} "
           f"particles found of {scene.n_particles}; subset {args.subset} px, grid step {args.grid_step} px, "
-          f"numba threads {args.threads or 'all'}")
+          f"numba threads {args.threads or 'all'}, " + (f"{args.workers} dask workers (the DIC breakdown below "
+                                                         "sees only this process: zeros)" if args.workers
+                                                         else "particles in this process"))
     print(f"segmentation (frame 0): {seg:.1f} s; whole run (wall): {res['wall']:.1f} s")
     print(table(rows, cols).replace("| track |", "| tracking (s) |").replace("| io |", "| reading ROIs (s) |")
           .replace("| dic |", "| DIC (s) |").replace("| metrics |", "| metrics (s) |").replace("| total |",
@@ -225,7 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"frame {k}: {tk['converged']:.1%} converged; displacement error against the exact motion RMS "
               f"{tk['disp_rms']:.4f} px, max {tk['disp_max']:.3f} px; von Mises RMS {tk['vm_rms']:.1e}")
     peak = res["rss"]
-    print(f"peak RSS of the pipeline process {peak:.2f} GB -> {'PASS' if peak < 4.0 else 'FAIL'} (< 4 GB)")
+    if args.workers:
+        peak = peak + args.workers * res["rss_workers"]
+        print(f"peak RSS: pipeline process {res['rss']:.2f} GB, largest worker {res['rss_workers']:.2f} GB")
+    print(f"peak RSS of the pipeline{' and its workers' if args.workers else ' process'} {peak:.2f} GB -> "
+          f"{'PASS' if peak < 4.0 else 'FAIL'} (< 4 GB)")
     return 0 if peak < 4.0 else 1
 
 

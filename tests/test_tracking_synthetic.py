@@ -129,6 +129,9 @@ def test_prediction_alone_from_the_third_frame(caplog):
     n = len(table)
     assert f" {n} searched" in lines[0], lines  # frame 1: only the reference to extrapolate from
     assert len(lines) == 4 and all(" 0 searched" in ln for ln in lines[1:]), lines
+    one = track(frames, table, settings=TrackSettings(threads=1))  # particles one after the other
+    for name in ("translation", "matrix", "zncc", "status"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(fast, name))
     slow = track(frames, table, settings=TrackSettings(predicted_zncc=1.0))
     assert np.all(fast.ok) and np.all(slow.ok)
     assert np.abs(fast.centroid - slow.centroid).max() < 0.02

@@ -47,8 +47,10 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -115,6 +117,9 @@ class TrackSettings:
         The final IC-GN uses at most this many mask pixels (a regular subsample).
     gauss_size : int
         ECC's Gaussian pre-filter (odd kernel size in px, OpenCV's default is 5).
+    threads : int or None
+        Particles tracked at the same time in a frame (threads); None: numba's thread count. The tracks do
+        not depend on it.
     predicted_zncc : float
         From a particle's third frame on (two tracked frames to extrapolate from), the final IC-GN runs
         first from the prediction alone; when it converges with at least this correlation the searches
@@ -137,8 +142,11 @@ class TrackSettings:
     max_points: int = 200_000
     gauss_size: int = 5
     predicted_zncc: float = 0.9
+    threads: int | None = None
 
     def __post_init__(self) -> None:
+        if self.threads is not None and int(self.threads) < 1:
+            raise ValueError(f"TrackSettings.threads={self.threads!r}: must be >= 1 or None")
         for name in ("coarse_max_side", "max_window", "min_level_side", "max_iterations", "gauss_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrackSettings.{name}={getattr(self, name)!r}: must be >= 1")
@@ -685,13 +693,23 @@ def track(
                     histories[i].append((k, np.zeros(2), np.eye(2)))
                 continue
             cur = open_frame(frames[k], channel=channel)
+            readers = _Readers(frames[k], cur, channel)
             try:
                 if tuple(cur.shape) != tuple(ref.shape):
                     raise ValueError(f"frame {k} has shape {cur.shape}, the reference {ref.shape}")
                 coarse_cur = _Lazy(lambda cur=cur: cur.downsample(f).astype(np.float32) if f > 1 else None)
+                preds = [_predict(histories[i], k, tm.center) for i, tm in enumerate(templates)]
+                known = [len(h) >= 2 for h in histories]
+
+                def one(i, preds=preds, known=known, readers=readers, coarse_cur=coarse_cur):
+                    return _track_one(templates[i], readers.get(), coarse_cur, preds[i], f, s, predicted=known[i])
+
+                # particles are independent: a thread each (the kernels and OpenCV release the GIL), results
+                # kept in particle order, so the tracks do not depend on the number of threads
+                with ThreadPoolExecutor(max(1, min(n, _threads(s)))) as pool:
+                    outcomes = list(pool.map(one, range(n)))
                 for i, tm in enumerate(templates):
-                    pred = _predict(histories[i], k, tm.center)
-                    st, H, rho = _track_one(tm, cur, coarse_cur, pred, f, s, predicted=len(histories[i]) >= 2)
+                    st, H, rho = outcomes[i]
                     status[k, i] = st
                     if st == TrackStatus.OK:
                         mo = ParticleMotion.from_homogeneous(H, tm.center)
@@ -703,6 +721,7 @@ def track(
                     elif np.isfinite(rho):
                         zncc[k, i] = rho
             finally:
+                readers.close()
                 if not isinstance(frames[k], FrameReader):
                     cur.close()
             n_searched = coarse_cur.calls
@@ -743,16 +762,54 @@ def _from_prediction(tm: _Template, cur: FrameReader, H: np.ndarray, s: TrackSet
 
 class _Lazy:
     """A value made on the first call (the frame's coarse level, needed only by the particles that search);
-    ``calls`` counts the calls."""
+    ``calls`` counts the calls. Thread-safe."""
 
     def __init__(self, make):
         self.make, self.calls, self.done, self.value = make, 0, False, None
+        self.lock = threading.Lock()
 
     def __call__(self):
-        self.calls += 1
-        if not self.done:
-            self.value, self.done = self.make(), True
-        return self.value
+        with self.lock:
+            self.calls += 1
+            if not self.done:
+                self.value, self.done = self.make(), True
+            return self.value
+
+
+class _Readers:
+    """One reader of the current frame per thread: a TIFF read by tiles/strips seeks in its file, so threads
+    do not share one (memory-mapped and in-memory frames are shared)."""
+
+    def __init__(self, frame, shared: FrameReader, channel):
+        path = frame.path if isinstance(frame, FrameReader) else None if isinstance(frame, np.ndarray) else frame
+        self.path = path if shared.mode == "segments" else None
+        self.shared, self.channel = shared, channel
+        self.local = threading.local()
+        self.opened: list[FrameReader] = []
+        self.lock = threading.Lock()
+
+    def get(self) -> FrameReader:
+        if self.path is None:
+            return self.shared
+        r = getattr(self.local, "reader", None)
+        if r is None:
+            r = self.local.reader = open_frame(self.path, channel=self.channel)
+            with self.lock:
+                self.opened.append(r)
+        return r
+
+    def close(self) -> None:
+        for r in self.opened:
+            r.close()
+
+
+def _threads(s: TrackSettings) -> int:
+    """Threads tracking the particles of a frame: ``TrackSettings.threads``, or numba's thread count."""
+    if s.threads:
+        return int(s.threads)
+    import numba
+
+    return int(numba.get_num_threads())
 
 
 def _track_one(tm: _Template, cur: FrameReader, coarse_cur, pred: ParticleMotion, f: int, s: TrackSettings,

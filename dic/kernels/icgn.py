@@ -530,7 +530,7 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
 
 
 # ------------------------------------------------------------------------------------------------- the kernel
-@njit(parallel=True, cache=True, fastmath=FASTMATH)
+@njit(parallel=True, cache=True, fastmath=FASTMATH, nogil=True)
 def icgn(images, centers, p0, opts):
     """Refine the warp of every subset (CPU, parallel over chunks of points).
 

@@ -15,7 +15,7 @@ from numba import njit, prange
 from dic.kernels.bspline import PAD
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def node_gradients(coef, v, d, lo, hi):
     """``(f, fx, fy)`` of shape ``(rows, cols)`` from coefficients padded by ``PAD``.
 

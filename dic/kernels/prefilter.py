@@ -134,5 +134,5 @@ def _spline_coefficients(image, poles, pad):
 
 #: the filter on the numba thread pool, and on the calling thread (small images: starting the pool costs
 #: more than the filter)
-spline_coefficients = njit(parallel=True, cache=True)(_spline_coefficients)
-spline_coefficients_serial = njit(cache=True)(_spline_coefficients)
+spline_coefficients = njit(parallel=True, cache=True, nogil=True)(_spline_coefficients)
+spline_coefficients_serial = njit(cache=True, nogil=True)(_spline_coefficients)
