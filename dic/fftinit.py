@@ -42,7 +42,12 @@ _PLANS: dict = {}
 
 
 def _fast_size(n: int) -> int:
-    return int(scipy.fft.next_fast_len(int(n), real=True))
+    """The smallest even size >= n with small prime factors (FFTW's real transforms of odd sizes are an
+    order of magnitude slower: 45 takes 20 times as long as 48)."""
+    size = int(scipy.fft.next_fast_len(int(n), real=True))
+    while size % 2:
+        size = int(scipy.fft.next_fast_len(size + 1, real=True))
+    return size
 
 
 def _plans(batch: int, size: int, threads: int):
