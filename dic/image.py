@@ -2,6 +2,11 @@
 
 A :class:`Prepared` image is made once per image (or ROI) and reused by every correlation that uses it,
 as reference or as deformed image: a sequence prepares each frame once.
+
+Intensities are scaled by a power of two (exact in floating point) so that the largest finite value lies
+in [128, 256): every criterion is invariant to an image's contrast, and an image scaled by 1e200 or 1e-200
+must neither overflow nor underflow in the sums of squares (it then gives the statuses of the unscaled
+image).
 """
 
 from __future__ import annotations
@@ -44,7 +49,8 @@ class Prepared:
         f = np.asarray(image, dtype=np.float64)
         finite = np.isfinite(f)
         self.all_finite = bool(finite.all())
-        self.data = f if self.all_finite else np.where(finite, f, 0.0)
+        f = f if self.all_finite else np.where(finite, f, 0.0)
+        self.data = _normalised(f)
         self.finite = finite
         self.order = int(order)
         self.shape = f.shape
@@ -69,3 +75,13 @@ class Prepared:
                 reach = self.order // 2 + 1
                 self._bad = ndimage.binary_dilation(~self.finite, iterations=reach).astype(np.uint8)
         return self._bad
+
+
+def _normalised(f: np.ndarray) -> np.ndarray:
+    """``f`` times the power of two that brings its largest absolute value into [128, 256) (unchanged when
+    it is already there or when ``f`` is all zero)."""
+    top = float(np.max(np.abs(f))) if f.size else 0.0
+    if top == 0.0:
+        return f
+    e = int(np.frexp(top)[1])  # top = m 2^e, 0.5 <= m < 1
+    return f if e == 8 else np.ldexp(f, 8 - e)
