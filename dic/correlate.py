@@ -25,10 +25,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dic import gpu
+from dic import uniqueness as uq
 from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
 from dic.kernels.icgn import icgn
+from dic.kernels.texture import match_residual
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
 
@@ -91,15 +93,38 @@ class Result:
 
 
 # --------------------------------------------------------------------------------------------- validation
-def _check_points(points, shape) -> np.ndarray:
+def _real_array(a, name: str) -> np.ndarray:
+    """``a`` as a float64 array, if it holds real numbers only (no complex, bool, str or other objects)."""
+    if not isinstance(a, np.ndarray):
+        obj = np.asarray(a, dtype=object)
+        for v in obj.ravel():
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{name} must hold real numbers, got an element of type {type(v).__name__}")
+        a = np.asarray(obj.tolist() if obj.ndim else obj.item(), dtype=np.float64)
+    elif a.dtype.kind not in "iuf":
+        if a.dtype.kind == "O":
+            return _real_array(a.tolist(), name)
+        raise TypeError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    return np.asarray(a, dtype=np.float64)
+
+
+def check_points(points, name: str = "points") -> np.ndarray:
+    """``(N, 2)`` float64 array of finite real ``(x, y)``; TypeError or ValueError naming ``name``."""
     try:
-        pts = np.asarray(points, dtype=np.float64)
+        pts = _real_array(points, name)
     except (TypeError, ValueError) as e:
-        raise TypeError(f"points must be numeric (N, 2) (x, y), got {type(points).__name__}") from e
+        if isinstance(e, TypeError) and name in str(e):
+            raise
+        raise TypeError(f"{name} must be a numeric (N, 2) array of (x, y), got {type(points).__name__}") from e
     if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points must have shape (N, 2) holding (x, y), got {pts.shape}")
+        raise ValueError(f"{name} must have shape (N, 2) holding (x, y), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or inf")
+        raise ValueError(f"{name} contain NaN or inf")
+    return pts
+
+
+def _check_points(points, shape) -> np.ndarray:
+    pts = check_points(points)
     rows, cols = shape
     outside = (pts[:, 0] < 0) | (pts[:, 0] > cols - 1) | (pts[:, 1] < 0) | (pts[:, 1] > rows - 1)
     if np.any(outside):
@@ -120,7 +145,10 @@ def _init_params(init, n: int, nparam: int) -> np.ndarray:
             raise ValueError(f"init: Result has {len(init)} points, expected {n}")
         disp, grad = init.displacement, init.grad
     else:
-        a = np.asarray(init, dtype=np.float64)
+        try:
+            a = _real_array(init, "init")
+        except ValueError as e:
+            raise ValueError(f"init must be a numeric array of shape ({n}, 2) or ({n}, 6)") from e
         if a.ndim != 2 or a.shape[0] != n or a.shape[1] not in (2, 6):
             raise ValueError(
                 f"init must have shape ({n}, 2) (u, v) or ({n}, 6) (u, v, du/dx, du/dy, dv/dx, dv/dy), "
@@ -128,12 +156,12 @@ def _init_params(init, n: int, nparam: int) -> np.ndarray:
             )
         disp = a[:, :2]
         grad = np.zeros((n, 2, 2)) if a.shape[1] == 2 else a[:, 2:].reshape(n, 2, 2)
-    if not np.all(np.isfinite(disp)):
+    if not (np.all(np.isfinite(disp)) and np.all(np.isfinite(grad))):
         raise ValueError("init holds NaN or inf: give a finite start for every point (or omit init)")
     p[:, 0], p[:, vi] = disp[:, 0], disp[:, 1]
     p[:, 1], p[:, 2] = grad[:, 0, 0], grad[:, 0, 1]
     p[:, vi + 1], p[:, vi + 2] = grad[:, 1, 0], grad[:, 1, 1]
-    return np.nan_to_num(p)
+    return p
 
 
 # ------------------------------------------------------------------------------------------ unit conversion
@@ -200,10 +228,52 @@ class _Problem:
         self.ref_f, self.ref_gx, self.ref_gy = ref.gradients
         self.scale = _scale(s.n_params, s.half)
         self._matches = None
+        # what the uniqueness checks need (dic.uniqueness): noise levels, residual maps, noise gain
+        self.maps = (uq.maps(ref), uq.maps(deformed))
+        self.sigma = self.maps[0].noise
+        self.grad_gain = uq.gradient_noise_gain(s.order)
+        nu_ref = _noise_to_contrast(ref)
+        nu_def = _noise_to_contrast(deformed)
+        self.noise_ratio = 1.0 + (nu_def / nu_ref) ** 2 if nu_ref > 0 else 2.0
 
-    def refine(self, centers: np.ndarray, p_px: np.ndarray):
+    def texture(self, centers: np.ndarray, half: int) -> uq.Texture:
+        """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
+        return uq.texture(self, self.maps[0].residual, centers, half, self.sigma, self.grad_gain)
+
+    def decisive(self, t: uq.Texture, half: int) -> np.ndarray:
+        """Whether the subsets of :class:`Texture` ``t`` tell a correct match from a false one by themselves."""
         s = self.s
-        p0 = np.ascontiguousarray(p_px * self.scale)
+        return uq.decisive(
+            t,
+            reach=uq.reach(s.search_radius, half),
+            min_zncc=s.min_zncc,
+            max_residual=s.max_residual,
+            noise_ratio=self.noise_ratio,
+        )
+
+    def residual_ratio(self, t: uq.Texture, centers, p_px, half: int) -> np.ndarray:
+        """Each match's residual over what a correct match leaves (:func:`dic.uniqueness.residual_ratio`)."""
+        mr, md = self.maps
+        res = match_residual(
+            self.ref_f,
+            self.ref_valid,
+            mr.residual,
+            mr.clipped,
+            self.def_coef,
+            md.residual,
+            md.clipped_reach,
+            np.ascontiguousarray(centers, dtype=np.int64),
+            np.ascontiguousarray(p_px * _scale(p_px.shape[1], half)),
+            int(half),
+            self.s.order,
+        )
+        return uq.residual_ratio(t, res)
+
+    def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None):
+        """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset)."""
+        s = self.s if s is None else s
+        scale = _scale(s.n_params, s.half)
+        p0 = np.ascontiguousarray(p_px * scale)
         if self.backend == "cuda":
             if self._device is None:
                 self._device = gpu.DeviceImages(*self._prepared, self.ref_valid)
@@ -218,7 +288,7 @@ class _Problem:
             p0,
             *kernel_scalars(s),
         )
-        return p / self.scale, status, zncc, iters
+        return p / scale, status, zncc, iters
 
     def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._matches is None:
@@ -246,8 +316,19 @@ class _Problem:
         return q, ok
 
 
+def _noise_to_contrast(img: Prepared) -> float:
+    """The image's noise level over its contrast (standard deviation of its finite pixels)."""
+    spread = float(np.std(img.data[img.finite])) if img.finite.any() else 0.0
+    return uq.maps(img).noise / spread if spread > 0 else 0.0
+
+
 #: statuses that no other start can change
-_UNMEASURABLE = [int(Status.TOO_FEW_VALID), int(Status.ILL_CONDITIONED), int(Status.NAN_INPUT)]
+_UNMEASURABLE = [
+    int(Status.TOO_FEW_VALID),
+    int(Status.ILL_CONDITIONED),
+    int(Status.NAN_INPUT),
+    int(Status.ONE_SIDED),
+]
 
 #: when every attempt at a point fails, the status of the most telling failure is kept
 _FAILURE_RANK = np.zeros(16, dtype=np.int8)
@@ -257,10 +338,13 @@ for _rank, _st in enumerate(
         Status.DIVERGED,
         Status.MAX_ITERATIONS,
         Status.LOW_ZNCC,
+        Status.HIGH_RESIDUAL,
+        Status.AMBIGUOUS,
         Status.OUT_OF_BOUNDS,
         Status.NAN_INPUT,
         Status.TOO_FEW_VALID,
         Status.ILL_CONDITIONED,
+        Status.ONE_SIDED,
     ]
 ):
     _FAILURE_RANK[int(_st)] = _rank
@@ -397,12 +481,30 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     iters = np.zeros(n, dtype=np.int32)
     timings["fft"] = 0.0
     timings["icgn"] = 0.0
+    timings["checks"] = 0.0
+    timings["verify"] = 0.0
+    t = time.perf_counter()
+    tex = prob.texture(centers, s.half)
+    min_valid = kernel_scalars(s)[4]
+    # texture on one side only: no start can help (decided from the reference, before any correlation);
+    # subsets with too few valid pixels or no texture are left to the kernel, which says which
+    one_sided = (tex.valid >= min_valid) & np.isfinite(tex.leverage) & (tex.leverage > s.max_leverage)
+    decisive = prob.decisive(tex, s.half)
+    timings["checks"] += time.perf_counter() - t
 
     def refine(idx, p_try):
         t = time.perf_counter()
-        r = prob.refine(centers[idx], p_try)
+        m = len(idx)
+        pn = np.full((m, nparam), np.nan)
+        sn = np.full(m, int(Status.ONE_SIDED), dtype=np.int8)
+        zn = np.full(m, np.nan)
+        itn = np.zeros(m, dtype=np.int32)
+        go = ~one_sided[idx]
+        if go.any():
+            pn[go], sn[go], zn[go], itn[go] = prob.refine(centers[idx[go]], p_try[go])
         timings["icgn"] += time.perf_counter() - t
-        return r
+        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, timings)
+        return pn, sn, zn, itn
 
     def fft(idx, p_around):
         t = time.perf_counter()
@@ -463,6 +565,59 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
             accept(retry[again], refine(retry[again], q[again]))
     timings["total"] = time.perf_counter() - t0
     return _assemble(pts, centers, p, status, zncc, iters, s, timings)
+
+
+def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, timings) -> None:
+    """Demote converged points (in place) that fail the residual test or, where their subset is not
+    decisive, the verification by a larger subset (:mod:`dic.uniqueness`)."""
+    t = time.perf_counter()
+    conv = np.flatnonzero(sn == Status.CONVERGED)
+    if len(conv):
+        k = idx[conv]
+        chi = prob.residual_ratio(tex.take(k), centers[k], pn[conv], s.half)
+        high = ~(chi <= s.max_residual)
+        sn[conv[high]] = int(Status.HIGH_RESIDUAL)
+        conv = conv[~high]
+    timings["checks"] += time.perf_counter() - t
+    todo = conv[~decisive[idx[conv]]]
+    if len(todo):
+        t = time.perf_counter()
+        ok, _, _ = _verify(prob, s, centers[idx[todo]], pn[todo], zn[todo], tex.take(idx[todo]))
+        sn[todo[~ok]] = int(Status.AMBIGUOUS)
+        timings["verify"] += time.perf_counter() - t
+
+
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
+    """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
+    converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
+    within ``AGREE`` standard deviations of their difference; also the gap (px) and that deviation."""
+    n = len(centers)
+    size = np.zeros(n, dtype=np.int64)
+    pending = np.arange(n)
+    cap = uq.VERIFY_GROWTH * s.subset
+    for side in range(s.subset + 4, cap + 1, 4):
+        if not len(pending):
+            break
+        sv = replace(s, subset=side)
+        t = prob.texture(centers[pending], sv.half)
+        fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= s.max_leverage) & prob.decisive(t, sv.half)
+        size[pending[fit]] = side
+        pending = pending[~fit]
+    ok = np.zeros(n, dtype=bool)
+    gap = np.full(n, np.nan)
+    sigma = np.full(n, np.nan)
+    vi = 3 if s.n_params == 6 else 6
+    sigma_own = uq.displacement_sigma(tex, zncc, s.n_params)
+    for side in np.unique(size[size > 0]):
+        sel = np.flatnonzero(size == side)
+        sv = replace(s, subset=int(side))
+        pv, st, zv, _ = prob.refine(centers[sel], p_px[sel], sv)
+        t = prob.texture(centers[sel], sv.half)
+        chi = prob.residual_ratio(t, centers[sel], pv, sv.half)
+        gap[sel] = np.hypot(pv[:, 0] - p_px[sel, 0], pv[:, vi] - p_px[sel, vi])
+        sigma[sel] = np.hypot(sigma_own[sel], uq.displacement_sigma(t, zv, s.n_params))
+        ok[sel] = (st == Status.CONVERGED) & (chi <= s.max_residual) & (gap[sel] <= uq.AGREE * sigma[sel])
+    return ok, gap, sigma
 
 
 def _from_neighbours(idx, pts, centers, p, status, refine, accept) -> None:

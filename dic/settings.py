@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
 SHAPES = {"affine": 6, "quadratic": 12}
@@ -29,6 +30,15 @@ class Settings:
         causes anywhere on the subset border (translation plus gradient terms times the half-width).
     min_zncc : float
         Points whose final zero-normalised cross-correlation is below this are flagged ``LOW_ZNCC``.
+    max_residual : float
+        Largest accepted ratio of a match's residual to the residual a correct match leaves (the noise of
+        both images and the texture finer than the interpolation, measured in the images,
+        :mod:`dic.uniqueness`); above it a converged point is flagged ``HIGH_RESIDUAL``. About 1 for a
+        correct match; the default leaves room for the model error of a subset shape on a real field.
+    max_leverage : float
+        Largest accepted ratio of a warp parameter's standard deviation to what the subset's texture
+        would give spread evenly over it; above it the point is ``ONE_SIDED``. 2 is a subset textured on
+        exactly one half (the limit ``min_valid_fraction = 0.5`` sets for masked subsets).
     min_valid_fraction : float
         A subset needs at least this fraction of its pixels inside the mask and the image.
     search_radius : int
@@ -61,6 +71,8 @@ class Settings:
     max_iterations: int = 40
     tolerance: float = 1e-3
     min_zncc: float = 0.9
+    max_residual: float = 6.0
+    max_leverage: float = 2.0
     min_valid_fraction: float = 0.5
     search_radius: int = 16
     seed_spacing: int | None = None
@@ -84,10 +96,18 @@ class Settings:
             bad("interpolation", f"must be one of {sorted(INTERPOLATIONS)}")
         if self.max_iterations < 1:
             bad("max_iterations", "must be >= 1")
-        if not (self.tolerance > 0):
-            bad("tolerance", "must be > 0")
+        if not (0 < self.tolerance < math.inf):
+            bad("tolerance", "must be a finite number > 0")
+        for name in ("tolerance", "min_zncc", "max_residual", "max_leverage", "min_valid_fraction", "max_condition"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise TypeError(f"Settings.{name} must be a real number, got {type(v).__name__}")
         if not (-1.0 <= self.min_zncc <= 1.0):
             bad("min_zncc", "must lie in [-1, 1]")
+        if not (1.0 < self.max_residual < math.inf):
+            bad("max_residual", "must be a finite number > 1 (a correct match has about 1)")
+        if not (1.0 < self.max_leverage < math.inf):
+            bad("max_leverage", "must be a finite number > 1 (evenly spread texture has 1)")
         if not (0.0 < self.min_valid_fraction <= 1.0):
             bad("min_valid_fraction", "must lie in (0, 1]")
         if self.search_radius < 0:

@@ -23,6 +23,9 @@ class Status(IntEnum):
     LOW_ZNCC = 6  #: converged, but the match is poorer than min_zncc
     NAN_INPUT = 7  #: NaN or inf in the image data under the subset
     NOT_COMPUTED = 8  #: not attempted (e.g. no start could be found)
+    HIGH_RESIDUAL = 9  #: converged, but the residual is more than noise and interpolation leave (false match)
+    ONE_SIDED = 10  #: the subset's texture lies on one side: it cannot pin the displacement at its centre
+    AMBIGUOUS = 11  #: too little texture to tell the match from a false one, and a larger subset did not confirm it
 
 
 #: statuses that say "the correlation itself failed; another start might succeed"
@@ -32,7 +35,13 @@ RETRYABLE = (
     Status.LOW_ZNCC,
     Status.OUT_OF_BOUNDS,
     Status.NOT_COMPUTED,
+    Status.HIGH_RESIDUAL,
+    Status.AMBIGUOUS,
 )
+
+
+#: statuses given by the uniqueness checks of :mod:`dic.uniqueness` (not by the IC-GN kernels)
+UNIQUENESS = (Status.HIGH_RESIDUAL, Status.ONE_SIDED, Status.AMBIGUOUS)
 
 
 def status_counts(status: np.ndarray) -> dict[str, int]:

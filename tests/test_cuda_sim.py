@@ -26,7 +26,7 @@ from dic.correlate import _scale
 from dic.image import Prepared
 from dic.kernels.bspline import interpolate, interpolate_cubic, interpolate_quintic
 from dic.kernels.icgn import icgn
-from dic.status import Status
+from dic.status import UNIQUENESS, Status
 from synthetic import speckle as sy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -233,8 +233,8 @@ def test_cuda_kernel_matches_the_cpu_kernel(simulated):
         np.testing.assert_array_equal(np.isnan(pg), np.isnan(pc), err_msg=f"{name}: NaN pattern")
         np.testing.assert_allclose(pg, pc, rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=f"{name}: p")
         np.testing.assert_allclose(zg, zc, rtol=0, atol=1e-10, equal_nan=True, err_msg=f"{name}: zncc")
-    # the cases exercise every status the kernel can give
-    assert seen == {int(s) for s in Status if s != Status.NOT_COMPUTED}, sorted(seen)
+    # the cases exercise every status the kernel can give (the uniqueness checks come after it)
+    assert seen == {int(s) for s in Status if s != Status.NOT_COMPUTED and s not in UNIQUENESS}, sorted(seen)
 
 
 def test_correlate_on_the_cuda_backend_matches_the_cpu(simulated):

@@ -1,0 +1,254 @@
+"""Per-subset texture measures for the uniqueness checks of :mod:`dic.uniqueness`.
+
+Two kernels, pure functions of arrays and scalars, float64 sums, ROI-local (subset-centred) coordinates:
+
+* :func:`subset_texture`: what the reference subset holds, from the reference alone: its valid pixels,
+  the sum of squared deviations ``sum (f - mean f)^2``, the sum of squared gradients (Pan's SSSIG,
+  ``sum |grad f|^2``), the expected residual of a correct match (the sum of a per-pixel variance map), and
+  the first and second moments of the pixel positions weighted by the gradient energy above the noise;
+* :func:`match_residual`: the residual a match leaves at its warp and the residual a correct match
+  would leave there, over the pixels no clipping touches.
+
+Positions are in units of the subset half-width ``h``: ``xi = (x - xc) / h``, ``eta = (y - yc) / h``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from dic.kernels.bspline import PAD, interpolate, interpolate_cubic, interpolate_quintic
+from dic.kernels.icgn import warp_point
+
+#: columns of :func:`subset_texture`'s output
+T_VALID, T_SSF, T_SSSIG, T_RESID, T_W, T_WX, T_WY, T_WXX, T_WXY, T_WYY = range(10)
+#: columns of :func:`match_residual`'s output
+R_USED, R_SSR, R_EXPECTED = range(3)
+
+
+@njit(parallel=True, cache=True)
+def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, grad_noise):
+    """Texture sums of every reference subset.
+
+    Parameters
+    ----------
+    ref_f, ref_gx, ref_gy : ndarray of shape (rows, cols), float64
+        Reference image and its x and y derivatives at the pixel nodes (px units).
+    ref_valid : ndarray of shape (rows, cols), uint8
+        1 where a pixel may enter a subset.
+    resid_var : ndarray of shape (rows, cols), float64
+        Variance of the residual a correct match leaves at each pixel (noise and unresolvable texture).
+    centers : ndarray of shape (N, 2), int64
+        Subset centres ``(x, y)``.
+    half : int
+        Subset half-width ``h``.
+    grad_noise : float
+        Expected ``|grad f|^2`` of the noise alone; the position weights are ``max(|grad f|^2 - grad_noise, 0)``.
+
+    Returns
+    -------
+    ndarray of shape (N, 10), float64
+        Columns ``T_VALID`` (valid pixels), ``T_SSF`` (``sum (f - mean f)^2``), ``T_SSSIG`` (``sum |grad f|^2``),
+        ``T_RESID`` (``sum resid_var``), and the weighted moments ``T_W`` (``sum w``), ``T_WX``, ``T_WY``
+        (``sum w xi``, ``sum w eta``), ``T_WXX``, ``T_WXY``, ``T_WYY``.
+    """
+    n = centers.shape[0]
+    rows, cols = ref_valid.shape
+    out = np.zeros((n, 10))
+    inv_h = 1.0 / half
+    for i in prange(n):
+        cx = centers[i, 0]
+        cy = centers[i, 1]
+        nv = 0
+        sf = 0.0
+        for dy in range(-half, half + 1):
+            yy = cy + dy
+            if yy < 0 or yy >= rows:
+                continue
+            for dx in range(-half, half + 1):
+                xx = cx + dx
+                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                    continue
+                nv += 1
+                sf += ref_f[yy, xx]
+        if nv == 0:
+            continue
+        fm = sf / nv
+        ssf = 0.0
+        sss = 0.0
+        res = 0.0
+        w0 = 0.0
+        wx = 0.0
+        wy = 0.0
+        wxx = 0.0
+        wxy = 0.0
+        wyy = 0.0
+        for dy in range(-half, half + 1):
+            yy = cy + dy
+            if yy < 0 or yy >= rows:
+                continue
+            eta = dy * inv_h
+            for dx in range(-half, half + 1):
+                xx = cx + dx
+                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                    continue
+                xi = dx * inv_h
+                d = ref_f[yy, xx] - fm
+                ssf += d * d
+                g2 = ref_gx[yy, xx] * ref_gx[yy, xx] + ref_gy[yy, xx] * ref_gy[yy, xx]
+                sss += g2
+                res += resid_var[yy, xx]
+                w = g2 - grad_noise
+                if w > 0.0:
+                    w0 += w
+                    wx += w * xi
+                    wy += w * eta
+                    wxx += w * xi * xi
+                    wxy += w * xi * eta
+                    wyy += w * eta * eta
+        out[i, 0] = nv
+        out[i, 1] = ssf
+        out[i, 2] = sss
+        out[i, 3] = res
+        out[i, 4] = w0
+        out[i, 5] = wx
+        out[i, 6] = wy
+        out[i, 7] = wxx
+        out[i, 8] = wxy
+        out[i, 9] = wyy
+    return out
+
+
+@njit(parallel=True, cache=True)
+def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid, def_clipped, centers, p, half,
+                   order):
+    """The residual of every match at its warp, over the pixels that no clipping touches.
+
+    The ZNSSD residual of pixel ``k`` is ``(f_k - mean f) - (|f~| / |g~|) (g_k - mean g)`` with ``g_k`` the
+    deformed image's B-spline at the warped pixel. Pixels where either image is clipped (saturated: at its
+    extreme value) leave a residual no noise model explains: they are left out, of the means and norms
+    too (the offset and contrast are refitted without them).
+
+    Parameters
+    ----------
+    ref_f : ndarray of shape (rows, cols), float64
+    ref_valid : ndarray of shape (rows, cols), uint8
+    ref_resid, def_resid : ndarray, float64
+        Residual-variance maps of the reference and the deformed image.
+    ref_clipped, def_clipped : ndarray, uint8
+        1 where a reference pixel is clipped / where interpolating the deformed image touches a clipped
+        pixel; a (1, 1) array means none is.
+    def_coef : ndarray of shape (drows + 2 PAD, dcols + 2 PAD), float64
+        B-spline coefficients of the deformed image.
+    centers : ndarray of shape (N, 2), int64
+    p : ndarray of shape (N, 6 or 12), float64
+        Warps in the IC-GN kernel's normalised units; rows with NaN are skipped.
+    half, order : int
+
+    Returns
+    -------
+    ndarray of shape (N, 3), float64
+        ``R_USED`` (pixels in the sums), ``R_SSR`` (sum of squared residuals over them), ``R_EXPECTED``
+        (``sum ref_resid + (|f~| / |g~|)^2 sum def_resid`` over them, the deformed map at the nearest pixel).
+    """
+    n = centers.shape[0]
+    nparam = p.shape[1]
+    rows, cols = ref_valid.shape
+    drows = def_coef.shape[0] - 2 * PAD
+    dcols = def_coef.shape[1] - 2 * PAD
+    side = 2 * half + 1
+    npix = side * side
+    inv_h = 1.0 / half
+    clip_f = ref_clipped.shape[0] == rows and ref_clipped.shape[1] == cols
+    clip_g = def_clipped.shape[0] == drows and def_clipped.shape[1] == dcols
+    out = np.zeros((n, 3))
+    for i in prange(n):
+        if not np.isfinite(p[i, 0]):
+            continue
+        fv = np.empty(npix)
+        gv = np.empty(npix)
+        ev = np.empty(npix)
+        gr = np.empty(npix)
+        used = np.empty(npix, np.uint8)
+        wx = np.empty(6)
+        wy = np.empty(6)
+        dwx = np.empty(6)
+        dwy = np.empty(6)
+        cx = centers[i, 0]
+        cy = centers[i, 1]
+        pi = p[i]
+        m = 0
+        inside = True
+        for dy in range(-half, half + 1):
+            yy = cy + dy
+            if yy < 0 or yy >= rows:
+                continue
+            for dx in range(-half, half + 1):
+                xx = cx + dx
+                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                    continue
+                xw, yw = warp_point(pi, nparam, dx * inv_h, dy * inv_h)
+                x = cx + xw * half
+                y = cy + yw * half
+                if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
+                    inside = False
+                    break
+                if order == 3:
+                    g = interpolate_cubic(def_coef, x, y)
+                elif order == 5:
+                    g = interpolate_quintic(def_coef, x, y, wx, wy)
+                else:
+                    g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
+                r = int(y + 0.5)
+                c = int(x + 0.5)
+                fv[m] = ref_f[yy, xx]
+                gv[m] = g
+                ev[m] = ref_resid[yy, xx]
+                gr[m] = def_resid[r, c]
+                u = 1
+                if clip_f and ref_clipped[yy, xx] != 0:
+                    u = 0
+                if clip_g and def_clipped[r, c] != 0:
+                    u = 0
+                used[m] = u
+                m += 1
+            if not inside:
+                break
+        if not inside or m == 0:
+            continue
+        # offset and contrast refitted over the pixels kept (clipped ones would bias both)
+        nu = 0
+        fm = 0.0
+        gm = 0.0
+        for k in range(m):
+            if used[k] != 0:
+                fm += fv[k]
+                gm += gv[k]
+                nu += 1
+        if nu < 3:
+            continue
+        fm /= nu
+        gm /= nu
+        ssf = 0.0
+        ssg = 0.0
+        for k in range(m):
+            if used[k] != 0:
+                ssf += (fv[k] - fm) * (fv[k] - fm)
+                ssg += (gv[k] - gm) * (gv[k] - gm)
+        if not (ssg > 0.0):
+            continue
+        ratio = math.sqrt(ssf / ssg)
+        ssr = 0.0
+        exp = 0.0
+        for k in range(m):
+            if used[k] == 0:
+                continue
+            res = (fv[k] - fm) - ratio * (gv[k] - gm)
+            ssr += res * res
+            exp += ev[k] + ratio * ratio * gr[k]
+        out[i, 0] = nu
+        out[i, 1] = ssr
+        out[i, 2] = exp
+    return out

@@ -1,0 +1,327 @@
+"""Is a match unique? The tests a converged point must pass, from the data (not from ZNCC alone).
+
+A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this module asks whether it is
+*the* match. Three questions, each answered from the images, with the noise level measured in them:
+
+1. **Does the subset's texture pin every warp parameter?** (reference only, before any correlation) The
+   information of a subset is its gradient energy ``w = |grad f|^2`` (Pan's SSSIG, with the noise's share
+   taken out). Where it lies matters: with weights ``w`` at the pixel positions ``xi`` (in half-widths), the
+   centroid ``c`` and covariance ``S`` give the variance of each warp parameter relative to the same
+   information spread evenly over the subset -- ``1 + c^T S^-1 c`` for the displacement at the centre (it
+   is extrapolated from the texture's centroid) and ``m2 / lambda_min(S)`` for the gradient terms
+   (``m2 = (h + 1) / 3h``, the uniform value). Their square root is the subset's *leverage*; above
+   ``Settings.max_leverage`` (2: at most half of the subset textured, in every direction, exactly the
+   ``min_valid_fraction = 0.5`` limit of a masked subset) the point is ``ONE_SIDED``.
+2. **Is the residual what noise leaves?** A correct match leaves the noise of both images plus the
+   texture finer than the interpolation can follow. Both are measured per pixel by a sixth-order binomial
+   high-pass filter (``[1, -6, 15, -20, 15, -6, 1]`` along x and y, normalised to unit gain on white
+   noise: it passes white noise whole, and of a speckle only what lies near the Nyquist frequency, which
+   is also what no interpolation reproduces). The image's noise level is the robust (median absolute)
+   spread of that filter's output away from saturated and missing pixels. The ratio of the match's
+   residual ``2 (1 - ZNCC) sum (f - mean f)^2`` to the sum of those variances over the subset (the
+   deformed image's share scaled by the contrast ratio) is about 1 for a correct match; above
+   ``Settings.max_residual`` the point is ``HIGH_RESIDUAL`` (a false match, decorrelation, or content that is
+   not in the other image, such as a hole).
+3. **Could a false match look as good?** A subset of ``K = n / l^2`` speckles (``l^2 = 2 sum (f - mean
+   f)^2 / SSSIG``, the squared correlation length of a Gaussian random texture) can be matched to an
+   unrelated texture by tuning its warp; the best of ``M = (2 R + 1)^2 / (2 pi l^2)`` independent places in
+   the search region (``R`` its radius) reaches a ZNCC ``z_f`` that falls with ``x = K / (2 ALPHA ln M)``: as
+   ``1 - x^-1/2`` for many speckles (the extreme of ``M`` Gaussian correlations of ``K / ALPHA`` independent
+   samples) and as ``FEW * x^4`` for few (measured: ``bench/bench_uniqueness.py``). A subset is *decisive*
+   if such a false match would fail ``min_zncc`` or the residual test by a factor ``MARGIN``. A point whose
+   subset is not decisive is converged only if a larger subset about it -- the smallest decisive one, at
+   most ``VERIFY_GROWTH`` times the side -- started from its warp, passes every test itself and agrees with
+   it at the point to within a quarter of the speckle correlation length (same correlation peak); otherwise
+   it is ``AMBIGUOUS``.
+
+References
+----------
+B. Pan, H. Xie, Z. Wang, K. Qian, Z. Wang, "Study on subset size selection in digital image correlation for
+speckle patterns", Opt. Express 16 (2008) 7037, doi:10.1364/OE.16.007037 (SSSIG).
+B. Pan, Z. Lu, H. Xie, "Mean intensity gradient: an effective global parameter for quality assessment of the
+speckle patterns used in digital image correlation", Opt. Lasers Eng. 48 (2010) 469,
+doi:10.1016/j.optlaseng.2010.03.003.
+J. Immerkaer, "Fast noise variance estimation", Comput. Vis. Image Underst. 64 (1996) 300,
+doi:10.1006/cviu.1996.0060 (noise from a high-pass filter; here of higher order, with a robust spread).
+"""
+
+from __future__ import annotations
+
+import functools
+import weakref
+
+import numpy as np
+from scipy import ndimage
+
+from dic.kernels import texture as tk
+
+__all__ = [
+    "Texture",
+    "decisive",
+    "false_match_zncc",
+    "gradient_noise_gain",
+    "noise_sigma",
+    "reach",
+    "residual_ratio",
+    "residual_variance",
+    "maps",
+    "texture",
+]
+
+#: sixth-order binomial high-pass (along x, then along y); its 2-D energy is ``sum(HP**2)**2 = 924**2``
+HP = np.array([1.0, -6.0, 15.0, -20.0, 15.0, -6.0, 1.0])
+HP_GAIN = float(np.sum(HP**2))
+#: median of |N(0, 1)|
+_MAD = 0.6744897501960817
+
+#: speckle-area units per independent sample of a false match (``K / ALPHA`` samples); measured 8 to 11 on
+#: unrelated speckle pairs (bench/bench_uniqueness.py), taken on the safe side
+ALPHA = 12.0
+#: ``1 - z_f = FEW * x^4`` for subsets of few speckles (``x < 1``), the measured envelope's lower bound
+FEW = 0.1
+#: a decisive subset's predicted false match fails a test by at least this factor
+MARGIN = 2.0
+#: the largest verification subset, in multiples of the subset side
+VERIFY_GROWTH = 4
+#: a verified point agrees with its larger subset within this many standard deviations of their difference
+AGREE = 4.0
+#: the smallest residual energy a correct match is granted, relative to the subset's contrast energy
+#: (a noise-free float image still has interpolation error of a few 1e-3 of its contrast)
+RESIDUAL_FLOOR = 1e-5
+
+
+# --------------------------------------------------------------------------------------------- noise level
+def _highpass(data: np.ndarray) -> np.ndarray:
+    hp = ndimage.correlate1d(data, HP, axis=0, mode="reflect")
+    return ndimage.correlate1d(hp, HP, axis=1, mode="reflect") / HP_GAIN
+
+
+def _support(ok: np.ndarray) -> np.ndarray:
+    """Pixels whose whole high-pass support lies in ``ok``."""
+    r = len(HP) // 2
+    return ndimage.binary_erosion(ok, np.ones((2 * r + 1, 2 * r + 1), bool), border_value=0)
+
+
+def _clean(data: np.ndarray, finite: np.ndarray) -> np.ndarray:
+    """Pixels whose high-pass support holds no missing and no extreme (saturated) pixel."""
+    if finite.any():
+        lo, hi = data[finite].min(), data[finite].max()
+        return _support(finite & (data > lo) & (data < hi))
+    return _support(finite)
+
+
+def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
+    """Standard deviation of the image noise (grey levels, in ``data``'s units).
+
+    The median absolute value of the sixth-order binomial high-pass (unit gain on white noise), over the
+    pixels whose filter support holds no missing or saturated pixel, divided by 0.6745. Quantisation
+    counts as noise (``1 / sqrt(12)`` for a noise-free integer image). 0 when no pixel qualifies.
+    """
+    clean = _clean(data, finite)
+    if not clean.any():
+        return 0.0
+    return float(np.median(np.abs(_highpass(data)[clean])) / _MAD)
+
+
+def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float) -> np.ndarray:
+    """Per-pixel variance a correct match leaves: the squared high-pass (noise plus the texture near the
+    Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
+    pixel."""
+    v = _highpass(data) ** 2
+    return np.ascontiguousarray(v if finite.all() else np.where(_support(finite), v, sigma * sigma))
+
+
+class ImageMaps:
+    """What the checks need of one prepared image, computed once (:func:`maps`).
+
+    Attributes
+    ----------
+    noise : float
+        :func:`noise_sigma` of the image.
+    residual : ndarray of shape (rows, cols), float64
+        :func:`residual_variance`.
+    clipped : ndarray of shape (rows, cols) or (1, 1), uint8
+        1 at pixels at the image's extreme values (saturated); (1, 1) when none is.
+    clipped_reach : ndarray, uint8
+        1 where interpolating the image touches a clipped pixel; (1, 1) when none does.
+    """
+
+    def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
+        self.noise = noise_sigma(data, finite)
+        self.residual = residual_variance(data, finite, self.noise)
+        if finite.any():
+            lo, hi = data[finite].min(), data[finite].max()
+            ext = finite & ((data == lo) | (data == hi))
+        else:
+            ext = np.zeros(data.shape, bool)
+        if ext.any() and not ext.all():
+            self.clipped = ext.astype(np.uint8)
+            reach = order // 2 + 1
+            self.clipped_reach = ndimage.binary_dilation(ext, iterations=reach).astype(np.uint8)
+        else:
+            self.clipped = self.clipped_reach = np.zeros((1, 1), np.uint8)
+
+
+_MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def maps(image) -> ImageMaps:
+    """:class:`ImageMaps` of a :class:`dic.image.Prepared` image, made on first use and kept as long as it."""
+    m = _MAPS.get(image)
+    if m is None:
+        m = _MAPS[image] = ImageMaps(image.data, image.finite, image.order)
+    return m
+
+
+@functools.cache
+def gradient_noise_gain(order: int) -> float:
+    """``E |grad n|^2 / sigma^2`` for white noise ``n`` through the B-spline gradients at the pixel nodes
+    (:func:`dic.bspline.gradients`): the mean over frequency of ``|D / B|^2``, both axes."""
+    from dic.bspline import _DERIV, _VALUE
+
+    w = np.linspace(-np.pi, np.pi, 4096, endpoint=False)
+    k = np.arange(-2, 3)
+    e = np.exp(-1j * np.outer(w, k))
+    B = e @ _VALUE[order]
+    D = e @ _DERIV[order]
+    return float(2.0 * np.mean(np.abs(D / B) ** 2))
+
+
+# ------------------------------------------------------------------------------------------ subset texture
+class Texture:
+    """Texture measures of ``N`` subsets of half-width ``half`` (from :func:`texture`).
+
+    Attributes
+    ----------
+    valid, ssf, sssig, resid : ndarray of shape (N,)
+        Valid pixels, ``sum (f - mean f)^2``, ``sum |grad f|^2``, expected residual of the reference image.
+    leverage : ndarray of shape (N,)
+        Largest ratio of a warp parameter's standard deviation to that of the same information spread
+        evenly over the subset (inf without texture).
+    speckles : ndarray of shape (N,)
+        ``K = n / l^2``, the subset's number of speckle correlation areas (0 without texture).
+    length : ndarray of shape (N,)
+        Speckle correlation length ``l`` in px (inf without texture).
+    centre : ndarray of shape (N,)
+        ``1 + c^T S^-1 c``: the variance of the displacement at the subset centre relative to evenly spread
+        texture (inf without texture).
+    """
+
+    def __init__(self, sums: np.ndarray, half: int, sigma: float, grad_gain: float):
+        self._args = (sums, half, sigma, grad_gain)
+        self.half = half
+        self.valid = sums[:, tk.T_VALID]
+        n = np.maximum(self.valid, 1.0)
+        self.ssf = sums[:, tk.T_SSF]
+        self.sssig = sums[:, tk.T_SSSIG]
+        self.resid = sums[:, tk.T_RESID]
+        s2 = sigma * sigma
+        # the texture's own share: what the noise adds to both sums taken out
+        signal = np.maximum(self.ssf - (n - 1.0) * s2, 0.0)
+        grad_signal = np.maximum(self.sssig - n * grad_gain * s2, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            l2 = np.where(grad_signal > 0, 2.0 * signal / np.where(grad_signal > 0, grad_signal, 1.0), np.inf)
+        self.length = np.sqrt(l2)
+        self.speckles = np.where(np.isfinite(l2) & (l2 > 0), self.valid / np.where(l2 > 0, l2, 1.0), 0.0)
+        self.leverage, self.centre = _leverage(sums, half)
+
+    def take(self, idx) -> Texture:
+        """The measures of the subsets ``idx`` only."""
+        sums, half, sigma, grad_gain = self._args
+        return Texture(sums[idx], half, sigma, grad_gain)
+
+
+def _leverage(sums: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
+    """(leverage, centre term) of each subset (see :class:`Texture`)."""
+    w = sums[:, tk.T_W]
+    out = np.full(len(w), np.inf)
+    out_centre = np.full(len(w), np.inf)
+    ok = w > 0
+    if not ok.any():
+        return out, out_centre
+    w = w[ok]
+    cx, cy = sums[ok, tk.T_WX] / w, sums[ok, tk.T_WY] / w
+    sxx = sums[ok, tk.T_WXX] / w - cx * cx
+    sxy = sums[ok, tk.T_WXY] / w - cx * cy
+    syy = sums[ok, tk.T_WYY] / w - cy * cy
+    det = sxx * syy - sxy * sxy
+    tr = sxx + syy
+    lam_min = 0.5 * (tr - np.sqrt(np.maximum(tr * tr - 4.0 * det, 0.0)))
+    m2 = (half + 1.0) / (3.0 * half)  # E xi^2 over the full square of (2h + 1)^2 pixels
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centre = 1.0 + (syy * cx * cx - 2.0 * sxy * cx * cy + sxx * cy * cy) / det
+        spread = m2 / lam_min
+        lev = np.sqrt(np.maximum(centre, spread))
+    good = (det > 0) & (lam_min > 0) & np.isfinite(lev)
+    out[ok] = np.where(good, lev, np.inf)
+    out_centre[ok] = np.where(good, centre, np.inf)
+    return out, out_centre
+
+
+def displacement_sigma(t: Texture, zncc: np.ndarray, n_params: int) -> np.ndarray:
+    """Standard deviation (px) of the displacement at each subset's centre, from the match's own residual
+    ``sigma^2 H^-1`` with ``H`` approximated by ``SSSIG / 2`` times the positions' moment matrix (texture
+    with no preferred gradient direction): ``sqrt(2 (1 - z) sum (f - mean f)^2 / (n - p) * 2 centre / SSSIG)``."""
+    dof = np.maximum(t.valid - n_params - 2, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = 2.0 * np.maximum(1.0 - zncc, 0.0) * t.ssf / dof * 2.0 * t.centre / t.sssig
+    return np.sqrt(np.where(np.isfinite(var), var, np.inf))
+
+
+def texture(ref, resid_var, centers: np.ndarray, half: int, sigma: float, grad_gain: float) -> Texture:
+    """:class:`Texture` of the subsets at ``centers`` of the reference (``ref``: a ``_Problem``-like object
+    with ``ref_f``, ``ref_gx``, ``ref_gy``, ``ref_valid``)."""
+    sums = tk.subset_texture(
+        ref.ref_f,
+        ref.ref_gx,
+        ref.ref_gy,
+        ref.ref_valid,
+        resid_var,
+        np.ascontiguousarray(centers, dtype=np.int64),
+        int(half),
+        float(grad_gain * sigma * sigma),
+    )
+    return Texture(sums, int(half), sigma, grad_gain)
+
+
+# --------------------------------------------------------------------------------------------- the tests
+def false_match_zncc(speckles: np.ndarray, length: np.ndarray, reach: float) -> np.ndarray:
+    """The ZNCC the best false match of a subset of ``speckles`` correlation areas may reach among the
+    places within ``reach`` px (see the module docstring)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        places = np.maximum((2.0 * reach + 1.0) ** 2 / (2.0 * np.pi * length * length), 2.0)
+        x = speckles / (2.0 * ALPHA * np.log(places))
+        gap = np.maximum(np.minimum(FEW * x**4, FEW), 1.0 - 1.0 / np.sqrt(x))
+    return np.where(np.isfinite(gap), 1.0 - np.clip(gap, 0.0, 1.0), 1.0)
+
+
+def decisive(t: Texture, *, reach: float, min_zncc: float, max_residual: float, noise_ratio: float) -> np.ndarray:
+    """Whether a false match of each subset would fail ``min_zncc`` or the residual test by ``MARGIN``.
+
+    ``noise_ratio`` is the deformed image's expected residual relative to the reference's (both noise
+    levels' ratio squared, plus one), so that the residual a correct match leaves is ``noise_ratio *
+    t.resid``.
+    """
+    z_f = false_match_zncc(t.speckles, t.length, reach)
+    expected = np.maximum(noise_ratio * t.resid, RESIDUAL_FLOOR * t.ssf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi_false = 2.0 * (1.0 - z_f) * t.ssf / expected
+    return (t.speckles > 0) & ((z_f < min_zncc) | (chi_false >= MARGIN * max_residual))
+
+
+def residual_ratio(t: Texture, residual: np.ndarray) -> np.ndarray:
+    """Residual of each match over the residual a correct match would leave there (``residual``: the
+    output of :func:`dic.kernels.texture.match_residual` for the subsets of ``t``); inf where no pixel
+    could be compared."""
+    used = residual[:, tk.R_USED]
+    floor = RESIDUAL_FLOOR * t.ssf * used / np.maximum(t.valid, 1.0)
+    expected = np.maximum(residual[:, tk.R_EXPECTED], floor)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = residual[:, tk.R_SSR] / expected
+    return np.where((used > 0) & np.isfinite(chi), chi, np.inf)
+
+
+def reach(search_radius: int, half: int) -> float:
+    """How far (px) a refinement may move from its start before the kernel calls it diverged."""
+    return float(max(search_radius + 2, half))
+
