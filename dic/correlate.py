@@ -230,7 +230,6 @@ class _Problem:
         self._matches = None
         # what the uniqueness checks need (dic.uniqueness): noise levels, residual maps, noise gain
         self.maps = (uq.maps(ref), uq.maps(deformed))
-        self.sigma = self.maps[0].noise
         self.grad_gain = uq.gradient_noise_gain(s.order)
         nu_ref = _noise_to_contrast(ref)
         nu_def = _noise_to_contrast(deformed)
@@ -238,7 +237,7 @@ class _Problem:
 
     def texture(self, centers: np.ndarray, half: int) -> uq.Texture:
         """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
-        return uq.texture(self, self.maps[0].residual, centers, half, self.sigma, self.grad_gain)
+        return uq.texture(self, self.maps[0], centers, half, self.grad_gain)
 
     def decisive(self, t: uq.Texture, half: int) -> np.ndarray:
         """Whether the subsets of :class:`Texture` ``t`` tell a correct match from a false one by themselves."""
@@ -250,6 +249,18 @@ class _Problem:
             max_residual=s.max_residual,
             noise_ratio=self.noise_ratio,
         )
+
+    def residual_ok(self, t: uq.Texture, centers, p_px, zncc, half: int) -> np.ndarray:
+        """Whether each match's residual is what a correct match leaves (within ``max_residual``): the
+        screen of :func:`dic.uniqueness.screen`, then the exact ratio where it cannot tell."""
+        mr, md = self.maps
+        verdict = uq.screen(t, zncc, centers, p_px, p_px.shape[1], mr, md, self.s.max_residual)
+        ok = verdict > 0
+        exact = np.flatnonzero(verdict == 0)
+        if len(exact):
+            chi = self.residual_ratio(t.take(exact), centers[exact], p_px[exact], half)
+            ok[exact] = chi <= self.s.max_residual
+        return ok
 
     def residual_ratio(self, t: uq.Texture, centers, p_px, half: int) -> np.ndarray:
         """Each match's residual over what a correct match leaves (:func:`dic.uniqueness.residual_ratio`)."""
@@ -574,8 +585,7 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
     conv = np.flatnonzero(sn == Status.CONVERGED)
     if len(conv):
         k = idx[conv]
-        chi = prob.residual_ratio(tex.take(k), centers[k], pn[conv], s.half)
-        high = ~(chi <= s.max_residual)
+        high = ~prob.residual_ok(tex.take(k), centers[k], pn[conv], zn[conv], s.half)
         sn[conv[high]] = int(Status.HIGH_RESIDUAL)
         conv = conv[~high]
     timings["checks"] += time.perf_counter() - t
@@ -613,10 +623,12 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
         sv = replace(s, subset=int(side))
         pv, st, zv, _ = prob.refine(centers[sel], p_px[sel], sv)
         t = prob.texture(centers[sel], sv.half)
-        chi = prob.residual_ratio(t, centers[sel], pv, sv.half)
+        conv = np.flatnonzero(st == Status.CONVERGED)
+        fits = np.zeros(len(sel), dtype=bool)
+        fits[conv] = prob.residual_ok(t.take(conv), centers[sel[conv]], pv[conv], zv[conv], sv.half)
         gap[sel] = np.hypot(pv[:, 0] - p_px[sel, 0], pv[:, vi] - p_px[sel, vi])
         sigma[sel] = np.hypot(sigma_own[sel], uq.displacement_sigma(t, zv, s.n_params))
-        ok[sel] = (st == Status.CONVERGED) & (chi <= s.max_residual) & (gap[sel] <= uq.AGREE * sigma[sel])
+        ok[sel] = fits & (gap[sel] <= uq.AGREE * sigma[sel])
     return ok, gap, sigma
 
 

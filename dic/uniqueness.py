@@ -51,7 +51,6 @@ import functools
 import weakref
 
 import numpy as np
-from scipy import ndimage
 
 from dic.kernels import texture as tk
 
@@ -92,14 +91,18 @@ RESIDUAL_FLOOR = 1e-5
 
 # --------------------------------------------------------------------------------------------- noise level
 def _highpass(data: np.ndarray) -> np.ndarray:
-    hp = ndimage.correlate1d(data, HP, axis=0, mode="reflect")
-    return ndimage.correlate1d(hp, HP, axis=1, mode="reflect") / HP_GAIN
+    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP) / HP_GAIN
+
+
+def _square(mask: np.ndarray, side: int, grow: bool) -> np.ndarray:
+    """Binary dilation (``grow``) or erosion of ``mask`` by a ``side`` x ``side`` square (pixels beyond the
+    border count as False)."""
+    return tk.square_filter(np.ascontiguousarray(mask, dtype=np.uint8), side // 2, grow).view(bool)
 
 
 def _support(ok: np.ndarray) -> np.ndarray:
     """Pixels whose whole high-pass support lies in ``ok``."""
-    r = len(HP) // 2
-    return ndimage.binary_erosion(ok, np.ones((2 * r + 1, 2 * r + 1), bool), border_value=0)
+    return _square(ok, len(HP), grow=False)
 
 
 def _clean(data: np.ndarray, finite: np.ndarray) -> np.ndarray:
@@ -110,6 +113,18 @@ def _clean(data: np.ndarray, finite: np.ndarray) -> np.ndarray:
     return _support(finite)
 
 
+def _noise(hp: np.ndarray, clean: np.ndarray) -> float:
+    """Robust spread of the high-pass ``hp`` over the ``clean`` pixels (a regular sample of at most ~1e6 of
+    them, which estimates the median to a few 1e-3)."""
+    if not clean.any():
+        return 0.0
+    step = max(1, int(np.sqrt(clean.size / 1e6)))
+    sample = np.abs(hp[::step, ::step][clean[::step, ::step]])
+    if sample.size == 0:
+        sample = np.abs(hp[clean])
+    return float(np.median(sample) / _MAD)
+
+
 def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
     """Standard deviation of the image noise (grey levels, in ``data``'s units).
 
@@ -117,18 +132,18 @@ def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
     pixels whose filter support holds no missing or saturated pixel, divided by 0.6745. Quantisation
     counts as noise (``1 / sqrt(12)`` for a noise-free integer image). 0 when no pixel qualifies.
     """
-    clean = _clean(data, finite)
-    if not clean.any():
-        return 0.0
-    return float(np.median(np.abs(_highpass(data)[clean])) / _MAD)
+    return _noise(_highpass(data), _clean(data, finite))
 
 
-def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float) -> np.ndarray:
+def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float, hp: np.ndarray | None = None) -> np.ndarray:
     """Per-pixel variance a correct match leaves: the squared high-pass (noise plus the texture near the
     Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
     pixel."""
-    v = _highpass(data) ** 2
-    return np.ascontiguousarray(v if finite.all() else np.where(_support(finite), v, sigma * sigma))
+    hp = _highpass(data) if hp is None else hp
+    v = hp * hp
+    if not finite.all():
+        v[~_support(finite)] = sigma * sigma
+    return np.ascontiguousarray(v)
 
 
 class ImageMaps:
@@ -147,19 +162,44 @@ class ImageMaps:
     """
 
     def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
-        self.noise = noise_sigma(data, finite)
-        self.residual = residual_variance(data, finite, self.noise)
-        if finite.any():
-            lo, hi = data[finite].min(), data[finite].max()
-            ext = finite & ((data == lo) | (data == hi))
-        else:
-            ext = np.zeros(data.shape, bool)
+        all_finite = bool(finite.all())
+        values = data if all_finite else data[finite]
+        lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 0.0)
+        ext = (data == lo) | (data == hi)
+        if not all_finite:
+            ext &= finite
+        hp = _highpass(data)
+        self.noise = _noise(hp, _support(finite & ~ext) if values.size else np.zeros(data.shape, bool))
+        self.residual = residual_variance(data, finite, self.noise, hp)
         if ext.any() and not ext.all():
-            self.clipped = ext.astype(np.uint8)
+            self.clipped = ext.view(np.uint8)
             reach = order // 2 + 1
-            self.clipped_reach = ndimage.binary_dilation(ext, iterations=reach).astype(np.uint8)
+            self.clipped_reach = _square(ext, 2 * reach + 1, grow=True).view(np.uint8)
+            self.residual[ext] = 0.0  # a clipped pixel's residual is left out of every test
         else:
             self.clipped = self.clipped_reach = np.zeros((1, 1), np.uint8)
+        self.contrast = float(np.std(values)) if values.size else 0.0
+        self._tables = None
+
+    @property
+    def tables(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """Summed-area tables of :attr:`residual` away from clipped pixels' reach and of :attr:`clipped_reach`
+        (None when nothing is clipped), zero-padded: ``S[i, j]`` sums rows ``< i`` and columns ``< j``."""
+        if self._tables is None:
+            if self.clipped_reach.size > 1:
+                away = np.where(self.clipped_reach == 0, self.residual, 0.0)
+                self._tables = (_summed(away), _summed(self.clipped_reach))
+            else:
+                self._tables = (_summed(self.residual), None)
+        return self._tables
+
+
+def _summed(a: np.ndarray) -> np.ndarray:
+    return tk.summed_area(np.ascontiguousarray(a, dtype=np.float64))
+
+
+def _box(table: np.ndarray, r0, r1, c0, c1) -> np.ndarray:
+    return table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
 
 
 _MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -193,8 +233,9 @@ class Texture:
 
     Attributes
     ----------
-    valid, ssf, sssig, resid : ndarray of shape (N,)
-        Valid pixels, ``sum (f - mean f)^2``, ``sum |grad f|^2``, expected residual of the reference image.
+    valid, ssf, sssig, resid, clipped : ndarray of shape (N,)
+        Valid pixels, ``sum (f - mean f)^2``, ``sum |grad f|^2``, expected residual of the reference image,
+        clipped (saturated) valid pixels.
     leverage : ndarray of shape (N,)
         Largest ratio of a warp parameter's standard deviation to that of the same information spread
         evenly over the subset (inf without texture).
@@ -215,6 +256,7 @@ class Texture:
         self.ssf = sums[:, tk.T_SSF]
         self.sssig = sums[:, tk.T_SSSIG]
         self.resid = sums[:, tk.T_RESID]
+        self.clipped = sums[:, tk.T_CLIPPED]
         s2 = sigma * sigma
         # the texture's own share: what the noise adds to both sums taken out
         signal = np.maximum(self.ssf - (n - 1.0) * s2, 0.0)
@@ -268,15 +310,17 @@ def displacement_sigma(t: Texture, zncc: np.ndarray, n_params: int) -> np.ndarra
     return np.sqrt(np.where(np.isfinite(var), var, np.inf))
 
 
-def texture(ref, resid_var, centers: np.ndarray, half: int, sigma: float, grad_gain: float) -> Texture:
+def texture(ref, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float) -> Texture:
     """:class:`Texture` of the subsets at ``centers`` of the reference (``ref``: a ``_Problem``-like object
-    with ``ref_f``, ``ref_gx``, ``ref_gy``, ``ref_valid``)."""
+    with ``ref_f``, ``ref_gx``, ``ref_gy``, ``ref_valid``; ``m``: the reference's maps)."""
+    sigma = m.noise
     sums = tk.subset_texture(
         ref.ref_f,
         ref.ref_gx,
         ref.ref_gy,
         ref.ref_valid,
-        resid_var,
+        m.residual,
+        m.clipped,
         np.ascontiguousarray(centers, dtype=np.int64),
         int(half),
         float(grad_gain * sigma * sigma),
@@ -307,6 +351,53 @@ def decisive(t: Texture, *, reach: float, min_zncc: float, max_residual: float, 
     with np.errstate(divide="ignore", invalid="ignore"):
         chi_false = 2.0 * (1.0 - z_f) * t.ssf / expected
     return (t.speckles > 0) & ((z_f < min_zncc) | (chi_false >= MARGIN * max_residual))
+
+
+#: the screen passes a match whose approximate residual ratio is below this fraction of max_residual ...
+SCREEN_PASS = 0.5
+#: ... and fails one above this multiple of it (when no clipped pixel is near); the rest get the exact ratio
+SCREEN_FAIL = 4.0
+
+
+def screen(t: Texture, zncc, centers, p_px, n_params: int, ref: ImageMaps, deformed: ImageMaps,
+           max_residual: float) -> np.ndarray:
+    """A cheap verdict on the residual test: 1 pass, -1 fail, 0 undecided (needs :func:`residual_ratio`).
+
+    The residual is the kernel's own, ``2 (1 - ZNCC) sum (f - mean f)^2``, clipped pixels included; the
+    expected residual leaves them out (their maps are 0 there), so the approximate ratio can only exceed the
+    exact one on that account. The deformed image's share is its residual map's mean over the square about
+    the subset's deformed centre (side scaled by ``sqrt(det F)``), times the valid pixels, times the squared
+    ratio of the images' contrasts. A match passes below ``SCREEN_PASS`` times the threshold and fails above
+    ``SCREEN_FAIL`` times it if no clipped pixel is near; the rest are undecided.
+    """
+    n = len(centers)
+    verdict = np.zeros(n, dtype=np.int8)
+    if n == 0 or deformed.contrast <= 0:
+        return verdict
+    vi = 3 if n_params == 6 else 6
+    res_table, clip_table = deformed.tables
+    rows, cols = res_table.shape[0] - 1, res_table.shape[1] - 1
+    det = (1.0 + p_px[:, 1]) * (1.0 + p_px[:, vi + 2]) - p_px[:, 2] * p_px[:, vi + 1]
+    hd = np.rint(t.half * np.sqrt(np.clip(np.abs(det), 0.01, 100.0))).astype(np.int64)
+    xd = np.rint(centers[:, 0] + p_px[:, 0]).astype(np.int64)
+    yd = np.rint(centers[:, 1] + p_px[:, vi]).astype(np.int64)
+    r0, r1 = np.clip(yd - hd, 0, rows), np.clip(yd + hd + 1, 0, rows)
+    c0, c1 = np.clip(xd - hd, 0, cols), np.clip(xd + hd + 1, 0, cols)
+    area = (r1 - r0) * (c1 - c0)
+    ok = (area > 0) & np.isfinite(det)
+    safe = np.where(ok, area, 1)
+    e_def = _box(res_table, r0, r1, c0, c1) / safe * t.valid
+    expected = t.resid + (ref.contrast / deformed.contrast) ** 2 * e_def
+    expected = np.maximum(expected, RESIDUAL_FLOOR * t.ssf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = 2.0 * np.maximum(1.0 - zncc, 0.0) * t.ssf / expected
+    clipped = t.clipped > 0
+    if clip_table is not None:
+        clipped |= _box(clip_table, r0, r1, c0, c1) > 0
+    good = ok & np.isfinite(chi)
+    verdict[good & (chi <= SCREEN_PASS * max_residual)] = 1
+    verdict[good & ~clipped & (chi >= SCREEN_FAIL * max_residual)] = -1
+    return verdict
 
 
 def residual_ratio(t: Texture, residual: np.ndarray) -> np.ndarray:

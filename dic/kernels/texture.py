@@ -23,13 +23,15 @@ from dic.kernels.bspline import PAD, interpolate, interpolate_cubic, interpolate
 from dic.kernels.icgn import warp_point
 
 #: columns of :func:`subset_texture`'s output
-T_VALID, T_SSF, T_SSSIG, T_RESID, T_W, T_WX, T_WY, T_WXX, T_WXY, T_WYY = range(10)
+T_VALID, T_SSF, T_SSSIG, T_RESID, T_W, T_WX, T_WY, T_WXX, T_WXY, T_WYY, T_CLIPPED = range(11)
+#: points handled by one workspace allocation (parallel chunks)
+CHUNK = 16
 #: columns of :func:`match_residual`'s output
 R_USED, R_SSR, R_EXPECTED = range(3)
 
 
 @njit(parallel=True, cache=True)
-def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, grad_noise):
+def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half, grad_noise):
     """Texture sums of every reference subset.
 
     Parameters
@@ -40,6 +42,8 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, g
         1 where a pixel may enter a subset.
     resid_var : ndarray of shape (rows, cols), float64
         Variance of the residual a correct match leaves at each pixel (noise and unresolvable texture).
+    clipped : ndarray of shape (rows, cols) or (1, 1), uint8
+        1 at clipped (saturated) pixels; (1, 1): none is.
     centers : ndarray of shape (N, 2), int64
         Subset centres ``(x, y)``.
     half : int
@@ -49,34 +53,24 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, g
 
     Returns
     -------
-    ndarray of shape (N, 10), float64
+    ndarray of shape (N, 11), float64
         Columns ``T_VALID`` (valid pixels), ``T_SSF`` (``sum (f - mean f)^2``), ``T_SSSIG`` (``sum |grad f|^2``),
-        ``T_RESID`` (``sum resid_var``), and the weighted moments ``T_W`` (``sum w``), ``T_WX``, ``T_WY``
-        (``sum w xi``, ``sum w eta``), ``T_WXX``, ``T_WXY``, ``T_WYY``.
+        ``T_RESID`` (``sum resid_var``), the weighted moments ``T_W`` (``sum w``), ``T_WX``, ``T_WY``
+        (``sum w xi``, ``sum w eta``), ``T_WXX``, ``T_WXY``, ``T_WYY``, and ``T_CLIPPED`` (clipped valid pixels).
     """
     n = centers.shape[0]
     rows, cols = ref_valid.shape
-    out = np.zeros((n, 10))
+    has_clipped = clipped.shape[0] == rows and clipped.shape[1] == cols
+    out = np.zeros((n, 11))
     inv_h = 1.0 / half
     for i in prange(n):
         cx = centers[i, 0]
         cy = centers[i, 1]
+        # one pass; values are taken about the centre pixel's so that the sum of squares keeps its digits
+        f0 = ref_f[min(max(cy, 0), rows - 1), min(max(cx, 0), cols - 1)]
         nv = 0
         sf = 0.0
-        for dy in range(-half, half + 1):
-            yy = cy + dy
-            if yy < 0 or yy >= rows:
-                continue
-            for dx in range(-half, half + 1):
-                xx = cx + dx
-                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
-                    continue
-                nv += 1
-                sf += ref_f[yy, xx]
-        if nv == 0:
-            continue
-        fm = sf / nv
-        ssf = 0.0
+        sff = 0.0
         sss = 0.0
         res = 0.0
         w0 = 0.0
@@ -85,6 +79,7 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, g
         wxx = 0.0
         wxy = 0.0
         wyy = 0.0
+        nc = 0
         for dy in range(-half, half + 1):
             yy = cy + dy
             if yy < 0 or yy >= rows:
@@ -95,11 +90,15 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, g
                 if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
                     continue
                 xi = dx * inv_h
-                d = ref_f[yy, xx] - fm
-                ssf += d * d
+                d = ref_f[yy, xx] - f0
+                nv += 1
+                sf += d
+                sff += d * d
                 g2 = ref_gx[yy, xx] * ref_gx[yy, xx] + ref_gy[yy, xx] * ref_gy[yy, xx]
                 sss += g2
                 res += resid_var[yy, xx]
+                if has_clipped and clipped[yy, xx] != 0:
+                    nc += 1
                 w = g2 - grad_noise
                 if w > 0.0:
                     w0 += w
@@ -108,8 +107,10 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, g
                     wxx += w * xi * xi
                     wxy += w * xi * eta
                     wyy += w * eta * eta
+        if nv == 0:
+            continue
         out[i, 0] = nv
-        out[i, 1] = ssf
+        out[i, 1] = max(sff - sf * sf / nv, 0.0)
         out[i, 2] = sss
         out[i, 3] = res
         out[i, 4] = w0
@@ -118,6 +119,7 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, centers, half, g
         out[i, 7] = wxx
         out[i, 8] = wxy
         out[i, 9] = wyy
+        out[i, 10] = nc
     return out
 
 
@@ -164,9 +166,8 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
     clip_f = ref_clipped.shape[0] == rows and ref_clipped.shape[1] == cols
     clip_g = def_clipped.shape[0] == drows and def_clipped.shape[1] == dcols
     out = np.zeros((n, 3))
-    for i in prange(n):
-        if not np.isfinite(p[i, 0]):
-            continue
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    for chunk in prange(n_chunks):
         fv = np.empty(npix)
         gv = np.empty(npix)
         ev = np.empty(npix)
@@ -176,79 +177,167 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
         wy = np.empty(6)
         dwx = np.empty(6)
         dwy = np.empty(6)
-        cx = centers[i, 0]
-        cy = centers[i, 1]
-        pi = p[i]
-        m = 0
-        inside = True
-        for dy in range(-half, half + 1):
-            yy = cy + dy
-            if yy < 0 or yy >= rows:
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            if not np.isfinite(p[i, 0]):
                 continue
-            for dx in range(-half, half + 1):
-                xx = cx + dx
-                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+            cx = centers[i, 0]
+            cy = centers[i, 1]
+            pi = p[i]
+            m = 0
+            inside = True
+            for dy in range(-half, half + 1):
+                yy = cy + dy
+                if yy < 0 or yy >= rows:
                     continue
-                xw, yw = warp_point(pi, nparam, dx * inv_h, dy * inv_h)
-                x = cx + xw * half
-                y = cy + yw * half
-                if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
-                    inside = False
+                for dx in range(-half, half + 1):
+                    xx = cx + dx
+                    if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                        continue
+                    xw, yw = warp_point(pi, nparam, dx * inv_h, dy * inv_h)
+                    x = cx + xw * half
+                    y = cy + yw * half
+                    if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
+                        inside = False
+                        break
+                    if order == 3:
+                        g = interpolate_cubic(def_coef, x, y)
+                    elif order == 5:
+                        g = interpolate_quintic(def_coef, x, y, wx, wy)
+                    else:
+                        g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
+                    r = int(y + 0.5)
+                    c = int(x + 0.5)
+                    fv[m] = ref_f[yy, xx]
+                    gv[m] = g
+                    ev[m] = ref_resid[yy, xx]
+                    gr[m] = def_resid[r, c]
+                    u = 1
+                    if clip_f and ref_clipped[yy, xx] != 0:
+                        u = 0
+                    if clip_g and def_clipped[r, c] != 0:
+                        u = 0
+                    used[m] = u
+                    m += 1
+                if not inside:
                     break
-                if order == 3:
-                    g = interpolate_cubic(def_coef, x, y)
-                elif order == 5:
-                    g = interpolate_quintic(def_coef, x, y, wx, wy)
-                else:
-                    g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
-                r = int(y + 0.5)
-                c = int(x + 0.5)
-                fv[m] = ref_f[yy, xx]
-                gv[m] = g
-                ev[m] = ref_resid[yy, xx]
-                gr[m] = def_resid[r, c]
-                u = 1
-                if clip_f and ref_clipped[yy, xx] != 0:
-                    u = 0
-                if clip_g and def_clipped[r, c] != 0:
-                    u = 0
-                used[m] = u
-                m += 1
-            if not inside:
-                break
-        if not inside or m == 0:
-            continue
-        # offset and contrast refitted over the pixels kept (clipped ones would bias both)
-        nu = 0
-        fm = 0.0
-        gm = 0.0
-        for k in range(m):
-            if used[k] != 0:
-                fm += fv[k]
-                gm += gv[k]
-                nu += 1
-        if nu < 3:
-            continue
-        fm /= nu
-        gm /= nu
-        ssf = 0.0
-        ssg = 0.0
-        for k in range(m):
-            if used[k] != 0:
-                ssf += (fv[k] - fm) * (fv[k] - fm)
-                ssg += (gv[k] - gm) * (gv[k] - gm)
-        if not (ssg > 0.0):
-            continue
-        ratio = math.sqrt(ssf / ssg)
-        ssr = 0.0
-        exp = 0.0
-        for k in range(m):
-            if used[k] == 0:
+            if not inside or m == 0:
                 continue
-            res = (fv[k] - fm) - ratio * (gv[k] - gm)
-            ssr += res * res
-            exp += ev[k] + ratio * ratio * gr[k]
-        out[i, 0] = nu
-        out[i, 1] = ssr
-        out[i, 2] = exp
+            # offset and contrast refitted over the pixels kept (clipped ones would bias both)
+            nu = 0
+            fm = 0.0
+            gm = 0.0
+            for k in range(m):
+                if used[k] != 0:
+                    fm += fv[k]
+                    gm += gv[k]
+                    nu += 1
+            if nu < 3:
+                continue
+            fm /= nu
+            gm /= nu
+            ssf = 0.0
+            ssg = 0.0
+            for k in range(m):
+                if used[k] != 0:
+                    ssf += (fv[k] - fm) * (fv[k] - fm)
+                    ssg += (gv[k] - gm) * (gv[k] - gm)
+            if not (ssg > 0.0):
+                continue
+            ratio = math.sqrt(ssf / ssg)
+            ssr = 0.0
+            exp = 0.0
+            for k in range(m):
+                if used[k] == 0:
+                    continue
+                res = (fv[k] - fm) - ratio * (gv[k] - gm)
+                ssr += res * res
+                exp += ev[k] + ratio * ratio * gr[k]
+            out[i, 0] = nu
+            out[i, 1] = ssr
+            out[i, 2] = exp
     return out
+
+
+@njit(parallel=True, cache=True)
+def highpass(data, taps):
+    """Separable high-pass of ``data``: ``taps`` (odd length) along x, then along y, mirrored at the borders
+    (half-sample symmetric, as ``scipy.ndimage``'s ``"reflect"``), float64."""
+    rows, cols = data.shape
+    r = taps.shape[0] // 2
+    tmp = np.empty((rows, cols))
+    out = np.empty((rows, cols))
+    for i in prange(rows):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(-r, r + 1):
+                jj = j + k
+                if jj < 0:
+                    jj = -jj - 1
+                elif jj >= cols:
+                    jj = 2 * cols - jj - 1
+                acc += taps[k + r] * data[i, jj]
+            tmp[i, j] = acc
+    for i in prange(rows):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(-r, r + 1):
+                ii = i + k
+                if ii < 0:
+                    ii = -ii - 1
+                elif ii >= rows:
+                    ii = 2 * rows - ii - 1
+                acc += taps[k + r] * tmp[ii, j]
+            out[i, j] = acc
+    return out
+
+
+@njit(parallel=True, cache=True)
+def square_filter(mask, radius, grow):
+    """Binary dilation (``grow``) or erosion of a uint8 ``mask`` by the ``(2 radius + 1)``-pixel square
+    (separable; pixels beyond the border count as 0)."""
+    rows, cols = mask.shape
+    tmp = np.empty((rows, cols), np.uint8)
+    out = np.empty((rows, cols), np.uint8)
+    for i in prange(rows):
+        for j in range(cols):
+            v = 0 if grow else 1
+            for k in range(j - radius, j + radius + 1):
+                m = mask[i, k] if 0 <= k < cols else 0
+                if grow and m != 0:
+                    v = 1
+                    break
+                if not grow and m == 0:
+                    v = 0
+                    break
+            tmp[i, j] = v
+    for i in prange(rows):
+        for j in range(cols):
+            v = 0 if grow else 1
+            for k in range(i - radius, i + radius + 1):
+                m = tmp[k, j] if 0 <= k < rows else 0
+                if grow and m != 0:
+                    v = 1
+                    break
+                if not grow and m == 0:
+                    v = 0
+                    break
+            out[i, j] = v
+    return out
+
+
+@njit(parallel=True, cache=True)
+def summed_area(a):
+    """Zero-padded summed-area table: ``S[i, j] = sum(a[:i, :j])``, float64."""
+    rows, cols = a.shape
+    s = np.zeros((rows + 1, cols + 1))
+    for i in prange(rows):
+        acc = 0.0
+        for j in range(cols):
+            acc += a[i, j]
+            s[i + 1, j + 1] = acc
+    for j in prange(1, cols + 1):
+        acc = 0.0
+        for i in range(1, rows + 1):
+            acc += s[i, j]
+            s[i, j] = acc
+    return s
