@@ -280,6 +280,23 @@ class _Problem:
         )
         return uq.residual_ratio(t, res)
 
+    def self_similarity(self, centers: np.ndarray, half: int, exclude: np.ndarray) -> np.ndarray:
+        """ZNCC of each reference subset at the best other place of the reference within the refinement's
+        reach, outside ``exclude`` px of its own place (NaN where there is none)."""
+        s = self.s
+        _, peak = integer_search(
+            self.ref,
+            self.ref,
+            centers,
+            np.zeros((len(centers), 2)),
+            half=half,
+            radius=int(uq.reach(s.search_radius, half)),
+            ref_valid=self.ref_valid_bool,
+            threads=s.threads,
+            exclude=exclude,
+        )
+        return peak
+
     def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None):
         """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset)."""
         s = self.s if s is None else s
@@ -329,8 +346,8 @@ class _Problem:
 
 def _noise_to_contrast(img: Prepared) -> float:
     """The image's noise level over its contrast (standard deviation of its finite pixels)."""
-    spread = float(np.std(img.data[img.finite])) if img.finite.any() else 0.0
-    return uq.maps(img).noise / spread if spread > 0 else 0.0
+    m = uq.maps(img)
+    return m.noise / m.contrast if m.contrast > 0 else 0.0
 
 
 #: statuses that no other start can change
@@ -356,6 +373,7 @@ for _rank, _st in enumerate(
         Status.TOO_FEW_VALID,
         Status.ILL_CONDITIONED,
         Status.ONE_SIDED,
+        Status.REPEATED,
     ]
 ):
     _FAILURE_RANK[int(_st)] = _rank
@@ -502,6 +520,13 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     one_sided = (tex.valid >= min_valid) & np.isfinite(tex.leverage) & (tex.leverage > s.max_leverage)
     decisive = prob.decisive(tex, s.half)
     timings["checks"] += time.perf_counter() - t
+    t = time.perf_counter()
+    measurable = (tex.valid >= min_valid) & ~one_sided
+    repeated = np.zeros(n, dtype=bool)
+    if measurable.any():
+        idx = np.flatnonzero(measurable)
+        repeated[idx] = _repeated(prob, s, pts[idx], centers[idx], tex.take(idx), decisive[idx])
+    timings["repeats"] = time.perf_counter() - t
 
     def refine(idx, p_try):
         t = time.perf_counter()
@@ -514,6 +539,8 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         if go.any():
             pn[go], sn[go], zn[go], itn[go] = prob.refine(centers[idx[go]], p_try[go])
         timings["icgn"] += time.perf_counter() - t
+        # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
+        sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)
         _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, timings)
         return pn, sn, zn, itn
 
@@ -549,7 +576,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         # seeds without a start are refined too, so that the kernel says why they cannot be measured
         accept(seeds, refine(seeds, q), only_better=False)
         if s.feature_start == "auto":
-            measurable = ~np.isin(status[seeds], _UNMEASURABLE)
+            measurable = ~np.isin(status[seeds], [*_UNMEASURABLE, int(Status.REPEATED)])
             conv = status[seeds] == Status.CONVERGED
             if measurable.any() and conv[measurable].mean() < 0.5:
                 log.info(
@@ -597,15 +624,13 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
         timings["verify"] += time.perf_counter() - t
 
 
-def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
-    """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
-    converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
-    within ``AGREE`` standard deviations of their difference; also the gap (px) and that deviation."""
-    n = len(centers)
-    size = np.zeros(n, dtype=np.int64)
-    pending = np.arange(n)
-    cap = uq.VERIFY_GROWTH * s.subset
-    for side in range(s.subset + 4, cap + 1, 4):
+def _verification_sizes(prob: _Problem, s: Settings, centers) -> np.ndarray:
+    """The smallest decisive subset side about each centre that is larger than ``s.subset`` and has the
+    texture spread and valid pixels it needs (steps of 4 px, up to ``VERIFY_GROWTH`` times the side);
+    0 where there is none."""
+    size = np.zeros(len(centers), dtype=np.int64)
+    pending = np.arange(len(centers))
+    for side in range(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4):
         if not len(pending):
             break
         sv = replace(s, subset=side)
@@ -613,6 +638,53 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
         fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= s.max_leverage) & prob.decisive(t, sv.half)
         size[pending[fit]] = side
         pending = pending[~fit]
+    return size
+
+
+#: spacing of the probes of the repeated-texture test, in subset sides
+REPEAT_PROBES = 4
+
+
+def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive) -> np.ndarray:
+    """Points whose texture repeats within the search region (:func:`_repeats`): tested on a coarse grid
+    of probe points (``REPEAT_PROBES`` subsets apart: a repeating texture covers a region, and each probe
+    costs an FFT), then point by point around the probes where it does."""
+    spacing = REPEAT_PROBES * s.subset
+    probes = _seed_indices(pts, spacing)
+    flagged = _repeats(prob, s, centers[probes], tex.take(probes), decisive[probes])
+    out = np.zeros(len(pts), dtype=bool)
+    if not flagged.any():
+        return out
+    dist, _ = cKDTree(pts[probes[flagged]]).query(pts, distance_upper_bound=1.5 * spacing)
+    near = np.flatnonzero(np.isfinite(dist))
+    out[near] = _repeats(prob, s, centers[near], tex.take(near), decisive[near])
+    return out
+
+
+def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive) -> np.ndarray:
+    """Whether each subset -- at its decisive scale: its own side, or its verification side -- matches
+    its own reference image elsewhere within the search region (outside the main correlation peak) well
+    enough that such a place would pass as a match (:func:`dic.uniqueness.look_alike`)."""
+    size = np.where(decisive, s.subset, 0)
+    if not decisive.all():
+        size[~decisive] = _verification_sizes(prob, s, centers[~decisive])
+    out = np.zeros(len(centers), dtype=bool)
+    for side in np.unique(size[size > 0]):
+        sel = np.flatnonzero(size == side)
+        half = int(side) // 2
+        t = tex.take(sel) if side == s.subset else prob.texture(centers[sel], half)
+        z2 = prob.self_similarity(centers[sel], half, uq.main_lobe(t.length))
+        out[sel] = uq.look_alike(t, z2, min_zncc=s.min_zncc, max_residual=s.max_residual,
+                                 noise_ratio=prob.noise_ratio)
+    return out
+
+
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
+    """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
+    converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
+    within ``AGREE`` standard deviations of their difference; also the gap (px) and that deviation."""
+    n = len(centers)
+    size = _verification_sizes(prob, s, centers)
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)

@@ -114,6 +114,27 @@ def _subpixel(z: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> tuple[np.ndarray
     return off[0], off[1]
 
 
+def _peak_gain(z: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> np.ndarray:
+    """How much higher than the integer maximum the parabolic sub-pixel maximum lies (sum over both axes;
+    0 at the border of the map or where the neighbours are not finite)."""
+    b = np.arange(len(iy))
+    ny, nx = z.shape[1:]
+    gain = np.zeros(len(iy))
+    for axis, idx, n in ((0, iy, ny), (1, ix, nx)):
+        inside = (idx > 0) & (idx < n - 1)
+        lo = np.where(inside, idx - 1, idx)
+        hi = np.where(inside, idx + 1, idx)
+        if axis == 0:
+            zm, z0, zp = z[b, lo, ix], z[b, iy, ix], z[b, hi, ix]
+        else:
+            zm, z0, zp = z[b, iy, lo], z[b, iy, ix], z[b, iy, hi]
+        with np.errstate(invalid="ignore"):
+            den = 2.0 * z0 - zm - zp
+            use = inside & (den > 0) & np.isfinite(den)
+            gain += np.where(use, (zm - zp) ** 2 / (8.0 * np.where(use, den, 1.0)), 0.0)
+    return gain
+
+
 def integer_search(
     reference: np.ndarray,
     deformed: np.ndarray,
@@ -124,6 +145,7 @@ def integer_search(
     radius: int,
     ref_valid: np.ndarray,
     threads: int | None = None,
+    exclude: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Best displacement of every subset within ``radius`` px of its start.
 
@@ -141,6 +163,11 @@ def integer_search(
         Search half-width in pixels.
     ref_valid : ndarray of shape (rows, cols), bool
         Pixels that may enter a subset.
+    exclude : ndarray of shape (N,), optional
+        Displacements within this distance (px) of the rounded start are left out: with the reference as
+        the deformed image and a zero start, the peak is the best *other* place the subset matches (its
+        texture's repeat within the search region), and ``peak`` is then the ZNCC at the parabolic
+        sub-pixel maximum rather than at the integer one.
 
     Returns
     -------
@@ -162,13 +189,14 @@ def integer_search(
         return out, peak
     nwin_r = min(nwin, drows)
     nwin_c = min(nwin, dcols)
-    forward, inverse = _plans(BATCH, size, threads)
+    batch = min(BATCH, 1 << max(3, int(np.ceil(np.log2(n)))))  # a few points need no plan for 128
+    forward, inverse = _plans(batch, size, threads)
     # every gather below indexes with broadcast offsets
     oy, ox = np.mgrid[0:side, 0:side]
     wy, wx = np.mgrid[0:nwin_r, 0:nwin_c]
     valid_f = ref_valid.astype(np.float64)
-    for b0 in range(0, n, BATCH):
-        b1 = min(n, b0 + BATCH)
+    for b0 in range(0, n, batch):
+        b1 = min(n, b0 + batch)
         nb = b1 - b0
         c = centers[b0:b1]
         # reference subsets, clipped to the image (pixels outside count as invalid)
@@ -188,9 +216,9 @@ def integer_search(
         y0 = np.clip(c[:, 1] + d0[:, 1] - half - radius, 0, drows - nwin_r)
         x0 = np.clip(c[:, 0] + d0[:, 0] - half - radius, 0, dcols - nwin_c)
         win = deformed[y0[:, None, None] + wy, x0[:, None, None] + wx]
-        W = np.zeros((BATCH, size, size))
+        W = np.zeros((batch, size, size))
         W[:nb, :nwin_r, :nwin_c] = win
-        A = np.zeros((BATCH, size, size))
+        A = np.zeros((batch, size, size))
         A[:nb, :side, :side] = tt
         FW = forward(W)
         num = inverse(np.conj(forward(A)) * FW)[:nb]
@@ -204,10 +232,10 @@ def integer_search(
             s1 = _box_sums(win, side, ns)
             s2 = _box_sums(win * win, side, ns)
         else:
-            M = np.zeros((BATCH, size, size))
+            M = np.zeros((batch, size, size))
             M[:nb, :side, :side] = m
             FM = np.conj(forward(M))
-            W2 = np.zeros((BATCH, size, size))
+            W2 = np.zeros((batch, size, size))
             W2[:nb, :nwin_r, :nwin_c] = win * win
             s1 = inverse(FM * FW)[:nb, :ns, :ns]
             s2 = inverse(FM * forward(W2))[:nb, :ns, :ns]
@@ -216,10 +244,17 @@ def integer_search(
             z = num / (tnorm[:, None, None] * np.sqrt(np.maximum(var, 0.0)))
         z[~np.isfinite(z)] = -np.inf
         z[var <= 1e-9 * np.maximum(s2, 1.0)] = -np.inf
+        if exclude is not None:
+            # displacement of map cell (iy, ix) relative to the rounded start
+            du = (x0 - (c[:, 0] + d0[:, 0] - half - radius))[:, None, None] + np.arange(ns)[None, None, :] - radius
+            dv = (y0 - (c[:, 1] + d0[:, 1] - half - radius))[:, None, None] + np.arange(ns)[None, :, None] - radius
+            z[du * du + dv * dv <= (np.asarray(exclude, dtype=np.float64)[b0:b1] ** 2)[:, None, None]] = -np.inf
         flat = z.reshape(nb, -1).argmax(1)
         iy, ix = np.unravel_index(flat, (ns, ns))
         best = z[np.arange(nb), iy, ix]
         sy, sx = _subpixel(z, iy, ix)
+        if exclude is not None:
+            best = best + _peak_gain(z, iy, ix)
         # window pixel (x0 + s) holds subset pixel 0, i.e. centre moved to x0 + s + half
         u = x0 + ix + sx + half - c[:, 0]
         v = y0 + iy + sy + half - c[:, 1]

@@ -26,6 +26,7 @@ class Status(IntEnum):
     HIGH_RESIDUAL = 9  #: converged, but the residual is more than noise and interpolation leave (false match)
     ONE_SIDED = 10  #: the subset's texture lies on one side: it cannot pin the displacement at its centre
     AMBIGUOUS = 11  #: too little texture to tell the match from a false one, and a larger subset did not confirm it
+    REPEATED = 12  #: the subset's texture repeats within the search region: its match cannot be unique
 
 
 #: statuses that say "the correlation itself failed; another start might succeed"
@@ -41,7 +42,7 @@ RETRYABLE = (
 
 
 #: statuses given by the uniqueness checks of :mod:`dic.uniqueness` (not by the IC-GN kernels)
-UNIQUENESS = (Status.HIGH_RESIDUAL, Status.ONE_SIDED, Status.AMBIGUOUS)
+UNIQUENESS = (Status.HIGH_RESIDUAL, Status.ONE_SIDED, Status.AMBIGUOUS, Status.REPEATED)
 
 
 def status_counts(status: np.ndarray) -> dict[str, int]:

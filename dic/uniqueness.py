@@ -91,7 +91,8 @@ RESIDUAL_FLOOR = 1e-5
 
 # --------------------------------------------------------------------------------------------- noise level
 def _highpass(data: np.ndarray) -> np.ndarray:
-    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP) / HP_GAIN
+    """The high-pass at unit gain on white noise, float32."""
+    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN))
 
 
 def _square(mask: np.ndarray, side: int, grow: bool) -> np.ndarray:
@@ -105,24 +106,13 @@ def _support(ok: np.ndarray) -> np.ndarray:
     return _square(ok, len(HP), grow=False)
 
 
-def _clean(data: np.ndarray, finite: np.ndarray) -> np.ndarray:
-    """Pixels whose high-pass support holds no missing and no extreme (saturated) pixel."""
-    if finite.any():
-        lo, hi = data[finite].min(), data[finite].max()
-        return _support(finite & (data > lo) & (data < hi))
-    return _support(finite)
-
-
-def _noise(hp: np.ndarray, clean: np.ndarray) -> float:
-    """Robust spread of the high-pass ``hp`` over the ``clean`` pixels (a regular sample of at most ~1e6 of
-    them, which estimates the median to a few 1e-3)."""
-    if not clean.any():
-        return 0.0
-    step = max(1, int(np.sqrt(clean.size / 1e6)))
-    sample = np.abs(hp[::step, ::step][clean[::step, ::step]])
-    if sample.size == 0:
-        sample = np.abs(hp[clean])
-    return float(np.median(sample) / _MAD)
+def _noise(hp: np.ndarray, ok: np.ndarray) -> float:
+    """Robust spread of the high-pass ``hp`` over the pixels whose filter support lies in ``ok`` (finite, not
+    saturated): on a regular sample of at most ~2.5e5 pixels, which gives the median to ~0.3 %."""
+    step = max(1, int(np.sqrt(ok.size / 2.5e5)))
+    clean = tk.window_all(np.ascontiguousarray(ok, dtype=np.uint8), step, len(HP) // 2).view(bool)
+    sample = np.abs(hp[::step, ::step][clean])
+    return float(np.median(sample) / _MAD) if sample.size else 0.0
 
 
 def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
@@ -132,18 +122,21 @@ def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
     pixels whose filter support holds no missing or saturated pixel, divided by 0.6745. Quantisation
     counts as noise (``1 / sqrt(12)`` for a noise-free integer image). 0 when no pixel qualifies.
     """
-    return _noise(_highpass(data), _clean(data, finite))
+    if not finite.any():
+        return 0.0
+    lo, hi = data[finite].min(), data[finite].max()
+    return _noise(_highpass(data), finite & (data > lo) & (data < hi))
 
 
 def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float, hp: np.ndarray | None = None) -> np.ndarray:
-    """Per-pixel variance a correct match leaves: the squared high-pass (noise plus the texture near the
-    Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
+    """Per-pixel variance a correct match leaves, float32: the squared high-pass (noise plus the texture near
+    the Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
     pixel."""
     hp = _highpass(data) if hp is None else hp
     v = hp * hp
     if not finite.all():
         v[~_support(finite)] = sigma * sigma
-    return np.ascontiguousarray(v)
+    return np.ascontiguousarray(v, dtype=np.float32)
 
 
 class ImageMaps:
@@ -153,12 +146,12 @@ class ImageMaps:
     ----------
     noise : float
         :func:`noise_sigma` of the image.
-    residual : ndarray of shape (rows, cols), float64
+    residual : ndarray of shape (rows, cols), float32
         :func:`residual_variance`.
     clipped : ndarray of shape (rows, cols) or (1, 1), uint8
         1 at pixels at the image's extreme values (saturated); (1, 1) when none is.
-    clipped_reach : ndarray, uint8
-        1 where interpolating the image touches a clipped pixel; (1, 1) when none does.
+    contrast : float
+        Standard deviation of the finite pixels.
     """
 
     def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
@@ -169,17 +162,28 @@ class ImageMaps:
         if not all_finite:
             ext &= finite
         hp = _highpass(data)
-        self.noise = _noise(hp, _support(finite & ~ext) if values.size else np.zeros(data.shape, bool))
+        self.noise = _noise(hp, finite & ~ext) if values.size else 0.0
         self.residual = residual_variance(data, finite, self.noise, hp)
+        self._order = order
+        self._reach = None
+        self._tables = None
         if ext.any() and not ext.all():
             self.clipped = ext.view(np.uint8)
-            reach = order // 2 + 1
-            self.clipped_reach = _square(ext, 2 * reach + 1, grow=True).view(np.uint8)
             self.residual[ext] = 0.0  # a clipped pixel's residual is left out of every test
         else:
-            self.clipped = self.clipped_reach = np.zeros((1, 1), np.uint8)
+            self.clipped = np.zeros((1, 1), np.uint8)
         self.contrast = float(np.std(values)) if values.size else 0.0
-        self._tables = None
+
+    @property
+    def clipped_reach(self) -> np.ndarray:
+        """1 where interpolating the image touches a clipped pixel; (1, 1) zeros when none does."""
+        if self._reach is None:
+            if self.clipped.size > 1:
+                side = 2 * (self._order // 2 + 1) + 1
+                self._reach = _square(self.clipped, side, grow=True).view(np.uint8)
+            else:
+                self._reach = self.clipped
+        return self._reach
 
     @property
     def tables(self) -> tuple[np.ndarray, np.ndarray | None]:
@@ -398,6 +402,25 @@ def screen(t: Texture, zncc, centers, p_px, n_params: int, ref: ImageMaps, defor
     verdict[good & (chi <= SCREEN_PASS * max_residual)] = 1
     verdict[good & ~clipped & (chi >= SCREEN_FAIL * max_residual)] = -1
     return verdict
+
+
+#: the main lobe of a subset's autocorrelation, in speckle correlation lengths (it falls to exp(-3) there)
+LOBE = 2.5
+
+
+def main_lobe(length: np.ndarray) -> np.ndarray:
+    """Radius (px) about a subset's own place within which its self-correlation is its main peak."""
+    return np.maximum(LOBE * np.where(np.isfinite(length), length, 0.0), 2.0)
+
+
+def look_alike(t: Texture, z2: np.ndarray, *, min_zncc: float, max_residual: float, noise_ratio: float) -> np.ndarray:
+    """Whether a subset's best other place in its own image (ZNCC ``z2``, noise-free) would pass as its
+    match: above ``min_zncc`` and within ``MARGIN`` of the residual test."""
+    expected = np.maximum(noise_ratio * t.resid, RESIDUAL_FLOOR * t.ssf)
+    z2 = np.where(np.isfinite(z2), z2, -1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi_alt = 2.0 * (1.0 - np.minimum(z2, 1.0)) * t.ssf / expected
+    return (z2 >= min_zncc) & (chi_alt < MARGIN * max_residual)
 
 
 def residual_ratio(t: Texture, residual: np.ndarray) -> np.ndarray:

@@ -40,7 +40,7 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         Reference image and its x and y derivatives at the pixel nodes (px units).
     ref_valid : ndarray of shape (rows, cols), uint8
         1 where a pixel may enter a subset.
-    resid_var : ndarray of shape (rows, cols), float64
+    resid_var : ndarray of shape (rows, cols), float32
         Variance of the residual a correct match leaves at each pixel (noise and unresolvable texture).
     clipped : ndarray of shape (rows, cols) or (1, 1), uint8
         1 at clipped (saturated) pixels; (1, 1): none is.
@@ -137,7 +137,7 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
     ----------
     ref_f : ndarray of shape (rows, cols), float64
     ref_valid : ndarray of shape (rows, cols), uint8
-    ref_resid, def_resid : ndarray, float64
+    ref_resid, def_resid : ndarray, float32
         Residual-variance maps of the reference and the deformed image.
     ref_clipped, def_clipped : ndarray, uint8
         1 where a reference pixel is clipped / where interpolating the deformed image touches a clipped
@@ -261,11 +261,12 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
 @njit(parallel=True, cache=True)
 def highpass(data, taps):
     """Separable high-pass of ``data``: ``taps`` (odd length) along x, then along y, mirrored at the borders
-    (half-sample symmetric, as ``scipy.ndimage``'s ``"reflect"``), float64."""
+    (half-sample symmetric, as ``scipy.ndimage``'s ``"reflect"``); float64 sums, float32 output (it feeds
+    variance maps, for which 7 digits are plenty and half the memory traffic is worth having)."""
     rows, cols = data.shape
     r = taps.shape[0] // 2
     tmp = np.empty((rows, cols))
-    out = np.empty((rows, cols))
+    out = np.empty((rows, cols), np.float32)
     for i in prange(rows):
         for j in range(cols):
             acc = 0.0
@@ -341,3 +342,31 @@ def summed_area(a):
             acc += s[i, j]
             s[i, j] = acc
     return s
+
+
+@njit(parallel=True, cache=True)
+def window_all(mask, step, radius):
+    """``out[a, b]``: whether the ``(2 radius + 1)``-pixel square about pixel ``(a step, b step)`` of the uint8
+    ``mask`` lies inside it and is nonzero everywhere (a strided binary erosion)."""
+    rows, cols = mask.shape
+    nr = (rows + step - 1) // step
+    nc = (cols + step - 1) // step
+    out = np.zeros((nr, nc), np.uint8)
+    for a in prange(nr):
+        i = a * step
+        if i < radius or i >= rows - radius:
+            continue
+        for b in range(nc):
+            j = b * step
+            if j < radius or j >= cols - radius:
+                continue
+            ok = 1
+            for ii in range(i - radius, i + radius + 1):
+                for jj in range(j - radius, j + radius + 1):
+                    if mask[ii, jj] == 0:
+                        ok = 0
+                        break
+                if ok == 0:
+                    break
+            out[a, b] = ok
+    return out
