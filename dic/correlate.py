@@ -682,7 +682,8 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive) ->
 def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
-    within ``AGREE`` standard deviations of their difference; also the gap (px) and that deviation."""
+    within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
+    and that deviation."""
     n = len(centers)
     size = _verification_sizes(prob, s, centers)
     ok = np.zeros(n, dtype=bool)
@@ -700,7 +701,7 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
         fits[conv] = prob.residual_ok(t.take(conv), centers[sel[conv]], pv[conv], zv[conv], sv.half)
         gap[sel] = np.hypot(pv[:, 0] - p_px[sel, 0], pv[:, vi] - p_px[sel, vi])
         sigma[sel] = np.hypot(sigma_own[sel], uq.displacement_sigma(t, zv, s.n_params))
-        ok[sel] = fits & (gap[sel] <= uq.AGREE * sigma[sel])
+        ok[sel] = fits & (gap[sel] <= np.maximum(uq.AGREE * sigma[sel], uq.AGREE_FLOOR))
     return ok, gap, sigma
 
 

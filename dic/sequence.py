@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from dic.correlate import correlate_prepared
+from dic.correlate import check_points, correlate_prepared
 from dic.image import Prepared, check_image
 from dic.settings import Settings
 from dic.status import Status
@@ -211,9 +211,7 @@ class SequenceCorrelator:
         if reference not in MODES:
             raise ValueError(f"reference={reference!r}: must be one of {MODES}")
         w0 = read_frame(first, name="frames[0]")
-        pts = np.asarray(points, dtype=np.float64)
-        if pts.ndim != 2 or pts.shape[1] != 2:
-            raise ValueError(f"points must have shape (N, 2) holding (x, y), got {pts.shape}")
+        pts = check_points(points)
         if mask is not None:
             mask = np.asarray(mask)
             if mask.dtype != bool or mask.shape != w0.image.shape:

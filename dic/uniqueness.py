@@ -84,6 +84,9 @@ MARGIN = 2.0
 VERIFY_GROWTH = 4
 #: a verified point agrees with its larger subset within this many standard deviations of their difference
 AGREE = 4.0
+#: ... or within this many px: differences below the systematic error of subset DIC (interpolation bias,
+#: 0.01 to 0.05 px for a cubic B-spline) are no evidence of another match
+AGREE_FLOOR = 0.05
 #: the smallest residual energy a correct match is granted, relative to the subset's contrast energy
 #: (a noise-free float image still has interpolation error of a few 1e-3 of its contrast)
 RESIDUAL_FLOOR = 1e-5

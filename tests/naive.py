@@ -53,3 +53,45 @@ def znssd_fit(ref: np.ndarray, deformed: np.ndarray, center, half: int, p0, orde
         return f - g
 
     return optimize.least_squares(residual, np.asarray(p0, dtype=np.float64), xtol=1e-12, ftol=1e-12).x
+
+
+def subset_texture(f, gx, gy, valid, resid, center, half: int, grad_noise: float) -> dict:
+    """The sums of :func:`dic.kernels.texture.subset_texture` for one subset, with numpy on a masked window."""
+    cx, cy = center
+    rows, cols = f.shape
+    dy, dx = np.mgrid[-half : half + 1, -half : half + 1]
+    yy, xx = cy + dy, cx + dx
+    inside = (yy >= 0) & (yy < rows) & (xx >= 0) & (xx < cols)
+    yi, xi = yy[inside], xx[inside]
+    m = valid[yi, xi].astype(bool)
+    yi, xi = yi[m], xi[m]
+    xi_n, eta_n = (dx[inside][m] / half), (dy[inside][m] / half)
+    v = f[yi, xi]
+    g2 = gx[yi, xi] ** 2 + gy[yi, xi] ** 2
+    w = np.maximum(g2 - grad_noise, 0.0)
+    return {
+        "valid": float(len(v)),
+        "ssf": float(((v - v.mean()) ** 2).sum()),
+        "sssig": float(g2.sum()),
+        "resid": float(resid[yi, xi].astype(np.float64).sum()),
+        "w": float(w.sum()),
+        "wx": float((w * xi_n).sum()),
+        "wy": float((w * eta_n).sum()),
+        "wxx": float((w * xi_n * xi_n).sum()),
+        "wxy": float((w * xi_n * eta_n).sum()),
+        "wyy": float((w * eta_n * eta_n).sum()),
+    }
+
+
+def match_residual(f, deformed_coef, order: int, center, half: int, p_px) -> float:
+    """Sum of squared ZNSSD residuals (grey levels, scaled to the reference's contrast) of an affine warp
+    ``[u, ux, uy, v, vx, vy]`` (px) about ``center``, every pixel of the subset kept (scipy interpolation)."""
+    cx, cy = center
+    dy, dx = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float64)
+    p = np.asarray(p_px, dtype=np.float64)
+    x = cx + dx + p[0] + p[1] * dx + p[2] * dy
+    y = cy + dy + p[3] + p[4] * dx + p[5] * dy
+    g = spline_value(deformed_coef, x.ravel(), y.ravel(), order)
+    v = f[cy - half : cy + half + 1, cx - half : cx + half + 1].astype(np.float64).ravel()
+    ft, gt = v - v.mean(), g - g.mean()
+    return float(((ft - np.linalg.norm(ft) / np.linalg.norm(gt) * gt) ** 2).sum())

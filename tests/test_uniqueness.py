@@ -1,0 +1,373 @@
+"""A point is converged only if its match is unique (issue 14): false matches, half-textured subsets, holes,
+repeating textures, and the measures behind the tests (dic.uniqueness), on every path (FFT start, starts
+from neighbours, a caller's init, feature starts, sequences).
+
+Images are rendered analytically (synthetic.speckle); "unrelated" pairs are two independent speckles, where
+no displacement exists to be found. 8-bit, 1.5 grey levels of noise unless said otherwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+import dic
+from dic import uniqueness as uq
+from dic.sequence import SequenceCorrelator
+from dic.status import Status
+from synthetic import speckle as sy
+
+SHAPE = (300, 380)
+CENTER = (190.0, 150.0)
+
+
+def _unrelated(shape=SHAPE, seed=1, noise=1.5):
+    ext = (-60, shape[1] + 60, -60, shape[0] + 60)
+    a = sy.render(sy.make_speckle(ext, seed=seed), shape, None, noise=noise, seed=seed + 1)
+    b = sy.render(sy.make_speckle(ext, seed=seed + 2), shape, None, noise=noise, seed=seed + 3)
+    return a, b
+
+
+@pytest.fixture(scope="module")
+def unrelated():
+    return _unrelated()
+
+
+def _assert_nothing(r):
+    assert not r.converged.any(), dic.status_counts(r.status)
+    assert np.all(np.isnan(r.u)) and np.all(np.isnan(r.zncc)) and np.all(np.isnan(r.grad))
+
+
+# ---------------------------------------------------------------------------------------- unrelated images
+@pytest.mark.parametrize("subset", [7, 9, 11, 15, 21, 31])
+def test_unrelated_images_give_no_converged_point(unrelated, subset):
+    a, b = unrelated
+    pts = sy.grid_points(SHAPE, step=7, margin=16)
+    _assert_nothing(dic.correlate(a, b, pts, settings=dic.Settings(subset=subset)))
+
+
+@pytest.mark.parametrize(
+    ("subset", "start", "radius"),
+    [(7, "zeros", 16), (11, "random", 16), (31, "zeros", 16), (9, "random", 40), (7, "fft", 40), (31, "fft", 40)],
+)
+def test_unrelated_images_with_init_or_a_wide_search(unrelated, subset, start, radius):
+    a, b = unrelated
+    pts = sy.grid_points(SHAPE, step=11, margin=16)
+    rng = np.random.default_rng(subset)
+    init = {
+        "zeros": np.zeros((len(pts), 2)),
+        "random": np.column_stack([rng.uniform(-12, 12, (len(pts), 2)), rng.uniform(-0.1, 0.1, (len(pts), 4))]),
+        "fft": None,
+    }[start]
+    s = dic.Settings(subset=subset, search_radius=radius)
+    _assert_nothing(dic.correlate(a, b, pts, settings=s, init=init))
+
+
+def test_unrelated_images_with_feature_start(unrelated):
+    a, b = unrelated
+    pts = sy.grid_points(SHAPE, step=23, margin=20)
+    _assert_nothing(dic.correlate(a, b, pts, settings=dic.Settings(subset=11, feature_start="always")))
+
+
+def test_unrelated_frames_in_a_sequence(unrelated):
+    a, b = unrelated
+    pts = sy.grid_points(SHAPE, step=13, margin=20)
+    for mode in ("fixed", "auto"):
+        frames = list(dic.correlate_sequence([a, b, a], pts, settings=dic.Settings(subset=11), reference=mode))
+        _assert_nothing(frames[1])
+    # a predicted motion (as the particle pipeline gives) that is wrong: still nothing
+    seq = SequenceCorrelator(a, pts, settings=dic.Settings(subset=15))
+    rng = np.random.default_rng(3)
+    predicted = np.column_stack([rng.uniform(-5, 5, (len(pts), 2)), np.zeros((len(pts), 4))])
+    _assert_nothing(seq.step(b, predicted=predicted))
+
+
+# ---------------------------------------------------------------------------------------- related images
+@pytest.mark.parametrize(
+    "field",
+    [
+        sy.translation(0.37, -0.61),
+        sy.Affine(A=((0.02, 0.01), (0.0, 0.0)), t=(0.4, -0.3), center=CENTER),
+        sy.rotation(5.0, center=CENTER, scale=(0.9, 1.0), t=(1.3, -0.8)),
+    ],
+    ids=["translation", "affine", "compression-rotation"],
+)
+def test_related_images_keep_their_points(field):
+    ref, de, _ = sy.image_pair(SHAPE, field, noise=1.5, seed=4)
+    pts = sy.grid_points(SHAPE, step=9, margin=50)
+    true = field.displacement(pts)
+    for subset, floor, rms in ((11, 0.95, 0.04), (15, 1.0, 0.02), (31, 1.0, 0.01)):
+        r = dic.correlate(ref, de, pts, settings=dic.Settings(subset=subset))
+        e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])[r.converged]
+        assert r.converged.mean() >= floor, (subset, dic.status_counts(r.status))
+        assert np.sqrt(np.mean(e**2)) <= rms, subset
+
+
+# ------------------------------------------------------------------------------------ half-textured pair
+@pytest.fixture(scope="module")
+def half_textured():
+    """Speckle on the material left of X = 200, blank (background plus noise) right of it, under 45 %
+    tension along x and a 10 degree rotation in one step."""
+    shape, c = (360, 440), (220.0, 180.0)
+    field = sy.rotation(10.0, center=c, scale=(1.45, 1.0))
+    full = sy.make_speckle((-200, 640, -200, 560), seed=21)
+    speckle = full.select(full.centers[:, 0] < 200.0)
+    ref = sy.render(speckle, shape, None, noise=1.5, seed=1)
+    de = sy.render(speckle, shape, field, noise=1.5, seed=2)
+    return ref, de, field, sy.grid_points(shape, step=8, margin=20)
+
+
+@pytest.mark.parametrize("start", ["default", "zeros", "rotation only"])
+def test_half_textured_subsets_are_never_wrong(half_textured, start):
+    ref, de, field, pts = half_textured
+    init = {
+        "default": None,
+        "zeros": np.zeros((len(pts), 2)),
+        "rotation only": sy.rotation(10.0, center=(220.0, 180.0)).displacement(pts),
+    }[start]
+    true = field.displacement(pts)
+    for subset in (15, 31):
+        r = dic.correlate(ref, de, pts, settings=dic.Settings(subset=subset), init=init)
+        e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
+        ok = r.converged
+        assert np.all(e[ok] <= 0.1), (subset, np.sort(e[ok])[-5:])
+        # the textured part away from the edge of the texture and of the image keeps today's accuracy and
+        # coverage (today: 98 % at 15 px, 91 % at 31 px, RMS 0.015 and 0.005 px)
+        X = pts + true
+        m = 2 * subset
+        inner = (pts[:, 0] < 200 - m) & (X[:, 0] > m) & (X[:, 0] < 440 - m) & (X[:, 1] > m) & (X[:, 1] < 360 - m)
+        assert r.converged[inner].mean() >= 0.9, (subset, dic.status_counts(r.status[inner]))
+        assert np.sqrt(np.mean(e[inner & ok] ** 2)) <= (0.02 if subset == 15 else 0.008)
+        # subsets straddling the edge of the texture: flagged, not guessed
+        straddle = np.abs(pts[:, 0] - 203) < 4
+        assert not r.converged[straddle].any() or np.all(e[straddle & ok] <= 0.1)
+    assert np.any(r.status == Status.ONE_SIDED)
+
+
+def test_leverage_of_one_sided_texture():
+    rows, cols = 64, 96
+    img = sy.render(sy.make_speckle((-20, cols + 20, -20, rows + 20), seed=5), (rows, cols), None, noise=0.5, seed=6)
+    half = img.astype(float).copy()
+    half[:, 48:] = 40.0  # blank right of x = 47.5
+    rng = np.random.default_rng(0)
+    half[:, 48:] += rng.normal(0, 0.5, half[:, 48:].shape)
+    from dic.correlate import _Problem
+    from dic.image import Prepared
+
+    s = dic.Settings(subset=31)
+    for image, lo, hi in ((img, 1.0, 1.5), (half, 1.5, np.inf)):
+        prob = _Problem(Prepared(image, 3), Prepared(image, 3), None, s)
+        t = prob.texture(np.array([[30, 32], [48, 32], [56, 32]]), 15)
+        assert lo <= t.leverage[0] <= hi or image is half
+        if image is half:
+            # centre on the texture's edge: half the subset textured, the limit; past it: one-sided
+            assert 1.6 <= t.leverage[1] <= 2.6, t.leverage
+            assert t.leverage[2] > 2.0, t.leverage
+        else:
+            assert np.all(t.leverage <= 1.5), t.leverage
+
+
+# ------------------------------------------------------------------------------- holes and foreign content
+@pytest.mark.parametrize("subset", [11, 31])
+def test_points_in_a_hole_or_in_foreign_content_do_not_converge(subset):
+    field = sy.translation(2.3, -1.4)
+    ref, de, _ = sy.image_pair(SHAPE, field, noise=1.5, seed=14, bits=None)
+    pts = sy.grid_points(SHAPE, step=6, margin=20)
+    h = subset // 2
+    X = pts + field.displacement(pts)
+    # a NaN block in the deformed image, and elsewhere a block of another speckle (an occlusion)
+    hole, foreign = (60, 150, 70, 170), (210, 330, 150, 270)  # x0, x1, y0, y1 in the deformed image
+    de = de.copy()
+    x0, x1, y0, y1 = hole
+    de[y0:y1, x0:x1] = np.nan
+    other = sy.render(sy.make_speckle((-60, 440, -60, 360), seed=77), SHAPE, None, noise=1.5, seed=78, bits=None)
+    fx0, fx1, fy0, fy1 = foreign
+    de[fy0:fy1, fx0:fx1] = other[fy0:fy1, fx0:fx1]
+    for kw in ({}, {"init": field.displacement(pts)}, {"settings": dic.Settings(subset=subset, search_radius=40)}):
+        kw.setdefault("settings", dic.Settings(subset=subset))
+        r = dic.correlate(ref, de, pts, **kw)
+        for x0, x1, y0, y1 in (hole, foreign):
+            deep = (X[:, 0] - h > x0) & (X[:, 0] + h < x1) & (X[:, 1] - h > y0) & (X[:, 1] + h < y1)
+            assert deep.sum() >= 5
+            assert not r.converged[deep].any(), (subset, dic.status_counts(r.status[deep]))
+        true = field.displacement(pts)
+        e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
+        assert np.all(e[r.converged] < 0.1)
+
+
+# -------------------------------------------------------------------------------------- repeating texture
+def test_a_repeating_texture_is_never_converged():
+    period = 9.0
+    g = np.arange(-60, 440, period)
+    X, Y = np.meshgrid(g, g)
+    centres = np.column_stack([X.ravel(), Y.ravel()])
+    lattice = sy.Speckle(centres, np.full(len(centres), 1.6), np.full(len(centres), 90.0), 40.0)
+    pts = sy.grid_points(SHAPE, step=25, margin=40)
+    for t in ((0.3, 0.4), (9.3, 0.4)):
+        ref = sy.render(lattice, SHAPE, None, noise=1.5, seed=1)
+        de = sy.render(lattice, SHAPE, sy.translation(*t), noise=1.5, seed=2)
+        for init in (None, np.zeros((len(pts), 2))):
+            r = dic.correlate(ref, de, pts, init=init)
+            _assert_nothing(r)
+            assert np.all(r.status == Status.REPEATED)
+
+
+# ------------------------------------------------------------------------------------- noise and scaling
+@pytest.mark.parametrize(("noise", "bits"), [(0.0, 8), (1.5, 8), (5.0, 8), (2.0, None)])
+def test_noise_level_is_measured_in_the_image(noise, bits):
+    img = sy.render(sy.make_speckle((-40, 420, -40, 340), seed=3), SHAPE, None, noise=noise, seed=4, bits=bits)
+    f = img.astype(np.float64)
+    want = np.hypot(noise, 1 / np.sqrt(12)) if bits else noise
+    assert uq.noise_sigma(f, np.isfinite(f)) == pytest.approx(want, rel=0.06)
+
+
+def test_scaled_images_give_the_same_statuses():
+    field = sy.translation(0.37, -0.61)
+    ref, de, _ = sy.image_pair(SHAPE, field, noise=1.5, seed=11, bits=None)
+    pts = sy.grid_points(SHAPE, step=17, margin=20)
+    base = dic.correlate(ref, de, pts, settings=dic.Settings(subset=15))
+    for k_ref, k_def in ((1e200, 1e200), (1e-200, 1e-200), (1e200, 1e-200), (3.0, 7.0)):
+        r = dic.correlate(ref * k_ref, de * k_def, pts, settings=dic.Settings(subset=15))
+        np.testing.assert_array_equal(r.status, base.status)
+        np.testing.assert_allclose(r.u, base.u, atol=1e-9)
+    # NaN and inf pixels keep their meaning in a scaled image
+    de2 = de * 1e200
+    de2[140:160, 180:200] = np.inf
+    r = dic.correlate(ref * 1e200, de2, [[190.0, 150.0]])
+    assert r.status[0] == Status.NAN_INPUT
+
+
+# ------------------------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    ("points", "exc"),
+    [
+        (np.array([[10 + 1j, 20.0]]), TypeError),
+        ([["10", "20"]], TypeError),
+        ([[True, 20.0]], TypeError),
+        (np.array([[True, False]]), TypeError),
+        ([[object(), 2.0]], TypeError),
+        ([[10.0, np.inf]], ValueError),
+        ([[1.0, 2.0, 3.0]], ValueError),
+    ],
+)
+def test_points_must_be_real_numbers(points, exc):
+    img = np.zeros((40, 50), np.uint8)
+    with pytest.raises(exc, match="points"):
+        dic.correlate(img, img, points)
+    if exc is TypeError:
+        with pytest.raises(TypeError, match="points"):
+            SequenceCorrelator(img, points)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("column", [0, 1, 2, 5])
+def test_init_must_be_finite_everywhere(bad, column):
+    img = np.zeros((40, 50), np.uint8)
+    init = np.zeros((1, 6))
+    init[0, column] = bad
+    with pytest.raises(ValueError, match="init"):
+        dic.correlate(img, img, [[20.0, 20.0]], init=init)
+    with pytest.raises(TypeError, match="init"):
+        dic.correlate(img, img, [[20.0, 20.0]], init=np.zeros((1, 2), complex))
+
+
+@pytest.mark.parametrize(
+    ("kw", "exc"),
+    [
+        ({"max_residual": 1.0}, ValueError),
+        ({"max_residual": np.inf}, ValueError),
+        ({"max_residual": "6"}, TypeError),
+        ({"max_leverage": 0.5}, ValueError),
+        ({"max_leverage": np.nan}, ValueError),
+        ({"tolerance": np.inf}, ValueError),
+        ({"min_zncc": True}, TypeError),
+    ],
+)
+def test_uniqueness_settings_are_validated(kw, exc):
+    with pytest.raises(exc, match=next(iter(kw))):
+        dic.Settings(**kw)
+
+
+# ----------------------------------------------------------------------------------------- determinism
+def test_checks_are_deterministic_across_repeats_and_threads(unrelated):
+    field = sy.rotation(5.0, center=CENTER, scale=(0.9, 1.0), t=(1.3, -0.8))
+    ref, de, _ = sy.image_pair(SHAPE, field, noise=1.5, seed=4)
+    a, b = unrelated
+    pts = sy.grid_points(SHAPE, step=13, margin=20)
+    for x, y in ((ref, de), (a, b)):
+        runs = [dic.correlate(x, y, pts, settings=dic.Settings(subset=11, threads=t)) for t in (1, 2, 2)]
+        for r in runs[1:]:
+            np.testing.assert_array_equal(r.status, runs[0].status)
+            np.testing.assert_array_equal(r.u, runs[0].u)
+            np.testing.assert_array_equal(r.grad, runs[0].grad)
+
+
+# ---------------------------------------------------------------------------- measures behind the tests
+def test_false_match_model_is_monotone_and_bounded():
+    K = np.array([0.0, 5, 20, 50, 100, 200, 1000])
+    z = uq.false_match_zncc(K, np.full(len(K), 2.4), reach=18.0)
+    assert np.all(np.diff(z) <= 0) and z[0] == 1.0 and 0 < z[-1] < 0.5
+    # a wider search makes a false match likelier
+    assert np.all(uq.false_match_zncc(K, np.full(len(K), 2.4), reach=42.0) >= z)
+
+
+def test_gradient_noise_gain_matches_white_noise():
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0, 1, (256, 256))
+    from dic.bspline import coefficients, gradients
+
+    for order in (3, 5):
+        _, gx, gy = gradients(coefficients(noise, order), order)
+        inner = (slice(8, -8), slice(8, -8))
+        measured = np.mean(gx[inner] ** 2 + gy[inner] ** 2)
+        assert uq.gradient_noise_gain(order) == pytest.approx(measured, rel=0.03)
+
+
+def test_highpass_and_filters_equal_scipy():
+    from dic.kernels import texture as tk
+
+    rng = np.random.default_rng(1)
+    a = rng.normal(0, 1, (37, 53))
+    want = ndimage.correlate1d(ndimage.correlate1d(a, uq.HP, axis=1, mode="reflect"), uq.HP, axis=0, mode="reflect")
+    np.testing.assert_allclose(tk.highpass(a, uq.HP), want, rtol=1e-5, atol=1e-3)
+    m = rng.random((37, 53)) > 0.1
+    for grow in (True, False):
+        f = ndimage.binary_dilation if grow else ndimage.binary_erosion
+        want = f(m, np.ones((5, 5), bool), border_value=0)
+        np.testing.assert_array_equal(tk.square_filter(m.astype(np.uint8), 2, grow).astype(bool), want)
+    np.testing.assert_allclose(tk.summed_area(a)[1:, 1:], a.cumsum(0).cumsum(1), atol=1e-12)
+    w = tk.window_all(m.astype(np.uint8), 3, 2).astype(bool)
+    np.testing.assert_array_equal(w, ndimage.binary_erosion(m, np.ones((5, 5), bool), border_value=0)[::3, ::3])
+
+
+def test_texture_kernels_equal_the_naive_sums():
+    from dic.bspline import coefficients, gradients
+    from dic.kernels import texture as tk
+    from tests import naive
+
+    ref, de, _ = sy.image_pair((90, 110), sy.Affine(A=((0.03, 0.01), (-0.02, 0.0)), t=(0.6, -0.4)), noise=1.0, seed=2)
+    f = ref.astype(np.float64)
+    coef = coefficients(f, 3)
+    _, gx, gy = gradients(coef, 3)
+    rng = np.random.default_rng(4)
+    valid = (rng.random(f.shape) > 0.2).astype(np.uint8)
+    resid = rng.random(f.shape).astype(np.float32)
+    centers = np.array([[40, 30], [3, 5], [105, 85], [55, 45]], dtype=np.int64)
+    out = tk.subset_texture(f, gx, gy, valid, resid, np.zeros((1, 1), np.uint8), centers, 7, 50.0)
+    keys = ["valid", "ssf", "sssig", "resid", "w", "wx", "wy", "wxx", "wxy", "wyy"]
+    for row, c in zip(out, centers, strict=True):
+        want = naive.subset_texture(f, gx, gy, valid, resid, c, 7, 50.0)
+        np.testing.assert_allclose(row[:10], [want[k] for k in keys], rtol=1e-9, atol=1e-6)
+    # the residual of a warp, with nothing clipped: every pixel counted
+    dcoef = coefficients(de.astype(np.float64), 3)
+    p_px = np.array([[0.5, 0.02, 0.0, -0.3, -0.01, 0.01], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    cs = np.array([[50, 40], [60, 50]], dtype=np.int64)
+    from dic.correlate import _scale
+
+    none = np.zeros((1, 1), np.uint8)
+    ones = np.ones(f.shape, np.uint8)
+    res = tk.match_residual(f, ones, resid, none, dcoef, resid, none, cs, p_px * _scale(6, 9), 9, 3)
+    for row, c, p in zip(res, cs, p_px, strict=True):
+        assert row[tk.R_USED] == 19 * 19
+        assert row[tk.R_SSR] == pytest.approx(naive.match_residual(f, dcoef, 3, c, 9, p), rel=1e-9)
