@@ -517,7 +517,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     min_valid = kernel_scalars(s)[4]
     # texture on one side only: no start can help (decided from the reference, before any correlation);
     # subsets with too few valid pixels or no texture are left to the kernel, which says which
-    one_sided = (tex.valid >= min_valid) & np.isfinite(tex.leverage) & (tex.leverage > s.max_leverage)
+    one_sided = (tex.valid >= min_valid) & (tex.leverage > s.max_leverage)
     decisive = prob.decisive(tex, s.half)
     timings["checks"] += time.perf_counter() - t
     t = time.perf_counter()

@@ -245,7 +245,8 @@ class Texture:
         clipped (saturated) valid pixels.
     leverage : ndarray of shape (N,)
         Largest ratio of a warp parameter's standard deviation to that of the same information spread
-        evenly over the subset (inf without texture).
+        evenly over the subset: inf where the texture has no extent in some direction, NaN where there is
+        no texture above the noise at all.
     speckles : ndarray of shape (N,)
         ``K = n / l^2``, the subset's number of speckle correlation areas (0 without texture).
     length : ndarray of shape (N,)
@@ -272,7 +273,7 @@ class Texture:
             l2 = np.where(grad_signal > 0, 2.0 * signal / np.where(grad_signal > 0, grad_signal, 1.0), np.inf)
         self.length = np.sqrt(l2)
         self.speckles = np.where(np.isfinite(l2) & (l2 > 0), self.valid / np.where(l2 > 0, l2, 1.0), 0.0)
-        self.leverage, self.centre = _leverage(sums, half)
+        self.leverage, self.centre = _leverage(sums, half, grad_gain * s2)
 
     def take(self, idx) -> Texture:
         """The measures of the subsets ``idx`` only."""
@@ -280,19 +281,25 @@ class Texture:
         return Texture(sums[idx], half, sigma, grad_gain)
 
 
-def _leverage(sums: np.ndarray, half: int) -> tuple[np.ndarray, np.ndarray]:
-    """(leverage, centre term) of each subset (see :class:`Texture`)."""
-    w = sums[:, tk.T_W]
-    out = np.full(len(w), np.inf)
+def _leverage(sums: np.ndarray, half: int, grad_noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """(leverage, centre term) of each subset (see :class:`Texture`), from the moments of the gradient
+    energy less the noise's expected share (``grad_noise`` per valid pixel, spread evenly: unbiased)."""
+    w = sums[:, tk.T_W] - grad_noise * sums[:, tk.T_VALID]
+    out = np.full(len(w), np.nan)  # no texture above the noise: NaN (the kernel says what it makes of it)
     out_centre = np.full(len(w), np.inf)
     ok = w > 0
     if not ok.any():
         return out, out_centre
+    moment = {
+        k: sums[ok, kw] - grad_noise * sums[ok, kp]
+        for k, kw, kp in (("x", tk.T_WX, tk.T_X), ("y", tk.T_WY, tk.T_Y), ("xx", tk.T_WXX, tk.T_XX),
+                          ("xy", tk.T_WXY, tk.T_XY), ("yy", tk.T_WYY, tk.T_YY))
+    }
     w = w[ok]
-    cx, cy = sums[ok, tk.T_WX] / w, sums[ok, tk.T_WY] / w
-    sxx = sums[ok, tk.T_WXX] / w - cx * cx
-    sxy = sums[ok, tk.T_WXY] / w - cx * cy
-    syy = sums[ok, tk.T_WYY] / w - cy * cy
+    cx, cy = moment["x"] / w, moment["y"] / w
+    sxx = moment["xx"] / w - cx * cx
+    sxy = moment["xy"] / w - cx * cy
+    syy = moment["yy"] / w - cy * cy
     det = sxx * syy - sxy * sxy
     tr = sxx + syy
     lam_min = 0.5 * (tr - np.sqrt(np.maximum(tr * tr - 4.0 * det, 0.0)))
@@ -330,7 +337,6 @@ def texture(ref, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float)
         m.clipped,
         np.ascontiguousarray(centers, dtype=np.int64),
         int(half),
-        float(grad_gain * sigma * sigma),
     )
     return Texture(sums, int(half), sigma, grad_gain)
 

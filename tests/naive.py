@@ -55,7 +55,7 @@ def znssd_fit(ref: np.ndarray, deformed: np.ndarray, center, half: int, p0, orde
     return optimize.least_squares(residual, np.asarray(p0, dtype=np.float64), xtol=1e-12, ftol=1e-12).x
 
 
-def subset_texture(f, gx, gy, valid, resid, center, half: int, grad_noise: float) -> dict:
+def subset_texture(f, gx, gy, valid, resid, center, half: int) -> dict:
     """The sums of :func:`dic.kernels.texture.subset_texture` for one subset, with numpy on a masked window."""
     cx, cy = center
     rows, cols = f.shape
@@ -68,7 +68,7 @@ def subset_texture(f, gx, gy, valid, resid, center, half: int, grad_noise: float
     xi_n, eta_n = (dx[inside][m] / half), (dy[inside][m] / half)
     v = f[yi, xi]
     g2 = gx[yi, xi] ** 2 + gy[yi, xi] ** 2
-    w = np.maximum(g2 - grad_noise, 0.0)
+    w = g2
     return {
         "valid": float(len(v)),
         "ssf": float(((v - v.mean()) ** 2).sum()),
@@ -80,6 +80,11 @@ def subset_texture(f, gx, gy, valid, resid, center, half: int, grad_noise: float
         "wxx": float((w * xi_n * xi_n).sum()),
         "wxy": float((w * xi_n * eta_n).sum()),
         "wyy": float((w * eta_n * eta_n).sum()),
+        "x": float(xi_n.sum()),
+        "y": float(eta_n.sum()),
+        "xx": float((xi_n * xi_n).sum()),
+        "xy": float((xi_n * eta_n).sum()),
+        "yy": float((eta_n * eta_n).sum()),
     }
 
 

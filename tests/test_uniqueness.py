@@ -145,6 +145,25 @@ def test_half_textured_subsets_are_never_wrong(half_textured, start):
     assert np.any(r.status == Status.ONE_SIDED)
 
 
+@pytest.mark.parametrize("seed", [21, 23])
+def test_subsets_across_the_edge_of_the_texture(seed):
+    """A fine grid across the edge of the texture, where today 1-7 points converged 0.1-6.8 px off."""
+    shape, c = (360, 440), (220.0, 180.0)
+    field = sy.rotation(10.0, center=c, scale=(1.45, 1.0))
+    full = sy.make_speckle((-200, 640, -200, 560), seed=seed)
+    speckle = full.select(full.centers[:, 0] < 200.0)
+    ref = sy.render(speckle, shape, None, noise=1.5, seed=1)
+    de = sy.render(speckle, shape, field, noise=1.5, seed=2)
+    X, Y = np.meshgrid(np.arange(176.0, 232.0, 2.0), np.arange(60.0, 300.0, 8.0))
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    true = field.displacement(pts)
+    for subset in (21, 31):
+        r = dic.correlate(ref, de, pts, settings=dic.Settings(subset=subset))
+        e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])
+        assert np.all(e[r.converged] <= 0.1), (subset, np.sort(e[r.converged])[-5:])
+        assert r.converged[pts[:, 0] < 190].mean() >= 0.9
+
+
 def test_leverage_of_one_sided_texture():
     rows, cols = 64, 96
     img = sy.render(sy.make_speckle((-20, cols + 20, -20, rows + 20), seed=5), (rows, cols), None, noise=0.5, seed=6)
@@ -354,11 +373,12 @@ def test_texture_kernels_equal_the_naive_sums():
     valid = (rng.random(f.shape) > 0.2).astype(np.uint8)
     resid = rng.random(f.shape).astype(np.float32)
     centers = np.array([[40, 30], [3, 5], [105, 85], [55, 45]], dtype=np.int64)
-    out = tk.subset_texture(f, gx, gy, valid, resid, np.zeros((1, 1), np.uint8), centers, 7, 50.0)
+    out = tk.subset_texture(f, gx, gy, valid, resid, np.zeros((1, 1), np.uint8), centers, 7)
     keys = ["valid", "ssf", "sssig", "resid", "w", "wx", "wy", "wxx", "wxy", "wyy"]
     for row, c in zip(out, centers, strict=True):
-        want = naive.subset_texture(f, gx, gy, valid, resid, c, 7, 50.0)
+        want = naive.subset_texture(f, gx, gy, valid, resid, c, 7)
         np.testing.assert_allclose(row[:10], [want[k] for k in keys], rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(row[11:], [want[k] for k in ("x", "y", "xx", "xy", "yy")], atol=1e-9)
     # the residual of a warp, with nothing clipped: every pixel counted
     dcoef = coefficients(de.astype(np.float64), 3)
     p_px = np.array([[0.5, 0.02, 0.0, -0.3, -0.01, 0.01], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])

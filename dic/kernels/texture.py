@@ -5,7 +5,7 @@ Two kernels, pure functions of arrays and scalars, float64 sums, ROI-local (subs
 * :func:`subset_texture`: what the reference subset holds, from the reference alone: its valid pixels,
   the sum of squared deviations ``sum (f - mean f)^2``, the sum of squared gradients (Pan's SSSIG,
   ``sum |grad f|^2``), the expected residual of a correct match (the sum of a per-pixel variance map), and
-  the first and second moments of the pixel positions weighted by the gradient energy above the noise;
+  the first and second moments of the pixel positions, plain and weighted by the gradient energy;
 * :func:`match_residual`: the residual a match leaves at its warp and the residual a correct match
   would leave there, over the pixels no clipping touches.
 
@@ -24,6 +24,7 @@ from dic.kernels.icgn import warp_point
 
 #: columns of :func:`subset_texture`'s output
 T_VALID, T_SSF, T_SSSIG, T_RESID, T_W, T_WX, T_WY, T_WXX, T_WXY, T_WYY, T_CLIPPED = range(11)
+T_X, T_Y, T_XX, T_XY, T_YY = range(11, 16)
 #: points handled by one workspace allocation (parallel chunks)
 CHUNK = 16
 #: columns of :func:`match_residual`'s output
@@ -31,7 +32,7 @@ R_USED, R_SSR, R_EXPECTED = range(3)
 
 
 @njit(parallel=True, cache=True)
-def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half, grad_noise):
+def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half):
     """Texture sums of every reference subset.
 
     Parameters
@@ -48,20 +49,20 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         Subset centres ``(x, y)``.
     half : int
         Subset half-width ``h``.
-    grad_noise : float
-        Expected ``|grad f|^2`` of the noise alone; the position weights are ``max(|grad f|^2 - grad_noise, 0)``.
 
     Returns
     -------
-    ndarray of shape (N, 11), float64
+    ndarray of shape (N, 16), float64
         Columns ``T_VALID`` (valid pixels), ``T_SSF`` (``sum (f - mean f)^2``), ``T_SSSIG`` (``sum |grad f|^2``),
-        ``T_RESID`` (``sum resid_var``), the weighted moments ``T_W`` (``sum w``), ``T_WX``, ``T_WY``
-        (``sum w xi``, ``sum w eta``), ``T_WXX``, ``T_WXY``, ``T_WYY``, and ``T_CLIPPED`` (clipped valid pixels).
+        ``T_RESID`` (``sum resid_var``), the moments weighted by ``w = |grad f|^2``: ``T_W`` (``sum w``),
+        ``T_WX``, ``T_WY`` (``sum w xi``, ``sum w eta``), ``T_WXX``, ``T_WXY``, ``T_WYY``; ``T_CLIPPED``
+        (clipped valid pixels), and the plain moments of the valid pixels ``T_X``, ``T_Y``, ``T_XX``,
+        ``T_XY``, ``T_YY`` (with which the noise's share of the weighted ones is taken out, unbiased).
     """
     n = centers.shape[0]
     rows, cols = ref_valid.shape
     has_clipped = clipped.shape[0] == rows and clipped.shape[1] == cols
-    out = np.zeros((n, 11))
+    out = np.zeros((n, 16))
     inv_h = 1.0 / half
     for i in prange(n):
         cx = centers[i, 0]
@@ -80,6 +81,11 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         wxy = 0.0
         wyy = 0.0
         nc = 0
+        px = 0.0
+        py = 0.0
+        pxx = 0.0
+        pxy = 0.0
+        pyy = 0.0
         for dy in range(-half, half + 1):
             yy = cy + dy
             if yy < 0 or yy >= rows:
@@ -99,14 +105,17 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
                 res += resid_var[yy, xx]
                 if has_clipped and clipped[yy, xx] != 0:
                     nc += 1
-                w = g2 - grad_noise
-                if w > 0.0:
-                    w0 += w
-                    wx += w * xi
-                    wy += w * eta
-                    wxx += w * xi * xi
-                    wxy += w * xi * eta
-                    wyy += w * eta * eta
+                w0 += g2
+                wx += g2 * xi
+                wy += g2 * eta
+                wxx += g2 * xi * xi
+                wxy += g2 * xi * eta
+                wyy += g2 * eta * eta
+                px += xi
+                py += eta
+                pxx += xi * xi
+                pxy += xi * eta
+                pyy += eta * eta
         if nv == 0:
             continue
         out[i, 0] = nv
@@ -120,6 +129,11 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         out[i, 8] = wxy
         out[i, 9] = wyy
         out[i, 10] = nc
+        out[i, 11] = px
+        out[i, 12] = py
+        out[i, 13] = pxx
+        out[i, 14] = pxy
+        out[i, 15] = pyy
     return out
 
 
