@@ -515,10 +515,16 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     t = time.perf_counter()
     tex = prob.texture(centers, s.half)
     min_valid = kernel_scalars(s)[4]
-    # texture on one side only: no start can help (decided from the reference, before any correlation);
-    # subsets with too few valid pixels or no texture are left to the kernel, which says which
-    one_sided = (tex.valid >= min_valid) & (tex.leverage > s.max_leverage)
     decisive = prob.decisive(tex, s.half)
+    # texture concentrated on one side: the point is measured only where a larger subset about it has its
+    # texture spread (it is then verified there, like a subset too small to be decisive), else ONE_SIDED,
+    # decided from the reference before any correlation; subsets with too few valid pixels or no texture
+    # are left to the kernel, which says which
+    one_sided = (tex.valid >= min_valid) & (tex.leverage > s.max_leverage)
+    if one_sided.any():
+        k = np.flatnonzero(one_sided)
+        one_sided[k] = _verification_sizes(prob, s, centers[k], uq.spread_leverage(s.max_leverage)) == 0
+        decisive[k] = False
     timings["checks"] += time.perf_counter() - t
     t = time.perf_counter()
     measurable = (tex.valid >= min_valid) & ~one_sided
@@ -624,10 +630,11 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
         timings["verify"] += time.perf_counter() - t
 
 
-def _verification_sizes(prob: _Problem, s: Settings, centers) -> np.ndarray:
+def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage: float | None = None) -> np.ndarray:
     """The smallest decisive subset side about each centre that is larger than ``s.subset`` and has the
-    texture spread and valid pixels it needs (steps of 4 px, up to ``VERIFY_GROWTH`` times the side);
-    0 where there is none."""
+    valid pixels it needs and a leverage within ``max_leverage`` (``s.max_leverage`` by default) (steps
+    of 4 px, up to ``VERIFY_GROWTH`` times the side); 0 where there is none."""
+    max_leverage = s.max_leverage if max_leverage is None else max_leverage
     size = np.zeros(len(centers), dtype=np.int64)
     pending = np.arange(len(centers))
     for side in range(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4):
@@ -635,7 +642,7 @@ def _verification_sizes(prob: _Problem, s: Settings, centers) -> np.ndarray:
             break
         sv = replace(s, subset=side)
         t = prob.texture(centers[pending], sv.half)
-        fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= s.max_leverage) & prob.decisive(t, sv.half)
+        fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= max_leverage) & prob.decisive(t, sv.half)
         size[pending[fit]] = side
         pending = pending[~fit]
     return size

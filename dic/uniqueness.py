@@ -413,6 +413,13 @@ def screen(t: Texture, zncc, centers, p_px, n_params: int, ref: ImageMaps, defor
     return verdict
 
 
+def spread_leverage(max_leverage: float) -> float:
+    """The leverage a larger subset must keep to vouch for a subset whose texture is concentrated (leverage
+    above ``max_leverage``): half-way to evenly spread texture (1.5 for 2: three fifths of it textured), so
+    that a point on the edge of a textured region, whose larger subsets stay half textured, is not."""
+    return 1.0 + 0.5 * (max_leverage - 1.0)
+
+
 #: the main lobe of a subset's autocorrelation, in speckle correlation lengths (it falls to exp(-3) there)
 LOBE = 2.5
 
