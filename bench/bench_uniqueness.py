@@ -27,7 +27,7 @@ import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from synthetic import speckle as sy  # noqa: E402
 
-DATA = ROOT.parent / "shared" / "data" / "dic_challenge1_sample1"
+DATA = ROOT.parent / "shared" / "data"
 
 
 def _unrelated(shape, seed=1):
@@ -63,7 +63,7 @@ def false_matches(subsets, n_points: int) -> list[dict]:
     return rows
 
 
-def _pairs():
+def _pairs(data: Path):
     shape, c = (300, 380), (190.0, 150.0)
     fields = {
         "translation": sy.translation(0.37, -0.61),
@@ -75,19 +75,20 @@ def _pairs():
         ref, de, _ = sy.image_pair(shape, f, noise=1.5, seed=4)
         pts = sy.grid_points(shape, step=7, margin=50)
         yield name, ref, de, pts, f.displacement(pts)
-    if DATA.is_dir():
+    sample = data / "dic_challenge1_sample1"
+    if sample.is_dir():
         import tifffile
 
-        ref = tifffile.imread(DATA / "trxy_s2_00.tif")
+        ref = tifffile.imread(sample / "trxy_s2_00.tif")
         pts = sy.grid_points(ref.shape, step=10, margin=40)
         for k in (5, 10, 20):
-            de = tifffile.imread(DATA / f"trxy_s2_{k:02d}.tif")
+            de = tifffile.imread(sample / f"trxy_s2_{k:02d}.tif")
             yield f"DIC Challenge 1 frame {k}", ref, de, pts, np.tile([0.05 * k, -0.05 * k], (len(pts), 1))
 
 
-def correct_matches(subsets) -> list[dict]:
+def correct_matches(subsets, data: Path) -> list[dict]:
     rows = []
-    for name, ref, de, pts, true in _pairs():
+    for name, ref, de, pts, true in _pairs(data):
         for subset in subsets:
             t = time.perf_counter()
             r = dic.correlate(ref, de, pts, settings=dic.Settings(subset=subset))
@@ -114,17 +115,20 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=10000, help="points per unrelated pair")
     ap.add_argument("--subsets", default="7,9,11,13,15,17,21,25,31")
     ap.add_argument("--quick", action="store_true", help="1500 points, subsets 7, 11, 15, 31")
+    ap.add_argument("--data", type=Path, default=DATA, help="folder of the shared real images")
+    ap.add_argument("--related-only", action="store_true", help="table 2 only")
     args = ap.parse_args()
     subsets = [7, 11, 15, 31] if args.quick else [int(x) for x in args.subsets.split(",")]
     n_points = 1500 if args.quick else args.points
     print(f"machine: {machine()}")
     t0 = time.perf_counter()
-    fm = false_matches(subsets, n_points)
-    cm = correct_matches(subsets)
-    print(f"\nfalse matches: points reported CONVERGED on two unrelated speckle images (1.5 grey levels of noise), "
-          f"{fm[0]['points']} points per run")
-    print(table(fm, [("subset", "d"), ("points", "d"), ("FFT, R 16", "d"), ("FFT, R 40", "d"), ("init 0", "d"),
-                     ("init random", "d"), ("s", ".1f")]))
+    fm = [] if args.related_only else false_matches(subsets, n_points)
+    cm = correct_matches(subsets, args.data)
+    if fm:
+        print(f"\nfalse matches: points reported CONVERGED on two unrelated speckle images (1.5 grey levels of "
+              f"noise), {fm[0]['points']} points per run")
+        print(table(fm, [("subset", "d"), ("points", "d"), ("FFT, R 16", "d"), ("FFT, R 40", "d"), ("init 0", "d"),
+                         ("init random", "d"), ("s", ".1f")]))
     print("\ncorrect matches on related images with a known field (1.5 grey levels of noise; DIC Challenge: real noise)")
     print(table(cm, [("pair", "s"), ("subset", "d"), ("points", "d"), ("converged", ".3f"), ("within 0.1 px", ".3f"),
                      ("off > 0.1 px", "d"), ("RMS px", ".4f"), ("s", ".1f")]))

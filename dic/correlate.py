@@ -1,17 +1,47 @@
-"""Correlate one image pair at a set of points: validation, start-up strategy, IC-GN refinement.
+"""Correlate one image pair at a set of points: validation, start-up strategy, IC-GN refinement, and the
+tests that make a converged point a unique match.
 
 The story of :func:`correlate`:
 
-1. validate the inputs and convert the images (only the given arrays; ROIs of huge frames are cut by the
-   caller) to float64, B-spline coefficients computed once per image;
-2. find a start for every point: the caller's ``init``, or the FFT integer search on a coarse set of seed
+1. validate the inputs (points and starts must be finite real numbers) and convert the images (only the
+   given arrays; ROIs of huge frames are cut by the caller) to float64 scaled by a power of two into
+   [128, 256), B-spline coefficients computed once per image; the noise level of each image and a map of
+   the residual a correct match leaves are measured once per image (:mod:`dic.uniqueness`);
+2. measure every reference subset's texture (one pass over its pixels): its information and where it
+   lies. A subset whose texture sits on one side cannot pin the displacement at its centre: unless a
+   larger subset about it holds its texture spread, it is ``ONE_SIDED`` and never correlated. A subset
+   with too few speckles for the search region is *not decisive*: a false match could look as good;
+3. find a start for every point: the caller's ``init``, or the FFT integer search on a coarse set of seed
    points whose converged warps then seed their neighbours (an FFT costs about as much as the IC-GN
    itself, so it runs only where no better start exists);
-3. refine every point with the IC-GN kernel, in parallel on the CPU or one GPU thread per point
-   (``Settings.backend``, :mod:`dic.gpu`);
-4. retry points whose correlation failed (not those that cannot be measured: too few pixels, no texture),
-   first from their nearest converged neighbour, then from their own FFT search;
-5. return a :class:`Result` with NaN wherever the status is not ``CONVERGED``.
+4. refine every point with the IC-GN kernel, in parallel on the CPU or one GPU thread per point
+   (``Settings.backend``, :mod:`dic.gpu`); then every point the kernel calls converged passes the
+   uniqueness tests (:func:`_check`): its residual must be what noise and interpolation leave
+   (``HIGH_RESIDUAL`` otherwise), a subset that is not decisive must be confirmed by the smallest
+   decisive larger subset about it, started from its warp (``AMBIGUOUS`` otherwise), and a texture that
+   repeats within the search region -- tested on a coarse grid of probes and around those that repeat --
+   makes any match ``REPEATED``. The tests run on every path: FFT starts, starts from neighbours, the
+   caller's ``init``, feature starts, retries, and so in sequences;
+5. retry points whose correlation failed (not those that cannot be measured: too few pixels, no texture,
+   one-sided texture), first from their nearest converged neighbour, then from their own FFT search;
+6. return a :class:`Result` with NaN wherever the status is not ``CONVERGED``.
+
+Why each threshold is what it is (details and references in :mod:`dic.uniqueness`):
+
+* the residual test compares the match's residual with the one measured in the images themselves (noise
+  of both images plus the texture finer than the interpolation follows, from a sixth-order high-pass),
+  so a correct match has a ratio near 1 whatever the noise, the contrast or the speckle size;
+  ``Settings.max_residual`` (6) leaves room for a shape function's misfit on a real field (the 99.9th
+  percentile of correct matches was below 4 on every test field);
+* ``Settings.max_leverage`` (2) is a subset textured on exactly one half, the same limit
+  ``min_valid_fraction = 0.5`` sets for a masked subset;
+* decisiveness follows from the subset's number of speckles ``K`` and the number of independent places in
+  the search region: a false match's best ZNCC is the extreme of those places' correlations, and a
+  decisive subset's best false match fails ``min_zncc`` or the residual test by a factor 2;
+* a verification agrees within 4 standard deviations of the difference of the two estimates (from each
+  match's own residual and texture), or 0.05 px (the systematic error of subset DIC);
+* a repeat is a place outside the subset's main correlation peak (2.5 correlation lengths) whose ZNCC
+  with the subset would pass ``min_zncc`` and the residual test.
 """
 
 from __future__ import annotations
@@ -30,7 +60,7 @@ from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
 from dic.kernels.icgn import icgn
-from dic.kernels.texture import match_residual
+from dic.kernels.texture import match_residual, without_clipped
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
 
@@ -228,12 +258,23 @@ class _Problem:
         self.ref_f, self.ref_gx, self.ref_gy = ref.gradients
         self.scale = _scale(s.n_params, s.half)
         self._matches = None
-        # what the uniqueness checks need (dic.uniqueness): noise levels, residual maps, noise gain
-        self.maps = (uq.maps(ref), uq.maps(deformed))
+        # what the uniqueness checks need (dic.uniqueness): noise gain; noise levels and maps on first use
         self.grad_gain = uq.gradient_noise_gain(s.order)
-        nu_ref = _noise_to_contrast(ref)
-        nu_def = _noise_to_contrast(deformed)
-        self.noise_ratio = 1.0 + (nu_def / nu_ref) ** 2 if nu_ref > 0 else 2.0
+        self._maps = None
+
+    @property
+    def maps(self) -> tuple[uq.ImageMaps, uq.ImageMaps]:
+        """Noise level and residual maps of the reference and the deformed image (:func:`dic.uniqueness.maps`)."""
+        if self._maps is None:
+            self._maps = (uq.maps(self._prepared[0]), uq.maps(self._prepared[1]))
+        return self._maps
+
+    @property
+    def noise_ratio(self) -> float:
+        """``1 + (nu_def / nu_ref)^2``, ``nu`` an image's noise over its contrast: the expected residual of a
+        correct match relative to the reference's share (2 when the reference has no measurable noise)."""
+        nu_ref, nu_def = (m.noise / m.contrast if m.contrast > 0 else 0.0 for m in self.maps)
+        return 1.0 + (nu_def / nu_ref) ** 2 if nu_ref > 0 else 2.0
 
     def texture(self, centers: np.ndarray, half: int) -> uq.Texture:
         """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
@@ -297,6 +338,23 @@ class _Problem:
         )
         return peak
 
+    def refine_unclipped(self, centers: np.ndarray, p_px: np.ndarray):
+        """IC-GN from converged warps ``p_px`` with the reference pixels that these warps carry onto clipped
+        (saturated) deformed pixels left out, on the CPU (a few points whose match saturation pulled off)."""
+        md = self.maps[1]
+        reach = md.clipped_reach
+        if reach.size == 1:
+            return None
+        s = self.s
+        scale = _scale(s.n_params, s.half)
+        c = np.ascontiguousarray(centers, dtype=np.int64)
+        p0 = np.ascontiguousarray(p_px * scale)
+        valid = without_clipped(self.ref_valid, reach, c, p0, s.half)
+        p, status, zncc, iters = icgn(
+            self.ref_f, self.ref_gx, self.ref_gy, self.def_coef, valid, self.def_bad, c, p0, *kernel_scalars(s)
+        )
+        return p / scale, status, zncc, iters
+
     def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None):
         """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset)."""
         s = self.s if s is None else s
@@ -342,12 +400,6 @@ class _Problem:
         ok = np.isfinite(disp).all(1)
         q[ok, 0], q[ok, vi] = disp[ok, 0], disp[ok, 1]
         return q, ok
-
-
-def _noise_to_contrast(img: Prepared) -> float:
-    """The image's noise level over its contrast (standard deviation of its finite pixels)."""
-    m = uq.maps(img)
-    return m.noise / m.contrast if m.contrast > 0 else 0.0
 
 
 #: statuses that no other start can change
@@ -510,8 +562,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     iters = np.zeros(n, dtype=np.int32)
     timings["fft"] = 0.0
     timings["icgn"] = 0.0
-    timings["checks"] = 0.0
+    timings["residual"] = 0.0
     timings["verify"] = 0.0
+    t = time.perf_counter()
+    prob.maps  # noqa: B018 - the noise and residual maps of both images, made here to be timed
+    timings["maps"] = time.perf_counter() - t
     t = time.perf_counter()
     tex = prob.texture(centers, s.half)
     min_valid = kernel_scalars(s)[4]
@@ -525,7 +580,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         k = np.flatnonzero(one_sided)
         one_sided[k] = _verification_sizes(prob, s, centers[k], uq.spread_leverage(s.max_leverage)) == 0
         decisive[k] = False
-    timings["checks"] += time.perf_counter() - t
+    timings["texture"] = time.perf_counter() - t
     t = time.perf_counter()
     measurable = (tex.valid >= min_valid) & ~one_sided
     repeated = np.zeros(n, dtype=bool)
@@ -619,9 +674,21 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
     if len(conv):
         k = idx[conv]
         high = ~prob.residual_ok(tex.take(k), centers[k], pn[conv], zn[conv], s.half)
+        if high.any():
+            # a match that saturated pixels pulled off: refined again without them, from where it is
+            bad = conv[high]
+            again = prob.refine_unclipped(centers[idx[bad]], pn[bad])
+            if again is not None:
+                pa, sa, za, ia = again
+                ok = sa == Status.CONVERGED
+                if ok.any():
+                    kk = idx[bad[ok]]
+                    ok[ok] = prob.residual_ok(tex.take(kk), centers[kk], pa[ok], za[ok], s.half)
+                pn[bad[ok]], zn[bad[ok]] = pa[ok], za[ok]
+                high[np.flatnonzero(high)[ok]] = False
         sn[conv[high]] = int(Status.HIGH_RESIDUAL)
         conv = conv[~high]
-    timings["checks"] += time.perf_counter() - t
+    timings["residual"] += time.perf_counter() - t
     todo = conv[~decisive[idx[conv]]]
     if len(todo):
         t = time.perf_counter()

@@ -384,3 +384,36 @@ def window_all(mask, step, radius):
                     break
             out[a, b] = ok
     return out
+
+
+@njit(cache=True)
+def without_clipped(ref_valid, def_clipped, centers, p, half):
+    """A copy of ``ref_valid`` without the pixels of the given subsets whose warped position (nearest pixel)
+    falls where interpolating the deformed image touches a clipped pixel (``def_clipped``), so that a
+    refinement can ignore saturation (warps ``p`` in the IC-GN kernel's normalised units)."""
+    out = ref_valid.copy()
+    rows, cols = ref_valid.shape
+    drows, dcols = def_clipped.shape
+    nparam = p.shape[1]
+    inv_h = 1.0 / half
+    for i in range(centers.shape[0]):
+        if not np.isfinite(p[i, 0]):
+            continue
+        cx = centers[i, 0]
+        cy = centers[i, 1]
+        pi = p[i]
+        for dy in range(-half, half + 1):
+            yy = cy + dy
+            if yy < 0 or yy >= rows:
+                continue
+            for dx in range(-half, half + 1):
+                xx = cx + dx
+                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                    continue
+                xw, yw = warp_point(pi, nparam, dx * inv_h, dy * inv_h)
+                x = cx + xw * half
+                y = cy + yw * half
+                if x >= -0.5 and x < dcols - 0.5 and y >= -0.5 and y < drows - 0.5:
+                    if def_clipped[int(y + 0.5), int(x + 0.5)] != 0:
+                        out[yy, xx] = 0
+    return out
