@@ -1,6 +1,6 @@
 """The trade-off of the uniqueness checks: false matches on unrelated images against correct matches kept.
 
-    python bench/bench_uniqueness.py [--points 10000] [--subsets 7,9,11,13,15,21,31] [--quick]
+    python bench/bench_uniqueness.py [--points 10000] [--subsets 7,9,11,13,15,21,31] [--quick] [--costs]
 
 Table 1: points reported CONVERGED on two *unrelated* speckle images (nothing can be found there), per
 subset size, for the FFT start with search radii 16 and 40 and for a caller's start (zeros, random).
@@ -9,6 +9,7 @@ rotation, 45 % tension with a 10 degree rotation in one step, and the DIC Challe
 when ../shared/data is there), the fraction of points converged, the fraction converged within 0.1 px of
 the truth, and the RMS error of the converged ones. Only ``dic.correlate`` and ``dic.Settings(subset,
 search_radius)`` are used, so the same file runs on an older tree to give the numbers before the checks.
+Table 3 (``--costs``): the seconds of each stage, the checks' among them, on the realistic grid.
 """
 
 from __future__ import annotations
@@ -110,6 +111,41 @@ def correct_matches(subsets, data: Path) -> list[dict]:
     return rows
 
 
+def check_costs(repeat: int = 2) -> list[dict]:
+    """Seconds of each stage of ``dic.correlate`` on the realistic grid: 31 px subsets every 8 px on a
+    2048 x 2048 pair (affine field, 1.5 grey levels of noise), best of ``repeat``."""
+    shape = (2048, 2048)
+    field = sy.Affine(A=((0.01, 0.004), (-0.003, -0.008)), t=(3.3, -2.6), center=(1024.0, 1024.0))
+    ref, de, _ = sy.image_pair(shape, field, noise=1.5, seed=7)
+    pts = sy.grid_points(shape, step=8, margin=40)
+    s = dic.Settings(threads=2)
+    dic.correlate(ref, de, pts[:64], settings=s)
+    best = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        r = dic.correlate(ref, de, pts, settings=s)
+        dt = time.perf_counter() - t
+        if best is None or dt < best[0]:
+            best = (dt, r)
+    dt, r = best
+    tm = r.timings
+    stages = [
+        ("prefilter (B-spline coefficients, both images)", "prefilter"),
+        ("noise level and residual maps (both images)", "maps"),
+        ("texture pass: leverage, speckles, decisiveness", "texture"),
+        ("repeated-texture probes (FFT)", "repeats"),
+        ("FFT start of the seeds", "fft"),
+        ("IC-GN", "icgn"),
+        ("residual test (screen, exact where undecided)", "residual"),
+        ("verification by larger subsets", "verify"),
+    ]
+    rows = [{"stage": label, "s": tm.get(key, 0.0), "% of IC-GN": 100 * tm.get(key, 0.0) / tm["icgn"]}
+            for label, key in stages]
+    rows.append({"stage": f"total ({len(pts)} points, {len(pts) / dt:,.0f} POI/s, converged "
+                          f"{r.converged.mean():.4f})", "s": dt, "% of IC-GN": 100 * dt / tm["icgn"]})
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=10000, help="points per unrelated pair")
@@ -117,6 +153,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="1500 points, subsets 7, 11, 15, 31")
     ap.add_argument("--data", type=Path, default=DATA, help="folder of the shared real images")
     ap.add_argument("--related-only", action="store_true", help="table 2 only")
+    ap.add_argument("--costs", action="store_true", help="also the cost of each check on the realistic grid")
     args = ap.parse_args()
     subsets = [7, 11, 15, 31] if args.quick else [int(x) for x in args.subsets.split(",")]
     n_points = 1500 if args.quick else args.points
@@ -132,6 +169,9 @@ def main() -> None:
     print("\ncorrect matches on related images with a known field (1.5 grey levels of noise; DIC Challenge: real noise)")
     print(table(cm, [("pair", "s"), ("subset", "d"), ("points", "d"), ("converged", ".3f"), ("within 0.1 px", ".3f"),
                      ("off > 0.1 px", "d"), ("RMS px", ".4f"), ("s", ".1f")]))
+    if args.costs:
+        print("\ncost of each stage on the realistic grid (31 px subsets every 8 px, 2048 x 2048, 2 threads)")
+        print(table(check_costs(), [("stage", "s"), ("s", ".3f"), ("% of IC-GN", ".1f")]))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
 
 

@@ -322,8 +322,8 @@ class _Problem:
         return uq.residual_ratio(t, res)
 
     def self_similarity(self, centers: np.ndarray, half: int, exclude: np.ndarray) -> np.ndarray:
-        """ZNCC of each reference subset at the best other place of the reference within the refinement's
-        reach, outside ``exclude`` px of its own place (NaN where there is none)."""
+        """ZNCC of each reference subset at the best other place of the reference within the search radius
+        (at least 4 px), outside ``exclude`` px of its own place (NaN where there is none)."""
         s = self.s
         _, peak = integer_search(
             self.ref,
@@ -331,7 +331,7 @@ class _Problem:
             centers,
             np.zeros((len(centers), 2)),
             half=half,
-            radius=int(uq.reach(s.search_radius, half)),
+            radius=max(s.search_radius, 4),
             ref_valid=self.ref_valid_bool,
             threads=s.threads,
             exclude=exclude,
@@ -576,9 +576,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     # decided from the reference before any correlation; subsets with too few valid pixels or no texture
     # are left to the kernel, which says which
     one_sided = (tex.valid >= min_valid) & (tex.leverage > s.max_leverage)
+    verify_leverage = np.full(n, s.max_leverage)
     if one_sided.any():
         k = np.flatnonzero(one_sided)
-        one_sided[k] = _verification_sizes(prob, s, centers[k], uq.spread_leverage(s.max_leverage)) == 0
+        verify_leverage[k] = uq.spread_leverage(s.max_leverage)
+        one_sided[k] = _verification_sizes(prob, s, centers[k], verify_leverage[k]) == 0
         decisive[k] = False
     timings["texture"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -602,7 +604,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         timings["icgn"] += time.perf_counter() - t
         # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
         sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)
-        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, timings)
+        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings)
         return pn, sn, zn, itn
 
     def fft(idx, p_around):
@@ -666,9 +668,10 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     return _assemble(pts, centers, p, status, zncc, iters, s, timings)
 
 
-def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, timings) -> None:
+def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings) -> None:
     """Demote converged points (in place) that fail the residual test or, where their subset is not
-    decisive, the verification by a larger subset (:mod:`dic.uniqueness`)."""
+    decisive, the verification by a larger subset whose leverage is within ``verify_leverage`` (per
+    point) (:mod:`dic.uniqueness`)."""
     t = time.perf_counter()
     conv = np.flatnonzero(sn == Status.CONVERGED)
     if len(conv):
@@ -692,16 +695,18 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
     todo = conv[~decisive[idx[conv]]]
     if len(todo):
         t = time.perf_counter()
-        ok, _, _ = _verify(prob, s, centers[idx[todo]], pn[todo], zn[todo], tex.take(idx[todo]))
+        k = idx[todo]
+        ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k])
         sn[todo[~ok]] = int(Status.AMBIGUOUS)
         timings["verify"] += time.perf_counter() - t
 
 
-def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage: float | None = None) -> np.ndarray:
+def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None) -> np.ndarray:
     """The smallest decisive subset side about each centre that is larger than ``s.subset`` and has the
-    valid pixels it needs and a leverage within ``max_leverage`` (``s.max_leverage`` by default) (steps
-    of 4 px, up to ``VERIFY_GROWTH`` times the side); 0 where there is none."""
-    max_leverage = s.max_leverage if max_leverage is None else max_leverage
+    valid pixels it needs and a leverage within ``max_leverage`` (per point or one for all;
+    ``s.max_leverage`` by default) (steps of 4 px, up to ``VERIFY_GROWTH`` times the side); 0 where there
+    is none."""
+    limit = np.broadcast_to(np.asarray(s.max_leverage if max_leverage is None else max_leverage, float), len(centers))
     size = np.zeros(len(centers), dtype=np.int64)
     pending = np.arange(len(centers))
     for side in range(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4):
@@ -709,14 +714,14 @@ def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage: floa
             break
         sv = replace(s, subset=side)
         t = prob.texture(centers[pending], sv.half)
-        fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= max_leverage) & prob.decisive(t, sv.half)
+        fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= limit[pending]) & prob.decisive(t, sv.half)
         size[pending[fit]] = side
         pending = pending[~fit]
     return size
 
 
 #: spacing of the probes of the repeated-texture test, in subset sides
-REPEAT_PROBES = 4
+REPEAT_PROBES = 5
 
 
 def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive) -> np.ndarray:
@@ -753,13 +758,13 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive) ->
     return out
 
 
-def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture):
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
     and that deviation."""
     n = len(centers)
-    size = _verification_sizes(prob, s, centers)
+    size = _verification_sizes(prob, s, centers, max_leverage)
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)

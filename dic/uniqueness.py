@@ -235,6 +235,10 @@ def gradient_noise_gain(order: int) -> float:
 
 
 # ------------------------------------------------------------------------------------------ subset texture
+#: subsets of at least this half-width (21 px and up) are measured on every other pixel along x and y:
+#: their measures are statistics of hundreds of pixels, and the pass costs a quarter
+SPARSE_HALF = 10
+
 class Texture:
     """Texture measures of ``N`` subsets of half-width ``half`` (from :func:`texture`).
 
@@ -337,6 +341,7 @@ def texture(ref, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float)
         m.clipped,
         np.ascontiguousarray(centers, dtype=np.int64),
         int(half),
+        2 if half >= SPARSE_HALF else 1,
     )
     return Texture(sums, int(half), sigma, grad_gain)
 

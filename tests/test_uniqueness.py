@@ -373,12 +373,16 @@ def test_texture_kernels_equal_the_naive_sums():
     valid = (rng.random(f.shape) > 0.2).astype(np.uint8)
     resid = rng.random(f.shape).astype(np.float32)
     centers = np.array([[40, 30], [3, 5], [105, 85], [55, 45]], dtype=np.int64)
-    out = tk.subset_texture(f, gx, gy, valid, resid, np.zeros((1, 1), np.uint8), centers, 7)
+    out = tk.subset_texture(f, gx, gy, valid, resid, np.zeros((1, 1), np.uint8), centers, 7, 1)
     keys = ["valid", "ssf", "sssig", "resid", "w", "wx", "wy", "wxx", "wxy", "wyy"]
     for row, c in zip(out, centers, strict=True):
         want = naive.subset_texture(f, gx, gy, valid, resid, c, 7)
         np.testing.assert_allclose(row[:10], [want[k] for k in keys], rtol=1e-9, atol=1e-6)
         np.testing.assert_allclose(row[11:], [want[k] for k in ("x", "y", "xx", "xy", "yy")], atol=1e-9)
+    # every other pixel, scaled to the whole subset: the same measures to sampling precision
+    full = tk.subset_texture(f, gx, gy, np.ones_like(valid), resid, np.zeros((1, 1), np.uint8), centers[[0, 3]], 12, 1)
+    sparse = tk.subset_texture(f, gx, gy, np.ones_like(valid), resid, np.zeros((1, 1), np.uint8), centers[[0, 3]], 12, 2)
+    np.testing.assert_allclose(sparse[:, [0, 1, 2, 3, 4, 13, 15]], full[:, [0, 1, 2, 3, 4, 13, 15]], rtol=0.2)
     # the residual of a warp, with nothing clipped: every pixel counted
     dcoef = coefficients(de.astype(np.float64), 3)
     p_px = np.array([[0.5, 0.02, 0.0, -0.3, -0.01, 0.01], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])

@@ -32,7 +32,7 @@ R_USED, R_SSR, R_EXPECTED = range(3)
 
 
 @njit(parallel=True, cache=True)
-def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half):
+def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half, stride):
     """Texture sums of every reference subset.
 
     Parameters
@@ -49,6 +49,10 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         Subset centres ``(x, y)``.
     half : int
         Subset half-width ``h``.
+    stride : int
+        Visit every ``stride``-th pixel along x and y (offsets ``-h, -h + stride, ...``) and scale the sums
+        to the whole subset (1: every pixel; 2 on large subsets costs a quarter, the measures being
+        statistics of many pixels).
 
     Returns
     -------
@@ -63,6 +67,8 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
     rows, cols = ref_valid.shape
     has_clipped = clipped.shape[0] == rows and clipped.shape[1] == cols
     out = np.zeros((n, 16))
+    per_axis = (2 * half) // stride + 1
+    scale = ((2 * half + 1) / per_axis) ** 2
     inv_h = 1.0 / half
     for i in prange(n):
         cx = centers[i, 0]
@@ -86,12 +92,12 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         pxx = 0.0
         pxy = 0.0
         pyy = 0.0
-        for dy in range(-half, half + 1):
+        for dy in range(-half, half + 1, stride):
             yy = cy + dy
             if yy < 0 or yy >= rows:
                 continue
             eta = dy * inv_h
-            for dx in range(-half, half + 1):
+            for dx in range(-half, half + 1, stride):
                 xx = cx + dx
                 if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
                     continue
@@ -118,22 +124,22 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
                 pyy += eta * eta
         if nv == 0:
             continue
-        out[i, 0] = nv
-        out[i, 1] = max(sff - sf * sf / nv, 0.0)
-        out[i, 2] = sss
-        out[i, 3] = res
-        out[i, 4] = w0
-        out[i, 5] = wx
-        out[i, 6] = wy
-        out[i, 7] = wxx
-        out[i, 8] = wxy
-        out[i, 9] = wyy
-        out[i, 10] = nc
-        out[i, 11] = px
-        out[i, 12] = py
-        out[i, 13] = pxx
-        out[i, 14] = pxy
-        out[i, 15] = pyy
+        out[i, 0] = nv * scale
+        out[i, 1] = max(sff - sf * sf / nv, 0.0) * scale
+        out[i, 2] = sss * scale
+        out[i, 3] = res * scale
+        out[i, 4] = w0 * scale
+        out[i, 5] = wx * scale
+        out[i, 6] = wy * scale
+        out[i, 7] = wxx * scale
+        out[i, 8] = wxy * scale
+        out[i, 9] = wyy * scale
+        out[i, 10] = nc * scale
+        out[i, 11] = px * scale
+        out[i, 12] = py * scale
+        out[i, 13] = pxx * scale
+        out[i, 14] = pxy * scale
+        out[i, 15] = pyy * scale
     return out
 
 
