@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
+from bench.bench_speed import _rate  # noqa: E402
 from synthetic import speckle as sy  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
@@ -118,16 +119,7 @@ def check_costs(repeat: int = 2) -> list[dict]:
     field = sy.Affine(A=((0.01, 0.004), (-0.003, -0.008)), t=(3.3, -2.6), center=(1024.0, 1024.0))
     ref, de, _ = sy.image_pair(shape, field, noise=1.5, seed=7)
     pts = sy.grid_points(shape, step=8, margin=40)
-    s = dic.Settings(threads=2)
-    dic.correlate(ref, de, pts[:64], settings=s)
-    best = None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        r = dic.correlate(ref, de, pts, settings=s)
-        dt = time.perf_counter() - t
-        if best is None or dt < best[0]:
-            best = (dt, r)
-    dt, r = best
+    dt, r = _rate(ref, de, pts, dic.Settings(threads=2), repeat=repeat)
     tm = r.timings
     stages = [
         ("prefilter (B-spline coefficients, both images)", "prefilter"),

@@ -93,11 +93,13 @@ def _box_sums(w: np.ndarray, side: int, nshift: int) -> np.ndarray:
     )
 
 
-def _subpixel(z: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Parabolic peak offsets along each axis around integer maxima (0 at the border of the map)."""
+def _subpixel(z: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parabolic peak offsets along each axis around integer maxima (0 at the border of the map), and how
+    much higher than the integer maximum the parabolic maximum lies (the two axes' gains summed)."""
     b = np.arange(len(iy))
     ny, nx = z.shape[1:]
     off = []
+    gain = np.zeros(len(iy))
     for axis, idx, n in ((0, iy, ny), (1, ix, nx)):
         inside = (idx > 0) & (idx < n - 1)
         lo = np.where(inside, idx - 1, idx)
@@ -110,29 +112,9 @@ def _subpixel(z: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> tuple[np.ndarray
             den = zm - 2 * z0 + zp
             use = inside & (den < 0) & np.isfinite(den)
             d = np.where(use, 0.5 * (zm - zp) / np.where(use, den, -1.0), 0.0)
+            gain += np.where(use, -((zm - zp) ** 2) / (8.0 * np.where(use, den, -1.0)), 0.0)
         off.append(np.clip(d, -0.5, 0.5))
-    return off[0], off[1]
-
-
-def _peak_gain(z: np.ndarray, iy: np.ndarray, ix: np.ndarray) -> np.ndarray:
-    """How much higher than the integer maximum the parabolic sub-pixel maximum lies (sum over both axes;
-    0 at the border of the map or where the neighbours are not finite)."""
-    b = np.arange(len(iy))
-    ny, nx = z.shape[1:]
-    gain = np.zeros(len(iy))
-    for axis, idx, n in ((0, iy, ny), (1, ix, nx)):
-        inside = (idx > 0) & (idx < n - 1)
-        lo = np.where(inside, idx - 1, idx)
-        hi = np.where(inside, idx + 1, idx)
-        if axis == 0:
-            zm, z0, zp = z[b, lo, ix], z[b, iy, ix], z[b, hi, ix]
-        else:
-            zm, z0, zp = z[b, iy, lo], z[b, iy, ix], z[b, iy, hi]
-        with np.errstate(invalid="ignore"):
-            den = 2.0 * z0 - zm - zp
-            use = inside & (den > 0) & np.isfinite(den)
-            gain += np.where(use, (zm - zp) ** 2 / (8.0 * np.where(use, den, 1.0)), 0.0)
-    return gain
+    return off[0], off[1], gain
 
 
 def integer_search(
@@ -252,9 +234,9 @@ def integer_search(
         flat = z.reshape(nb, -1).argmax(1)
         iy, ix = np.unravel_index(flat, (ns, ns))
         best = z[np.arange(nb), iy, ix]
-        sy, sx = _subpixel(z, iy, ix)
+        sy, sx, gain = _subpixel(z, iy, ix)
         if exclude is not None:
-            best = best + _peak_gain(z, iy, ix)
+            best = best + gain
         # window pixel (x0 + s) holds subset pixel 0, i.e. centre moved to x0 + s + half
         u = x0 + ix + sx + half - c[:, 0]
         v = y0 + iy + sy + half - c[:, 1]

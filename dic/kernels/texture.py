@@ -313,11 +313,9 @@ def highpass(data, taps):
 
 
 @njit(parallel=True, cache=True)
-def square_filter(mask, radius, grow):
-    """Binary dilation (``grow``) or erosion of a uint8 ``mask`` by the ``(2 radius + 1)``-pixel square
-    (separable; pixels beyond the border count as 0)."""
+def _square_pass(mask, radius, grow):
+    """One axis of :func:`square_filter`: along each row of ``mask``."""
     rows, cols = mask.shape
-    tmp = np.empty((rows, cols), np.uint8)
     out = np.empty((rows, cols), np.uint8)
     for i in prange(rows):
         for j in range(cols):
@@ -330,20 +328,15 @@ def square_filter(mask, radius, grow):
                 if not grow and m == 0:
                     v = 0
                     break
-            tmp[i, j] = v
-    for i in prange(rows):
-        for j in range(cols):
-            v = 0 if grow else 1
-            for k in range(i - radius, i + radius + 1):
-                m = tmp[k, j] if 0 <= k < rows else 0
-                if grow and m != 0:
-                    v = 1
-                    break
-                if not grow and m == 0:
-                    v = 0
-                    break
             out[i, j] = v
     return out
+
+
+def square_filter(mask, radius, grow):
+    """Binary dilation (``grow``) or erosion of a uint8 ``mask`` by the ``(2 radius + 1)``-pixel square
+    (separable; pixels beyond the border count as 0)."""
+    rows = _square_pass(mask, radius, grow)
+    return np.ascontiguousarray(_square_pass(np.ascontiguousarray(rows.T), radius, grow).T)
 
 
 @njit(parallel=True, cache=True)
