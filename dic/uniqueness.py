@@ -1,38 +1,47 @@
 """Is a match unique? The tests a converged point must pass, from the data (not from ZNCC alone).
 
 A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this module asks whether it is
-*the* match. Three questions, each answered from the images, with the noise level measured in them:
+*the* match. Four questions, each answered from the images, with the noise level measured in them:
 
 1. **Does the subset's texture pin every warp parameter?** (reference only, before any correlation) The
-   information of a subset is its gradient energy ``w = |grad f|^2`` (Pan's SSSIG, with the noise's share
-   taken out). Where it lies matters: with weights ``w`` at the pixel positions ``xi`` (in half-widths), the
-   centroid ``c`` and covariance ``S`` give the variance of each warp parameter relative to the same
-   information spread evenly over the subset -- ``1 + c^T S^-1 c`` for the displacement at the centre (it
-   is extrapolated from the texture's centroid) and ``m2 / lambda_min(S)`` for the gradient terms
-   (``m2 = (h + 1) / 3h``, the uniform value). Their square root is the subset's *leverage*; above
-   ``Settings.max_leverage`` (2: at most half of the subset textured, in every direction, exactly the
-   ``min_valid_fraction = 0.5`` limit of a masked subset) the point is ``ONE_SIDED``.
+   information of a subset is its gradient energy ``w = |grad f|^2`` (Pan's SSSIG), the noise's expected
+   share (``gradient_noise_gain * sigma^2`` per pixel, spread evenly) taken out of every moment so that
+   they stay unbiased. Where it lies matters: with weights ``w`` at the pixel positions ``xi`` (in
+   half-widths), the centroid ``c`` and covariance ``S`` give the variance of each warp parameter relative
+   to the same information spread evenly over the subset -- ``1 + c^T S^-1 c`` for the displacement at the
+   centre (it is extrapolated from the texture's centroid) and ``m2 / lambda_min(S)`` for the gradient
+   terms (``m2 = (h + 1) / 3h``, the uniform value). Their square root is the subset's *leverage*: 1 for
+   even texture, 2 for a subset textured on exactly one half, the limit ``min_valid_fraction = 0.5`` sets
+   for a masked subset. Above ``Settings.max_leverage`` the point is measured only if a larger subset
+   about it holds its texture well spread (:func:`spread_leverage`) and confirms it (question 3); else it
+   is ``ONE_SIDED``.
 2. **Is the residual what noise leaves?** A correct match leaves the noise of both images plus the
    texture finer than the interpolation can follow. Both are measured per pixel by a sixth-order binomial
    high-pass filter (``[1, -6, 15, -20, 15, -6, 1]`` along x and y, normalised to unit gain on white
    noise: it passes white noise whole, and of a speckle only what lies near the Nyquist frequency, which
    is also what no interpolation reproduces). The image's noise level is the robust (median absolute)
-   spread of that filter's output away from saturated and missing pixels. The ratio of the match's
-   residual ``2 (1 - ZNCC) sum (f - mean f)^2`` to the sum of those variances over the subset (the
-   deformed image's share scaled by the contrast ratio) is about 1 for a correct match; above
-   ``Settings.max_residual`` the point is ``HIGH_RESIDUAL`` (a false match, decorrelation, or content that is
-   not in the other image, such as a hole).
+   spread of that filter's output away from saturated and missing pixels. The match's residual, with the
+   pixels that a clipped (saturated) pixel touches left out and offset and contrast refitted without
+   them, over the sum of those variances (the deformed image's share scaled by the contrast ratio) is
+   about 1 for a correct match; above ``Settings.max_residual`` the point is ``HIGH_RESIDUAL`` (a false
+   match, decorrelation, or content that is not in the other image, such as a hole). A cheap
+   :func:`screen` from the kernel's own ZNCC decides most points, the exact :func:`residual_ratio` the
+   rest; a match that saturation pulled off is refined once more without the saturated pixels.
 3. **Could a false match look as good?** A subset of ``K = n / l^2`` speckles (``l^2 = 2 sum (f - mean
    f)^2 / SSSIG``, the squared correlation length of a Gaussian random texture) can be matched to an
    unrelated texture by tuning its warp; the best of ``M = (2 R + 1)^2 / (2 pi l^2)`` independent places in
-   the search region (``R`` its radius) reaches a ZNCC ``z_f`` that falls with ``x = K / (2 ALPHA ln M)``: as
-   ``1 - x^-1/2`` for many speckles (the extreme of ``M`` Gaussian correlations of ``K / ALPHA`` independent
-   samples) and as ``FEW * x^4`` for few (measured: ``bench/bench_uniqueness.py``). A subset is *decisive*
-   if such a false match would fail ``min_zncc`` or the residual test by a factor ``MARGIN``. A point whose
-   subset is not decisive is converged only if a larger subset about it -- the smallest decisive one, at
-   most ``VERIFY_GROWTH`` times the side -- started from its warp, passes every test itself and agrees with
-   it at the point to within a quarter of the speckle correlation length (same correlation peak); otherwise
-   it is ``AMBIGUOUS``.
+   the search region (``R`` the refinement's reach) reaches a ZNCC ``z_f`` that falls with
+   ``x = K / (2 ALPHA ln M)``: as ``1 - x^-1/2`` for many speckles (the extreme of ``M`` Gaussian
+   correlations of ``K / ALPHA`` independent samples) and as ``FEW * x^4`` for few (measured:
+   ``bench/bench_uniqueness.py``). A subset is *decisive* if such a false match would fail ``min_zncc`` or
+   the residual test by a factor ``MARGIN``. A point whose subset is not decisive is converged only if a
+   larger subset about it -- the smallest decisive one, in steps of 4 px up to ``VERIFY_GROWTH`` times the
+   side -- started from its warp, passes every test itself and agrees with it at the point within
+   ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each) or
+   ``AGREE_FLOOR`` px; otherwise it is ``AMBIGUOUS``.
+4. **Does the texture repeat?** A subset whose own image holds, within the search region and outside its
+   main correlation peak (``LOBE`` correlation lengths), a place that would pass as its match
+   (:func:`look_alike`) cannot have a unique match: ``REPEATED``.
 
 References
 ----------
