@@ -59,7 +59,7 @@ from dic import uniqueness as uq
 from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
-from dic.kernels.icgn import icgn
+from dic.kernels.icgn import IcgnOptions, Images, icgn
 from dic.kernels.texture import match_residual, without_clipped
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
@@ -231,13 +231,20 @@ def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
     return np.sort(order[first])
 
 
-def kernel_scalars(s: Settings) -> tuple:
-    """The scalar arguments of the IC-GN kernels (CPU and CUDA) after the point arrays, from the settings:
-    half-width, order, iterations, tolerance and divergence limit in units of the half-width, fewest valid
-    pixels, largest condition number, lowest ZNCC."""
-    min_valid = max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2)))
-    return (s.half, s.order, s.max_iterations, s.tolerance / s.half, min_valid, s.max_condition,
-            max(1.0, (s.search_radius + 2.0) / s.half), s.min_zncc)
+def kernel_options(s: Settings) -> IcgnOptions:
+    """The scalar options of the IC-GN kernels (CPU and CUDA), from the settings: half-width, order,
+    iterations, tolerance and divergence limit in units of the half-width, fewest valid pixels, largest
+    condition number, lowest ZNCC."""
+    return IcgnOptions.make(
+        half=s.half,
+        order=s.order,
+        max_iterations=s.max_iterations,
+        tolerance=s.tolerance / s.half,
+        min_valid=max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2))),
+        max_condition=s.max_condition,
+        max_shift=max(1.0, (s.search_radius + 2.0) / s.half),
+        min_zncc=s.min_zncc,
+    )
 
 
 class _Problem:
@@ -247,16 +254,13 @@ class _Problem:
         self.s = s
         self.backend = backend
         self._prepared = (ref, deformed)
-        self._device = None  # gpu.DeviceImages, uploaded on the first GPU refinement
+        self._device = None  # gpu.device_images, uploaded on the first GPU refinement
         valid = ref.finite if mask is None else (ref.finite & mask)
         self.ref = ref.data
         self.deformed = deformed.data
         self.ref_valid_bool = valid
-        self.ref_valid = valid.astype(np.uint8)
-        self.def_bad = deformed.bad
-        self.def_coef = deformed.coef
-        self.ref_f, self.ref_gx, self.ref_gy = ref.gradients
-        self.scale = _scale(s.n_params, s.half)
+        f, gx, gy = ref.gradients
+        self.images = Images(f, gx, gy, valid.astype(np.uint8), deformed.coef, deformed.bad)
         self._matches = None
         # what the uniqueness checks need (dic.uniqueness): noise gain; noise levels and maps on first use
         self.grad_gain = uq.gradient_noise_gain(s.order)
@@ -278,7 +282,7 @@ class _Problem:
 
     def texture(self, centers: np.ndarray, half: int) -> uq.Texture:
         """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
-        return uq.texture(self, self.maps[0], centers, half, self.grad_gain)
+        return uq.texture(self.images, self.maps[0], centers, half, self.grad_gain)
 
     def decisive(self, t: uq.Texture, half: int) -> np.ndarray:
         """Whether the subsets of :class:`Texture` ``t`` tell a correct match from a false one by themselves."""
@@ -307,11 +311,11 @@ class _Problem:
         """Each match's residual over what a correct match leaves (:func:`dic.uniqueness.residual_ratio`)."""
         mr, md = self.maps
         res = match_residual(
-            self.ref_f,
-            self.ref_valid,
+            self.images.ref_f,
+            self.images.ref_valid,
             mr.residual,
             mr.clipped,
-            self.def_coef,
+            self.images.def_coef,
             md.residual,
             md.clipped_reach,
             np.ascontiguousarray(centers, dtype=np.int64),
@@ -349,10 +353,8 @@ class _Problem:
         scale = _scale(s.n_params, s.half)
         c = np.ascontiguousarray(centers, dtype=np.int64)
         p0 = np.ascontiguousarray(p_px * scale)
-        valid = without_clipped(self.ref_valid, reach, c, p0, s.half)
-        p, status, zncc, iters = icgn(
-            self.ref_f, self.ref_gx, self.ref_gy, self.def_coef, valid, self.def_bad, c, p0, *kernel_scalars(s)
-        )
+        valid = without_clipped(self.images.ref_valid, reach, c, p0, s.half)
+        p, status, zncc, iters = icgn(self.images._replace(ref_valid=valid), c, p0, kernel_options(s))
         return p / scale, status, zncc, iters
 
     def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None):
@@ -360,20 +362,13 @@ class _Problem:
         s = self.s if s is None else s
         scale = _scale(s.n_params, s.half)
         p0 = np.ascontiguousarray(p_px * scale)
+        centers = np.ascontiguousarray(centers, dtype=np.int64)
         if self.backend == "cuda":
             if self._device is None:
-                self._device = gpu.DeviceImages(*self._prepared, self.ref_valid)
-            d = self._device
-            kernel, images = gpu.icgn, (d.ref_f, d.ref_gx, d.ref_gy, d.def_coef, d.ref_valid, d.def_bad)
+                self._device = gpu.device_images(*self._prepared, self.images.ref_valid)
+            p, status, zncc, iters = gpu.icgn(self._device, centers, p0, kernel_options(s))
         else:
-            kernel = icgn
-            images = (self.ref_f, self.ref_gx, self.ref_gy, self.def_coef, self.ref_valid, self.def_bad)
-        p, status, zncc, iters = kernel(
-            *images,
-            np.ascontiguousarray(centers, dtype=np.int64),
-            p0,
-            *kernel_scalars(s),
-        )
+            p, status, zncc, iters = icgn(self.images, centers, p0, kernel_options(s))
         return p / scale, status, zncc, iters
 
     def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -569,7 +564,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     timings["maps"] = time.perf_counter() - t
     t = time.perf_counter()
     tex = prob.texture(centers, s.half)
-    min_valid = kernel_scalars(s)[4]
+    min_valid = kernel_options(s).min_valid
     decisive = prob.decisive(tex, s.half)
     # texture concentrated on one side: the point is measured only where a larger subset about it has its
     # texture spread (it is then verified there, like a subset too small to be decisive), else ONE_SIDED,
@@ -714,7 +709,7 @@ def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None)
             break
         sv = replace(s, subset=side)
         t = prob.texture(centers[pending], sv.half)
-        fit = (t.valid >= kernel_scalars(sv)[4]) & (t.leverage <= limit[pending]) & prob.decisive(t, sv.half)
+        fit = (t.valid >= kernel_options(sv).min_valid) & (t.leverage <= limit[pending]) & prob.decisive(t, sv.half)
         size[pending[fit]] = side
         pending = pending[~fit]
     return size

@@ -37,7 +37,8 @@ class Settings:
         correct match; the default leaves room for the model error of a subset shape on a real field.
     max_leverage : float
         Largest accepted ratio of a warp parameter's standard deviation to what the subset's texture
-        would give spread evenly over it; above it the point is ``ONE_SIDED``. 2 is a subset textured on
+        would give spread evenly over it; above it the point is measured only where a larger subset about
+        it has its texture spread (and agrees), else it is ``ONE_SIDED``. 2 is a subset textured on
         exactly one half (the limit ``min_valid_fraction = 0.5`` sets for masked subsets).
     min_valid_fraction : float
         A subset needs at least this fraction of its pixels inside the mask and the image.

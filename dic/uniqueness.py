@@ -337,15 +337,16 @@ def displacement_sigma(t: Texture, zncc: np.ndarray, n_params: int) -> np.ndarra
     return np.sqrt(np.where(np.isfinite(var), var, np.inf))
 
 
-def texture(ref, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float) -> Texture:
-    """:class:`Texture` of the subsets at ``centers`` of the reference (``ref``: a ``_Problem``-like object
-    with ``ref_f``, ``ref_gx``, ``ref_gy``, ``ref_valid``; ``m``: the reference's maps)."""
+def texture(images, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float) -> Texture:
+    """:class:`Texture` of the subsets at ``centers`` of the reference (``images``: the kernel's
+    :class:`dic.kernels.icgn.Images`, of which the reference's ``ref_f``, ``ref_gx``, ``ref_gy`` and
+    ``ref_valid`` are read; ``m``: the reference's maps)."""
     sigma = m.noise
     sums = tk.subset_texture(
-        ref.ref_f,
-        ref.ref_gx,
-        ref.ref_gy,
-        ref.ref_valid,
+        images.ref_f,
+        images.ref_gx,
+        images.ref_gy,
+        images.ref_valid,
         m.residual,
         m.clipped,
         np.ascontiguousarray(centers, dtype=np.int64),

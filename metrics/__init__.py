@@ -8,14 +8,19 @@ Modules
 - `metrics.contacts`: contacts from the proximity of deformed boundaries, contact lengths, coordination
   with and without rattlers.
 - `metrics.loading`: force log, synchronisation with the frames, stress, global strain, jamming point.
+- `metrics.observables`: everything one frame yields (strain fields, boundaries, packing fraction,
+  contacts, coordination, soft-grain statistics) as one typed `FrameObservables`.
 - `metrics.laws`: compaction law (eq. 1) and the fits, each returning a frozen `FitResult`.
-- `metrics.figures`: the letter's figures (imported on demand: ``from metrics import figures``).
-- `metrics.config`: tunables and calibration defaults.
+- `metrics.kappa`: several runs, one per softness ratio κ: per-run and joint fits, κ series, truth comparison.
+- `metrics.figures`: the letter's figures, for one run or several (imported on demand: ``from metrics import
+  figures``).
+- `metrics.config`: tunables and calibration defaults (`MetricsSettings`: those a run chooses).
 
 Lengths are in px unless a function says otherwise; forces in N, stresses in Pa.
 """
 
-from metrics import config
+from metrics import config, kappa
+from metrics.config import MetricsSettings
 from metrics.contacts import Contacts, Coordination, contact_length_along, coordination, find_contacts
 from metrics.fields import (
     StrainStats,
@@ -63,9 +68,17 @@ from metrics.loading import (
     windows_before_frames,
     windows_end_of_steps,
 )
+from metrics.observables import FrameObservables, Grain, GrainObservables, frame_box, frame_observables
 
 __all__ = [
     "config",
+    "MetricsSettings",
+    "FrameObservables",
+    "Grain",
+    "GrainObservables",
+    "frame_box",
+    "frame_observables",
+    "kappa",
     "Contacts",
     "Coordination",
     "contact_length_along",

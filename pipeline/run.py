@@ -11,8 +11,9 @@ The story of :func:`run_particles`:
    motion), here one after the other or on a dask.distributed cluster (``executor``); each particle's
    fields are written and the particle marked done as its task returns, so ``--resume`` skips it;
 4. per frame: strain (least-squares window), C and its von Mises measure, deformed boundaries, area,
-   perimeter, asphericity, packing fraction, contacts and coordination (:mod:`metrics`); the frame is
-   marked complete last;
+   perimeter, asphericity, packing fraction, contacts and coordination, all from
+   :func:`metrics.frame_observables`; the frame is stored (:class:`pipeline.store.Store`, which owns the file)
+   and marked complete last;
 5. at the end: force log -> stress, jamming point, the letter's laws and figures, a CSV and a report.
 
 Particle-major order keeps memory bounded by one particle's ROIs (not by the frame or the number of
@@ -23,7 +24,6 @@ This module wires the layers; it computes nothing itself beyond bookkeeping.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -35,12 +35,11 @@ from pathlib import Path
 import numpy as np
 
 import metrics
-from dic.status import Status
-from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
+from dic.frames import open_frame
 from pipeline.config import RunConfig
-from pipeline.store import Store, particle_key, put
+from pipeline.store import Store
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
-from tracking import Tracks, open_frame, segment, track
+from tracking import Tracks, segment, track
 
 log = logging.getLogger("pipeline")
 
@@ -54,10 +53,15 @@ class _Particle:
 
     index: int
     pid: int
-    kind: str
-    points: np.ndarray  # (P, 2) reference DIC points, frame px
-    contour: np.ndarray  # (M, 2) reference contour, frame px
-    diameter: float
+    grain: metrics.Grain  # kind, reference DIC points and contour, diameter (frame px)
+
+    @property
+    def kind(self) -> str:
+        return self.grain.kind
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.grain.points
 
 
 # ------------------------------------------------------------------------------------------------ inputs
@@ -188,46 +192,22 @@ def _segment_and_track(store: Store, paths, cfg: RunConfig):
     t_seg = time.perf_counter() - t
     if len(particles) == 0:
         raise ValueError(f"no particle found in {paths[0]} (check segmentation.threshold)")
-    if not store.f.attrs.get("tracked", False):  # a run stopped before its tracks were written: redo them
-        for name in ("particles", "tracks"):
-            if name in store.f:
-                del store.f[name]
-    g = store.f.get("particles")
-    if g is not None:  # resuming: the segmentation is deterministic, check it
-        if not np.array_equal(g["centroid"][()], particles.centroids):
+    if not store.tracked:  # a run stopped before its tracks were written: redo them
+        store.drop_tracks()
+    if store.has_particles():  # resuming: the segmentation is deterministic, check it
+        if not np.array_equal(store.centroids(), particles.centroids):
             raise ValueError("--resume: the reference frame's segmentation differs from the stored one")
-        tg = store.f["tracks"]
-        tracks = Tracks(ids=particles.ids, kinds=particles.kinds, centers=particles.centroids,
-                        translation=tg["translation"][()], matrix=tg["matrix"][()], zncc=tg["zncc"][()],
-                        status=tg["status"][()], frames=tuple(paths))
+        tracks = Tracks(ids=particles.ids, kinds=particles.kinds, centers=particles.centroids, **store.tracks(),
+                        frames=tuple(paths))
         return particles, tracks
     log.info("segmented %d particles (%d soft, %d rigid) in %.1f s", len(particles),
              particles.kinds.count("soft"), particles.kinds.count("rigid"), t_seg)
-    g = store.f.create_group("particles")
-    put(g, "id", particles.ids, "1", "particle id (index in this table)")
-    put(g, "kind", np.array(particles.kinds), "1", "soft or rigid")
-    put(g, "centroid", particles.centroids, "px", "reference centroid (x, y)")
-    put(g, "radius", particles.radii, "px", "equivalent radius sqrt(area / pi)")
-    put(g, "area", particles.areas, "px^2", "reference mask area")
-    put(g, "bbox", particles.bboxes, "px", "reference bounding box (x0, y0, x1, y1), half-open")
-    cg = g.create_group("contours")
-    for p in particles:
-        put(cg, particle_key(p.id), p.contour, "px", "reference contour (x, y)")
-    g.create_group("points")
+    store.write_particles(particles)
     t = time.perf_counter()
     tracks = track(paths, particles, settings=cfg.tracking)
     t_track = time.perf_counter() - t
     log.info("tracked %d particles through %d frames in %.1f s", len(particles), len(paths), t_track)
-    tg = store.f.create_group("tracks")
-    put(tg, "translation", tracks.translation, "px", "rigid translation t of each particle: x = c + t + M (X - c)")
-    put(tg, "matrix", tracks.matrix, "1", "matrix M of the tracked motion (rotation; affine for soft grains)")
-    put(tg, "zncc", tracks.zncc, "1", "correlation of the tracked particle")
-    put(tg, "status", tracks.status, "1", "tracking.TrackStatus code")
-    store.f.attrs["seconds_segmentation"] = t_seg
-    store.f.attrs["seconds_tracking"] = t_track
-    store.f.flush()
-    store.f.attrs["tracked"] = True
-    store.f.flush()
+    store.write_tracks(tracks, seconds_segmentation=t_seg, seconds_tracking=t_track)
     return particles, tracks
 
 
@@ -239,30 +219,8 @@ def _tasks(particles, tracks: Tracks, paths, cfg: RunConfig) -> list[ParticleTas
     ]
 
 
-def _write_particle(store: Store, res: ParticleResult, pid: int) -> None:
-    """A particle's fields in every frame, then its ``done`` mark (written last, flushed)."""
-    key = particle_key(pid)
-    for k in range(res.u.shape[0]):
-        g = store.frame_group(k).require_group("particles").require_group(key)
-        put(g, "u", res.u[k], "px", "cumulative displacement along x from frame 0 (Lagrangian)")
-        put(g, "v", res.v[k], "px", "cumulative displacement along y from frame 0 (Lagrangian)")
-        put(g, "grad_subset", res.grad[k], "1", "displacement gradient from the subset shape functions")
-        put(g, "zncc", res.zncc[k], "1", "ZNCC of the last increment")
-        put(g, "status", res.status[k], "1", "dic.Status code (0 = converged; values NaN otherwise)")
-        put(g, "reference", res.reference[k], "1", "frame the last increment was measured against (-1: none)")
-        put(g, "iterations", res.iterations[k], "1", "Gauss-Newton iterations of the last increment")
-        g.attrs["seconds_io"] = float(res.seconds_io[k])
-        g.attrs["seconds_dic"] = float(res.seconds_dic[k])
-    pg = store.f["particles"]["points"]
-    ds = put(pg, key, res.points, "px", "reference DIC points (x, y)")
-    store.f.flush()
-    ds.attrs["done"] = True
-    store.f.flush()
-
-
 def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) -> None:
-    pg = store.f["particles"]["points"]
-    todo = [t for t in tasks if not (particle_key(t.index) in pg and pg[particle_key(t.index)].attrs.get("done"))]
+    todo = [t for t in tasks if not store.particle_done(t.particle.id)]
     if len(todo) < len(tasks):
         log.info("resuming: %d of %d particles already correlated", len(tasks) - len(todo), len(tasks))
     stop_after = int(os.environ.get(STOP_AFTER_ENV, "0") or 0)
@@ -271,7 +229,7 @@ def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) 
 
     def done(res: ParticleResult) -> None:
         nonlocal written
-        _write_particle(store, res, tasks[res.index].particle.id)
+        store.write_particle(res, tasks[res.index].particle.id)
         ok = np.mean(res.status[-1] == 0) if res.status.size else float("nan")
         bar.update(f"particle {res.index} ({tasks[res.index].particle.kind}): {res.points.shape[0]} points, "
                    f"{ok:.0%} converged in the last frame, {res.seconds_dic.sum():.1f} s")
@@ -302,9 +260,8 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
     tasks = _tasks(particles, tracks, paths, cfg)
     t = time.perf_counter()
     _correlate_all(store, tasks, progress, executor)
-    store.f.attrs["seconds_correlation_wall"] = time.perf_counter() - t
-    pts = store.f["particles"]["points"]
-    parts = [_Particle(i, p.id, p.kind, pts[particle_key(p.id)][()], p.contour, 2.0 * p.radius)
+    store.set_attrs(seconds_correlation_wall=time.perf_counter() - t)
+    parts = [_Particle(i, p.id, metrics.Grain(p.kind, store.points(p.id), p.contour, 2.0 * p.radius))
              for i, p in enumerate(particles)]
     done = set(store.complete_frames())
     bar = _Progress("frames", "frame", len(paths), len(done), progress)
@@ -313,18 +270,9 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
             if k in done:
                 continue
             t0 = time.perf_counter()
-            grp = store.frame_group(k)
-            obs = _frame_metrics(grp, parts, cfg, k)
-            t_metrics = time.perf_counter() - t0
-            pg = grp["particles"]
-            t_io = sum(float(pg[key].attrs["seconds_io"]) for key in pg)
-            t_dic = sum(float(pg[key].attrs["seconds_dic"]) for key in pg)
-            grp.attrs["seconds_io"], grp.attrs["seconds_dic"], grp.attrs["seconds_metrics"] = t_io, t_dic, t_metrics
-            grp.attrs["seconds"] = t_io + t_dic + t_metrics
-            grp.attrs["seconds_per_particle"] = (t_io + t_dic + t_metrics) / max(len(parts), 1)
-            grp.attrs["n_points"] = int(sum(len(p.points) for p in parts))
-            store.mark_complete(grp)
-            bar.update(f"frame {k}: phi={obs['phi']:.4f} Z={obs['Z']:.2f} <vm> soft={obs['vm_mean_soft']:.4f}")
+            obs = _frame_metrics(store, parts, cfg, k)
+            store.write_frame(k, obs, [p.pid for p in parts], seconds_metrics=time.perf_counter() - t0)
+            bar.update(f"frame {k}: phi={obs.phi:.4f} Z={obs.Z:.2f} <vm> soft={obs.vm_mean_soft:.4f}")
     finally:
         bar.close()
     from pipeline.report import finish
@@ -332,86 +280,14 @@ def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_star
     finish(store, parts, cfg, forces, time.perf_counter() - t_start)
 
 
-def _frame_metrics(grp, parts: list[_Particle], cfg: RunConfig, k: int) -> dict:
-    """Strain fields of every particle and the observables of frame k, from its stored displacements."""
-    pg = grp["particles"]
-    boundaries, stats_soft, asph_soft = [], [], []
-    areas = np.full(len(parts), np.nan)
-    for part in parts:
-        g = pg[particle_key(part.pid)]
-        u, v, status = g["u"][()], g["v"][()], g["status"][()]
-        ok = status == int(Status.CONVERGED)
-        grad_ls = least_squares_gradient(part.points, np.column_stack([u, v]), window=cfg.grid.strain_window,
-                                         valid=ok)
-        C = right_cauchy_green(grad_ls)
-        vm = von_mises(C)
-        put(g, "grad", grad_ls, "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares window")
-        put(g, "C", C, "1", "right Cauchy-Green tensor F^T F")
-        put(g, "von_mises", vm, "1", "von Mises measure of C (1 at rest)")
-        n_ok = int(ok.sum())
-        if n_ok >= 3:
-            boundary = metrics.deformed_boundary(part.contour, part.points, u, v, status=status)
-        else:
-            boundary = np.full((len(part.contour), 2), np.nan)
-        put(g, "boundary", boundary, "px", "deformed boundary (x, y)")
-        if np.all(np.isfinite(boundary)):
-            s_, p_, a_ = (float(d[0]) for d in metrics.shape_descriptors([boundary]))
-        else:  # too few converged points to place the boundary: flagged, the frame's phi and Z become NaN
-            log.warning("frame %d: particle %d has %d converged points of %d; no boundary", k, part.pid, n_ok, len(ok))
-            s_ = p_ = a_ = float("nan")
-        areas[part.index] = s_
-        g.attrs["area"], g.attrs["perimeter"], g.attrs["asphericity"] = s_, p_, a_
-        g.attrs["converged_fraction"] = n_ok / max(len(ok), 1)
-        st = metrics.particle_strain(grad_ls, status=np.where(np.isfinite(vm), 0, int(Status.NOT_COMPUTED)))
-        g.attrs["vm_mean"], g.attrs["vm_std"] = st.mean, st.std
-        boundaries.append(boundary)
-        if part.kind == "soft":
-            stats_soft.append(st)
-            asph_soft.append(a_)
-    valid_b = [b for b in boundaries if np.all(np.isfinite(b))]
-    box = _box(cfg, valid_b, k)
-    obs = {"frame": k, "n_particles": len(parts), "n_lost": len(parts) - len(valid_b)}
-    obs["phi"] = metrics.packing_fraction(areas, box) if len(valid_b) == len(parts) else float("nan")
-    obs["box"] = np.array([box.x_min, box.x_max, box.y_min, box.y_max])
-    diam = np.array([p.diameter for p in parts])
-    if len(valid_b) == len(parts):
-        contacts = metrics.find_contacts(boundaries, box=box, tolerance=cfg.metrics.contact_tolerance, diameters=diam)
-        coord = metrics.coordination(contacts)
-        obs["Z"], obs["Z_no_rattlers"] = coord.z, coord.z_no_rattlers
-        obs["n_contacts"] = coord.n_contacts
-        obs["rel_contact_length"] = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
-        cg = grp.require_group("contacts")
-        put(cg, "pairs", contacts.pairs, "1", "particle indices (i, j) in contact")
-        put(cg, "lengths", contacts.lengths, "px", "contact length l")
-        put(cg, "relative_lengths", contacts.relative_lengths, "1", "l over the mean diameter of the pair")
-        put(cg, "wall_particles", contacts.wall_particles, "1", "particle of each wall contact")
-        put(cg, "walls", np.array(contacts.walls, dtype=str), "1", "wall of each wall contact")
-        put(cg, "wall_lengths", contacts.wall_lengths, "px", "length of each wall contact")
-    else:
-        obs["Z"] = obs["Z_no_rattlers"] = obs["rel_contact_length"] = float("nan")
-        obs["n_contacts"] = -1
-    pooled = metrics.frame_strain(stats_soft) if stats_soft else None
-    obs["vm_mean_soft"] = pooled.mean if pooled is not None else float("nan")
-    obs["vm_std_soft"] = pooled.std if pooled is not None else float("nan")
-    obs["asphericity_soft"] = float(np.nanmean(asph_soft)) if asph_soft else float("nan")
-    og = grp.require_group("observables")
-    for key, value in obs.items():
-        og.attrs[key] = value
-    og.attrs["units"] = json.dumps({"phi": "1", "box": "px", "Z": "1", "vm_mean_soft": "1", "vm_std_soft": "1",
-                                    "asphericity_soft": "1", "rel_contact_length": "1"})
-    return obs
-
-
-def _box(cfg: RunConfig, boundaries, k: int) -> metrics.Box:
-    m = cfg.metrics
-    if m.box is not None:
-        x0, x1, y0, y1 = (float(v) for v in m.box)
-        b = metrics.Box(x0, x1, y0, y1)
-        if m.piston_step:
-            wall = m.piston_wall
-            pos = getattr(b, wall) + (-1 if wall.endswith("max") else 1) * m.piston_step * k
-            b = b.with_piston(pos, wall=wall)
-        return b
-    pts = np.vstack(boundaries)
-    return metrics.Box(float(pts[:, 0].min()), float(pts[:, 0].max()), float(pts[:, 1].min()),
-                       float(pts[:, 1].max()))
+def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int) -> metrics.FrameObservables:
+    """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
+    fields = [store.fields(k, p.pid) for p in parts]
+    return metrics.frame_observables(
+        [p.grain for p in parts],
+        [np.column_stack([f["u"], f["v"]]) for f in fields],
+        [f["status"] for f in fields],
+        strain_window=cfg.grid.strain_window,
+        settings=cfg.metrics,
+        frame=k,
+    )

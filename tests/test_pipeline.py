@@ -69,6 +69,40 @@ def test_small_demo_meets_error_bounds(experiment, full_run):
     assert (base.parent / "run_figures" / "fig1b_field_map.png").stat().st_size > 1000
 
 
+def test_every_dataset_and_attribute_of_a_run_is_in_the_layout(full_run):
+    """The README's table (pipeline.store.LAYOUT) is the file: nothing in a run is left out of it, and every
+    dataset carries the unit and description the table gives it."""
+    from pipeline.store import LAYOUT, _template
+
+    datasets = {(i.where, i.name): i for i in LAYOUT if not i.attr}
+    attrs = {(i.where, i.name) for i in LAYOUT if i.attr}
+    seen = set()
+
+    def check_attrs(obj, where):
+        for k in obj.attrs:
+            if isinstance(obj, h5py.Dataset) and k in ("units", "description"):
+                continue
+            assert (where, k) in attrs, f"attribute {k} of {obj.name} not in LAYOUT"
+            seen.add((where, k))
+
+    def visit(name, obj):
+        where = _template("/" + name)
+        if isinstance(obj, h5py.Dataset):
+            group, leaf = where.rsplit("/", 1)
+            item = datasets.get((group or "/", leaf))
+            assert item is not None, f"dataset /{name} not in LAYOUT"
+            assert obj.attrs["units"] == item.units and obj.attrs["description"] == item.description, name
+            seen.add((item.where, item.name))
+        check_attrs(obj, where)
+
+    with h5py.File(full_run, "r") as f:
+        check_attrs(f, "/")
+        f.visititems(visit)
+    # and the table lists nothing a run does not write (the fits' optional attributes aside)
+    unused = {(i.where, i.name) for i in LAYOUT} - seen
+    assert {w for w, _ in unused} <= {"/fits/NAME", "/frames/KKKKK/contacts"}, sorted(unused)
+
+
 def _cli_sets(cfg) -> list[str]:
     """``--set`` arguments for every setting of ``cfg`` that differs from the default."""
     sets = []
@@ -192,13 +226,11 @@ def test_toml_config_is_read_and_help_lists_every_setting(experiment, tmp_path, 
     assert "update_zncc" in text and "contact_tolerance" in text
 
 
-def test_demo_command_is_the_same_pipeline(tmp_path, monkeypatch, capsys):
-    """``dic-run --demo`` renders, runs and prints measured against true (here on the small scene)."""
-    import pipeline.demo as demo
-
-    real = demo.run_demo
-    monkeypatch.setattr(demo, "run_demo", lambda out_dir, progress=None: real(out_dir, progress=progress, **SCENE))
-    assert main(["--demo", str(tmp_path / "demo"), "--no-progress"]) == 0
+def test_demo_command_is_the_same_pipeline(tmp_path, capsys):
+    """``dic-run --demo`` renders, runs and prints measured against true (here on the small scene, set through
+    its [scene] section)."""
+    sets = [f"--set=scene.{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}" for k, v in SCENE.items()]
+    assert main(["--demo", str(tmp_path / "demo"), "--no-progress", *sets]) == 0
     out = capsys.readouterr().out
     assert "measured against true" in out and "per particle and frame" in out
     assert (tmp_path / "demo" / "demo_truth.md").read_text().count("\n| ") == SCENE["n_steps"] + 2
