@@ -110,7 +110,11 @@ def test_soft_disk_fixed_reference_flags_what_it_loses(soft_frames, decorrelatin
     results = list(correlate_sequence(decorrelating_frames, pts, mask=mask, reference="fixed"))
     frac = np.array([r.converged.mean() for r in results])
     # the pattern decorrelates from frame 0: the points are lost over the sequence (all of them by the end) ...
-    assert frac[:4].min() >= 0.95 and frac[-1] <= 0.05 and np.all(np.diff(frac) <= 0.01)
+    # (a match whose residual exceeds what noise and interpolation leave is HIGH_RESIDUAL, dic/uniqueness.py: a
+    # few % of the blobs faded out or in is already beyond the noise of these 1.5-grey-level frames, so the points
+    # go from frame 2 on, flagged with that reason; the particle pipeline's automatic reference then moves on)
+    assert frac[:2].min() >= 0.95 and frac[-1] <= 0.05 and np.all(np.diff(frac) <= 0.01)
+    assert all(np.all(r.status[~r.converged] == dic.Status.HIGH_RESIDUAL) for r in results[1:4])
     # ... what is lost is flagged, and what is still reported on the way is no garbage: every converged point
     # of every frame (thousands, among them hundreds in the frames where most are already lost) is within
     # 0.5 px of the truth and measured against frame 0
@@ -123,7 +127,7 @@ def test_soft_disk_fixed_reference_flags_what_it_loses(soft_frames, decorrelatin
         assert e.size == 0 or e.max() < 0.5, (r.frame, e.max())
         assert np.all(r.reference[r.converged] == 0)
         fading += int(r.converged.sum()) if r.converged.mean() < 0.6 else 0
-    assert fading >= 200, fading
+    assert fading >= 50, fading  # measured 100 (the residual test keeps fewer than before it, ~200)
 
 
 def test_soft_disk_incremental_reference(soft_frames):
