@@ -368,6 +368,42 @@ class FrameReader:
         return f"FrameReader({self.path!s}, shape={self.shape}, dtype={self.dtype}, mode={self.mode!r})"
 
 
+def check_pixels(reader: FrameReader, *, band_rows: int = 1024, samples: int = 32) -> None:
+    """Refuse a frame whose pixels cannot be measured: non-finite values (float frames), or one value everywhere.
+
+    Float frames are scanned whole, band by band, for NaN and infinities; every frame is then tested for a
+    single grey value on ``samples`` short bands spread over its height (cheap for a 500 Mpx file), and only
+    when those are all one value, on the whole frame.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, the offending value and where it is.
+    """
+    name = reader.path if reader.path is not None else "frame (array)"
+    if reader.dtype.kind in "fc":
+        for r0, band in reader.iter_bands(band_rows):
+            bad = ~np.isfinite(band)
+            if bad.any():
+                r, c = (int(v[0]) for v in np.nonzero(bad))
+                raise ValueError(f"frame {name}: {int(bad.sum())} non-finite pixels in rows {r0}-{r0 + len(band) - 1} "
+                                 f"(first {band[r, c]} at x={c}, y={r0 + r})")
+    h = reader.shape[0]
+    rows = sorted({int(r) for r in np.linspace(0, max(h - 4, 0), max(min(samples, h // 4), 1))})
+    lo = hi = None
+    for r in rows:
+        band = reader.read(r, min(r + 4, h), 0, reader.shape[1])
+        b_lo, b_hi = band.min(), band.max()
+        lo = b_lo if lo is None else min(lo, b_lo)
+        hi = b_hi if hi is None else max(hi, b_hi)
+        if lo != hi:
+            return
+    for _, band in reader.iter_bands(band_rows):
+        if band.min() != lo or band.max() != lo:
+            return
+    raise ValueError(f"frame {name}: every pixel has the value {lo} (a blank or failed capture)")
+
+
 def open_frame(
     frame: str | os.PathLike | np.ndarray | FrameReader,
     *,

@@ -76,6 +76,7 @@ def read_force_log(
     delimiter: str | None = None,
     time_scale: float = 1.0,
     force_scale: float = 1.0,
+    require_increasing: bool = False,
 ) -> ForceLog:
     """Read a force log written as delimited text (~100 Hz: a time column and one or two force columns).
 
@@ -91,6 +92,8 @@ def read_force_log(
         decimal comma is accepted.
     time_scale, force_scale : float, default 1
         Factors taking the file's units to s and N (e.g. ``time_scale=1e-3`` for ms).
+    require_increasing : bool, default False
+        Refuse a log whose times go back (ValueError naming the row) instead of sorting it.
 
     Returns
     -------
@@ -101,7 +104,8 @@ def read_force_log(
     Raises
     ------
     ValueError
-        No numeric row, or a file with no force column.
+        No numeric row, or a file with no force column; with ``require_increasing``, a time before the one
+        of the row above.
     """
     path = Path(path)
     text = path.read_text(encoding="utf-8", errors="replace")
@@ -138,6 +142,13 @@ def read_force_log(
         logger.warning(
             "read_force_log: %s: dropped %d of %d rows (missing values)", path, (~good).sum(), len(t)
         )
+    if require_increasing:
+        tg = t[good]
+        back = np.nonzero(np.diff(tg) < 0)[0]
+        if back.size:
+            j = int(back[0]) + 1
+            row = int(np.nonzero(good)[0][j]) + 1 + (header is not None)
+            raise ValueError(f"{path}: time {tg[j]:g} s on data line {row} goes back (the data line above has {tg[j - 1]:g} s)")
     order = np.argsort(t[good], kind="stable")
     names = (
         tuple(header[c] for c in cols)

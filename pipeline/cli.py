@@ -245,7 +245,10 @@ def _demo(args) -> int:
     sections = config.read_sections(args.config, args.set)
     scene = scene_config(sections.pop("scene", {}))
     config.build(sections)  # every other setting checked before any work
-    res = run_demo(Path(args.demo), scene=scene, sections=sections, progress=False if args.no_progress else None)
+    out = Path(args.demo)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--demo {out}: exists and is not a directory")
+    res = run_demo(out, scene=scene, sections=sections, progress=False if args.no_progress else None)
     worst = []
     for run in res["runs"].values():
         print(timing_line(run["run"]))
@@ -342,8 +345,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.report is not None:
             return _report(args)
         return _pair(args)
-    except (ValueError, FileNotFoundError) as e:  # bad settings or input: one clear line each, non-zero exit
-        for line in str(e).splitlines():
+    except (ValueError, OSError) as e:  # bad settings or input, a file that cannot be written: one clear line
+        for line in str(e).splitlines():  # one line each (--report names every run it refuses on its own line)
             print(f"dic-run: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:

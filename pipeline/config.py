@@ -9,10 +9,13 @@ the output file.
 from __future__ import annotations
 
 import inspect
+import math
 import re
 import textwrap
 import tomllib
-from dataclasses import MISSING, asdict, dataclass, field, fields, replace
+import types
+import typing
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 from dic.settings import Settings
@@ -20,8 +23,21 @@ from metrics.config import MetricsSettings
 from tracking.track import TrackSettings
 
 
+class _Checked:
+    """Base of the pipeline's own sections: every field checked by :func:`checked` on construction (its type and
+    :data:`LIMITS` entry, ``_section.name``), so that a RunConfig made in Python is held to the same rules."""
+
+    _section = ""
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in fields(self):
+            name = f"{self._section}.{f.name}"
+            object.__setattr__(self, f.name, checked(name, getattr(self, f.name), hints[f.name], LIMITS.get(name)))
+
+
 @dataclass(frozen=True, kw_only=True)
-class SequenceConfig:
+class SequenceConfig(_Checked):
     """How each particle is followed through the frames (:class:`dic.sequence.SequenceCorrelator`).
 
     Parameters
@@ -36,6 +52,7 @@ class SequenceConfig:
         auto: ... or when the 95th-percentile principal strain increment exceeds this.
     """
 
+    _section = "sequence"
     soft_reference: str = "auto"
     rigid_reference: str = "fixed"
     update_zncc: float = 0.95
@@ -43,7 +60,7 @@ class SequenceConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class GridConfig:
+class GridConfig(_Checked):
     """Where the DIC points of a particle go (:func:`tracking.roi.dic_points`) and the strain window.
 
     Parameters
@@ -58,6 +75,7 @@ class GridConfig:
         Margin around a particle's box when its ROI is cut, px.
     """
 
+    _section = "grid"
     step: int = 12
     rim: float = 3.0
     strain_window: float = 30.0
@@ -65,7 +83,7 @@ class GridConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class SegmentationConfig:
+class SegmentationConfig(_Checked):
     """Segmentation of the reference frame (:func:`tracking.segment`).
 
     Parameters
@@ -80,17 +98,25 @@ class SegmentationConfig:
         Largest particle radius kept, px (none: no limit).
     kinds : str or None
         CSV file 'id,kind' overriding the soft/rigid rule.
+    min_plausible_radius : float
+        A segmentation whose particles have a median radius below this is refused as implausible (noise or a
+        wrong threshold), px.
+    max_particles : int
+        A segmentation with more particles than this is refused as implausible.
     """
 
+    _section = "segmentation"
     threshold: float | None = None
     dark_particles: bool = False
     min_radius: float | None = None
     max_radius: float | None = None
     kinds: str | None = None
+    min_plausible_radius: float = 5.0
+    max_particles: int = 100_000
 
 
 @dataclass(frozen=True, kw_only=True)
-class ForceConfig:
+class ForceConfig(_Checked):
     """The force log and its synchronisation with the frames (:mod:`metrics.loading`).
 
     Parameters
@@ -109,6 +135,7 @@ class ForceConfig:
         Relaxed interval averaged before each frame, s.
     """
 
+    _section = "force"
     time_column: int = 0
     force_columns: tuple | None = None
     time_scale: float = 1.0
@@ -118,7 +145,7 @@ class ForceConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class LawsConfig:
+class LawsConfig(_Checked):
     """Material and model constants of the letter's compaction law (eq. 1, :mod:`metrics.laws`).
 
     Parameters
@@ -135,6 +162,7 @@ class LawsConfig:
         Exponent of Z - Z_J = k (phi - phi_J)^alpha (fixed in eq. 1).
     """
 
+    _section = "laws"
     E0: float = 0.45e6
     nu: float = 0.5
     mu_M: float = 0.25
@@ -165,44 +193,219 @@ class RunConfig:
     laws: LawsConfig = field(default_factory=LawsConfig)
 
     def __post_init__(self) -> None:
-        for key in ("soft_reference", "rigid_reference"):
-            if getattr(self.sequence, key) not in ("auto", "incremental", "fixed"):
-                raise ValueError(f"sequence.{key}={getattr(self.sequence, key)!r}: must be auto, incremental or fixed")
-        if self.grid.step < 1:
-            raise ValueError(f"grid.step={self.grid.step!r}: must be >= 1")
+        b = self.metrics.box
+        if b is not None and not (b[0] < b[1] and b[2] < b[3]):
+            raise ValueError(f"metrics.box={list(b)}: must be [x_min, x_max, y_min, y_max] with x_min < x_max "
+                             "and y_min < y_max")
+        sc = self.segmentation
+        if sc.min_radius is not None and sc.max_radius is not None and sc.min_radius > sc.max_radius:
+            raise ValueError(f"segmentation.min_radius={sc.min_radius!r} is above segmentation.max_radius="
+                             f"{sc.max_radius!r}")
 
     def to_dict(self) -> dict:
         return {name: asdict(getattr(self, name)) for name in SECTIONS}
 
 
-def _coerce(cls, name: str, value):
-    f = {f.name: f for f in fields(cls)}[name]
-    if isinstance(value, list):
-        value = tuple(value)
-    default = f.default if f.default is not MISSING else None
-    if isinstance(default, bool) and not isinstance(value, bool):
-        raise ValueError(f"{name}: expected true or false, got {value!r}")
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
+@dataclass(frozen=True)
+class Limit:
+    """The range of one setting, beyond its declared type (see :data:`LIMITS` and :func:`checked`).
+
+    ``lo``/``hi`` bound a number (or every item of a tuple), open where ``lo_open``/``hi_open``; ``odd``: an
+    odd integer; ``choices``: the values a string may take; ``length``: the number of items of a tuple;
+    ``item``: the type of a tuple's items where the annotation does not say (``tuple``); ``increasing``: a
+    tuple's items strictly increase.
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    odd: bool = False
+    choices: tuple[str, ...] = ()
+    length: int | None = None
+    item: type = float
+    increasing: bool = False
+
+
+#: the largest side of anything in px a setting may give (no frame is this large: 2^20 px = 1 Gpx a side)
+_PX = float(2**20)
+#: integers a setting may take when no limit says more (what a C int of the kernels holds)
+_INT = Limit(lo=-(2**31), hi=2**31 - 1)
+
+#: ranges of the settings (``section.key``); a setting without an entry is checked against its declared type
+#: only (integers also against :data:`_INT`, floats finite), then by its class's own ``__post_init__``
+LIMITS: dict[str, Limit] = {
+    "dic.subset": Limit(lo=7, hi=2001, odd=True),
+    "dic.shape": Limit(choices=("affine", "quadratic")),
+    "dic.interpolation": Limit(choices=("bicubic", "quintic")),
+    "dic.max_iterations": Limit(lo=1, hi=10_000),
+    "dic.tolerance": Limit(lo=0, lo_open=True, hi=10),
+    "dic.min_zncc": Limit(lo=-1, hi=1),
+    "dic.min_valid_fraction": Limit(lo=0, lo_open=True, hi=1),
+    "dic.search_radius": Limit(lo=0, hi=4096),
+    "dic.seed_spacing": Limit(lo=0, hi=_PX),
+    "dic.max_condition": Limit(lo=1, lo_open=True),
+    "dic.threads": Limit(lo=1, hi=4096),
+    "dic.feature_start": Limit(choices=("auto", "always", "never")),
+    "dic.backend": Limit(choices=("cpu", "cuda", "auto")),
+    "sequence.soft_reference": Limit(choices=("auto", "incremental", "fixed")),
+    "sequence.rigid_reference": Limit(choices=("auto", "incremental", "fixed")),
+    "sequence.update_zncc": Limit(lo=-1, hi=1),
+    "sequence.update_strain": Limit(lo=0, lo_open=True, hi=10),
+    "grid.step": Limit(lo=1, hi=_PX),
+    "grid.rim": Limit(lo=0, hi=_PX),
+    "grid.strain_window": Limit(lo=0, lo_open=True, hi=_PX),
+    "grid.roi_margin": Limit(lo=0, hi=65_536),
+    "segmentation.threshold": Limit(lo=-1e12, hi=1e12),
+    "segmentation.min_radius": Limit(lo=0, lo_open=True, hi=_PX),
+    "segmentation.max_radius": Limit(lo=0, lo_open=True, hi=_PX),
+    "segmentation.min_plausible_radius": Limit(lo=0, hi=_PX),
+    "segmentation.max_particles": Limit(lo=1, hi=10_000_000),
+    "tracking.coarse_max_side": Limit(lo=16, hi=_PX),
+    "tracking.max_window": Limit(lo=16, hi=_PX),
+    "tracking.min_level_side": Limit(lo=8, hi=_PX),
+    "tracking.search_margin": Limit(lo=0, hi=65_536),
+    "tracking.erode": Limit(lo=0, hi=1, hi_open=True),
+    "tracking.min_zncc": Limit(lo=-1, hi=1),
+    "tracking.max_jump": Limit(lo=0, lo_open=True, hi=1e3),
+    "tracking.min_inside": Limit(lo=0, lo_open=True, hi=1),
+    "tracking.rotation_search_deg": Limit(lo=0, hi=180),
+    "tracking.search_below": Limit(lo=-1, hi=1),
+    "tracking.max_iterations": Limit(lo=1, hi=10_000),
+    "tracking.tolerance": Limit(lo=0, lo_open=True, hi=10),
+    "tracking.max_points": Limit(lo=16, hi=2**31 - 1),
+    "tracking.gauss_size": Limit(lo=1, hi=255, odd=True),
+    "metrics.pixel_size_mm": Limit(lo=0, lo_open=True, hi=1e3),
+    "metrics.grain_height_mm": Limit(lo=0, lo_open=True, hi=1e6),
+    "metrics.contact_tolerance": Limit(lo=0, hi=_PX),
+    "metrics.box": Limit(length=4, lo=-_PX, hi=_PX),
+    "metrics.piston_wall": Limit(choices=("x_min", "x_max", "y_min", "y_max")),
+    "metrics.piston_step": Limit(lo=-_PX, hi=_PX),
+    "metrics.piston_length_mm": Limit(lo=0, lo_open=True, hi=1e6),
+    "metrics.jamming_pressure": Limit(lo=0, hi=1e12),
+    "force.time_column": Limit(lo=0, hi=10_000),
+    "force.force_columns": Limit(item=int, lo=0, hi=10_000),
+    "force.time_scale": Limit(lo=0, lo_open=True, hi=1e9),
+    "force.force_scale": Limit(lo=0, lo_open=True, hi=1e12),
+    "force.frame_times": Limit(lo=0, hi=1e12, increasing=True),
+    "force.window": Limit(lo=0, lo_open=True, hi=1e12),
+    "laws.E0": Limit(lo=0, lo_open=True, hi=1e15),
+    "laws.nu": Limit(lo=-1, hi=0.5),
+    "laws.mu_M": Limit(lo=0, hi=1e3),
+    "laws.Gamma": Limit(lo=0, lo_open=True, hi=1e6),
+    "laws.alpha": Limit(lo=0, lo_open=True, hi=10),
+}
+
+
+def _alternatives(hint) -> tuple:
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        return typing.get_args(hint)
+    return (hint,)
+
+
+def _bound(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+
+def _number(name: str, value, kind: type, lim: Limit, shown: str | None = None):
+    """``value`` as a ``kind`` (int or float) inside ``lim``; ValueError naming ``name`` (or starting with
+    ``shown``) otherwise."""
+    shown = shown or f"{name}={value!r}"
+    what = "an integer" if kind is int else "a number"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{shown}: expected {what}")
+    if kind is int and not isinstance(value, int):
+        raise ValueError(f"{shown}: expected an integer (not truncated)")
+    if kind is float:
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ValueError(f"{shown}: too large") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{shown}: must be a finite number")
+    lo, hi = lim.lo, lim.hi
+    if kind is int and lo is None and hi is None:
+        lo, hi = _INT.lo, _INT.hi
+    if lo is not None and (value < lo or (lim.lo_open and value == lo)):
+        raise ValueError(f"{shown}: must be {'>' if lim.lo_open else '>='} {_bound(lo)}")
+    if hi is not None and (value > hi or (lim.hi_open and value == hi)):
+        raise ValueError(f"{shown}: must be {'<' if lim.hi_open else '<='} {_bound(hi)}")
+    if lim.odd and value % 2 == 0:
+        raise ValueError(f"{shown}: must be odd")
     return value
 
 
+def checked(name: str, value, hint, lim: Limit | None = None):
+    """``value`` checked against the declared type ``hint`` of setting ``name`` and its :class:`Limit`.
+
+    Integers stay integers (a float given for one is refused, never truncated), an integer given for a float
+    becomes a float, floats must be finite, a list becomes a tuple, ``None`` is accepted only where the type
+    allows it. Raises ValueError naming the setting and the value.
+    """
+    lim = lim or Limit()
+    alts = _alternatives(hint)
+    if value is None:
+        if type(None) in alts:
+            return None
+        raise ValueError(f"{name}: cannot be none")
+    base = next(t for t in alts if t is not type(None))
+    origin = typing.get_origin(base) or base
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ValueError(f"{name}={value!r}: expected a list, e.g. [1, 2]")
+        args = [a for a in typing.get_args(base) if a is not Ellipsis]
+        kind = args[0] if args else lim.item
+        n = lim.length if lim.length is not None else len(args) if args and Ellipsis not in typing.get_args(base) else None
+        if n is not None and len(value) != n:
+            raise ValueError(f"{name}={list(value)!r}: expected {n} values, got {len(value)}")
+        if not value:
+            raise ValueError(f"{name}=[]: expected at least one value")
+        out = tuple(_number(name, v, kind, lim, f"{name}={list(value)!r}: value {i} ({v!r})")
+                    for i, v in enumerate(value))
+        if lim.increasing and any(b <= a for a, b in zip(out, out[1:], strict=False)):
+            raise ValueError(f"{name}={list(out)!r}: must increase strictly")
+        return out
+    if origin is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{name}={value!r}: expected true or false")
+        return value
+    if origin in (int, float):
+        return _number(name, value, origin, lim)
+    if origin is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{name}={value!r}: expected a string")
+        if lim.choices and value not in lim.choices:
+            raise ValueError(f"{name}={value!r}: must be one of {', '.join(lim.choices)}")
+        return value
+    raise TypeError(f"{name}: no check for the declared type {hint!r}")  # a new kind of setting: add it here
+
+
+def check_section(sec: str, cls, values: dict, limits: dict[str, Limit] | None = None):
+    """An instance of the settings dataclass ``cls`` (section ``sec``) from ``{key: value}``: unknown keys, and
+    values outside their declared type or :data:`LIMITS`, raise ValueError naming ``sec.key`` and the value."""
+    limits = LIMITS if limits is None else limits
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    for key in values:
+        if key not in hints or key not in names:
+            raise ValueError(f"unknown config key {sec}.{key} (known: {', '.join(sorted(names))})")
+    kw = {k: checked(f"{sec}.{k}", v, hints[k], limits.get(f"{sec}.{k}")) for k, v in values.items()}
+    try:
+        return replace(cls(), **kw)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"config [{sec}]: {e}") from e
+
+
 def build(sections: dict) -> RunConfig:
-    """A RunConfig from ``{section: {key: value}}``; unknown names raise ValueError naming them."""
+    """A RunConfig from ``{section: {key: value}}``; unknown names, and values outside their declared type or
+    range (:func:`checked`), raise ValueError naming them."""
     kw = {}
     for sec, values in sections.items():
         if sec not in SECTIONS:
             raise ValueError(f"unknown config section [{sec}] (known: {', '.join(SECTIONS)})")
-        cls = SECTIONS[sec]
-        names = {f.name for f in fields(cls)}
-        for key in values:
-            if key not in names:
-                raise ValueError(f"unknown config key {sec}.{key} (known: {', '.join(sorted(names))})")
-        base = cls()
-        try:
-            kw[sec] = replace(base, **{k: _coerce(cls, k, v) for k, v in values.items()})
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"config [{sec}]: {e}") from e
+        if not isinstance(values, dict):
+            raise ValueError(f"config section [{sec}] must be a table of key = value")
+        kw[sec] = check_section(sec, SECTIONS[sec], values)
     return RunConfig(**kw)
 
 

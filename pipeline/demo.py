@@ -17,7 +17,7 @@ import csv
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,7 @@ import tifffile
 import metrics
 from dic.strain import right_cauchy_green, von_mises
 from pipeline.compare import describe_section, numbers, report_runs
-from pipeline.config import RunConfig, build
+from pipeline.config import Limit, RunConfig, build, check_section
 from pipeline.run import run_particles
 from pipeline.store import Store
 from synthetic.scene import SpeckleStyle, make_scene
@@ -62,23 +62,24 @@ class SceneConfig:
             raise ValueError(f"scene.box_mm={self.box_mm}: must be [width, height] in mm, both > 0")
 
 
+#: ranges of the ``[scene]`` settings (:func:`pipeline.config.checked`)
+SCENE_LIMITS = {
+    "scene.kappa": Limit(lo=0, hi=1),
+    "scene.n_particles": Limit(lo=2, hi=10_000),
+    "scene.n_steps": Limit(lo=1, hi=1000),
+    "scene.px_per_mm": Limit(lo=0, lo_open=True, hi=100),
+    "scene.box_mm": Limit(lo=0, lo_open=True, hi=10_000),
+    "scene.seed": Limit(lo=0, hi=2**32 - 1),
+}
+
+
 def scene_config(values: dict) -> SceneConfig:
     """A SceneConfig from ``{key: value}`` (``--set``/TOML values); unknown keys raise ValueError naming them."""
-    known = {f.name: f for f in fields(SceneConfig)}
-    unknown = [k for k in values if k not in known]
-    if unknown:
-        raise ValueError(f"unknown config key scene.{unknown[0]} (known: {', '.join(known)})")
     kw = dict(values)
-    if "kappa" in kw:
-        kw["kappa"] = numbers(kw["kappa"], "scene.kappa")
-    if "box_mm" in kw:
-        kw["box_mm"] = numbers(kw["box_mm"], "scene.box_mm")
-    for key in ("n_steps", "seed", "n_particles"):
-        if kw.get(key) is not None and (isinstance(kw[key], bool) or not isinstance(kw[key], int)):
-            raise ValueError(f"scene.{key}={kw[key]!r}: expected an integer")
-    if "px_per_mm" in kw and not isinstance(kw["px_per_mm"], int | float):
-        raise ValueError(f"scene.px_per_mm={kw['px_per_mm']!r}: expected a number")
-    return replace(SceneConfig(), **kw)
+    for key in ("kappa", "box_mm"):  # "0,0.5,1" or one number as well as a list
+        if key in kw and isinstance(kw[key], str | int | float) and not isinstance(kw[key], bool):
+            kw[key] = numbers(kw[key], f"scene.{key}")
+    return check_section("scene", SceneConfig, kw, limits=SCENE_LIMITS)
 
 
 def describe_scene() -> str:

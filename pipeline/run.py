@@ -35,9 +35,9 @@ from pathlib import Path
 import numpy as np
 
 import metrics
-from dic.frames import open_frame
+from dic.frames import check_pixels, open_frame
 from pipeline.config import RunConfig
-from pipeline.store import Store
+from pipeline.store import Store, check_run_file
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
 from tracking import Tracks, segment, track
 
@@ -66,7 +66,8 @@ class _Particle:
 
 # ------------------------------------------------------------------------------------------------ inputs
 def check_frames(frames: Sequence) -> tuple[list[str], tuple[int, int]]:
-    """Every frame exists, is readable and has the first frame's size; else ValueError naming it."""
+    """Every frame exists, is readable, has the first frame's size and measurable pixels
+    (:func:`dic.frames.check_pixels`: finite, not all one value); else ValueError naming it."""
     paths = [str(p) for p in frames]
     if len(paths) < 2:
         raise ValueError(f"need at least 2 frames, got {len(paths)}")
@@ -80,6 +81,12 @@ def check_frames(frames: Sequence) -> tuple[list[str], tuple[int, int]]:
             raise ValueError(f"frame unreadable: {p} ({e})") from e
         try:
             s = tuple(reader.shape[:2])
+            if min(s) < 1:
+                raise ValueError(f"frame {p} is empty ({s[1]} x {s[0]} px)")
+            try:
+                check_pixels(reader)
+            except (OSError, MemoryError, RuntimeError) as e:  # truncated or corrupt data past the header
+                raise ValueError(f"frame unreadable: {p} ({e})") from e
         finally:
             reader.close()
         if shape is None:
@@ -108,13 +115,21 @@ def read_force(path: Path, cfg: RunConfig, n_frames: int) -> metrics.FrameForces
         flog = metrics.read_force_log(
             p, time_column=cfg.force.time_column,
             force_columns=None if cfg.force.force_columns is None else list(cfg.force.force_columns),
-            time_scale=cfg.force.time_scale, force_scale=cfg.force.force_scale,
+            time_scale=cfg.force.time_scale, force_scale=cfg.force.force_scale, require_increasing=True,
         )
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, IndexError) as e:
         raise ValueError(f"force log {p}: {e}") from e
-    ff = metrics.frame_forces(flog, _force_windows(cfg, flog, n_frames))
-    if np.all(ff.n_samples == 0):
-        raise ValueError(f"force log {p}: no sample falls in the frames' relaxed windows (check force.frame_times)")
+    t = flog.time
+    if t[0] < 0:
+        raise ValueError(f"force log {p}: negative time {t[0]:g} s (times are s from the start of the log)")
+    if len(t) < 2 or t[-1] <= t[0]:
+        raise ValueError(f"force log {p}: needs samples at two times at least, got {len(t)} over {t[-1] - t[0]:g} s")
+    windows = _force_windows(cfg, flog, n_frames)
+    ff = metrics.frame_forces(flog, windows)
+    for k, (a, b) in enumerate(windows):
+        if not (t[0] <= b <= t[-1]) or ff.n_samples[k] == 0:
+            raise ValueError(f"force log {p} ({t[0]:g} to {t[-1]:g} s) does not cover frame {k}'s window "
+                             f"[{a:g}, {b:g}] s (check force.frame_times and force.window)")
     return ff
 
 
@@ -162,11 +177,12 @@ def run_particles(
     """
     cfg = config if config is not None else RunConfig()
     t_start = time.perf_counter()
+    out = Path(out)
+    check_output(out, resume=resume)
     paths, shape = check_frames(frames)
     forces = read_force(force, cfg, len(paths)) if force is not None else None
-    out = Path(out)
-    if out.exists() and not resume:
-        raise ValueError(f"output {out} exists: use --resume to continue it, or remove it")
+    kinds = read_kinds(cfg.segmentation.kinds)
+    particles, t_seg = _segment(paths, cfg, kinds)  # an implausible segmentation is refused before any writing
     if resume and out.exists():
         store = Store.reopen(out, config=cfg.to_dict(), frames=paths)
         store.drop_incomplete()
@@ -174,24 +190,77 @@ def run_particles(
         out.parent.mkdir(parents=True, exist_ok=True)
         store = Store.create(out, config=cfg.to_dict(), frames=paths)
     try:
-        _run(store, paths, cfg, forces, progress, executor, t_start)
+        _run(store, paths, cfg, forces, particles, t_seg, progress, executor, t_start)
+    except (ValueError, OSError) as e:
+        raise ValueError(f"{e} [{out} keeps the particles and frames finished so far: continue it with --resume "
+                         "once the cause is fixed, or remove it]") from e
     finally:
         store.close()
     return out
 
 
-def _segment_and_track(store: Store, paths, cfg: RunConfig):
+def check_output(out: Path, *, resume: bool) -> None:
+    """The output can be written (a new file in a writable folder, or with ``resume`` an existing run file),
+    checked before anything is read or written; else ValueError naming it."""
+    if out.is_dir():
+        raise ValueError(f"--out {out} is a directory: give the path of the run file (e.g. {out / 'run.h5'})")
+    if out.exists():
+        if not resume:
+            raise ValueError(f"output {out} exists: use --resume to continue it, or remove it")
+        if not out.is_file():
+            raise ValueError(f"--out {out} is not a regular file")
+        try:
+            check_run_file(out)
+        except ValueError as e:
+            raise ValueError(f"--resume: {e}") from e
+        if not os.access(out, os.R_OK | os.W_OK):
+            raise ValueError(f"--resume: {out} cannot be written (permission denied)")
+        return
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"--out {out}: {parent} is a file, not a directory")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: cannot write in {parent} (permission denied)")
+
+
+def read_kinds(path: str | None) -> dict[int, str] | None:
+    """The ``segmentation.kinds`` table (``id,kind`` rows, a header allowed), or None; ValueError naming the
+    file and the line that cannot be read."""
+    if path is None:
+        return None
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"segmentation.kinds: file not found: {p}")
+    kinds: dict[int, str] = {}
+    try:
+        lines = p.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"segmentation.kinds {p}: {e}") from e
+    for n, line in enumerate(lines, 1):
+        cells = [c.strip() for c in line.split(",")]
+        if not line.strip() or (n == 1 and not cells[0].isdigit()):
+            continue
+        if len(cells) != 2 or not cells[0].isdigit() or cells[1] not in ("soft", "rigid"):
+            raise ValueError(f"segmentation.kinds {p}: line {n} is not 'id,soft' or 'id,rigid': {line[:60]!r}")
+        kinds[int(cells[0])] = cells[1]
+    return kinds
+
+
+def _segment(paths, cfg: RunConfig, kinds):
     sc = cfg.segmentation
-    kinds = None
-    if sc.kinds is not None:
-        table = np.loadtxt(sc.kinds, delimiter=",", dtype=str, ndmin=2)
-        kinds = {int(r[0]): str(r[1]).strip() for r in table if r[0].strip().isdigit()}
     t = time.perf_counter()
     particles = segment(paths[0], threshold=sc.threshold, dark_particles=sc.dark_particles,
-                        min_radius=sc.min_radius, max_radius=sc.max_radius, kinds=kinds)
+                        min_radius=sc.min_radius, max_radius=sc.max_radius, kinds=kinds,
+                        min_plausible_radius=sc.min_plausible_radius, max_particles=sc.max_particles)
     t_seg = time.perf_counter() - t
     if len(particles) == 0:
         raise ValueError(f"no particle found in {paths[0]} (check segmentation.threshold)")
+    return particles, t_seg
+
+
+def _segment_and_track(store: Store, paths, cfg: RunConfig, particles, t_seg: float):
     if not store.tracked:  # a run stopped before its tracks were written: redo them
         store.drop_tracks()
     if store.has_particles():  # resuming: the segmentation is deterministic, check it
@@ -255,8 +324,8 @@ def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) 
         bar.close()
 
 
-def _run(store: Store, paths, cfg: RunConfig, forces, progress, executor, t_start) -> None:
-    particles, tracks = _segment_and_track(store, paths, cfg)
+def _run(store: Store, paths, cfg: RunConfig, forces, particles, t_seg, progress, executor, t_start) -> None:
+    particles, tracks = _segment_and_track(store, paths, cfg, particles, t_seg)
     tasks = _tasks(particles, tracks, paths, cfg)
     t = time.perf_counter()
     _correlate_all(store, tasks, progress, executor)

@@ -27,7 +27,7 @@ import numpy as np
 
 import dic
 
-__all__ = ["Item", "LAYOUT", "Store", "frame_key", "particle_key", "readme_table"]
+__all__ = ["Item", "LAYOUT", "Store", "check_run_file", "frame_key", "particle_key", "readme_table"]
 
 
 @dataclass(frozen=True)
@@ -577,6 +577,8 @@ def _open_run(path: Path) -> h5py.File:
     p = Path(path)
     if not p.is_file():
         raise ValueError(f"run file not found: {p}")
+    if not h5py.is_hdf5(p):
+        raise ValueError(f"{p}: not an HDF5 run file (not a dic-run output)")
     try:
         f = h5py.File(p, "r")
     except OSError as e:
@@ -585,6 +587,11 @@ def _open_run(path: Path) -> h5py.File:
         f.close()
         raise ValueError(f"{p}: not a dic-run output (no config or frames attribute)")
     return f
+
+
+def check_run_file(path: Path) -> None:
+    """ValueError unless ``path`` is a dic-run output (an HDF5 file with the run's attributes), naming it."""
+    _open_run(path).close()
 
 
 def _decoded(value):

@@ -597,6 +597,27 @@ def _refine(
     return mask, grey, sm, (c0, r0)
 
 
+def _check_plausible(regions, f: int, thr: float, rmin: float, rmax: float | None, min_radius: float,
+                     max_count: int, reader: FrameReader) -> None:
+    """ValueError unless the regions kept look like particles: not more than ``max_count`` and a median radius
+    of at least ``min_radius`` px (the message names the frame, threshold and radii used)."""
+    if not regions:
+        return
+    radii = np.sqrt(np.array([reg.area for reg in regions], dtype=np.float64) * f * f / np.pi)
+    med = float(np.median(radii))
+    why = None
+    if len(regions) > max_count:
+        why = f"{len(regions)} regions, more than max_particles={max_count}"
+    elif med < min_radius:
+        why = f"{len(regions)} regions of median radius {med:.1f} px, below min_plausible_radius={min_radius:g} px"
+    if why is not None:
+        where = reader.path if reader.path is not None else "the frame"
+        limit = "none" if rmax is None else f"{rmax:g} px"
+        raise ValueError(f"segmentation of {where} is implausible: {why} (threshold {thr:.1f}, min radius "
+                         f"{rmin:.1f} px, max radius {limit}; set segmentation.threshold, min_radius or "
+                         "min_plausible_radius)")
+
+
 # ---------------------------------------------------------------------------------------------- segment
 def segment(
     frame: str | os.PathLike | np.ndarray | FrameReader,
@@ -612,6 +633,8 @@ def segment(
     kind_rule: KindRule = KindRule(),
     kinds: Mapping[int, str] | Sequence[str] | Callable[[Particle], str] | None = None,
     channel: int | None = None,
+    min_plausible_radius: float = 5.0,
+    max_particles: int = 100_000,
 ) -> ParticleTable:
     """Find the particles of a reference frame.
 
@@ -641,10 +664,21 @@ def segment(
         User kind table; overrides ``kind_rule``.
     channel : int or None
         Colour channel of RGB frames (default luma), when ``frame`` is a path.
+    min_plausible_radius : float
+        The segmentation is refused (ValueError) when the median radius of the regions kept is below this
+        (full-resolution px): pure noise, or a threshold in the middle of the speckle, gives thousands of
+        specks of a pixel or two. Checked before any region is refined, so the refusal is quick.
+    max_particles : int
+        The segmentation is refused when more regions than this are kept.
 
     Returns
     -------
     ParticleTable
+
+    Raises
+    ------
+    ValueError
+        An implausible segmentation, naming the threshold and radii it used.
     """
     reader = open_frame(frame, channel=channel)
     try:
@@ -668,11 +702,10 @@ def segment(
         logger.info(
             "segment: %s px frame, level 1/%d, threshold %.1f, min radius %.1f px", reader.shape, f, thr, rmin
         )
+        regions = [reg for reg in regionprops(labels) if amin <= reg.area * f * f <= amax]
+        _check_plausible(regions, f, thr, rmin, max_radius, min_plausible_radius, max_particles, reader)
         found: list[Particle] = []
-        regions = regionprops(labels)
         for reg in regions:
-            if not (amin <= reg.area * f * f <= amax):
-                continue
             if f == 1:
                 r0, c0, r1, c1 = reg.bbox
                 own = ndi.binary_fill_holes(labels[r0:r1, c0:c1] == reg.label)
