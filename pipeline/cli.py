@@ -67,7 +67,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", type=Path, default=None, help="force log CSV (time, one or two sensors)")
     p.add_argument("--config", type=Path, default=None, help="TOML configuration (see the settings below)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one setting")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run (its inputs "
+                   "must be unchanged: frames and force log are compared by content)")
+    p.add_argument("--redo-changed", action="store_true",
+                   help="--resume: take a changed force log (its summary, fits and figures are redone); a changed "
+                        "frame always needs a run from scratch")
     p.add_argument("--frame", type=int, default=None, metavar="K",
                    help="--report: also draw Fig. 1b of frame K of every run (negative: from the end)")
     p.add_argument("--allow-mixed", action="store_true",
@@ -190,6 +194,7 @@ def _particles(args) -> int:
     t = time.perf_counter()
     with _executor(args) as executor:
         out = run_particles(frames, args.out, config=cfg, force=args.force, resume=args.resume,
+                            redo_changed=args.redo_changed,
                             progress=False if args.no_progress else None, executor=executor)
     print(f"dic-run: {len(frames)} frames done in {time.perf_counter() - t:.1f} s; wrote {out}")
     print(timing_line(out))

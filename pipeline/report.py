@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import metrics
-from pipeline.store import SUMMARY_COLUMNS, Store
+from pipeline.store import SUMMARY_COLUMNS, Store, checkpoint
 
 log = logging.getLogger("pipeline")
 
@@ -64,12 +64,14 @@ def finish(store: Store, parts, cfg, forces, seconds_total: float) -> dict:
         **phases,
         poi_per_second=n_pts / dic_s if dic_s > 0 else float("nan"),
         kappa=kappa,
-        complete=True,
     )
+    checkpoint("summary")
     base = store.path.with_suffix("")
     _write_csv(base.with_name(base.name + "_summary.csv"), s)
     figs = _figures(store, comparison, base)
     _write_report(base.with_name(base.name + "_report.md"), store, s, fits, figs, kappa, seconds_total)
+    checkpoint("complete")
+    store.set_attrs(complete=True)  # last: a run killed in its figures or report is not complete
     return fits
 
 
@@ -117,6 +119,7 @@ def _figures(store: Store, comparison, base: Path) -> tuple[list, dict[str, str]
 
     fig_dir = base.with_name(base.name + "_figures")
     drawn = figures.draw_letter_figures(comparison, fig_dir, formats=("png",), insets=False)
+    checkpoint("figures")
     skipped = dict(drawn.skipped)
     out = list(drawn.drawn.values())
     try:

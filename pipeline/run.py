@@ -37,7 +37,7 @@ import numpy as np
 import metrics
 from dic.frames import check_pixels, open_frame
 from pipeline.config import RunConfig
-from pipeline.store import Store, check_run_file
+from pipeline.store import Store, check_run_file, fingerprint
 from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
 from tracking import Tracks, segment, track
 
@@ -167,13 +167,15 @@ def run_particles(
     config: RunConfig | None = None,
     force: Path | None = None,
     resume: bool = False,
+    redo_changed: bool = False,
     progress: bool | None = None,
     executor=None,
 ) -> Path:
     """Run the whole experiment; return the path of the HDF5 output (see :mod:`pipeline.store`).
 
     ``executor``: None runs the particles here, one after the other; a ``dask.distributed.Client`` runs
-    them as tasks on its cluster (same results).
+    them as tasks on its cluster (same results). ``resume`` continues an interrupted run over the same inputs
+    (:meth:`pipeline.store.Store.reopen` compares their fingerprints; ``redo_changed`` takes a changed force log).
     """
     cfg = config if config is not None else RunConfig()
     t_start = time.perf_counter()
@@ -183,12 +185,15 @@ def run_particles(
     forces = read_force(force, cfg, len(paths)) if force is not None else None
     kinds = read_kinds(cfg.segmentation.kinds)
     particles, t_seg = _segment(paths, cfg, kinds)  # an implausible segmentation is refused before any writing
+    prints = [fingerprint(p) for p in paths]
+    force_print = fingerprint(force, sampled=False) if force is not None else None
     if resume and out.exists():
-        store = Store.reopen(out, config=cfg.to_dict(), frames=paths)
+        store = Store.reopen(out, config=cfg.to_dict(), frames=paths, fingerprints=prints, force=force_print,
+                             force_path=force, redo_changed=redo_changed)
         store.drop_incomplete()
     else:
         out.parent.mkdir(parents=True, exist_ok=True)
-        store = Store.create(out, config=cfg.to_dict(), frames=paths)
+        store = Store.create(out, config=cfg.to_dict(), frames=paths, fingerprints=prints, force=force_print)
     try:
         _run(store, paths, cfg, forces, particles, t_seg, progress, executor, t_start)
     except (ValueError, OSError) as e:

@@ -15,7 +15,9 @@ particles, ``P`` points of a particle, ``M`` contour points, ``C`` contacts, ``W
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import re
 import time
 from collections.abc import Iterable
@@ -27,7 +29,7 @@ import numpy as np
 
 import dic
 
-__all__ = ["Item", "LAYOUT", "Store", "check_run_file", "frame_key", "particle_key", "readme_table"]
+__all__ = ["Item", "LAYOUT", "Store", "check_run_file", "fingerprint", "frame_key", "particle_key", "readme_table"]
 
 
 @dataclass(frozen=True)
@@ -78,10 +80,14 @@ LAYOUT: tuple[Item, ...] = tuple(
         ("version", "", "dic.__version__ of the run"),
         ("config", "", "JSON of every setting (pipeline.config.RunConfig)"),
         ("frames", "", "JSON list of the frame files"),
+        ("frame_fingerprints", "", "JSON list, per frame file: {size, blake2b} of its first 64 KiB and 64 blocks "
+                                   "of 64 KiB spread over it (--resume refuses a changed frame)"),
+        ("force_fingerprint", "", "JSON {size, blake2b} of the whole force log, null without one (--resume "
+                                  "refuses a changed log)"),
         ("n_frames", "1", "number of frames T"),
         ("created", "", "start of the run, ISO 8601"),
         ("tracked", "", "the particles and their tracks are written (resume redoes them otherwise)"),
-        ("complete", "", "the whole run finished"),
+        ("complete", "", "the whole run finished (written last, after the figures and the report)"),
         ("kappa", "1", "softness ratio: fraction of soft particles"),
         ("seconds_total", "s", "run time"),
         ("seconds_per_frame", "s", "mean run time of a frame"),
@@ -192,6 +198,21 @@ TASK_FIELDS = ("u", "v", "grad_subset", "zncc", "status", "reference", "iteratio
 SUMMARY_COLUMNS = tuple((i.name, i.units, i.description) for i in LAYOUT if i.where == SUMMARY)
 
 
+#: test hook: ``"PHASE:N"`` (or ``"PHASE"``) SIGKILLs the process at :func:`checkpoint` ``(PHASE, N)``: in the
+#: middle of writing particle N (``particle``) or frame N (``frame``), after the ``summary``, in the middle of
+#: the ``figures``, before the run is marked ``complete``; the kill-and-resume test's moments
+KILL_AT_ENV = "DIC_RUN_TEST_KILL_AT"
+
+
+def checkpoint(phase: str, n: int | None = None) -> None:
+    """Die here (SIGKILL, nothing flushed or closed) when :data:`KILL_AT_ENV` names this moment."""
+    want = os.environ.get(KILL_AT_ENV)
+    if want and want == (phase if n is None else f"{phase}:{n}"):
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def frame_key(k: int) -> str:
     return f"{k:05d}"
 
@@ -247,6 +268,29 @@ def _set(obj: h5py.HLObject, **values) -> None:
         obj.attrs[name] = json.dumps(value) if isinstance(value, (dict, list)) else value
 
 
+def fingerprint(path: Path, *, sampled: bool = True, blocks: int = 64, block: int = 2**16) -> dict:
+    """What ``--resume`` compares of an input file: ``{"size", "blake2b"}``.
+
+    ``sampled``: the hash covers the first ``block`` bytes (the header) and ``blocks`` blocks of ``block``
+    bytes spread evenly over the file (4 MiB of a 500 Mpx frame, read in milliseconds); a file of at most
+    that size is hashed whole. A change confined to bytes between the blocks of a file of the same size is not
+    seen (a re-encoded or compressed frame changes everywhere). ``sampled=False``: the whole file.
+    """
+    p = Path(path)
+    size = p.stat().st_size
+    h = hashlib.blake2b(digest_size=16)
+    with open(p, "rb") as fh:
+        if not sampled or size <= (blocks + 1) * block:
+            for chunk in iter(lambda: fh.read(2**20), b""):
+                h.update(chunk)
+        else:
+            h.update(fh.read(block))
+            for off in np.linspace(block, size - block, blocks).astype(np.int64):
+                fh.seek(int(off), os.SEEK_SET)
+                h.update(fh.read(block))
+    return {"size": int(size), "blake2b": h.hexdigest()}
+
+
 class Store:
     """An open run file (``mode`` as h5py's: ``"r"`` to read, ``"r+"`` to continue, ``"w"`` to create)."""
 
@@ -255,26 +299,60 @@ class Store:
         self.f = h5py.File(self.path, mode)
 
     @classmethod
-    def create(cls, path: Path, *, config: dict, frames: list[str]) -> Store:
+    def create(cls, path: Path, *, config: dict, frames: list[str], fingerprints: list[dict] | None = None,
+               force: dict | None = None) -> Store:
+        """A new run file: the run's metadata, and the :func:`fingerprint` of each frame and of the force log."""
         s = cls(path, mode="w")
         _set(s.f, software="granular-dic", version=dic.__version__, config=json.dumps(config, sort_keys=True),
              frames=json.dumps(frames), n_frames=len(frames), complete=False,
+             frame_fingerprints=json.dumps(fingerprints), force_fingerprint=json.dumps(force),
              created=time.strftime("%Y-%m-%dT%H:%M:%S"))
         s.f.flush()
         return s
 
     @classmethod
-    def reopen(cls, path: Path, *, config: dict, frames: list[str]) -> Store:
-        """Open an interrupted run; it must have been made with the same frames and configuration."""
+    def reopen(cls, path: Path, *, config: dict, frames: list[str], fingerprints: list[dict],
+               force: dict | None = None, force_path: Path | None = None, redo_changed: bool = False) -> Store:
+        """Open an interrupted run; it must have been made with the same configuration and the same frames, by
+        name and by content (:func:`fingerprint`), and the same force log. With ``redo_changed`` a changed
+        force log is taken (the summary, fits and figures are redone from it at the end); a changed frame
+        never is: what depends on it is every particle's track and fields, a run from scratch."""
+        with cls(path, mode="r") as old:  # checked read-only: a refused file is left byte for byte as it was
+            new_force = old._check_inputs(config, frames, fingerprints, force, force_path, redo_changed)
         s = cls(path, mode="r+")
-        old_cfg = json.loads(s.f.attrs["config"])
-        if old_cfg != json.loads(json.dumps(config, sort_keys=True)):
-            s.close()
-            raise ValueError(f"--resume: {path} was made with another configuration")
-        if json.loads(s.f.attrs["frames"]) != frames:
-            s.close()
-            raise ValueError(f"--resume: {path} was made with other frames")
+        if new_force:
+            _set(s.f, force_fingerprint=json.dumps(force))
+            s.f.flush()
         return s
+
+    def _check_inputs(self, config, frames, fingerprints, force, force_path, redo_changed) -> bool:
+        """ValueError naming what differs from the run's inputs; True when a changed force log is taken."""
+        a, path = self.f.attrs, self.path
+        if json.loads(a["config"]) != json.loads(json.dumps(config, sort_keys=True)):
+            raise ValueError(f"--resume: {path} was made with another configuration")
+        if json.loads(a["frames"]) != frames:
+            raise ValueError(f"--resume: {path} was made with other frames")
+        if json.loads(a.get("frame_fingerprints", "null")) is None:
+            raise ValueError(f"--resume: {path} has no fingerprints of its inputs (an older version made it): "
+                             "rerun it from scratch")
+        for name, old, new in zip(frames, json.loads(a["frame_fingerprints"]), fingerprints, strict=True):
+            if old != new:
+                what = (f"size {old['size']} -> {new['size']} bytes" if old["size"] != new["size"]
+                        else "same size, other content")
+                raise ValueError(f"--resume: frame {name} changed since {path} was begun ({what}): every "
+                                 "particle's track and fields depend on it; rerun from scratch (remove the file "
+                                 "or give another --out)")
+        old_force = json.loads(a["force_fingerprint"])
+        if old_force != force:
+            if old_force is None or force is None:
+                now = "a force log" if force is not None else "no force log"
+                raise ValueError(f"--resume: {path} was begun with{'out' if old_force is None else ''} a force log, "
+                                 f"now {now} is given: give the same --force")
+            if not redo_changed:
+                raise ValueError(f"--resume: force log {force_path} changed since {path} was begun: add "
+                                 "--redo-changed to redo the summary, fits and figures from it")
+            return True
+        return False
 
     def close(self) -> None:
         self.f.close()
@@ -375,6 +453,7 @@ class Store:
             for name in ("zncc", "status", "reference", "iterations"):
                 _put(g, name, getattr(res, name)[k])
             _set(g, seconds_io=float(res.seconds_io[k]), seconds_dic=float(res.seconds_dic[k]))
+            checkpoint("particle", pid)
         ds = _put(self.f["particles"]["points"], key, res.points)
         self.f.flush()
         _set(ds, done=True)
@@ -435,6 +514,7 @@ class Store:
                 _put(g, name, getattr(go, name))
             _set(g, area=go.area, perimeter=go.perimeter, asphericity=go.asphericity, vm_mean=go.vm_mean,
                  vm_std=go.vm_std, converged_fraction=go.converged_fraction)
+            checkpoint("frame", k)
         if obs.contacts is not None:
             c, cg = obs.contacts, grp.require_group("contacts")
             for name in ("pairs", "lengths", "relative_lengths", "wall_particles", "wall_lengths"):
