@@ -118,7 +118,8 @@ def read_force(path: Path, cfg: RunConfig, n_frames: int) -> metrics.FrameForces
             time_scale=cfg.force.time_scale, force_scale=cfg.force.force_scale, require_increasing=True,
         )
     except (ValueError, OSError, IndexError) as e:
-        raise ValueError(f"force log {p}: {e}") from e
+        msg = str(e)
+        raise ValueError(f"force log {p}: {msg.removeprefix(f'{p}: ')}") from e
     t = flog.time
     if t[0] < 0:
         raise ValueError(f"force log {p}: negative time {t[0]:g} s (times are s from the start of the log)")
@@ -180,10 +181,7 @@ def run_particles(
     cfg = config if config is not None else RunConfig()
     t_start = time.perf_counter()
     out = Path(out)
-    check_output(out, resume=resume)
-    paths, shape = check_frames(frames)
-    forces = read_force(force, cfg, len(paths)) if force is not None else None
-    kinds = read_kinds(cfg.segmentation.kinds)
+    paths, forces, kinds = check_inputs(frames, out, config=cfg, force=force, resume=resume)
     particles, t_seg = _segment(paths, cfg, kinds)  # an implausible segmentation is refused before any writing
     prints = [fingerprint(p) for p in paths]
     force_print = fingerprint(force, sampled=False) if force is not None else None
@@ -202,6 +200,17 @@ def run_particles(
     finally:
         store.close()
     return out
+
+
+def check_inputs(frames: Sequence, out: Path, *, config: RunConfig, force: Path | None = None,
+                 resume: bool = False) -> tuple[list[str], metrics.FrameForces | None, dict[int, str] | None]:
+    """Every check of :func:`run_particles` made before any work (the segmentation's plausibility aside):
+    the output location, the frames, the force log and the kinds table. Returns the frame paths, the frames'
+    forces (None without a log) and the kinds table (None without one); ValueError naming the culprit."""
+    check_output(Path(out), resume=resume)
+    paths, _ = check_frames(frames)
+    forces = read_force(force, config, len(paths)) if force is not None else None
+    return paths, forces, read_kinds(config.segmentation.kinds)
 
 
 def check_output(out: Path, *, resume: bool) -> None:
