@@ -19,16 +19,14 @@ from pipeline import config as config_mod
 from pipeline.cli import main
 from pipeline.demo import SceneConfig, demo_config, demo_scene, write_demo_inputs
 from pipeline.run import run_particles
-
-# the small scene of test_pipeline.py: 11 particles, 4 piston steps, 432 x 312 px frames
-SCENE = {"px_per_mm": 4.0, "n_steps": 4, "box_mm": (100.0, 70.0), "seed": 3}
+from tests.test_pipeline import SCENE
 
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
+    """test_pipeline.py's small scene: 11 particles, 4 piston steps, 432 x 312 px frames."""
     d = tmp_path_factory.mktemp("inputs")
-    scene = demo_scene(**SCENE)
-    frames, force = write_demo_inputs(scene, d)
+    frames, force = write_demo_inputs(scene := demo_scene(**SCENE), d)
     return scene, [str(p) for p in frames], str(force), d
 
 
