@@ -1,17 +1,47 @@
-"""Correlate one image pair at a set of points: validation, start-up strategy, IC-GN refinement.
+"""Correlate one image pair at a set of points: validation, start-up strategy, IC-GN refinement, and the
+tests that make a converged point a unique match.
 
 The story of :func:`correlate`:
 
-1. validate the inputs and convert the images (only the given arrays; ROIs of huge frames are cut by the
-   caller) to float64, B-spline coefficients computed once per image;
-2. find a start for every point: the caller's ``init``, or the FFT integer search on a coarse set of seed
+1. validate the inputs (points and starts must be finite real numbers) and convert the images (only the
+   given arrays; ROIs of huge frames are cut by the caller) to float64 scaled by a power of two into
+   [128, 256), B-spline coefficients computed once per image; the noise level of each image and a map of
+   the residual a correct match leaves are measured once per image (:mod:`dic.uniqueness`);
+2. measure every reference subset's texture (one pass over its pixels): its information and where it
+   lies. A subset whose texture sits on one side cannot pin the displacement at its centre: unless a
+   larger subset about it holds its texture spread, it is ``ONE_SIDED`` and never correlated. A subset
+   with too few speckles for the search region is *not decisive*: a false match could look as good;
+3. find a start for every point: the caller's ``init``, or the FFT integer search on a coarse set of seed
    points whose converged warps then seed their neighbours (an FFT costs about as much as the IC-GN
    itself, so it runs only where no better start exists);
-3. refine every point with the IC-GN kernel, in parallel on the CPU or one GPU thread per point
-   (``Settings.backend``, :mod:`dic.gpu`);
-4. retry points whose correlation failed (not those that cannot be measured: too few pixels, no texture),
-   first from their nearest converged neighbour, then from their own FFT search;
-5. return a :class:`Result` with NaN wherever the status is not ``CONVERGED``.
+4. refine every point with the IC-GN kernel, in parallel on the CPU or one GPU thread per point
+   (``Settings.backend``, :mod:`dic.gpu`); then every point the kernel calls converged passes the
+   uniqueness tests (:func:`_check`): its residual must be what noise and interpolation leave
+   (``HIGH_RESIDUAL`` otherwise), a subset that is not decisive must be confirmed by the smallest
+   decisive larger subset about it, started from its warp (``AMBIGUOUS`` otherwise), and a texture that
+   repeats within the search region -- tested on a coarse grid of probes and around those that repeat --
+   makes any match ``REPEATED``. The tests run on every path: FFT starts, starts from neighbours, the
+   caller's ``init``, feature starts, retries, and so in sequences;
+5. retry points whose correlation failed (not those that cannot be measured: too few pixels, no texture,
+   one-sided texture), first from their nearest converged neighbour, then from their own FFT search;
+6. return a :class:`Result` with NaN wherever the status is not ``CONVERGED``.
+
+Why each threshold is what it is (details and references in :mod:`dic.uniqueness`):
+
+* the residual test compares the match's residual with the one measured in the images themselves (noise
+  of both images plus the texture finer than the interpolation follows, from a sixth-order high-pass),
+  so a correct match has a ratio near 1 whatever the noise, the contrast or the speckle size;
+  ``Settings.max_residual`` (6) leaves room for a shape function's misfit on a real field (the 99.9th
+  percentile of correct matches was below 4 on every test field);
+* ``Settings.max_leverage`` (2) is a subset textured on exactly one half, the same limit
+  ``min_valid_fraction = 0.5`` sets for a masked subset;
+* decisiveness follows from the subset's number of speckles ``K`` and the number of independent places in
+  the search region: a false match's best ZNCC is the extreme of those places' correlations, and a
+  decisive subset's best false match fails ``min_zncc`` or the residual test by a factor 2;
+* a verification agrees within 4 standard deviations of the difference of the two estimates (from each
+  match's own residual and texture), or 0.05 px (the systematic error of subset DIC);
+* a repeat is a place outside the subset's main correlation peak (2.5 correlation lengths) whose ZNCC
+  with the subset would pass ``min_zncc`` and the residual test.
 """
 
 from __future__ import annotations
@@ -25,10 +55,12 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from dic import gpu
+from dic import uniqueness as uq
 from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
 from dic.kernels.icgn import IcgnOptions, Images, icgn
+from dic.kernels.texture import match_residual, without_clipped
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
 
@@ -91,15 +123,38 @@ class Result:
 
 
 # --------------------------------------------------------------------------------------------- validation
-def _check_points(points, shape) -> np.ndarray:
+def _real_array(a, name: str) -> np.ndarray:
+    """``a`` as a float64 array, if it holds real numbers only (no complex, bool, str or other objects)."""
+    if not isinstance(a, np.ndarray):
+        obj = np.asarray(a, dtype=object)
+        for v in obj.ravel():
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise TypeError(f"{name} must hold real numbers, got an element of type {type(v).__name__}")
+        a = np.asarray(obj.tolist() if obj.ndim else obj.item(), dtype=np.float64)
+    elif a.dtype.kind not in "iuf":
+        if a.dtype.kind == "O":
+            return _real_array(a.tolist(), name)
+        raise TypeError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    return np.asarray(a, dtype=np.float64)
+
+
+def check_points(points, name: str = "points") -> np.ndarray:
+    """``(N, 2)`` float64 array of finite real ``(x, y)``; TypeError or ValueError naming ``name``."""
     try:
-        pts = np.asarray(points, dtype=np.float64)
+        pts = _real_array(points, name)
     except (TypeError, ValueError) as e:
-        raise TypeError(f"points must be numeric (N, 2) (x, y), got {type(points).__name__}") from e
+        if isinstance(e, TypeError) and name in str(e):
+            raise
+        raise TypeError(f"{name} must be a numeric (N, 2) array of (x, y), got {type(points).__name__}") from e
     if pts.ndim != 2 or pts.shape[1] != 2:
-        raise ValueError(f"points must have shape (N, 2) holding (x, y), got {pts.shape}")
+        raise ValueError(f"{name} must have shape (N, 2) holding (x, y), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
-        raise ValueError("points contain NaN or inf")
+        raise ValueError(f"{name} contain NaN or inf")
+    return pts
+
+
+def _check_points(points, shape) -> np.ndarray:
+    pts = check_points(points)
     rows, cols = shape
     outside = (pts[:, 0] < 0) | (pts[:, 0] > cols - 1) | (pts[:, 1] < 0) | (pts[:, 1] > rows - 1)
     if np.any(outside):
@@ -120,7 +175,10 @@ def _init_params(init, n: int, nparam: int) -> np.ndarray:
             raise ValueError(f"init: Result has {len(init)} points, expected {n}")
         disp, grad = init.displacement, init.grad
     else:
-        a = np.asarray(init, dtype=np.float64)
+        try:
+            a = _real_array(init, "init")
+        except ValueError as e:
+            raise ValueError(f"init must be a numeric array of shape ({n}, 2) or ({n}, 6)") from e
         if a.ndim != 2 or a.shape[0] != n or a.shape[1] not in (2, 6):
             raise ValueError(
                 f"init must have shape ({n}, 2) (u, v) or ({n}, 6) (u, v, du/dx, du/dy, dv/dx, dv/dy), "
@@ -128,12 +186,12 @@ def _init_params(init, n: int, nparam: int) -> np.ndarray:
             )
         disp = a[:, :2]
         grad = np.zeros((n, 2, 2)) if a.shape[1] == 2 else a[:, 2:].reshape(n, 2, 2)
-    if not np.all(np.isfinite(disp)):
+    if not (np.all(np.isfinite(disp)) and np.all(np.isfinite(grad))):
         raise ValueError("init holds NaN or inf: give a finite start for every point (or omit init)")
     p[:, 0], p[:, vi] = disp[:, 0], disp[:, 1]
     p[:, 1], p[:, 2] = grad[:, 0, 0], grad[:, 0, 1]
     p[:, vi + 1], p[:, vi + 2] = grad[:, 1, 0], grad[:, 1, 1]
-    return np.nan_to_num(p)
+    return p
 
 
 # ------------------------------------------------------------------------------------------ unit conversion
@@ -203,12 +261,107 @@ class _Problem:
         self.ref_valid_bool = valid
         f, gx, gy = ref.gradients
         self.images = Images(f, gx, gy, valid.astype(np.uint8), deformed.coef, deformed.bad)
-        self.scale = _scale(s.n_params, s.half)
         self._matches = None
+        # what the uniqueness checks need (dic.uniqueness): noise gain; noise levels and maps on first use
+        self.grad_gain = uq.gradient_noise_gain(s.order)
+        self._maps = None
 
-    def refine(self, centers: np.ndarray, p_px: np.ndarray):
+    @property
+    def maps(self) -> tuple[uq.ImageMaps, uq.ImageMaps]:
+        """Noise level and residual maps of the reference and the deformed image (:func:`dic.uniqueness.maps`)."""
+        if self._maps is None:
+            self._maps = (uq.maps(self._prepared[0]), uq.maps(self._prepared[1]))
+        return self._maps
+
+    @property
+    def noise_ratio(self) -> float:
+        """``1 + (nu_def / nu_ref)^2``, ``nu`` an image's noise over its contrast: the expected residual of a
+        correct match relative to the reference's share (2 when the reference has no measurable noise)."""
+        nu_ref, nu_def = (m.noise / m.contrast if m.contrast > 0 else 0.0 for m in self.maps)
+        return 1.0 + (nu_def / nu_ref) ** 2 if nu_ref > 0 else 2.0
+
+    def texture(self, centers: np.ndarray, half: int) -> uq.Texture:
+        """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
+        return uq.texture(self.images, self.maps[0], centers, half, self.grad_gain)
+
+    def decisive(self, t: uq.Texture, half: int) -> np.ndarray:
+        """Whether the subsets of :class:`Texture` ``t`` tell a correct match from a false one by themselves."""
         s = self.s
-        p0 = np.ascontiguousarray(p_px * self.scale)
+        return uq.decisive(
+            t,
+            reach=uq.reach(s.search_radius, half),
+            min_zncc=s.min_zncc,
+            max_residual=s.max_residual,
+            noise_ratio=self.noise_ratio,
+        )
+
+    def residual_ok(self, t: uq.Texture, centers, p_px, zncc, half: int) -> np.ndarray:
+        """Whether each match's residual is what a correct match leaves (within ``max_residual``): the
+        screen of :func:`dic.uniqueness.screen`, then the exact ratio where it cannot tell."""
+        mr, md = self.maps
+        verdict = uq.screen(t, zncc, centers, p_px, p_px.shape[1], mr, md, self.s.max_residual)
+        ok = verdict > 0
+        exact = np.flatnonzero(verdict == 0)
+        if len(exact):
+            chi = self.residual_ratio(t.take(exact), centers[exact], p_px[exact], half)
+            ok[exact] = chi <= self.s.max_residual
+        return ok
+
+    def residual_ratio(self, t: uq.Texture, centers, p_px, half: int) -> np.ndarray:
+        """Each match's residual over what a correct match leaves (:func:`dic.uniqueness.residual_ratio`)."""
+        mr, md = self.maps
+        res = match_residual(
+            self.images.ref_f,
+            self.images.ref_valid,
+            mr.residual,
+            mr.clipped,
+            self.images.def_coef,
+            md.residual,
+            md.clipped_reach,
+            np.ascontiguousarray(centers, dtype=np.int64),
+            np.ascontiguousarray(p_px * _scale(p_px.shape[1], half)),
+            int(half),
+            self.s.order,
+        )
+        return uq.residual_ratio(t, res)
+
+    def self_similarity(self, centers: np.ndarray, half: int, exclude: np.ndarray) -> np.ndarray:
+        """ZNCC of each reference subset at the best other place of the reference within the search radius
+        (at least 4 px), outside ``exclude`` px of its own place (NaN where there is none)."""
+        s = self.s
+        _, peak = integer_search(
+            self.ref,
+            self.ref,
+            centers,
+            np.zeros((len(centers), 2)),
+            half=half,
+            radius=max(s.search_radius, 4),
+            ref_valid=self.ref_valid_bool,
+            threads=s.threads,
+            exclude=exclude,
+        )
+        return peak
+
+    def refine_unclipped(self, centers: np.ndarray, p_px: np.ndarray):
+        """IC-GN from converged warps ``p_px`` with the reference pixels that these warps carry onto clipped
+        (saturated) deformed pixels left out, on the CPU (a few points whose match saturation pulled off)."""
+        md = self.maps[1]
+        reach = md.clipped_reach
+        if reach.size == 1:
+            return None
+        s = self.s
+        scale = _scale(s.n_params, s.half)
+        c = np.ascontiguousarray(centers, dtype=np.int64)
+        p0 = np.ascontiguousarray(p_px * scale)
+        valid = without_clipped(self.images.ref_valid, reach, c, p0, s.half)
+        p, status, zncc, iters = icgn(self.images._replace(ref_valid=valid), c, p0, kernel_options(s))
+        return p / scale, status, zncc, iters
+
+    def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None):
+        """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset)."""
+        s = self.s if s is None else s
+        scale = _scale(s.n_params, s.half)
+        p0 = np.ascontiguousarray(p_px * scale)
         centers = np.ascontiguousarray(centers, dtype=np.int64)
         if self.backend == "cuda":
             if self._device is None:
@@ -216,7 +369,7 @@ class _Problem:
             p, status, zncc, iters = gpu.icgn(self._device, centers, p0, kernel_options(s))
         else:
             p, status, zncc, iters = icgn(self.images, centers, p0, kernel_options(s))
-        return p / self.scale, status, zncc, iters
+        return p / scale, status, zncc, iters
 
     def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._matches is None:
@@ -245,7 +398,12 @@ class _Problem:
 
 
 #: statuses that no other start can change
-_UNMEASURABLE = [int(Status.TOO_FEW_VALID), int(Status.ILL_CONDITIONED), int(Status.NAN_INPUT)]
+_UNMEASURABLE = [
+    int(Status.TOO_FEW_VALID),
+    int(Status.ILL_CONDITIONED),
+    int(Status.NAN_INPUT),
+    int(Status.ONE_SIDED),
+]
 
 #: when every attempt at a point fails, the status of the most telling failure is kept
 _FAILURE_RANK = np.zeros(16, dtype=np.int8)
@@ -255,10 +413,14 @@ for _rank, _st in enumerate(
         Status.DIVERGED,
         Status.MAX_ITERATIONS,
         Status.LOW_ZNCC,
+        Status.HIGH_RESIDUAL,
+        Status.AMBIGUOUS,
         Status.OUT_OF_BOUNDS,
         Status.NAN_INPUT,
         Status.TOO_FEW_VALID,
         Status.ILL_CONDITIONED,
+        Status.ONE_SIDED,
+        Status.REPEATED,
     ]
 ):
     _FAILURE_RANK[int(_st)] = _rank
@@ -395,12 +557,50 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     iters = np.zeros(n, dtype=np.int32)
     timings["fft"] = 0.0
     timings["icgn"] = 0.0
+    timings["residual"] = 0.0
+    timings["verify"] = 0.0
+    t = time.perf_counter()
+    prob.maps  # noqa: B018 - the noise and residual maps of both images, made here to be timed
+    timings["maps"] = time.perf_counter() - t
+    t = time.perf_counter()
+    tex = prob.texture(centers, s.half)
+    min_valid = kernel_options(s).min_valid
+    decisive = prob.decisive(tex, s.half)
+    # texture concentrated on one side: the point is measured only where a larger subset about it has its
+    # texture spread (it is then verified there, like a subset too small to be decisive), else ONE_SIDED,
+    # decided from the reference before any correlation; subsets with too few valid pixels or no texture
+    # are left to the kernel, which says which
+    one_sided = (tex.valid >= min_valid) & (tex.leverage > s.max_leverage)
+    verify_leverage = np.full(n, s.max_leverage)
+    if one_sided.any():
+        k = np.flatnonzero(one_sided)
+        verify_leverage[k] = uq.spread_leverage(s.max_leverage)
+        one_sided[k] = _verification_sizes(prob, s, centers[k], verify_leverage[k]) == 0
+        decisive[k] = False
+    timings["texture"] = time.perf_counter() - t
+    t = time.perf_counter()
+    measurable = (tex.valid >= min_valid) & ~one_sided
+    repeated = np.zeros(n, dtype=bool)
+    if measurable.any():
+        idx = np.flatnonzero(measurable)
+        repeated[idx] = _repeated(prob, s, pts[idx], centers[idx], tex.take(idx), decisive[idx])
+    timings["repeats"] = time.perf_counter() - t
 
     def refine(idx, p_try):
         t = time.perf_counter()
-        r = prob.refine(centers[idx], p_try)
+        m = len(idx)
+        pn = np.full((m, nparam), np.nan)
+        sn = np.full(m, int(Status.ONE_SIDED), dtype=np.int8)
+        zn = np.full(m, np.nan)
+        itn = np.zeros(m, dtype=np.int32)
+        go = ~one_sided[idx]
+        if go.any():
+            pn[go], sn[go], zn[go], itn[go] = prob.refine(centers[idx[go]], p_try[go])
         timings["icgn"] += time.perf_counter() - t
-        return r
+        # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
+        sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)
+        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings)
+        return pn, sn, zn, itn
 
     def fft(idx, p_around):
         t = time.perf_counter()
@@ -434,7 +634,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         # seeds without a start are refined too, so that the kernel says why they cannot be measured
         accept(seeds, refine(seeds, q), only_better=False)
         if s.feature_start == "auto":
-            measurable = ~np.isin(status[seeds], _UNMEASURABLE)
+            measurable = ~np.isin(status[seeds], [*_UNMEASURABLE, int(Status.REPEATED)])
             conv = status[seeds] == Status.CONVERGED
             if measurable.any() and conv[measurable].mean() < 0.5:
                 log.info(
@@ -461,6 +661,122 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
             accept(retry[again], refine(retry[again], q[again]))
     timings["total"] = time.perf_counter() - t0
     return _assemble(pts, centers, p, status, zncc, iters, s, timings)
+
+
+def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings) -> None:
+    """Demote converged points (in place) that fail the residual test or, where their subset is not
+    decisive, the verification by a larger subset whose leverage is within ``verify_leverage`` (per
+    point) (:mod:`dic.uniqueness`)."""
+    t = time.perf_counter()
+    conv = np.flatnonzero(sn == Status.CONVERGED)
+    if len(conv):
+        k = idx[conv]
+        high = ~prob.residual_ok(tex.take(k), centers[k], pn[conv], zn[conv], s.half)
+        if high.any():
+            # a match that saturated pixels pulled off: refined again without them, from where it is
+            bad = conv[high]
+            again = prob.refine_unclipped(centers[idx[bad]], pn[bad])
+            if again is not None:
+                pa, sa, za, ia = again
+                ok = sa == Status.CONVERGED
+                if ok.any():
+                    kk = idx[bad[ok]]
+                    ok[ok] = prob.residual_ok(tex.take(kk), centers[kk], pa[ok], za[ok], s.half)
+                pn[bad[ok]], zn[bad[ok]] = pa[ok], za[ok]
+                high[np.flatnonzero(high)[ok]] = False
+        sn[conv[high]] = int(Status.HIGH_RESIDUAL)
+        conv = conv[~high]
+    timings["residual"] += time.perf_counter() - t
+    todo = conv[~decisive[idx[conv]]]
+    if len(todo):
+        t = time.perf_counter()
+        k = idx[todo]
+        ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k])
+        sn[todo[~ok]] = int(Status.AMBIGUOUS)
+        timings["verify"] += time.perf_counter() - t
+
+
+def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None) -> np.ndarray:
+    """The smallest decisive subset side about each centre that is larger than ``s.subset`` and has the
+    valid pixels it needs and a leverage within ``max_leverage`` (per point or one for all;
+    ``s.max_leverage`` by default) (steps of 4 px, up to ``VERIFY_GROWTH`` times the side); 0 where there
+    is none."""
+    limit = np.broadcast_to(np.asarray(s.max_leverage if max_leverage is None else max_leverage, float), len(centers))
+    size = np.zeros(len(centers), dtype=np.int64)
+    pending = np.arange(len(centers))
+    for side in range(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4):
+        if not len(pending):
+            break
+        sv = replace(s, subset=side)
+        t = prob.texture(centers[pending], sv.half)
+        fit = (t.valid >= kernel_options(sv).min_valid) & (t.leverage <= limit[pending]) & prob.decisive(t, sv.half)
+        size[pending[fit]] = side
+        pending = pending[~fit]
+    return size
+
+
+#: spacing of the probes of the repeated-texture test, in subset sides
+REPEAT_PROBES = 5
+
+
+def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive) -> np.ndarray:
+    """Points whose texture repeats within the search region (:func:`_repeats`): tested on a coarse grid
+    of probe points (``REPEAT_PROBES`` subsets apart: a repeating texture covers a region, and each probe
+    costs an FFT), then point by point around the probes where it does."""
+    spacing = REPEAT_PROBES * s.subset
+    probes = _seed_indices(pts, spacing)
+    flagged = _repeats(prob, s, centers[probes], tex.take(probes), decisive[probes])
+    out = np.zeros(len(pts), dtype=bool)
+    if not flagged.any():
+        return out
+    dist, _ = cKDTree(pts[probes[flagged]]).query(pts, distance_upper_bound=1.5 * spacing)
+    near = np.flatnonzero(np.isfinite(dist))
+    out[near] = _repeats(prob, s, centers[near], tex.take(near), decisive[near])
+    return out
+
+
+def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive) -> np.ndarray:
+    """Whether each subset -- at its decisive scale: its own side, or its verification side -- matches
+    its own reference image elsewhere within the search region (outside the main correlation peak) well
+    enough that such a place would pass as a match (:func:`dic.uniqueness.look_alike`)."""
+    size = np.where(decisive, s.subset, 0)
+    if not decisive.all():
+        size[~decisive] = _verification_sizes(prob, s, centers[~decisive])
+    out = np.zeros(len(centers), dtype=bool)
+    for side in np.unique(size[size > 0]):
+        sel = np.flatnonzero(size == side)
+        half = int(side) // 2
+        t = tex.take(sel) if side == s.subset else prob.texture(centers[sel], half)
+        z2 = prob.self_similarity(centers[sel], half, uq.main_lobe(t.length))
+        out[sel] = uq.look_alike(t, z2, min_zncc=s.min_zncc, max_residual=s.max_residual,
+                                 noise_ratio=prob.noise_ratio)
+    return out
+
+
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage):
+    """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
+    converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
+    within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
+    and that deviation."""
+    n = len(centers)
+    size = _verification_sizes(prob, s, centers, max_leverage)
+    ok = np.zeros(n, dtype=bool)
+    gap = np.full(n, np.nan)
+    sigma = np.full(n, np.nan)
+    vi = 3 if s.n_params == 6 else 6
+    sigma_own = uq.displacement_sigma(tex, zncc, s.n_params)
+    for side in np.unique(size[size > 0]):
+        sel = np.flatnonzero(size == side)
+        sv = replace(s, subset=int(side))
+        pv, st, zv, _ = prob.refine(centers[sel], p_px[sel], sv)
+        t = prob.texture(centers[sel], sv.half)
+        conv = np.flatnonzero(st == Status.CONVERGED)
+        fits = np.zeros(len(sel), dtype=bool)
+        fits[conv] = prob.residual_ok(t.take(conv), centers[sel[conv]], pv[conv], zv[conv], sv.half)
+        gap[sel] = np.hypot(pv[:, 0] - p_px[sel, 0], pv[:, vi] - p_px[sel, vi])
+        sigma[sel] = np.hypot(sigma_own[sel], uq.displacement_sigma(t, zv, s.n_params))
+        ok[sel] = fits & (gap[sel] <= np.maximum(uq.AGREE * sigma[sel], uq.AGREE_FLOOR))
+    return ok, gap, sigma
 
 
 def _from_neighbours(idx, pts, centers, p, status, refine, accept) -> None:
