@@ -1,0 +1,486 @@
+"""The mechanical compaction experiment: its specification, the simulation, and the exact state of every step.
+
+A run (`simulate`) builds the packing (`synthetic.compaction.packing`), meshes the grains
+(`synthetic.compaction.mesh`), then advances the piston step by step, each step an energy minimum from the
+previous one (`synthetic.compaction.solver`). The result, an `Experiment`, holds every node of every grain at
+every step, the wall forces and the solver's contact status; the truth derived from it (geometry,
+observables, contacts) is in `synthetic.compaction.truth`, the frames in `synthetic.compaction.render`.
+
+Coordinates are mm in the box frame: the box's lower corner is the origin, ``x`` to the right and ``y`` down
+(the frame's orientation, so the mm -> px map is a scale and a shift, `synthetic.compaction.render.Layout`).
+Forces are N for the grain height (``grain_height_mm``), stresses Pa.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from synthetic.compaction.mesh import DiskMesh, disk_mesh
+from synthetic.compaction.packing import LOOSE_FILL, grain_kinds_and_radii, jammed_packing
+from synthetic.compaction.solver import (
+    RIGID_RIGID,
+    RIGID_WALL,
+    SOFT_RIGID,
+    SOFT_SOFT,
+    SOFT_WALL,
+    Packing,
+    System,
+)
+
+__all__ = ["ExperimentSpec", "Experiment", "simulate", "MAX_FILL", "CODE_VERSION"]
+
+logger = logging.getLogger(__name__)
+
+#: bumped whenever the simulation's numbers change: part of the cache key
+CODE_VERSION = 1
+#: largest area fraction of the (uncompressed) box the grains may take: frictionless bidisperse disks between
+#: walls jam near 0.75-0.80, so more grains than this cannot be placed loosely before the first step
+MAX_FILL = 0.74
+WALLS = ("x_min", "x_max", "y_min", "y_max")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExperimentSpec:
+    """Everything that defines a simulated experiment (frozen, validated; the cache key is its hash).
+
+    Parameters
+    ----------
+    kappa : float
+        Softness ratio ``n_soft / n`` in [0, 1] (``round(kappa n)`` soft grains).
+    n_particles : int
+        Grains (the letter: about 100 in its 270 x 202 mm box; ~85 is the most that fits there loosely).
+    box_mm : (float, float)
+        Box width (along x) and height (along y) with the piston fully out, mm.
+    diameters_mm : (float, float)
+        The two diameters; each kind has as many grains of each (the odd one out is small).
+    n_steps : int
+        Piston steps after step 0: frames ``0 .. n_steps``.
+    piston_step_mm : float
+        Piston advance per step.
+    piston_wall : str
+        The moving wall: ``"x_max"`` (default), ``"x_min"``, ``"y_min"`` or ``"y_max"``.
+    steps_before_contact : int
+        Step 0 has the piston this many steps before the position where the disks first jam (so the first
+        frames are before jamming; fewer if the box is too short for it).
+    seed : int
+        Packing, kinds and sizes follow from it (the speckle and noise take their own seeds at rendering).
+    E0_MPa : float
+        Young's modulus of the soft grains (shear modulus ``E0 / 3``, incompressible).
+    E_rigid_MPa : float
+        Young's modulus of the rigid grains: they are rigid bodies, and it enters only the Hertz width of
+        their point contacts (`synthetic.compaction.truth`).
+    grain_height_mm : float
+        Cylinder height: forces per unit thickness times it are the forces in N.
+    boundary_spacing_mm, mesh_size_mm, mesh_grading : float
+        Soft-grain mesh (`synthetic.compaction.mesh.disk_mesh`).
+    rigid_boundary_spacing_mm : float
+        Vertex spacing of the rigid grains' polygons (rendering and geometry; their contacts use the circle).
+    penalty_N_mm3 : float
+        Contact stiffness of soft-grain nodes (pressure per unit penetration): 1000 N/mm^3 keeps a 0.1 MPa
+        contact pressure to 0.1 um of penetration.
+    point_penalty_N_mm2 : float
+        Stiffness of rigid-rigid and rigid-wall point contacts per mm of thickness.
+    tolerance : float
+        Largest residual force on any node relative to the piston force (`synthetic.compaction.solver`).
+    force_floor_N : float
+        Reference force of the tolerance while the piston force is below it (before jamming).
+    max_iterations : int
+        Newton iterations per step before the step is reported unconverged.
+    """
+
+    kappa: float = 0.5
+    n_particles: int = 40
+    box_mm: tuple[float, float] = (270.0, 202.0)
+    diameters_mm: tuple[float, float] = (20.0, 30.0)
+    n_steps: int = 40
+    piston_step_mm: float = 0.5
+    piston_wall: str = "x_max"
+    steps_before_contact: int = 2
+    seed: int = 0
+    E0_MPa: float = 0.45
+    E_rigid_MPa: float = 1200.0
+    grain_height_mm: float = 15.0
+    boundary_spacing_mm: float = 0.4
+    mesh_size_mm: float = 2.0
+    mesh_grading: float = 0.5
+    rigid_boundary_spacing_mm: float = 0.1
+    penalty_N_mm3: float = 1000.0
+    point_penalty_N_mm2: float = 2.0e4
+    tolerance: float = 1e-4
+    force_floor_N: float = 0.1
+    max_iterations: int = 300
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> None:
+            raise ValueError(f"ExperimentSpec.{name}={getattr(self, name)!r}: {why}")
+
+        for name in ("box_mm", "diameters_mm"):
+            v = getattr(self, name)
+            try:
+                object.__setattr__(self, name, (float(v[0]), float(v[1])))
+            except (TypeError, ValueError, IndexError):
+                bad(name, "must be a pair of numbers")
+            if len(v) != 2 or not all(np.isfinite(getattr(self, name))) or min(getattr(self, name)) <= 0:
+                bad(name, "must be two positive numbers")
+        if not 0.0 <= self.kappa <= 1.0:
+            bad("kappa", "must be in [0, 1]")
+        for name in ("n_particles", "n_steps", "seed", "steps_before_contact", "max_iterations"):
+            if not isinstance(getattr(self, name), (int, np.integer)) or isinstance(getattr(self, name), bool):
+                bad(name, "must be an integer")
+        if self.n_particles < 1:
+            bad("n_particles", "must be >= 1")
+        if self.n_steps < 1:
+            bad("n_steps", "must be >= 1 (frames 0 .. n_steps)")
+        if self.steps_before_contact < 0:
+            bad("steps_before_contact", "must be >= 0")
+        if self.max_iterations < 1:
+            bad("max_iterations", "must be >= 1")
+        if self.piston_wall not in WALLS:
+            bad("piston_wall", f"must be one of {WALLS}")
+        for name in ("piston_step_mm", "E0_MPa", "E_rigid_MPa", "grain_height_mm", "boundary_spacing_mm",
+                     "mesh_size_mm", "mesh_grading", "rigid_boundary_spacing_mm", "penalty_N_mm3",
+                     "point_penalty_N_mm2", "tolerance", "force_floor_N"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
+                bad(name, "must be a positive number")
+        if self.mesh_size_mm < self.boundary_spacing_mm:
+            bad("mesh_size_mm", f"must be >= boundary_spacing_mm={self.boundary_spacing_mm}")
+        if self.boundary_spacing_mm > 0.25 * min(self.diameters_mm):
+            bad("boundary_spacing_mm", "must be at most a quarter of the smaller diameter")
+        w, h = self.box_mm
+        axis = WALLS.index(self.piston_wall) // 2
+        across = (h, w)[axis]
+        if max(self.diameters_mm) >= across:
+            bad("diameters_mm", f"the larger grain does not fit across the box ({across} mm)")
+        n_large = 0
+        n_soft = int(round(self.kappa * self.n_particles))
+        for count in (n_soft, self.n_particles - n_soft):
+            n_large += count // 2
+        area = np.pi / 4 * ((self.n_particles - n_large) * self.diameters_mm[0] ** 2
+                            + n_large * self.diameters_mm[1] ** 2)
+        fill = area / (w * h)
+        if fill > MAX_FILL:
+            bad("n_particles", f"{self.n_particles} grains take {fill:.3f} of the {w} x {h} mm box; at most "
+                f"{MAX_FILL} fit loosely before the first step (more grains than fit the box)")
+        travel = self.piston_step_mm * (self.n_steps + self.steps_before_contact)
+        if travel >= 0.5 * (w, h)[axis]:
+            bad("n_steps", f"the piston would travel {travel} mm, more than half the box")
+
+    @property
+    def piston(self) -> int:
+        """Index of the piston wall in ``("x_min", "x_max", "y_min", "y_max")``."""
+        return WALLS.index(self.piston_wall)
+
+    def to_dict(self) -> dict:
+        """The fields as plain JSON values."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+    def key(self) -> str:
+        """Hash of the spec and `CODE_VERSION` (the cache file name)."""
+        text = json.dumps({"spec": self.to_dict(), "version": CODE_VERSION}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class SolverStep:
+    """Solver figures of one step (``max_penetration_mm``: deepest active node or point contact)."""
+
+    iterations: int
+    factorizations: int
+    residual_N: float
+    tolerance_N: float
+    seconds: float
+    converged: bool
+    max_penetration_mm: float
+
+
+@dataclass(eq=False)
+class Experiment:
+    """A simulated experiment: the exact state of every grain at every step (build with `simulate`).
+
+    Attributes
+    ----------
+    spec : ExperimentSpec
+    kinds : tuple of str
+        ``"soft"`` or ``"rigid"`` per grain.
+    reference_centers_mm : ndarray of shape (N, 2)
+    radii_mm : ndarray of shape (N,)
+    walls_mm : ndarray of shape (n_steps + 1, 4)
+        ``x_min, x_max, y_min, y_max`` at every step.
+    positions_mm : ndarray of shape (n_steps + 1, n_points, 2)
+        Every soft node and rigid centre (`System` order) at every step.
+    wall_forces_N : ndarray of shape (n_steps + 1, 4)
+        Force of the grains on each wall.
+    contacts_raw : list of dict
+        Per step, the solver's contact status (see `synthetic.compaction.truth.contact_report`).
+    solver : list of SolverStep
+    packing_seconds, seconds : float
+        Time of the packing and of the whole simulation.
+    """
+
+    spec: ExperimentSpec
+    kinds: tuple[str, ...]
+    reference_centers_mm: np.ndarray
+    radii_mm: np.ndarray
+    walls_mm: np.ndarray
+    positions_mm: np.ndarray
+    wall_forces_N: np.ndarray
+    contacts_raw: list
+    solver: list
+    packing_seconds: float = 0.0
+    seconds: float = 0.0
+    _system: System | None = field(default=None, repr=False)
+    _meshes: dict | None = field(default=None, repr=False)
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    # --------------------------------------------------------------------------------------- structure
+    @property
+    def n_steps(self) -> int:
+        """Piston steps after step 0 (frames ``0 .. n_steps``)."""
+        return len(self.walls_mm) - 1
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.walls_mm)
+
+    @property
+    def n_particles(self) -> int:
+        return len(self.kinds)
+
+    @property
+    def kappa(self) -> float:
+        return self.kinds.count("soft") / max(len(self.kinds), 1)
+
+    @property
+    def system(self) -> System:
+        if self._system is None:
+            self._system = _build_system(self.spec, Packing(self.kinds, self.reference_centers_mm, self.radii_mm),
+                                         self.meshes)
+        return self._system
+
+    @property
+    def meshes(self) -> dict[int, DiskMesh]:
+        """Mesh of every grain (soft: the FE mesh; rigid: a triangulation of its polygon), own frame."""
+        if self._meshes is None:
+            self._meshes = _meshes(self.spec, self.kinds, self.radii_mm)
+        return self._meshes
+
+    def _check(self, grain: int, step: int | None = None) -> None:
+        if not 0 <= grain < self.n_particles:
+            raise ValueError(f"grain={grain}: must be in [0, {self.n_particles})")
+        if step is not None and not 0 <= step <= self.n_steps:
+            raise ValueError(f"step={step}: must be in [0, {self.n_steps}]")
+
+    def box_mm(self, step: int) -> tuple[float, float, float, float]:
+        """``(x_min, x_max, y_min, y_max)`` of the box at ``step``, mm."""
+        self._check(0, step)
+        return tuple(float(v) for v in self.walls_mm[step])
+
+    def piston_force_N(self, step: int) -> float:
+        """Force on the piston at ``step``, N (for the grain height)."""
+        self._check(0, step)
+        return float(self.wall_forces_N[step, self.spec.piston])
+
+    def piston_length_mm(self) -> float:
+        """Length of the piston wall (the box side it spans), mm."""
+        w = self.walls_mm[0]
+        return float(w[3] - w[2]) if self.spec.piston < 2 else float(w[1] - w[0])
+
+    def pressure_Pa(self, step: int) -> float:
+        """``P = f / (piston length x grain height)``, Pa."""
+        return self.piston_force_N(step) / (self.piston_length_mm() * self.spec.grain_height_mm) * 1e6
+
+    def elements(self, grain: int) -> np.ndarray:
+        """Triangles of ``grain``'s mesh, ndarray of shape (m, 3), indices into `nodes_mm`."""
+        self._check(grain)
+        return self.meshes[grain].elements
+
+    def reference_nodes_mm(self, grain: int) -> np.ndarray:
+        """Reference node positions of ``grain`` in the box frame, ndarray of shape (n, 2), mm."""
+        self._check(grain)
+        return self.meshes[grain].nodes + self.reference_centers_mm[grain]
+
+    def translation_mm(self, grain: int, step: int) -> np.ndarray:
+        """Translation of a rigid grain at ``step`` (it never turns: frictionless contacts on a circle)."""
+        s = self.system
+        r = int(s.local[grain])
+        return self.positions_mm[step, s.rigid_point[r]] - self.reference_centers_mm[grain]
+
+    def nodes_mm(self, grain: int, step: int) -> np.ndarray:
+        """Deformed node positions of ``grain`` at ``step``, ndarray of shape (n, 2), mm (box frame)."""
+        self._check(grain, step)
+        s = self.system
+        if self.kinds[grain] == "soft":
+            k = int(s.local[grain])
+            return self.positions_mm[step, s.node_start[k] : s.node_start[k + 1]].copy()
+        return self.reference_nodes_mm(grain) + self.translation_mm(grain, step)
+
+    def boundary_mm(self, grain: int, step: int) -> np.ndarray:
+        """Exact deformed boundary polygon (counter-clockwise), ndarray of shape (M, 2), mm."""
+        return self.nodes_mm(grain, step)[: self.meshes[grain].n_boundary]
+
+    def deformation_gradient(self, grain: int, step: int) -> np.ndarray:
+        """In-plane ``F`` of every element of ``grain`` at ``step``, ndarray of shape (m, 2, 2)."""
+        m = self.meshes[grain]
+        x = self.nodes_mm(grain, step)
+        return np.einsum("eai,eaj->eij", x[m.elements], m.shape_gradients())
+
+
+# ------------------------------------------------------------------------------------------------ building
+def _meshes(spec: ExperimentSpec, kinds, radii) -> dict[int, DiskMesh]:
+    cache: dict[tuple, DiskMesh] = {}
+    out = {}
+    for g, (kind, r) in enumerate(zip(kinds, radii, strict=True)):
+        if kind == "soft":
+            key = ("soft", float(r))
+            if key not in cache:
+                cache[key] = disk_mesh(r, boundary_spacing=spec.boundary_spacing_mm, mesh_size=spec.mesh_size_mm,
+                                       grading=spec.mesh_grading)
+        else:
+            key = ("rigid", float(r))
+            if key not in cache:
+                h = spec.rigid_boundary_spacing_mm
+                cache[key] = disk_mesh(r, boundary_spacing=h, mesh_size=max(4.0 * h, r / 4), grading=0.5)
+        out[g] = cache[key]
+    return out
+
+
+def _build_system(spec: ExperimentSpec, packing: Packing, meshes: dict[int, DiskMesh]) -> System:
+    soft = {g: m for g, m in meshes.items() if packing.kinds[g] == "soft"}
+    return System(packing, soft, mu=spec.E0_MPa / 3.0, penalty=spec.penalty_N_mm3,
+                  point_penalty=spec.point_penalty_N_mm2, height=spec.grain_height_mm,
+                  margin=max(1.5, 4 * spec.boundary_spacing_mm))
+
+
+def _walls_of_steps(spec: ExperimentSpec, jam_walls: np.ndarray) -> np.ndarray:
+    p = spec.piston
+    inward = -1.0 if p % 2 == 1 else 1.0  # the piston moves towards the opposite wall
+    full = np.array([0.0, spec.box_mm[0], 0.0, spec.box_mm[1]])
+    start = jam_walls[p] - inward * spec.piston_step_mm * spec.steps_before_contact
+    start = min(start, full[p]) if inward < 0 else max(start, full[p])
+    walls = np.repeat(jam_walls[None], spec.n_steps + 1, axis=0)
+    walls[:, p] = start + inward * spec.piston_step_mm * np.arange(spec.n_steps + 1)
+    return walls
+
+
+def _predict(system: System, pos: np.ndarray, prev: np.ndarray | None, walls_prev: np.ndarray,
+             walls: np.ndarray, piston: int) -> np.ndarray:
+    """Start of a step's solve: of the previous state, its affine squeeze with the box (tangent grains stay
+    tangent) and the secant extrapolation of the last increment, the one of lowest energy."""
+    axis = piston // 2
+    fixed = walls[piston ^ 1]
+    scale = (walls[piston] - fixed) / (walls_prev[piston] - fixed)
+    squeeze = pos.copy()
+    squeeze[:, axis] = fixed + (pos[:, axis] - fixed) * scale
+    candidates = [pos, squeeze]
+    if prev is not None:
+        candidates.append(pos + (pos - prev))
+        candidates.append(squeeze + (pos - prev) - (pos - prev).mean(axis=0) * 0)
+    energies = [system.energy(c, walls) for c in candidates]
+    best = int(np.argmin(energies))
+    logger.debug("predictor: energies %s, chose %d", ["%.4g" % e for e in energies], best)
+    return candidates[best]
+
+
+def _report(system: System, pos: np.ndarray, walls: np.ndarray, min_force: float, e_rigid: float) -> dict:
+    from synthetic.compaction.truth import contact_report
+
+    return contact_report(system, pos, walls, min_force=min_force, E_rigid=e_rigid)
+
+
+def simulate(
+    spec: ExperimentSpec,
+    *,
+    cache_dir: str | Path | None = None,
+    progress: bool | Callable[[int, int], None] | None = None,
+) -> Experiment:
+    """Run (or load from ``cache_dir``) the experiment ``spec``.
+
+    Parameters
+    ----------
+    spec : ExperimentSpec
+    cache_dir : path, optional
+        Folder of cached runs: ``compaction-<spec.key()>.npz`` is loaded when present, written otherwise.
+    progress : bool or callable, optional
+        True logs every step at INFO; a callable is called as ``progress(step, n_frames)`` after each step.
+
+    Returns
+    -------
+    Experiment
+
+    Notes
+    -----
+    Reproducible: the same spec gives the same numbers (the packing is seeded, the solver deterministic).
+    A step whose Newton iterations reach ``spec.max_iterations`` is logged as a warning and kept (its
+    residual is in ``solver``).
+    """
+    if not isinstance(spec, ExperimentSpec):
+        raise TypeError(f"spec must be an ExperimentSpec, got {type(spec).__name__}")
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"compaction-{spec.key()}.npz"
+        if path.exists():
+            from synthetic.compaction.truth import load_experiment
+
+            logger.info("compaction: loading %s", path)
+            return load_experiment(path, spec)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(spec.seed)
+    kinds, radii = grain_kinds_and_radii(spec.n_particles, spec.kappa, spec.diameters_mm, rng)
+    centres, jam_walls = jammed_packing(radii, spec.box_mm, piston=spec.piston, rng=rng)
+    p = spec.piston
+    full = np.array([0.0, spec.box_mm[0], 0.0, spec.box_mm[1]])
+    if (p % 2 == 1 and jam_walls[p] > full[p] + 1e-9) or (p % 2 == 0 and jam_walls[p] < full[p] - 1e-9):
+        raise ValueError(f"ExperimentSpec.n_particles={spec.n_particles}: the grains jam only with the piston at "
+                         f"{jam_walls[p]:.1f} mm, outside the {spec.box_mm} mm box (more grains than fit the box)")
+    t_pack = time.perf_counter() - t0
+    packing = Packing(kinds, centres, radii)
+    meshes = _meshes(spec, kinds, radii)
+    system = _build_system(spec, packing, meshes)
+    walls = _walls_of_steps(spec, jam_walls)
+    logger.info("compaction: %d grains (%d soft), %d points, %d dof; piston %s from %.2f mm, jamming at %.2f mm",
+                len(kinds), kinds.count("soft"), system.n_points, system.n_dof, spec.piston_wall, walls[0, p],
+                jam_walls[p])
+    pos = system.X0.copy()
+    prev = None
+    positions, forces, reports, stats = [], [], [], []
+    for k in range(spec.n_steps + 1):
+        start = _predict(system, pos, prev, walls[k - 1] if k else walls[k], walls[k], spec.piston)
+        new, st = system.solve(start, walls[k], piston=p, tolerance=spec.tolerance,
+                               force_floor=spec.force_floor_N, max_iterations=spec.max_iterations)
+        if not st.converged:
+            logger.warning("compaction: step %d not converged after %d iterations (residual %.3g N > %.3g N)",
+                           k, st.iterations, st.residual_N, st.tolerance_N)
+        prev, pos = pos, new
+        rep = _report(system, pos, walls[k], st.tolerance_N, spec.E_rigid_MPa)
+        positions.append(pos.copy())
+        forces.append(rep["wall_forces_N"])
+        reports.append(rep)
+        stats.append(SolverStep(st.iterations, st.factorizations, st.residual_N, st.tolerance_N, st.seconds,
+                                st.converged, rep["max_penetration_mm"]))
+        msg = (f"step {k}/{spec.n_steps}: piston {walls[k, p]:.2f} mm, force {rep['wall_forces_N'][p]:.4g} N, "
+               f"{st.iterations} iterations, {st.seconds:.2f} s, residual {st.residual_N:.2g} N")
+        if progress is True:
+            logger.info("compaction: %s", msg)
+        else:
+            logger.debug("compaction: %s", msg)
+            if callable(progress):
+                progress(k, spec.n_steps + 1)
+    exp = Experiment(spec=spec, kinds=kinds, reference_centers_mm=centres, radii_mm=radii, walls_mm=walls,
+                     positions_mm=np.asarray(positions), wall_forces_N=np.asarray(forces), contacts_raw=reports,
+                     solver=stats, packing_seconds=t_pack, seconds=time.perf_counter() - t0,
+                     _system=system, _meshes=meshes)
+    if path is not None:
+        from synthetic.compaction.truth import save_experiment
+
+        save_experiment(exp, path)
+    return exp

@@ -1,0 +1,368 @@
+"""The exact truth of a simulated experiment: contacts from the solver, geometry, observables, truth.h5, force log.
+
+Contacts (`contact_report`)
+    Two grains are in contact when the solver's contact terms between them carry more than ``min_force``
+    (the step's residual tolerance: the force the solution resolves). Contact length ``l``: the length of
+    each side's boundary whose nodes are in the active set (penetrating, ``g < 0``), the ends located by
+    linear interpolation of the gap along the boundary edges (`metrics.contact_length_along` with zero
+    tolerance), averaged over the two sides of a soft-soft contact. A soft grain against a rigid one (or a
+    wall) lies on the circle (line) over the contact, so both sides have the soft side's length (to the
+    chord-arc difference, ``h^2 / (24 R^2)`` relative). Rigid grains touch at a point in the model; their
+    contact length is the 2-D Hertz width of the PVC contact they stand for, ``l = 2 b``,
+    ``b = sqrt(4 f R* / (pi E*))`` (``f`` per unit thickness, ``R* = R1 R2 / (R1 + R2)``, plane stress
+    ``1 / E* = 1 / E1 + 1 / E2``; a wall is rigid), a few tenths of a mm.
+Observables (`observables`), named and defined as a run's ``/summary/*`` (pipeline/report.py)
+    ``phi``: sum of the deformed grain areas (exact polygons) over the box area at that step; ``Z``,
+    ``Z_no_rattlers``: `metrics.coordination` on those contacts (rattlers: fewer than 2 contacts, walls
+    counted, iterated); ``n_contacts``; ``rel_contact_length``: mean over grain-grain contacts of ``l`` over
+    the mean reference diameter of the pair (0 without contacts, as a run writes); ``vm_mean_soft``,
+    ``vm_std_soft``: mean and standard deviation of the von Mises measure of C (`dic.strain.von_mises`) over
+    the soft grains' material, each element weighted by its reference area; ``asphericity_soft``: mean of
+    ``p^2 / (4 pi s)`` of the soft grains' deformed polygons; ``force`` (N), ``P`` (Pa), ``strain``
+    (`metrics.global_strain` of the box length along the piston axis).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+import metrics
+from dic.strain import right_cauchy_green, von_mises
+from synthetic.compaction.solver import (
+    RIGID_RIGID,
+    RIGID_WALL,
+    SOFT_RIGID,
+    SOFT_SOFT,
+    SOFT_WALL,
+    System,
+)
+
+__all__ = [
+    "contact_report",
+    "observables",
+    "summary",
+    "grain_table",
+    "contacts",
+    "save_experiment",
+    "load_experiment",
+    "SUMMARY",
+    "PAIR_KINDS",
+]
+
+logger = logging.getLogger(__name__)
+
+#: the truth's /summary datasets: name, unit, description (a run's names, pipeline/report.py)
+SUMMARY = [
+    ("frame", "1", "frame index (= step)"),
+    ("phi", "1", "packing fraction: sum of the deformed grain areas over the box area"),
+    ("Z", "1", "coordination number 2 N_c / N over grain-grain contacts (solver's contact status)"),
+    ("Z_no_rattlers", "1", "coordination without rattlers (fewer than 2 contacts, walls counted, iterated)"),
+    ("n_contacts", "1", "grain-grain contacts"),
+    ("rel_contact_length", "1", "mean contact length over the mean reference diameter of the pair"),
+    ("vm_mean_soft", "1", "mean von Mises measure of C over the soft grains' material (area-weighted)"),
+    ("vm_std_soft", "1", "standard deviation of the von Mises measure over the soft grains' material"),
+    ("asphericity_soft", "1", "mean asphericity p^2 / (4 pi s) of the soft grains' deformed boundaries"),
+    ("force", "N", "force on the piston (simulated equilibrium)"),
+    ("P", "Pa", "global stress f / (piston length x grain height)"),
+    ("strain", "1", "global strain of the box along the piston axis"),
+]
+PAIR_KINDS = ("soft-soft", "soft-rigid", "rigid-rigid")
+_CAP = 1e3
+
+
+def _hertz_length(f: np.ndarray, r_eff: np.ndarray, e_eff: float) -> np.ndarray:
+    return 2.0 * np.sqrt(4.0 * np.maximum(f, 0.0) * r_eff / (np.pi * e_eff))
+
+
+def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_force: float,
+                   E_rigid: float) -> dict:
+    """The solver's contact status at a converged state (module docstring).
+
+    Parameters
+    ----------
+    system : System
+    pos : ndarray of shape (n_points, 2)
+    walls : ndarray of shape (4,)
+    min_force : float
+        N; pairs carrying less are not in contact.
+    E_rigid : float
+        Young's modulus of the rigid grains, MPa (Hertz width of their point contacts).
+
+    Returns
+    -------
+    dict
+        ``pairs`` (C, 2) grain indices ``i < j``; ``pair_kind`` (C,) index into `PAIR_KINDS`;
+        ``pair_force_N``; ``pair_length_mm`` (C,) and ``pair_side_lengths_mm`` (C, 2) (sides i, j);
+        ``pair_location_mm`` (C, 2) mean of the active nodes; ``wall_grain``, ``wall_index`` (W,) (0..3 for
+        x_min, x_max, y_min, y_max), ``wall_force_N``, ``wall_length_mm``, ``wall_location_mm``;
+        ``wall_forces_N`` (4,) total force on each wall; ``max_penetration_mm``.
+    """
+    h = system.height
+    c = system.contacts(pos, walls)
+    f = c.force() * h
+    active = c.gap < 0
+    radii = system.packing.radii
+    n = len(radii)
+    out: dict = {"wall_forces_N": system.wall_forces(c),
+                 "max_penetration_mm": float(max(0.0, -c.gap.min())) if len(c.gap) else 0.0}
+    polys = {}
+
+    def poly(g: int) -> np.ndarray:
+        if g not in polys:
+            s = int(system.local[g])
+            polys[g] = pos[system.bnode[system.bstart[s] : system.bstart[s] + system.bcount[s]]]
+        return polys[g]
+
+    def side(sel: np.ndarray, g: int) -> tuple[float, np.ndarray]:
+        """Contact length of soft grain g's boundary over the terms ``sel`` and the mean active position."""
+        s = int(system.local[g])
+        gaps = np.full(int(system.bcount[s]), _CAP)
+        np.minimum.at(gaps, c.node[sel], np.where(np.isfinite(c.gap[sel]), c.gap[sel], _CAP))
+        p = poly(g)
+        length = metrics.contact_length_along(p, gaps, 0.0)
+        act = gaps < 0
+        return length, (p[act].mean(axis=0) if act.any() else np.full(2, np.nan))
+
+    gg = np.isin(c.kind, (SOFT_SOFT, SOFT_RIGID, RIGID_RIGID))
+    lo, hi = np.minimum(c.slave, c.master), np.maximum(c.slave, c.master)
+    key = lo * n + hi
+    pairs, kinds, forces, lengths, sides, locs = [], [], [], [], [], []
+    for k in np.unique(key[gg & active]):
+        sel = gg & (key == k)
+        ftot = float(f[sel].sum())
+        if ftot <= min_force:
+            continue
+        i, j = int(k // n), int(k % n)
+        kind = int(c.kind[sel][0])
+        if kind == SOFT_SOFT:
+            li, pi_ = side(sel & (c.slave == i), i)
+            lj, pj = side(sel & (c.slave == j), j)
+            loc = np.nanmean(np.vstack([pi_, pj]), axis=0)
+            lens = (li, lj)
+            code = 0
+        elif kind == SOFT_RIGID:
+            soft = int(c.slave[sel][0])
+            ls, loc = side(sel, soft)
+            lens = (ls, ls)
+            code = 1
+        else:
+            r_eff = radii[i] * radii[j] / (radii[i] + radii[j])
+            lh = float(_hertz_length(np.array(ftot / h), r_eff, E_rigid / 2.0))
+            lens = (lh, lh)
+            ci, cj = pos[system.rigid_point[system.local[i]]], pos[system.rigid_point[system.local[j]]]
+            loc = ci + (cj - ci) * radii[i] / (radii[i] + radii[j])
+            code = 2
+        pairs.append((i, j))
+        kinds.append(code)
+        forces.append(ftot)
+        sides.append(lens)
+        lengths.append(0.5 * (lens[0] + lens[1]))
+        locs.append(loc)
+    out["pairs"] = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    out["pair_kind"] = np.array(kinds, dtype=np.int64)
+    out["pair_force_N"] = np.array(forces, dtype=np.float64)
+    out["pair_length_mm"] = np.array(lengths, dtype=np.float64)
+    out["pair_side_lengths_mm"] = np.array(sides, dtype=np.float64).reshape(-1, 2)
+    out["pair_location_mm"] = np.array(locs, dtype=np.float64).reshape(-1, 2)
+
+    wg, wi, wf, wl, wloc = [], [], [], [], []
+    wall_terms = np.isin(c.kind, (SOFT_WALL, RIGID_WALL))
+    wkey = c.slave * 4 + c.master
+    for k in np.unique(wkey[wall_terms & active]):
+        sel = wall_terms & (wkey == k)
+        ftot = float(f[sel].sum())
+        if ftot <= min_force:
+            continue
+        g, w = int(k // 4), int(k % 4)
+        if c.kind[sel][0] == SOFT_WALL:
+            length, loc = side(sel, g)
+        else:
+            length = float(_hertz_length(np.array(ftot / h), radii[g], E_rigid))
+            cp = pos[system.rigid_point[system.local[g]]].copy()
+            axis, sign = w // 2, (1.0 if w % 2 == 0 else -1.0)
+            cp[axis] -= sign * radii[g]
+            loc = cp
+        wg.append(g)
+        wi.append(w)
+        wf.append(ftot)
+        wl.append(length)
+        wloc.append(loc)
+    out["wall_grain"] = np.array(wg, dtype=np.int64)
+    out["wall_index"] = np.array(wi, dtype=np.int64)
+    out["wall_force_N"] = np.array(wf, dtype=np.float64)
+    out["wall_length_mm"] = np.array(wl, dtype=np.float64)
+    out["wall_location_mm"] = np.array(wloc, dtype=np.float64).reshape(-1, 2)
+    return out
+
+
+# --------------------------------------------------------------------------------------------- per step
+def grain_table(exp, step: int) -> dict[str, np.ndarray]:
+    """Per-grain exact values at ``step``: ``area_mm2``, ``perimeter_mm``, ``asphericity``, ``vm_mean``,
+    ``vm_std`` (area-weighted over the grain's elements; 1 and 0 for rigid grains, whose C is I),
+    ``centroid_mm`` (N, 2)."""
+    key = ("grains", step)
+    if key in exp._cache:
+        return exp._cache[key]
+    n = exp.n_particles
+    polys = [exp.boundary_mm(g, step) for g in range(n)]
+    area, perim, asph = metrics.shape_descriptors(polys)
+    vm_mean, vm_std = np.ones(n), np.zeros(n)
+    for g in range(n):
+        if exp.kinds[g] != "soft":
+            continue
+        vm = element_von_mises(exp, g, step)
+        w = exp.meshes[g].areas
+        vm_mean[g] = np.sum(w * vm) / w.sum()
+        vm_std[g] = np.sqrt(np.sum(w * (vm - vm_mean[g]) ** 2) / w.sum())
+    out = {"area_mm2": area, "perimeter_mm": perim, "asphericity": asph, "vm_mean": vm_mean, "vm_std": vm_std,
+           "centroid_mm": np.array([metrics.polygon_centroid(p) for p in polys])}
+    exp._cache[key] = out
+    return out
+
+
+def element_von_mises(exp, grain: int, step: int) -> np.ndarray:
+    """von Mises measure of ``C = F^T F`` on every element of ``grain`` at ``step``, ndarray of shape (m,)."""
+    F = exp.deformation_gradient(grain, step)
+    return von_mises(right_cauchy_green(F - np.eye(2)))
+
+
+def contacts(exp, step: int, *, scale: float = 1.0, offset=(0.0, 0.0)) -> metrics.Contacts:
+    """The step's contacts as a `metrics.Contacts` (lengths and locations in mm, or mapped by
+    ``x_px = scale x_mm + offset``), relative lengths over the reference diameters."""
+    rep = exp.contacts_raw[step]
+    d = 2.0 * exp.radii_mm
+    pairs = rep["pairs"]
+    off = np.asarray(offset, dtype=np.float64)
+    rel = rep["pair_length_mm"] / (0.5 * (d[pairs[:, 0]] + d[pairs[:, 1]])) if len(pairs) else np.zeros(0)
+    wall_rel = rep["wall_length_mm"] / d[rep["wall_grain"]] if len(rep["wall_grain"]) else np.zeros(0)
+    return metrics.Contacts(
+        pairs=pairs.copy(),
+        lengths=scale * rep["pair_length_mm"],
+        relative_lengths=rel,
+        locations=scale * rep["pair_location_mm"] + off,
+        wall_particles=rep["wall_grain"].copy(),
+        walls=tuple(metrics.Box.wall_names[w] for w in rep["wall_index"]),
+        wall_lengths=scale * rep["wall_length_mm"],
+        wall_relative_lengths=wall_rel,
+        wall_locations=scale * rep["wall_location_mm"] + off,
+        arcs=tuple(),
+        tolerance=0.0,
+        n_particles=exp.n_particles,
+    )
+
+
+def observables(exp, step: int) -> dict:
+    """The step's observables under a run's ``/summary`` names (module docstring)."""
+    key = ("obs", step)
+    if key in exp._cache:
+        return exp._cache[key]
+    gt = grain_table(exp, step)
+    x0, x1, y0, y1 = exp.box_mm(step)
+    box = metrics.Box(x0, x1, y0, y1)
+    ct = contacts(exp, step)
+    coord = metrics.coordination(ct)
+    soft = [g for g in range(exp.n_particles) if exp.kinds[g] == "soft"]
+    if soft:
+        vm = np.concatenate([element_von_mises(exp, g, step) for g in soft])
+        w = np.concatenate([exp.meshes[g].areas for g in soft])
+        vm_mean = float(np.sum(w * vm) / w.sum())
+        vm_std = float(np.sqrt(np.sum(w * (vm - vm_mean) ** 2) / w.sum()))
+        asph = float(np.mean(gt["asphericity"][soft]))
+    else:
+        vm_mean = vm_std = asph = float("nan")
+    axis = exp.spec.piston // 2
+    lengths = exp.walls_mm[:, 2 * axis + 1] - exp.walls_mm[:, 2 * axis]
+    out = {
+        "frame": step,
+        "phi": metrics.packing_fraction(gt["area_mm2"], box),
+        "Z": coord.z,
+        "Z_no_rattlers": coord.z_no_rattlers,
+        "n_contacts": coord.n_contacts,
+        "rel_contact_length": ct.mean_relative_length() if ct.n_contacts else 0.0,
+        "vm_mean_soft": vm_mean,
+        "vm_std_soft": vm_std,
+        "asphericity_soft": asph,
+        "force": exp.piston_force_N(step),
+        "P": exp.pressure_Pa(step),
+        "strain": float(metrics.global_strain(lengths)[step]),
+    }
+    exp._cache[key] = out
+    return out
+
+
+def summary(exp) -> dict[str, np.ndarray]:
+    """Every step's `observables` as arrays (the truth's ``/summary``)."""
+    rows = [observables(exp, k) for k in range(exp.n_frames)]
+    return {name: np.array([r[name] for r in rows], dtype=np.float64) for name, _, _ in SUMMARY}
+
+
+# -------------------------------------------------------------------------------------------- cache file
+_REPORT_KEYS = ("pairs", "pair_kind", "pair_force_N", "pair_length_mm", "pair_side_lengths_mm", "pair_location_mm",
+                "wall_grain", "wall_index", "wall_force_N", "wall_length_mm", "wall_location_mm")
+
+
+def save_experiment(exp, path: str | Path) -> Path:
+    """Write the simulated state to ``path`` (npz, written as ``path.part`` then renamed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {
+        "spec": np.array(json.dumps(exp.spec.to_dict())),
+        "kinds": np.array(exp.kinds),
+        "radii_mm": exp.radii_mm,
+        "centers_mm": exp.reference_centers_mm,
+        "walls_mm": exp.walls_mm,
+        "positions_mm": exp.positions_mm,
+        "wall_forces_N": exp.wall_forces_N,
+        "times": np.array([exp.packing_seconds, exp.seconds]),
+    }
+    for f in ("iterations", "factorizations", "residual_N", "tolerance_N", "seconds", "converged",
+              "max_penetration_mm"):
+        arrays["solver_" + f] = np.array([getattr(s, f) for s in exp.solver])
+    for k in _REPORT_KEYS:
+        parts = [r[k] for r in exp.contacts_raw]
+        arrays["n_" + k] = np.array([len(p) for p in parts])
+        arrays["c_" + k] = np.concatenate(parts) if parts else np.zeros(0)
+    tmp = path.with_name(path.name + ".part.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_experiment(path: str | Path, spec=None):
+    """Read an experiment written by `save_experiment` (``spec``: checked against the stored one)."""
+    from synthetic.compaction.experiment import Experiment, ExperimentSpec, SolverStep
+
+    with np.load(path, allow_pickle=False) as z:
+        stored = json.loads(str(z["spec"]))
+        sp = ExperimentSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
+        if spec is not None and sp != spec:
+            raise ValueError(f"{path}: holds another spec than the one asked for")
+        n_frames = len(z["walls_mm"])
+        solver = [SolverStep(int(z["solver_iterations"][k]), int(z["solver_factorizations"][k]),
+                             float(z["solver_residual_N"][k]), float(z["solver_tolerance_N"][k]),
+                             float(z["solver_seconds"][k]), bool(z["solver_converged"][k]),
+                             float(z["solver_max_penetration_mm"][k])) for k in range(n_frames)]
+        reports = [dict() for _ in range(n_frames)]
+        for key in _REPORT_KEYS:
+            counts = z["n_" + key]
+            split = np.split(z["c_" + key], np.cumsum(counts)[:-1])
+            for k in range(n_frames):
+                reports[k][key] = split[k]
+        for k in range(n_frames):
+            reports[k]["wall_forces_N"] = z["wall_forces_N"][k]
+            reports[k]["max_penetration_mm"] = float(z["solver_max_penetration_mm"][k])
+            reports[k]["pairs"] = reports[k]["pairs"].reshape(-1, 2).astype(np.int64)
+            reports[k]["pair_side_lengths_mm"] = reports[k]["pair_side_lengths_mm"].reshape(-1, 2)
+            for loc in ("pair_location_mm", "wall_location_mm"):
+                reports[k][loc] = reports[k][loc].reshape(-1, 2)
+            for ik in ("pair_kind", "wall_grain", "wall_index"):
+                reports[k][ik] = reports[k][ik].astype(np.int64)
+        times = z["times"]
+        return Experiment(spec=sp, kinds=tuple(str(k) for k in z["kinds"]), reference_centers_mm=z["centers_mm"],
+                          radii_mm=z["radii_mm"], walls_mm=z["walls_mm"], positions_mm=z["positions_mm"],
+                          wall_forces_N=z["wall_forces_N"], contacts_raw=reports, solver=solver,
+                          packing_seconds=float(times[0]), seconds=float(times[1]))
