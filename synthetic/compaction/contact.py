@@ -38,7 +38,15 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["polygon_pass", "circle_pass", "assemble_contacts", "penalty", "term_forces"]
+__all__ = [
+    "polygon_pass",
+    "circle_pass",
+    "assemble_contacts",
+    "model_contacts",
+    "predicted_gaps",
+    "penalty",
+    "term_forces",
+]
 
 WALLS = ("x_min", "x_max", "y_min", "y_max")
 
@@ -346,6 +354,78 @@ def assemble_contacts(gap, pts, grad, coef, n_dof, want_tangent, eps, hidx, hess
                         vals[k] = 0.0
                     k += 1
     return energy, g, rows, cols, vals
+
+
+@njit(cache=True)
+def model_contacts(gap, pts, grad, coef, n_dof, eps, hidx, hess, mask):
+    """Gradient and stiffness of the piecewise-quadratic Newton model of the contact terms in ``mask``.
+
+    A term already acting (``gap < eps``) contributes its exact derivatives (as `assemble_contacts`); a term
+    not yet acting but predicted to (in ``mask``) contributes the plain penalty ``c/2 g^2`` it will have once
+    in contact: gradient ``c g dg``, stiffness ``c dg dg^T``. Terms out of ``mask`` contribute nothing.
+    """
+    S = gap.shape[0]
+    npt = pts.shape[1]
+    nd = 2 * npt
+    n_act = 0
+    for s in range(S):
+        if mask[s]:
+            n_act += 1
+    g = np.zeros(n_dof)
+    rows = np.empty(nd * nd * n_act, dtype=np.int64)
+    cols = np.empty(nd * nd * n_act, dtype=np.int64)
+    vals = np.empty(nd * nd * n_act)
+    dof = np.empty(nd, dtype=np.int64)
+    vec = np.empty(nd)
+    k = 0
+    for s in range(S):
+        if not mask[s]:
+            continue
+        if gap[s] < eps:
+            _, de, d2e = penalty(gap[s], coef[s], eps)
+            h = hidx[s]
+        else:
+            de, d2e, h = coef[s] * gap[s], coef[s], -1
+        for q in range(npt):
+            p = pts[s, q]
+            for i in range(2):
+                if p >= 0:
+                    dof[2 * q + i] = 2 * p + i
+                    vec[2 * q + i] = grad[s, q, i]
+                    g[2 * p + i] += de * grad[s, q, i]
+                else:
+                    dof[2 * q + i] = -1
+                    vec[2 * q + i] = 0.0
+        for a in range(nd):
+            for b in range(nd):
+                if dof[a] >= 0 and dof[b] >= 0:
+                    rows[k] = dof[a]
+                    cols[k] = dof[b]
+                    v = d2e * vec[a] * vec[b]
+                    if h >= 0:
+                        v += de * hess[h, a, b]
+                    vals[k] = v
+                else:
+                    rows[k] = 0
+                    cols[k] = 0
+                    vals[k] = 0.0
+                k += 1
+    return g, rows, cols, vals
+
+
+@njit(cache=True)
+def predicted_gaps(gap, pts, grad, d):
+    """Linearised gap of every term after the step ``d`` (n_dof,): ``g + dg . d`` (inf stays inf)."""
+    out = np.empty(gap.shape[0])
+    for s in range(gap.shape[0]):
+        v = gap[s]
+        if np.isfinite(v):
+            for q in range(pts.shape[1]):
+                p = pts[s, q]
+                if p >= 0:
+                    v += grad[s, q, 0] * d[2 * p] + grad[s, q, 1] * d[2 * p + 1]
+        out[s] = v
+    return out
 
 
 @njit(cache=True)

@@ -74,7 +74,7 @@ def element_energy(x, tri, grad, area, mu):
 
 
 @njit(cache=True)
-def _element_tangent(x, tri, grad, area, mu, e, G, F, P, A, energy, force, tangent):
+def _element_tangent(x, tri, grad, area, mu, e, G, F, P, A, energy, force, tangent, project):
     f00, f01, f10, f11 = _deformation(x, tri, grad, e)
     J = f00 * f11 - f01 * f10
     if J <= 0.0:
@@ -95,7 +95,7 @@ def _element_tangent(x, tri, grad, area, mu, e, G, F, P, A, energy, force, tange
                     if i == k and j == l:
                         v += 1.0
                     A[2 * i + j, 2 * k + l] = mu * v
-    if J < 1.0:
+    if project and J < 1.0:
         # the twist mode t = vec(R90 R) / sqrt(2) (R the polar rotation of F) has eigenvalue mu (1 - J^-3),
         # negative in compression; every other eigenvalue is positive (module docstring)
         th = math.atan2(f10 - f01, f00 + f11)
@@ -131,7 +131,7 @@ def _element_tangent(x, tri, grad, area, mu, e, G, F, P, A, energy, force, tange
 
 
 @njit(cache=True)
-def element_forces_tangent(x, tri, grad, area, mu):
+def element_forces_tangent(x, tri, grad, area, mu, project=True):
     """Energy, nodal forces ``(m, 3, 2)`` (gradient of the energy, N/mm) and element tangents ``(m, 6, 6)``.
 
     The tangent of element e is indexed ``[2 a + i, 2 b + k]`` for node a, b and components i, k; it is the
@@ -149,7 +149,7 @@ def element_forces_tangent(x, tri, grad, area, mu):
         P = np.empty((2, 2))
         A = np.empty((4, 4))
         for e in range(c * chunk, min(m, (c + 1) * chunk)):
-            _element_tangent(x, tri, grad, area, mu, e, G, F, P, A, energy, force, tangent)
+            _element_tangent(x, tri, grad, area, mu, e, G, F, P, A, energy, force, tangent, project)
     return energy.sum(), force, tangent
 
 

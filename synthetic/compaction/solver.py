@@ -37,7 +37,9 @@ from synthetic.compaction.contact import (
     WALLS,
     assemble_contacts,
     circle_pass,
+    model_contacts,
     polygon_pass,
+    predicted_gaps,
     spline_hessians,
     term_forces,
 )
@@ -191,6 +193,8 @@ class System:
         rows = uniq // n
         self._indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))]).astype(np.int32)
         self._nnz = len(uniq)
+        self._diag_pos = np.searchsorted(uniq, np.arange(n, dtype=np.int64) * (n + 1))
+        self._el_diag = np.zeros(n)
         # floor of the damping matrix: a stiffness of mu (soft nodes) or mu * perimeter (rigid centres)
         floor = np.full(self.n_points, 1e-3 * self.mu)
         floor[self.rigid_point] = 1e-3 * self.mu * 2 * np.pi * self.rigid_radius
@@ -329,19 +333,28 @@ class System:
         return e, g, c
 
     def _assemble(self, pos, walls, *, tangent: bool):
+        out = self._assemble_parts(pos, walls, tangent=tangent)
+        return out[0], out[1], out[2], out[3]
+
+    def _assemble_parts(self, pos, walls, *, tangent: bool):
+        """Energy, gradient, stiffness, contact terms; then the elastic gradient and stiffness alone and the
+        terms' second derivatives (for the Newton model)."""
         g = np.zeros(self.n_dof)
         H = None
         if len(self.tri):
-            e_el, force, K = element_forces_tangent(pos, self.tri, self.grad, self.area, self.mu)
+            e_el, force, K = element_forces_tangent(pos, self.tri, self.grad, self.area, self.mu,
+                                                    not os.environ.get("NOPROJ"))
             scatter_vector(force, self.tri, g)
             if tangent:
                 data = np.zeros(self._nnz)
                 _scatter_tangent(K, self._emap, data)
+                self._el_diag = data[self._diag_pos]
                 H = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n_dof, self.n_dof))
         else:
             e_el = 0.0
             if tangent:
                 H = sp.csr_matrix((self.n_dof, self.n_dof))
+        g_el, H_el = g.copy(), H
         c = self.contacts(pos, walls)
         hidx, hess = self._term_hessians(pos, c) if tangent else (np.full(len(c.gap), -1, np.int64), _NO_HESS)
         e_c, g_c, r, cl, v = assemble_contacts(c.gap, c.pts, c.grad, c.coef, self.n_dof, tangent, self.eps, hidx,
@@ -349,7 +362,7 @@ class System:
         g += g_c
         if tangent and len(v):
             H = H + sp.csr_matrix((v, (r, cl)), shape=(self.n_dof, self.n_dof))
-        return e_el + e_c, g, H, c
+        return e_el + e_c, g, H, c, g_el, H_el, hidx, hess
 
     def _term_hessians(self, pos: np.ndarray, c: ContactTerms) -> tuple[np.ndarray, np.ndarray]:
         """Second derivatives of the active terms' gaps: node-to-curve by differences of the exact gradient,
@@ -381,6 +394,36 @@ class System:
         f = c.force()
         wall = (c.kind == SOFT_WALL) | (c.kind == RIGID_WALL)
         return self.height * np.bincount(c.master[wall], weights=f[wall], minlength=4)
+
+    def _model_step(self, g, H, c, g_el, H_el, hidx, hess, damp) -> tuple[np.ndarray, int]:
+        """Newton step of the piecewise-quadratic model: the terms predicted to act after the step (linearised
+        gap below ``eps``) are in the model, re-solved until that prediction stops changing (at most 6
+        solves; the plain step when the predicted one is not a descent direction). Returns the step and the
+        number of factorisations."""
+        D = sp.diags(damp)
+
+        def solve(A, rhs):
+            lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            return -lu.solve(rhs)
+
+        d0 = solve(H + D, g)
+        n = 1
+        if os.environ.get("NOPRED"):
+            return d0, n
+        mask = c.gap < self.eps
+        d = d0
+        for _ in range(5):
+            new = predicted_gaps(c.gap, c.pts, c.grad, d) < self.eps
+            if np.array_equal(new, mask):
+                break
+            mask = new
+            gm, r, cl, v = model_contacts(c.gap, c.pts, c.grad, c.coef, self.n_dof, self.eps, hidx, hess, mask)
+            Hm = H_el + sp.csr_matrix((v, (r, cl)), shape=(self.n_dof, self.n_dof)) if len(v) else H_el
+            d = solve(Hm + D, g_el + gm)
+            n += 1
+        if not float(g @ d) < 0.0:
+            return d0, n
+        return d, n
 
     def _line_search(self, pos, d, walls, slope0) -> tuple[float, bool]:
         """Step length along ``d``: the root of the directional derivative ``phi'(a) = grad E(pos + a d) . d``
@@ -431,7 +474,7 @@ class System:
         pos = np.ascontiguousarray(pos, dtype=np.float64).copy()
         lam = float(damping)
         n_fact = 0
-        E, g, H, c = self._assemble(pos, walls, tangent=True)
+        E, g, H, c, g_el, H_el, hidx, hess = self._assemble_parts(pos, walls, tangent=True)
         if not np.isfinite(E):
             raise RuntimeError("solve: the starting state has an inverted element")
         res = tol = np.inf
@@ -446,23 +489,32 @@ class System:
                 break
             if it == max_iterations:
                 break
-            diag = np.maximum(H.diagonal(), self._damp_floor)
-            A = (H + sp.diags(lam * diag)).tocsc()
-            lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-            n_fact += 1
-            d = -lu.solve(g)
+            if os.environ.get("DEL"):
+                diag = np.maximum(self._el_diag, self._damp_floor)
+            else:
+                diag = np.maximum(H.diagonal(), self._damp_floor)
+            d, nf = self._model_step(g, H, c, g_el, H_el, hidx, hess, lam * diag)
+            n_fact += nf
             slope = float(g @ d)
             if not slope < 0.0:
                 lam = min(lam * 10.0, 1e6)
                 continue
-            alpha, ok = self._line_search(pos, d.reshape(-1, 2), walls, slope)
+            ok = False
+            if os.environ.get("NOLS"):
+                trial = pos + d.reshape(-1, 2)
+                if np.isfinite(element_energy(trial, self.tri, self.grad, self.area, self.mu)):
+                    _, gt, _ = self.gradient(trial, walls)
+                    if np.max(np.abs(gt)) * self.height < float(os.environ["NOLS"]) * res:
+                        alpha, ok = 1.0, True
+            if not ok:
+                alpha, ok = self._line_search(pos, d.reshape(-1, 2), walls, slope)
             if not ok:
                 lam = min(lam * 10.0, 1e6)
                 continue
             curv = float(d @ (H @ d))
             pos = pos + alpha * d.reshape(-1, 2)
             E_old = E
-            E, g, H, c = self._assemble(pos, walls, tangent=True)
+            E, g, H, c, g_el, H_el, hidx, hess = self._assemble_parts(pos, walls, tangent=True)
             predicted = -(alpha * slope + 0.5 * alpha * alpha * curv)
             rho = (E_old - E) / predicted if predicted > 0 else 0.0
             logger.debug("newton %d: residual %.3g N (tol %.3g), alpha %.3g, lambda %.2g, rho %.3g, active %d", it, res,
@@ -470,7 +522,7 @@ class System:
             if os.environ.get("FIXLAM"):
                 lam = float(os.environ["FIXLAM"])
             elif alpha == 1.0 and rho > 0.75:
-                lam = max(lam * (0.01 if rho > 1.5 else 0.1), 1e-12)
+                lam = max(lam * (0.01 if rho > 1.5 else 0.1), float(os.environ.get("LMIN", "1e-12")))
             elif alpha < 0.25 or rho < 0.25:
                 lam = min(lam * 4.0, 1e6)
             continue
