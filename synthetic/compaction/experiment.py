@@ -109,15 +109,15 @@ class ExperimentSpec:
     E0_MPa: float = 0.45
     E_rigid_MPa: float = 1200.0
     grain_height_mm: float = 15.0
-    boundary_spacing_mm: float = 0.4
-    mesh_size_mm: float = 2.0
+    boundary_spacing_mm: float = 0.5
+    mesh_size_mm: float = 2.5
     mesh_grading: float = 0.5
     rigid_boundary_spacing_mm: float = 0.1
     penalty_N_mm3: float = 1000.0
     point_penalty_N_mm2: float = 2.0e4
     tolerance: float = 1e-4
     force_floor_N: float = 0.1
-    max_iterations: int = 300
+    max_iterations: int = 80
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -334,6 +334,132 @@ class Experiment:
         x = self.nodes_mm(grain, step)
         return np.einsum("eai,eaj->eij", x[m.elements], m.shape_gradients())
 
+    # ---------------------------------------------------------------------------------- exact fields (px)
+    def _locate(self, grain: int, X_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Reference element holding each point (-1 outside) and its barycentric coordinates (P, 3)."""
+        import matplotlib.tri as mtri
+
+        key = ("finder", grain)
+        if key not in self._cache:
+            ref = self.reference_nodes_mm(grain)
+            tri = mtri.Triangulation(ref[:, 0], ref[:, 1], self.elements(grain))
+            self._cache[key] = tri.get_trifinder()
+        e = np.asarray(self._cache[key](X_mm[:, 0], X_mm[:, 1]), dtype=np.int64)
+        ref = self.reference_nodes_mm(grain)
+        tri = self.elements(grain)[np.maximum(e, 0)]
+        a, b, c = ref[tri[:, 0]], ref[tri[:, 1]], ref[tri[:, 2]]
+        e1, e2, d = b - a, c - a, X_mm - a
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        l1 = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
+        l2 = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
+        return e, np.column_stack([1.0 - l1 - l2, l1, l2])
+
+    def displacement_px(self, grain: int, X_px: np.ndarray, step: int, layout) -> np.ndarray:
+        """Exact displacement ``u = x - X`` (px) at reference points ``X_px`` (P, 2) of ``grain`` (frame px
+        of ``layout``), from the P1 shape functions; NaN outside the grain."""
+        self._check(grain, step)
+        X_px = np.asarray(X_px, dtype=np.float64).reshape(-1, 2)
+        e, lam = self._locate(grain, layout.to_mm(X_px))
+        x = self.nodes_mm(grain, step)[self.elements(grain)[np.maximum(e, 0)]]
+        xp = layout.to_px(np.einsum("pk,pki->pi", lam, x))
+        u = xp - X_px
+        u[e < 0] = np.nan
+        return u
+
+    def gradient(self, grain: int, X_px: np.ndarray, step: int, layout=None) -> np.ndarray:
+        """Exact displacement gradient ``[[du/dx, du/dy], [dv/dx, dv/dy]]`` (DESIGN.md) at reference points
+        ``X_px`` (P, 2): that of the element holding each point (dimensionless, the same in px and mm);
+        NaN outside the grain. ``layout`` maps ``X_px`` to mm (required)."""
+        self._check(grain, step)
+        if layout is None:
+            raise TypeError("gradient: layout is required to map X_px to the grain's reference frame")
+        X_px = np.asarray(X_px, dtype=np.float64).reshape(-1, 2)
+        e, _ = self._locate(grain, layout.to_mm(X_px))
+        G = self.deformation_gradient(grain, step)[np.maximum(e, 0)] - np.eye(2)
+        G[e < 0] = np.nan
+        return G
+
+    def boundary_px(self, grain: int, step: int, layout) -> np.ndarray:
+        """Exact deformed boundary polygon of ``grain`` (M, 2) in frame px."""
+        return layout.to_px(self.boundary_mm(grain, step))
+
+    # --------------------------------------------------------------------------------------------- truth
+    def observables(self, step: int) -> dict:
+        """The step's observables under a run's ``/summary`` names (`synthetic.compaction.truth`)."""
+        from synthetic.compaction.truth import observables
+
+        self._check(0, step)
+        return observables(self, step)
+
+    def summary(self) -> dict:
+        """Every step's observables as arrays."""
+        from synthetic.compaction.truth import summary
+
+        return summary(self)
+
+    def grain_table(self, step: int) -> dict:
+        """Per-grain exact area, perimeter, asphericity, von Mises mean/std, centroid at ``step`` (mm)."""
+        from synthetic.compaction.truth import grain_table
+
+        self._check(0, step)
+        return grain_table(self, step)
+
+    def contacts(self, step: int, layout=None):
+        """The step's contacts (`metrics.Contacts`, in px of ``layout`` or in mm)."""
+        from synthetic.compaction.truth import contacts
+
+        self._check(0, step)
+        if layout is None:
+            return contacts(self, step)
+        return contacts(self, step, scale=layout.px_per_mm, offset=layout.origin_px)
+
+    def write_truth(self, path, layout):
+        """Write truth.h5 (`synthetic.compaction.truth.write_truth`)."""
+        from synthetic.compaction.truth import write_truth
+
+        return write_truth(self, path, layout)
+
+    def write_force_log(self, path, **options) -> np.ndarray:
+        """Write the ~100 Hz force log CSV; returns the frame times (`synthetic.compaction.truth.force_log`)."""
+        from synthetic.compaction.truth import write_force_log
+
+        return write_force_log(self, path, **options)
+
+    def frame_times(self, **options) -> np.ndarray:
+        """The frame times (s) of the force log written with the same options."""
+        from synthetic.compaction.truth import force_log
+
+        return force_log(self, **options)[2]
+
+    # --------------------------------------------------------------------------------------------- frames
+    def layout(self, px_per_mm: float = 4.0, margin_mm: float = 4.0):
+        """Frame layout around the box at step 0 (`synthetic.compaction.render.make_layout`)."""
+        from synthetic.compaction.render import make_layout
+
+        return make_layout(self.box_mm(0), px_per_mm=px_per_mm, margin_mm=margin_mm)
+
+    def render(self, step: int, layout, *, bits: int | None = 8, style=None, quadrature: int = 2,
+               noise: bool = True) -> np.ndarray:
+        """Frame ``step`` (`synthetic.compaction.render.render_frame`)."""
+        from synthetic.compaction.render import render_frame
+
+        self._check(0, step)
+        return render_frame(self, step, layout, style=style, bits=bits, quadrature=quadrature, noise=noise)
+
+    def write_frames(self, out_dir, layout, *, bits: int = 8, style=None, quadrature: int = 2,
+                     compression: str | None = None, steps=None) -> list[Path]:
+        """One TIFF per step in ``out_dir`` (``frame_KKK.tif``); tiled BigTIFF by bands for large frames."""
+        from synthetic.compaction.render import write_frame
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = []
+        for k in range(self.n_frames) if steps is None else steps:
+            p = out / f"frame_{k:03d}.tif"
+            write_frame(self, k, p, layout, style=style, bits=bits, quadrature=quadrature, compression=compression)
+            paths.append(p)
+        return paths
+
 
 # ------------------------------------------------------------------------------------------------ building
 def _meshes(spec: ExperimentSpec, kinds, radii) -> dict[int, DiskMesh]:
@@ -358,7 +484,7 @@ def _build_system(spec: ExperimentSpec, packing: Packing, meshes: dict[int, Disk
     soft = {g: m for g, m in meshes.items() if packing.kinds[g] == "soft"}
     return System(packing, soft, mu=spec.E0_MPa / 3.0, penalty=spec.penalty_N_mm3,
                   point_penalty=spec.point_penalty_N_mm2, height=spec.grain_height_mm,
-                  margin=max(1.5, 4 * spec.boundary_spacing_mm))
+                  margin=max(1.5, 4 * spec.boundary_spacing_mm), project=bool(__import__("os").environ.get("PROJ")))
 
 
 def _walls_of_steps(spec: ExperimentSpec, jam_walls: np.ndarray) -> np.ndarray:

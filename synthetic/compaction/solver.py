@@ -24,7 +24,6 @@ Linear solves
 from __future__ import annotations
 
 import logging
-import os
 import time
 from dataclasses import dataclass
 
@@ -131,14 +130,19 @@ class System:
         Grain height, mm (forces per unit thickness times it are N).
     margin : float
         Gaps are computed within this distance, mm.
+    eps : float
+        Half-width of the smoothing of the penalty around contact, mm (`synthetic.compaction.contact.penalty`).
     """
 
     def __init__(self, packing: Packing, meshes: dict[int, DiskMesh], *, mu: float, penalty: float,
-                 point_penalty: float, height: float, margin: float = 1.5):
+                 point_penalty: float, height: float, margin: float = 1.5, eps: float = 2e-5,
+                 project: bool = False):
         self.packing = packing
         self.mu, self.penalty, self.point_penalty = float(mu), float(penalty), float(point_penalty)
         self.height, self.margin = float(height), float(margin)
-        self.eps = float(os.environ.get("EPS", "2e-5"))
+        self.eps = float(eps)
+        self.max_step = 0.05 * float(np.min(packing.radii))
+        self.project = bool(project)
         n = len(packing.kinds)
         self.soft = np.array([i for i in range(n) if packing.kinds[i] == "soft"], dtype=np.int64)
         self.rigid = np.array([i for i in range(n) if packing.kinds[i] == "rigid"], dtype=np.int64)
@@ -215,8 +219,10 @@ class System:
         reach[self.rigid] = self.rigid_radius
         return centre, reach
 
-    def contacts(self, pos: np.ndarray, walls: np.ndarray, *, margin: float | None = None) -> ContactTerms:
-        """Every contact term within ``margin`` (default the system's) at positions ``pos``."""
+    def contacts(self, pos: np.ndarray, walls: np.ndarray, *, margin: float | None = None,
+                 both_passes: bool = False) -> ContactTerms:
+        """Every contact term within ``margin`` (default the system's) at positions ``pos``; ``both_passes``
+        adds the soft-soft pass with the lower-index grain as slave (for reports only: the energy has one)."""
         margin = self.margin if margin is None else float(margin)
         centre, reach = self._circles(pos)
         n = len(self.packing.kinds)
@@ -228,8 +234,8 @@ class System:
         parts = []
         # soft-soft, both passes
         ss = near & is_soft[:, None] & is_soft[None, :]
-        if os.environ.get("ONEPASS"):
-            ss = np.triu(ss, 1)
+        if not both_passes:  # one pass: the grain of higher index is the slave
+            ss = np.tril(ss, -1)
         ii, jj = np.nonzero(ss)
         if len(ii):
             pairs = np.column_stack([self.local[ii], self.local[jj]]).astype(np.int64)
@@ -342,8 +348,7 @@ class System:
         g = np.zeros(self.n_dof)
         H = None
         if len(self.tri):
-            e_el, force, K = element_forces_tangent(pos, self.tri, self.grad, self.area, self.mu,
-                                                    not os.environ.get("NOPROJ"))
+            e_el, force, K = element_forces_tangent(pos, self.tri, self.grad, self.area, self.mu, self.project)
             scatter_vector(force, self.tri, g)
             if tangent:
                 data = np.zeros(self._nnz)
@@ -408,8 +413,6 @@ class System:
 
         d0 = solve(H + D, g)
         n = 1
-        if os.environ.get("NOPRED"):
-            return d0, n
         mask = c.gap < self.eps
         d = d0
         for _ in range(5):
@@ -489,25 +492,17 @@ class System:
                 break
             if it == max_iterations:
                 break
-            if os.environ.get("DEL"):
-                diag = np.maximum(self._el_diag, self._damp_floor)
-            else:
-                diag = np.maximum(H.diagonal(), self._damp_floor)
+            diag = np.maximum(H.diagonal(), self._damp_floor)
             d, nf = self._model_step(g, H, c, g_el, H_el, hidx, hess, lam * diag)
             n_fact += nf
+            big = float(np.max(np.abs(d)))
+            if big > self.max_step:  # no point moves more than max_step in one iteration (no tunnelling)
+                d *= self.max_step / big
             slope = float(g @ d)
             if not slope < 0.0:
                 lam = min(lam * 10.0, 1e6)
                 continue
-            ok = False
-            if os.environ.get("NOLS"):
-                trial = pos + d.reshape(-1, 2)
-                if np.isfinite(element_energy(trial, self.tri, self.grad, self.area, self.mu)):
-                    _, gt, _ = self.gradient(trial, walls)
-                    if np.max(np.abs(gt)) * self.height < float(os.environ["NOLS"]) * res:
-                        alpha, ok = 1.0, True
-            if not ok:
-                alpha, ok = self._line_search(pos, d.reshape(-1, 2), walls, slope)
+            alpha, ok = self._line_search(pos, d.reshape(-1, 2), walls, slope)
             if not ok:
                 lam = min(lam * 10.0, 1e6)
                 continue
@@ -519,14 +514,10 @@ class System:
             rho = (E_old - E) / predicted if predicted > 0 else 0.0
             logger.debug("newton %d: residual %.3g N (tol %.3g), alpha %.3g, lambda %.2g, rho %.3g, active %d", it, res,
                          tol, alpha, lam, rho, int(np.sum(c.gap < 0)))
-            if os.environ.get("FIXLAM"):
-                lam = float(os.environ["FIXLAM"])
-            elif alpha == 1.0 and rho > 0.75:
-                lam = max(lam * (0.01 if rho > 1.5 else 0.1), float(os.environ.get("LMIN", "1e-12")))
+            if alpha == 1.0 and rho > 0.75:
+                lam = max(lam * (0.01 if rho > 1.5 else 0.1), 1e-12)
             elif alpha < 0.25 or rho < 0.25:
                 lam = min(lam * 4.0, 1e6)
-            continue
-            E, g, H, c = self._assemble(pos, walls, tangent=True)
         stats = StepStats(iterations=it, factorizations=n_fact, residual_N=res, tolerance_N=tol,
                           seconds=time.perf_counter() - t0, converged=converged)
         return pos, stats

@@ -102,13 +102,15 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
         ``wall_forces_N`` (4,) total force on each wall; ``max_penetration_mm``.
     """
     h = system.height
-    c = system.contacts(pos, walls)
-    f = c.force() * h
+    c = system.contacts(pos, walls, both_passes=True)
+    # the energy has one soft-soft pass (slave: the higher index); the other pass only measures lengths
+    in_energy = ~((c.kind == SOFT_SOFT) & (c.slave < c.master))
+    f = np.where(in_energy, c.force() * h, 0.0)
     active = c.gap < 0
     radii = system.packing.radii
     n = len(radii)
     out: dict = {"wall_forces_N": system.wall_forces(c),
-                 "max_penetration_mm": float(max(0.0, -c.gap.min())) if len(c.gap) else 0.0}
+                 "max_penetration_mm": float(max(0.0, -c.gap[in_energy].min())) if in_energy.any() else 0.0}
     polys = {}
 
     def poly(g: int) -> np.ndarray:
@@ -131,7 +133,7 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
     lo, hi = np.minimum(c.slave, c.master), np.maximum(c.slave, c.master)
     key = lo * n + hi
     pairs, kinds, forces, lengths, sides, locs = [], [], [], [], [], []
-    for k in np.unique(key[gg & active]):
+    for k in np.unique(key[gg & active & in_energy]):
         sel = gg & (key == k)
         ftot = float(f[sel].sum())
         if ftot <= min_force:
@@ -366,3 +368,167 @@ def load_experiment(path: str | Path, spec=None):
                           radii_mm=z["radii_mm"], walls_mm=z["walls_mm"], positions_mm=z["positions_mm"],
                           wall_forces_N=z["wall_forces_N"], contacts_raw=reports, solver=solver,
                           packing_seconds=float(times[0]), seconds=float(times[1]))
+
+
+# ------------------------------------------------------------------------------------------------ force log
+def force_log(exp, *, rate_hz: float = 100.0, speed_mm_per_min: float = 2.0, relax_s: float = 60.0,
+              scan_s: float = 0.0, overshoot: float = 0.05, relax_time_s: float = 5.0, noise_N: float = 0.02,
+              split: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The force log of the experiment: time (T,), the two sensors (T, 2) in N, and the frame times (K,).
+
+    Before frame 0 the packing rests ``relax_s``. Each step then moves the piston ``piston_step_mm`` at
+    ``speed_mm_per_min`` (the letter: 0.5 mm at 2 mm/min, 15 s) while the force ramps from the previous
+    equilibrium to ``(1 + overshoot)`` times the new one, relaxes for ``relax_s`` (the letter: 1 min) back to
+    the simulated equilibrium force with time constant ``relax_time_s``, and the frame is scanned (its time:
+    the end of the relaxation; the piston then holds ``scan_s``). Each sensor carries ``split`` (and
+    ``1 - split``) of the force plus Gaussian noise ``noise_N``. A run's relaxed window (the last 30 s before
+    a frame) averages to the simulated force within ``overshoot * exp(-30 / relax_time_s)`` relative plus the
+    noise of the mean.
+    """
+    if rate_hz <= 0 or speed_mm_per_min <= 0 or relax_s <= 0 or relax_time_s <= 0 or scan_s < 0:
+        raise ValueError("force_log: rate, speed, relaxation times must be positive and scan_s >= 0")
+    rng = np.random.default_rng([seed, 31337])
+    F = np.array([exp.piston_force_N(k) for k in range(exp.n_frames)])
+    dt = 1.0 / rate_hz
+    move = exp.spec.piston_step_mm / (speed_mm_per_min / 60.0)
+    times, values, frames = [], [], []
+    t = 0.0
+
+    def seg(duration: float, fn) -> None:
+        nonlocal t
+        ts = t + np.arange(0.0, duration, dt)
+        times.append(ts)
+        values.append(fn(ts - t))
+        t += duration
+
+    seg(relax_s, lambda s: np.full_like(s, F[0]))
+    frames.append(t)
+    if scan_s:
+        seg(scan_s, lambda s: np.full_like(s, F[0]))
+    for k in range(1, exp.n_frames):
+        f0, f1 = F[k - 1], F[k]
+        peak = f1 * (1.0 + overshoot)
+        seg(move, lambda s, f0=f0, peak=peak: f0 + (peak - f0) * s / move)
+        seg(relax_s, lambda s, f1=f1, peak=peak: f1 + (peak - f1) * np.exp(-s / relax_time_s))
+        frames.append(t)
+        if scan_s:
+            seg(scan_s, lambda s, f1=f1: np.full_like(s, f1))
+    time = np.concatenate(times)
+    total = np.concatenate(values)
+    sensors = np.column_stack([split * total, (1.0 - split) * total]) + rng.normal(0.0, noise_N, (len(time), 2))
+    return time, sensors, np.array(frames)
+
+
+def write_force_log(exp, path: str | Path, **options) -> np.ndarray:
+    """Write `force_log` as CSV ``time_s,sensor1_N,sensor2_N`` (as pipeline/demo.py does); returns the frame
+    times (s), one per frame, for a run's ``force.frame_times``."""
+    time, sensors, frames = force_log(exp, **options)
+    np.savetxt(path, np.column_stack([time, sensors]), delimiter=",", header="time_s,sensor1_N,sensor2_N",
+               comments="", fmt="%.4f")
+    return frames
+
+
+# ------------------------------------------------------------------------------------------------ truth.h5
+def _put(group, name: str, data, units: str, description: str):
+    arr = np.asarray(data)
+    if arr.dtype.kind == "U":
+        import h5py
+
+        arr = arr.astype(h5py.string_dtype())
+    if name in group:
+        del group[name]
+    ds = group.create_dataset(name, data=arr)
+    ds.attrs["units"] = units
+    ds.attrs["description"] = description
+    return ds
+
+
+def write_truth(exp, path: str | Path, layout) -> Path:
+    """Write the exact truth of every step to an HDF5 file (px quantities in ``layout``).
+
+    Layout of the file: root attributes ``spec`` (JSON), ``px_per_mm``, ``origin_px`` (``x_px = px_per_mm
+    x_mm + origin_px``), ``frame_shape``, ``n_frames``, ``kappa``, ``piston_wall``, ``grain_height_mm``,
+    ``code_version``; ``/summary/*`` (`SUMMARY`: a run's names); ``/grains/`` (``kind``, ``radius_mm``,
+    ``reference_center_px``, ``mesh/NNNN/elements``, ``mesh/NNNN/reference_nodes_px``, attribute
+    ``n_boundary``); ``/frames/KKKKK/`` with the observables and solver figures as attributes, ``box`` (px),
+    ``grains/NNNN/nodes_px`` and ``boundary``, the per-grain table (``area``, ``perimeter``,
+    ``asphericity``, ``vm_mean``, ``vm_std``, ``centroid``) and ``contacts/`` (``pairs``, ``kinds``,
+    ``lengths``, ``side_lengths``, ``relative_lengths``, ``forces``, ``locations``, ``wall_particles``,
+    ``walls``, ``wall_lengths``, ``wall_forces``). Every dataset has ``units`` and ``description``.
+    """
+    import h5py
+
+    from synthetic.compaction.experiment import CODE_VERSION
+
+    path = Path(path)
+    ppm = layout.px_per_mm
+    tmp = path.with_name(path.name + ".part")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["software"] = "granular-dic synthetic.compaction"
+        f.attrs["spec"] = json.dumps(exp.spec.to_dict())
+        f.attrs["px_per_mm"] = ppm
+        f.attrs["origin_px"] = np.asarray(layout.origin_px)
+        f.attrs["frame_shape"] = np.asarray(layout.shape)
+        f.attrs["n_frames"] = exp.n_frames
+        f.attrs["kappa"] = exp.kappa
+        f.attrs["piston_wall"] = exp.spec.piston_wall
+        f.attrs["grain_height_mm"] = exp.spec.grain_height_mm
+        f.attrs["piston_length_mm"] = exp.piston_length_mm()
+        f.attrs["code_version"] = CODE_VERSION
+        s = summary(exp)
+        sg = f.create_group("summary")
+        for name, unit, desc in SUMMARY:
+            _put(sg, name, s[name], unit, desc)
+        gg = f.create_group("grains")
+        _put(gg, "kind", np.array(exp.kinds), "1", "soft or rigid")
+        _put(gg, "radius_mm", exp.radii_mm, "mm", "nominal radius")
+        _put(gg, "radius_px", exp.radii_mm * ppm, "px", "nominal radius")
+        _put(gg, "reference_center_px", layout.to_px(exp.reference_centers_mm), "px", "reference centre (x, y)")
+        mg = gg.create_group("mesh")
+        for g in range(exp.n_particles):
+            m = mg.create_group(f"{g:04d}")
+            m.attrs["n_boundary"] = exp.meshes[g].n_boundary
+            _put(m, "elements", exp.elements(g), "1", "triangles (node indices), counter-clockwise")
+            _put(m, "reference_nodes_px", layout.to_px(exp.reference_nodes_mm(g)), "px",
+                 "reference node positions (x, y); the first n_boundary are the boundary, in order")
+        fg = f.create_group("frames")
+        for k in range(exp.n_frames):
+            fr = fg.create_group(f"{k:05d}")
+            obs = observables(exp, k)
+            for key, v in obs.items():
+                fr.attrs[key] = v
+            st = exp.solver[k]
+            for key in ("iterations", "residual_N", "tolerance_N", "converged", "max_penetration_mm", "seconds"):
+                fr.attrs["solver_" + key] = getattr(st, key)
+            x0, x1, y0, y1 = exp.box_mm(k)
+            lo, hi = layout.to_px(np.array([x0, y0])), layout.to_px(np.array([x1, y1]))
+            _put(fr, "box", [lo[0], hi[0], lo[1], hi[1]], "px", "x_min, x_max, y_min, y_max of the box")
+            gt = grain_table(exp, k)
+            _put(fr, "area", gt["area_mm2"] * ppm**2, "px^2", "deformed grain area (exact polygon)")
+            _put(fr, "perimeter", gt["perimeter_mm"] * ppm, "px", "deformed grain perimeter")
+            _put(fr, "asphericity", gt["asphericity"], "1", "p^2 / (4 pi s) of the deformed boundary")
+            _put(fr, "vm_mean", gt["vm_mean"], "1", "area-weighted mean von Mises measure of C per grain")
+            _put(fr, "vm_std", gt["vm_std"], "1", "area-weighted standard deviation of the von Mises measure")
+            _put(fr, "centroid", layout.to_px(gt["centroid_mm"]), "px", "area centroid of the deformed boundary")
+            grp = fr.create_group("grains")
+            for g in range(exp.n_particles):
+                gk = grp.create_group(f"{g:04d}")
+                nodes = layout.to_px(exp.nodes_mm(g, k))
+                _put(gk, "nodes_px", nodes, "px", "deformed node positions (x, y)")
+                _put(gk, "boundary", nodes[: exp.meshes[g].n_boundary], "px", "exact deformed boundary polygon")
+            rep = exp.contacts_raw[k]
+            ct = contacts(exp, k, scale=ppm, offset=layout.origin_px)
+            cg = fr.create_group("contacts")
+            _put(cg, "pairs", ct.pairs, "1", "grain indices (i, j), i < j, in contact (solver's status)")
+            _put(cg, "kinds", np.array([PAIR_KINDS[i] for i in rep["pair_kind"]], dtype=str), "1", "pair kind")
+            _put(cg, "lengths", ct.lengths, "px", "contact length l (mean of the two sides)")
+            _put(cg, "side_lengths", rep["pair_side_lengths_mm"] * ppm, "px", "contact length seen from i and j")
+            _put(cg, "relative_lengths", ct.relative_lengths, "1", "l over the mean reference diameter")
+            _put(cg, "forces", rep["pair_force_N"], "N", "normal contact force")
+            _put(cg, "locations", ct.locations, "px", "mean position of the contact")
+            _put(cg, "wall_particles", ct.wall_particles, "1", "grain of each wall contact")
+            _put(cg, "walls", np.array(ct.walls, dtype=str), "1", "wall of each wall contact")
+            _put(cg, "wall_lengths", ct.wall_lengths, "px", "length of each wall contact")
+            _put(cg, "wall_forces", rep["wall_force_N"], "N", "force of each wall contact")
+    tmp.replace(path)
+    return path

@@ -1,0 +1,294 @@
+"""Scanner-like frames of a simulated experiment, rendered from the finite-element map (never by warping).
+
+Layout
+    `Layout` maps the box frame (mm, x right, y down) to frame pixels: ``x_px = px_per_mm * x_mm + origin``.
+    `make_layout` frames the box at step 0 with a margin; pixel ``[i, j]`` has its centre at ``x = j, y = i``.
+Pixels
+    Each pixel is sampled at ``quadrature x quadrature`` Gauss-Legendre points (an integrating sensor). A
+    sample ``x`` inside a grain's deformed mesh lies in one deformed triangle; the affine map of that triangle
+    (exact for P1 elements, and for the rigid grains' translation) sends it back to its reference point
+    ``X``, where the grain's analytic speckle (`synthetic.speckle.Speckle`, Gaussian blobs in reference
+    pixel coordinates) is evaluated. A pixel's value is the weighted mean of its samples, with the
+    background level for samples outside every grain: the grain edges are anti-aliased by the fraction of
+    samples covered. Then sensor noise (Gaussian, drawn per chunk of 64 rows, so a frame does not depend on
+    the band size) and quantisation to 8 or 16 bits.
+Bands
+    Frames are rendered by bands of rows; every grain is rasterised only over its deformed bounding box
+    within the band (`raster_grain`, numba), and its speckle is generated once per frame while it is in
+    the bands being rendered. Large frames go to tiled BigTIFF band by band (`tracking.io.write_tiled_tiff`):
+    a 500 Mpx frame never exists in memory.
+Kinds
+    Soft and rigid grains carry speckles of different mean grey levels (by default those of
+    `synthetic.scene`: 175 and 125 on a background of 10), so the pipeline's segmentation tells them apart.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+
+from synthetic.scene import RIGID_STYLE, SOFT_STYLE, SpeckleStyle
+from synthetic.speckle import Speckle, make_speckle
+from tracking.io import write_tiled_tiff
+
+__all__ = ["Layout", "RenderStyle", "make_layout", "render_frame", "frame_bands", "write_frame", "raster_grain"]
+
+logger = logging.getLogger(__name__)
+
+_NOISE_ROWS = 64
+#: frames larger than this many pixels are written as tiled BigTIFF by bands
+TILED_PIXELS = 64_000_000
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The mm -> px map of a frame and its size.
+
+    Attributes
+    ----------
+    px_per_mm : float
+    origin_px : (float, float)
+        Pixel coordinates ``(x, y)`` of the box frame's origin (mm ``(0, 0)``).
+    shape : (int, int)
+        Frame size ``(rows, cols)``.
+    """
+
+    px_per_mm: float
+    origin_px: tuple[float, float]
+    shape: tuple[int, int]
+
+    def to_px(self, mm: np.ndarray) -> np.ndarray:
+        """Box-frame mm ``(..., 2)`` to frame px ``(..., 2)``."""
+        return np.asarray(mm, dtype=np.float64) * self.px_per_mm + np.asarray(self.origin_px)
+
+    def to_mm(self, px: np.ndarray) -> np.ndarray:
+        """Frame px ``(..., 2)`` to box-frame mm ``(..., 2)``."""
+        return (np.asarray(px, dtype=np.float64) - np.asarray(self.origin_px)) / self.px_per_mm
+
+
+@dataclass(frozen=True)
+class RenderStyle:
+    """Grey levels and speckle of the frames (speckle sizes in px of the layout)."""
+
+    soft: SpeckleStyle = SOFT_STYLE
+    rigid: SpeckleStyle = RIGID_STYLE
+    background: float = 10.0
+    noise: float = 2.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.noise < 0:
+            raise ValueError(f"RenderStyle.noise={self.noise!r}: must be >= 0")
+        if self.soft.background <= self.rigid.background:
+            logger.warning("RenderStyle: soft grains are not brighter than rigid ones; the pipeline's default kind "
+                           "rule (rigid = darker) will swap them")
+
+
+def make_layout(box_mm: tuple[float, float, float, float], *, px_per_mm: float = 4.0, margin_mm: float = 4.0
+                ) -> Layout:
+    """Layout framing ``box_mm = (x_min, x_max, y_min, y_max)`` with a margin (the box's corner on a pixel
+    corner when ``margin_mm * px_per_mm`` is an integer)."""
+    if not (np.isfinite(px_per_mm) and px_per_mm > 0):
+        raise ValueError(f"px_per_mm={px_per_mm!r}: must be positive")
+    if not margin_mm >= 0:
+        raise ValueError(f"margin_mm={margin_mm!r}: must be >= 0")
+    x0, x1, y0, y1 = (float(v) for v in box_mm)
+    ppm = float(px_per_mm)
+    ox = (margin_mm - x0) * ppm - 0.5
+    oy = (margin_mm - y0) * ppm - 0.5
+    shape = (int(math.ceil((y1 - y0 + 2 * margin_mm) * ppm)), int(math.ceil((x1 - x0 + 2 * margin_mm) * ppm)))
+    return Layout(px_per_mm=ppm, origin_px=(ox, oy), shape=shape)
+
+
+def _gauss(q: int) -> tuple[np.ndarray, np.ndarray]:
+    nodes, weights = np.polynomial.legendre.leggauss(int(q))
+    return nodes / 2.0, weights / 2.0
+
+
+@njit(cache=True)
+def raster_grain(xdef, xref, tri, r0, r1, c0, c1, qoff, out):
+    """Reference points of the samples of rows ``[r0, r1)`` x columns ``[c0, c1)`` covered by a mesh.
+
+    Parameters
+    ----------
+    xdef, xref : ndarray of shape (n, 2)
+        Deformed and reference node positions (frame px).
+    tri : ndarray of shape (m, 3), int
+    qoff : ndarray of shape (q,)
+        Sample offsets within a pixel (both axes).
+    out : ndarray of shape ((r1 - r0) * (c1 - c0) * q * q, 2)
+        Out: the reference point of every covered sample (sample ``((i - r0) * (c1 - c0) + j - c0) * q * q
+        + b * q + a`` for row offset ``qoff[b]`` and column offset ``qoff[a]``); untouched elsewhere (the
+        caller fills it with NaN).
+    """
+    q = qoff.shape[0]
+    nc = c1 - c0
+    for e in range(tri.shape[0]):
+        a, b, c = tri[e, 0], tri[e, 1], tri[e, 2]
+        ax, ay = xdef[a, 0], xdef[a, 1]
+        e1x, e1y = xdef[b, 0] - ax, xdef[b, 1] - ay
+        e2x, e2y = xdef[c, 0] - ax, xdef[c, 1] - ay
+        det = e1x * e2y - e1y * e2x
+        if det == 0.0:
+            continue
+        xmin = min(ax, ax + e1x, ax + e2x)
+        xmax = max(ax, ax + e1x, ax + e2x)
+        ymin = min(ay, ay + e1y, ay + e2y)
+        ymax = max(ay, ay + e1y, ay + e2y)
+        i0 = max(r0, int(math.floor(ymin - 0.5)))
+        i1 = min(r1 - 1, int(math.ceil(ymax + 0.5)))
+        j0 = max(c0, int(math.floor(xmin - 0.5)))
+        j1 = min(c1 - 1, int(math.ceil(xmax + 0.5)))
+        if i1 < i0 or j1 < j0:
+            continue
+        rax, ray = xref[a, 0], xref[a, 1]
+        f1x, f1y = xref[b, 0] - rax, xref[b, 1] - ray
+        f2x, f2y = xref[c, 0] - rax, xref[c, 1] - ray
+        for i in range(i0, i1 + 1):
+            for bq in range(q):
+                y = i + qoff[bq]
+                if y < ymin or y > ymax:
+                    continue
+                for j in range(j0, j1 + 1):
+                    for aq in range(q):
+                        x = j + qoff[aq]
+                        if x < xmin or x > xmax:
+                            continue
+                        dx, dy = x - ax, y - ay
+                        l1 = (dx * e2y - dy * e2x) / det
+                        l2 = (e1x * dy - e1y * dx) / det
+                        if l1 < 0.0 or l2 < 0.0 or l1 + l2 > 1.0:
+                            continue
+                        k = ((i - r0) * nc + (j - c0)) * q * q + bq * q + aq
+                        out[k, 0] = rax + l1 * f1x + l2 * f2x
+                        out[k, 1] = ray + l1 * f1y + l2 * f2y
+
+
+def grain_speckle(exp, grain: int, layout: Layout, style: RenderStyle) -> Speckle:
+    """The grain's own speckle in reference px (reproducible), blobs centred inside its reference disk."""
+    st = style.soft if exp.kinds[grain] == "soft" else style.rigid
+    cx, cy = layout.to_px(exp.reference_centers_mm[grain])
+    r = float(exp.radii_mm[grain]) * layout.px_per_mm
+    pad = 4.0 * st.radius[1]
+    sp = make_speckle((cx - r - pad, cx + r + pad, cy - r - pad, cy + r + pad), density=st.density,
+                      radius=st.radius, amplitude=st.amplitude, background=st.background,
+                      seed=np.random.default_rng([style.seed, 7919, grain]))
+    keep = np.hypot(sp.centers[:, 0] - cx, sp.centers[:, 1] - cy) <= r
+    return sp.select(keep)
+
+
+def _render_band(exp, step, layout, style, r0, r1, qoff, qw, speckles, nodes_px, ref_px, bboxes):
+    cols = layout.shape[1]
+    q = len(qoff)
+    val = np.zeros((r1 - r0, cols), dtype=np.float64)
+    cov = np.zeros((r1 - r0, cols), dtype=np.float64)
+    w2 = np.outer(qw, qw).ravel()  # weight of sample b * q + a
+    for g in range(exp.n_particles):
+        x0, x1, y0, y1 = bboxes[g]
+        i0, i1 = max(r0, int(math.floor(y0 - 1))), min(r1, int(math.ceil(y1 + 1)) + 1)
+        j0, j1 = max(0, int(math.floor(x0 - 1))), min(cols, int(math.ceil(x1 + 1)) + 1)
+        if i1 <= i0 or j1 <= j0:
+            continue
+        n = (i1 - i0) * (j1 - j0) * q * q
+        X = np.full((n, 2), np.nan)
+        raster_grain(nodes_px[g], ref_px[g], exp.meshes[g].elements, i0, i1, j0, j1, qoff, X)
+        hit = ~np.isnan(X[:, 0])
+        if not hit.any():
+            continue
+        sp = speckles.get(g)
+        if sp is None:
+            sp = speckles[g] = grain_speckle(exp, g, layout, style)
+        I = np.zeros(n)
+        I[hit] = sp.intensity(X[hit, 0], X[hit, 1])
+        wt = np.tile(w2, n // (q * q)) * hit
+        shape = (i1 - i0, j1 - j0, q * q)
+        val[i0 - r0 : i1 - r0, j0:j1] += (I * wt).reshape(shape).sum(axis=2)
+        cov[i0 - r0 : i1 - r0, j0:j1] += wt.reshape(shape).sum(axis=2)
+    over = cov > 1.0
+    out = val + np.maximum(1.0 - cov, 0.0) * style.background
+    out[over] = val[over] / cov[over]
+    return out
+
+
+def frame_bands(exp, step: int, layout: Layout, *, style: RenderStyle | None = None, quadrature: int = 2,
+                band_rows: int = 256, noise: bool = True) -> Iterator[tuple[int, np.ndarray]]:
+    """Float bands ``(first row, ndarray (rows, cols))`` of frame ``step`` (noise added, not quantised)."""
+    style = style or RenderStyle()
+    if band_rows % _NOISE_ROWS or band_rows <= 0:
+        raise ValueError(f"band_rows={band_rows}: must be a positive multiple of {_NOISE_ROWS}")
+    if int(quadrature) < 1:
+        raise ValueError(f"quadrature={quadrature!r}: must be >= 1")
+    qoff, qw = _gauss(int(quadrature))
+    nodes_px = [layout.to_px(exp.nodes_mm(g, step)) for g in range(exp.n_particles)]
+    ref_px = [layout.to_px(exp.reference_nodes_mm(g)) for g in range(exp.n_particles)]
+    bboxes = [(p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()) for p in nodes_px]
+    speckles: dict[int, Speckle] = {}
+    rows = layout.shape[0]
+    for r0 in range(0, rows, band_rows):
+        r1 = min(rows, r0 + band_rows)
+        band = _render_band(exp, step, layout, style, r0, r1, qoff, qw, speckles, nodes_px, ref_px, bboxes)
+        for g in list(speckles):  # forget grains entirely above the next band
+            if bboxes[g][3] + 2 < r1:
+                del speckles[g]
+        if noise and style.noise > 0:
+            for c0 in range(r0, r1, _NOISE_ROWS):
+                c1 = min(r1, c0 + _NOISE_ROWS)
+                rng = np.random.default_rng([style.seed, 104729, step, c0 // _NOISE_ROWS])
+                band[c0 - r0 : c1 - r0] += style.noise * rng.standard_normal((c1 - c0, band.shape[1]))
+        yield r0, band
+
+
+def _quantise(a: np.ndarray, bits: int) -> np.ndarray:
+    if bits == 8:
+        return np.clip(np.rint(a), 0, 255).astype(np.uint8)
+    return np.clip(np.rint(a * 257.0), 0, 65535).astype(np.uint16)
+
+
+def render_frame(exp, step: int, layout: Layout, *, style: RenderStyle | None = None, bits: int | None = 8,
+                 quadrature: int = 2, band_rows: int = 256, noise: bool = True) -> np.ndarray:
+    """Frame ``step`` as uint8 (``bits=8``), uint16 (16, grey levels times 257) or float64 (None)."""
+    if bits not in (8, 16, None):
+        raise ValueError(f"bits={bits!r}: must be 8, 16 or None")
+    out = np.empty(layout.shape, dtype=np.float64 if bits is None else (np.uint8 if bits == 8 else np.uint16))
+    for r0, band in frame_bands(exp, step, layout, style=style, quadrature=quadrature, band_rows=band_rows,
+                                noise=noise):
+        out[r0 : r0 + len(band)] = band if bits is None else _quantise(band, bits)
+    return out
+
+
+def write_frame(exp, step: int, path: str | os.PathLike, layout: Layout, *, style: RenderStyle | None = None,
+                bits: int = 8, quadrature: int = 2, tile: int = 512, compression: str | None = None,
+                tiled: bool | None = None) -> Path:
+    """Write frame ``step`` to a TIFF: whole for small frames, tiled BigTIFF by bands of ``tile`` rows for
+    frames above `TILED_PIXELS` (or when ``tiled``)."""
+    import tifffile
+
+    path = Path(path)
+    if bits not in (8, 16):
+        raise ValueError(f"bits={bits!r}: must be 8 or 16")
+    rows, cols = layout.shape
+    if tiled is None:
+        tiled = rows * cols > TILED_PIXELS
+    desc = f"synthetic.compaction step={step} px_per_mm={layout.px_per_mm} n={exp.n_particles}"
+    if not tiled:
+        tifffile.imwrite(path, render_frame(exp, step, layout, style=style, bits=bits, quadrature=quadrature),
+                         description=desc, compression=compression)
+        return path
+    dtype = np.uint8 if bits == 8 else np.uint16
+
+    def tiles() -> Iterator[np.ndarray]:
+        for r0, band in frame_bands(exp, step, layout, style=style, quadrature=quadrature, band_rows=tile):
+            q = _quantise(band, bits)
+            logger.debug("frame %d: rows %d-%d rendered", step, r0, r0 + len(band))
+            for c0 in range(0, cols, tile):
+                yield q[:, c0 : c0 + tile]
+
+    return write_tiled_tiff(path, layout.shape, tiles(), dtype=dtype, tile=tile, compression=compression,
+                            description=desc)
