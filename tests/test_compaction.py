@@ -315,3 +315,14 @@ def test_force_log_averages_to_the_simulated_forces(row, tmp_path):
     ff = metrics.frame_forces(log, metrics.windows_before_frames(times, duration=30.0))
     F = np.array([exp.piston_force_N(k) for k in range(exp.n_frames)])
     assert np.allclose(ff.mean, F, atol=5e-3, rtol=1e-3)
+
+
+def test_halving_the_mesh_changes_the_grain_averaged_von_mises_measure_by_less_than_1e_3():
+    vm = []
+    for hb, hi in ((0.8, 3.0), (0.4, 1.5)):
+        e = simulate(ExperimentSpec(**{**ROW, "boundary_spacing_mm": hb, "mesh_size_mm": hi}))
+        assert all(s.converged for s in e.solver)
+        soft = [g for g in range(e.n_particles) if e.kinds[g] == "soft"]
+        vm.append(e.grain_table(e.n_steps)["vm_mean"][soft].mean())
+    assert vm[0] < 1.0 and vm[1] < 1.0
+    assert abs(vm[0] - vm[1]) < 1e-3

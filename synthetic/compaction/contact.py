@@ -12,11 +12,15 @@ geometric stiffness; the forces (the gradient) are exact, so the equilibrium is 
 
 Contact pairs
     soft-soft
-        Node-to-segment, two passes (each grain's boundary nodes against the other's boundary polygon), each
-        node weighted by its tributary boundary length ``w`` (half its two reference edges). The gap is the
-        distance to the line of the closest edge along that edge's normal; where the closest point is a
-        vertex, the line of one of its two edges (`polygon_pass`), never the vertex-to-node direction:
-        ``c = k w``, ``k`` the penalty in N/mm^3 (MPa/mm), so the contact pressure is ``k |g|``.
+        Node-to-curve, one pass: the boundary nodes of the grain of higher index against the Catmull-Rom
+        curve through the other grain's boundary nodes (`polygon_pass`; C1, so a node sliding along it meets
+        no facet kinks: a polygonal master gives a washboard of tangential forces that Newton cannot settle).
+        Each node is weighted by its tributary boundary length ``w`` (half its two reference edges):
+        ``c = k w``, ``k`` the penalty in N/mm^3 (MPa/mm), so the contact pressure is ``k |g|``. (Two passes
+        over-constrain the contact: two curves through two node sets cannot both hold the other's nodes, and
+        the iterations chatter; the second pass is computed for the truth's contact lengths only.) The master
+        grain's nodes may stand inside the slave's polygon by at most the sagitta of its edges, ``h^2 / (8 R)``
+        (about 3 um for h = 0.5 mm, R = 10 mm), and only where the slave is convex there.
     soft-rigid
         The soft grain's nodes against the rigid grain's exact circle, ``g = |s - c| - R`` (one pass: the
         circle is exact, so no pass from the rigid side is needed, and a circle applies no torque).

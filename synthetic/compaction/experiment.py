@@ -25,13 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from synthetic.compaction.mesh import DiskMesh, disk_mesh
-from synthetic.compaction.packing import LOOSE_FILL, grain_kinds_and_radii, jammed_packing
+from synthetic.compaction.packing import grain_kinds_and_radii, jammed_packing
 from synthetic.compaction.solver import (
-    RIGID_RIGID,
-    RIGID_WALL,
-    SOFT_RIGID,
-    SOFT_SOFT,
-    SOFT_WALL,
     Packing,
     System,
 )
@@ -484,7 +479,7 @@ def _build_system(spec: ExperimentSpec, packing: Packing, meshes: dict[int, Disk
     soft = {g: m for g, m in meshes.items() if packing.kinds[g] == "soft"}
     return System(packing, soft, mu=spec.E0_MPa / 3.0, penalty=spec.penalty_N_mm3,
                   point_penalty=spec.point_penalty_N_mm2, height=spec.grain_height_mm,
-                  margin=max(1.5, 4 * spec.boundary_spacing_mm), project=bool(__import__("os").environ.get("PROJ")))
+                  margin=max(1.5, 4 * spec.boundary_spacing_mm), project=False)
 
 
 def _walls_of_steps(spec: ExperimentSpec, jam_walls: np.ndarray) -> np.ndarray:
@@ -510,10 +505,10 @@ def _predict(system: System, pos: np.ndarray, prev: np.ndarray | None, walls_pre
     candidates = [pos, squeeze]
     if prev is not None:
         candidates.append(pos + (pos - prev))
-        candidates.append(squeeze + (pos - prev) - (pos - prev).mean(axis=0) * 0)
+        candidates.append(squeeze + (pos - prev))
     energies = [system.energy(c, walls) for c in candidates]
     best = int(np.argmin(energies))
-    logger.debug("predictor: energies %s, chose %d", ["%.4g" % e for e in energies], best)
+    logger.debug("predictor: energies %s, chose %d", [f"{e:.4g}" for e in energies], best)
     return candidates[best]
 
 

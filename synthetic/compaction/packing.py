@@ -87,7 +87,7 @@ def _fire(pos, r, walls, e_tol, f_tol, max_iter):
     v = np.zeros_like(x)
     dt, dt_max, alpha, n_pos = 0.1, 1.0, 0.1, 0
     e, g = _overlap_energy(x, r, walls)
-    for it in range(max_iter):
+    for it in range(max_iter):  # noqa: B007 (the count is returned)
         if e < e_tol or np.max(np.abs(g)) < f_tol:
             break
         f = -g

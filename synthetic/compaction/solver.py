@@ -5,17 +5,25 @@ State and unknowns
     grain. The box walls are prescribed (the piston is displacement controlled), so the equilibrium of a step
     is a minimum of the total energy ``elastic + contact`` over the points' positions.
 Newton step
-    Gradient exact; stiffness = projected element tangents (`synthetic.compaction.material`) + Gauss-Newton
-    contact stiffness (`synthetic.compaction.contact`), positive semi-definite. Its null space (a rattler
-    with no contact, the rotation of a free soft grain) is regularised by Levenberg-Marquardt damping
-    ``lambda D`` (``D`` the stiffness diagonal with a floor); ``lambda`` shrinks after full steps and grows
-    after cut ones, and since the gradient goes to zero at convergence the damping moves only the path,
-    not the equilibrium: among equal-energy states it keeps the one closest to the previous step.
-    Backtracking line search (Armijo) on the energy; near convergence, where the energy decrease is below
-    its rounding, a step is accepted when it lowers the largest residual force.
+    Gradient exact; stiffness = exact element tangents (`synthetic.compaction.material`; the positive
+    semi-definite projection is available but stiffens the rotation of every compressed grain, so that the
+    last iterations creep instead of converging) + exact contact term stiffness (Gauss-Newton part plus the
+    turn of the normal, `synthetic.compaction.contact`). The Newton model is piecewise quadratic: the
+    contact terms predicted to act after the step (linearised gap) are in the model and the step is solved
+    again until that prediction settles (semi-smooth Newton; without it each new contact costs a few damped
+    iterations). Levenberg-Marquardt damping ``lambda D`` (``D`` the stiffness diagonal with a floor)
+    regularises the null space (a rattler, the rotation of a free grain) and indefinite states; ``lambda``
+    shrinks after full steps whose energy decrease matches the model and grows otherwise. The step is
+    capped so that no point moves more than 5 % of the smallest radius in one iteration (no tunnelling
+    through a grain). The step length is the root of the directional derivative of the energy in (0, 1]
+    (regula falsi). Since the gradient goes to zero at convergence, the damping moves only the path, not
+    the equilibrium.
 Convergence
     Largest residual force on any point (N, for the grain height) at most ``tolerance`` times the piston
-    force, or ``force_floor`` N when the piston force is smaller (before jamming).
+    force, or ``force_floor`` N when the piston force is smaller (before jamming). A frictionless packing
+    past jamming rearranges at every step (chains of two-contact grains buckle, grains slide) and the
+    Newton path through those rearrangements can be long: a step that has not converged within
+    ``max_iterations`` is returned as is, flagged, with its residual.
 Linear solves
     Sparse direct (SuperLU, minimum degree ordering on A^T + A, symmetric mode): each grain is a diagonal
     block and contacts couple a few boundary nodes, so the factor fill stays per grain.
@@ -33,7 +41,6 @@ from numba import njit
 from scipy.sparse.linalg import splu
 
 from synthetic.compaction.contact import (
-    WALLS,
     assemble_contacts,
     circle_pass,
     model_contacts,
@@ -151,7 +158,7 @@ class System:
         self.local[self.rigid] = np.arange(len(self.rigid))
         X, tri, grad, area, bnode, bstart, bcount, w, nstart = [], [], [], [], [], [], [], [], []
         off = 0
-        for s, g in enumerate(self.soft):
+        for g in self.soft:
             m = meshes[int(g)]
             X.append(m.nodes + packing.centers[g])
             tri.append(m.elements + off)

@@ -1,0 +1,112 @@
+"""Cost and truth of the mechanical compaction experiment (synthetic.compaction) for kappa = 0, 0.5 and 1.
+
+Prints, per experiment, the solver's cost (per step and per grain, Newton iterations, factorisations,
+largest penetration, residual against its tolerance) and the truth's observables per step; then the
+letter's phenomena on the truth (jamming point at 1 kPa, Z - Z_J = k (phi - phi_J)^alpha, <a> against P,
+<l> against phi - phi_J, <vm>) and the rendering rate of one 4 px/mm frame; and the machine.
+
+    PYTHONPATH=. python bench/bench_compaction.py            # 40 grains, 30 steps, kappa = 0, 0.5, 1
+    PYTHONPATH=. python bench/bench_compaction.py --quick    # 12 grains, 10 steps
+    PYTHONPATH=. python bench/bench_compaction.py --grains 100 --steps 60 --box 270 202 --kappa 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+
+import numpy as np
+
+import metrics
+from bench._common import machine, table
+from synthetic.compaction import ExperimentSpec, simulate
+
+
+def _fits(s: dict) -> dict:
+    out = {}
+    try:
+        jam = metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=1e3)
+    except ValueError as err:
+        return {"jamming": f"not fitted: {err}"}
+    out["jamming"] = f"phi_J = {jam.phi_J:.4f}, Z_J = {jam.Z_J:.2f} (step {jam.index})"
+    past = slice(jam.index, None)
+    dphi = s["phi"][past] - jam.phi_J
+    try:
+        f = metrics.fit_power_law(dphi, s["Z"][past] - jam.Z_J)
+        out["coordination"] = f"alpha = {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}, k = {f['k']:.2f}"
+    except ValueError as err:
+        out["coordination"] = f"not fitted: {err}"
+    for name, x, y in (("asphericity_vs_P", s["P"][past], s["asphericity_soft"][past]),
+                       ("contact_length_vs_dphi", dphi, s["rel_contact_length"][past])):
+        try:
+            f = metrics.fit_linear(x, y)
+            out[name] = f"slope {f['slope']:.3g} +- {f.stderr['slope']:.2g}"
+        except ValueError as err:
+            out[name] = f"not fitted: {err}"
+    out["vm_mean_soft last"] = f"{s['vm_mean_soft'][-1]:.5f}"
+    return out
+
+
+def run(kappa: float, args) -> None:
+    spec = ExperimentSpec(kappa=kappa, n_particles=args.grains, box_mm=tuple(args.box), n_steps=args.steps,
+                          seed=args.seed, max_iterations=args.max_iterations)
+    t = time.perf_counter()
+    exp = simulate(spec, cache_dir=args.cache)
+    wall = time.perf_counter() - t
+    s = exp.summary()
+    rows = []
+    for k in range(exp.n_frames):
+        st = exp.solver[k]
+        rows.append({"step": k, "piston_mm": exp.box_mm(k)[1], "force_N": s["force"][k], "P_Pa": s["P"][k],
+                     "phi": s["phi"][k], "Z": s["Z"][k], "Z_nr": s["Z_no_rattlers"][k],
+                     "n_c": int(s["n_contacts"][k]), "l": s["rel_contact_length"][k], "vm": s["vm_mean_soft"][k],
+                     "vm_std": s["vm_std_soft"][k], "a": s["asphericity_soft"][k], "its": st.iterations,
+                     "fact": st.factorizations, "res_N": st.residual_N, "tol_N": st.tolerance_N,
+                     "pen_um": 1e3 * st.max_penetration_mm, "s": st.seconds, "ok": "yes" if st.converged else "NO"})
+    cols = [("step", "d"), ("piston_mm", ".2f"), ("force_N", ".4g"), ("P_Pa", ".4g"), ("phi", ".4f"), ("Z", ".2f"),
+            ("Z_nr", ".2f"), ("n_c", "d"), ("l", ".4f"), ("vm", ".5f"), ("vm_std", ".2e"), ("a", ".5f"),
+            ("its", "d"), ("fact", "d"), ("res_N", ".2g"), ("tol_N", ".2g"), ("pen_um", ".3f"), ("s", ".2f"),
+            ("ok", "s")]
+    secs = np.array([st.seconds for st in exp.solver])
+    print(f"\n## kappa = {kappa}: {exp.n_particles} grains ({exp.kinds.count('soft')} soft), "
+          f"{exp.system.n_dof} dof, {exp.n_frames} frames")
+    print(f"simulation {exp.seconds:.1f} s (packing {exp.packing_seconds:.1f} s; this call {wall:.1f} s, cached: "
+          f"{wall < 0.5 * exp.seconds}); per step {secs.mean():.2f} s, per grain and step "
+          f"{secs.mean() / exp.n_particles:.3f} s; Newton iterations per step {np.mean([r['its'] for r in rows]):.1f}; "
+          f"unconverged steps {sum(r['ok'] == 'NO' for r in rows)}; largest penetration "
+          f"{max(r['pen_um'] for r in rows):.3f} um")
+    print(table(rows, cols))
+    for name, text in _fits(s).items():
+        print(f"- {name}: {text}")
+    layout = exp.layout(px_per_mm=4.0)
+    exp.render(exp.n_steps, layout)  # compile
+    t = time.perf_counter()
+    exp.render(exp.n_steps, layout)
+    dt = time.perf_counter() - t
+    print(f"- render: one {layout.shape[1]} x {layout.shape[0]} frame at 4 px/mm (quadrature 2) in {dt:.2f} s, "
+          f"{layout.shape[0] * layout.shape[1] / dt / 1e6:.2f} Mpx/s")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="12 grains, 10 steps")
+    p.add_argument("--grains", type=int, default=40)
+    p.add_argument("--steps", type=int, default=30)
+    p.add_argument("--box", type=float, nargs=2, default=(170.0, 130.0))
+    p.add_argument("--kappa", type=float, nargs="*", default=[0.0, 0.5, 1.0])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-iterations", type=int, default=80)
+    p.add_argument("--cache", default=None, help="cache folder of simulated experiments")
+    args = p.parse_args()
+    if args.quick:
+        args.grains, args.steps, args.box = 12, 10, (110.0, 80.0)
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    print(f"# bench_compaction: {machine()}")
+    print("(timings are noisy: the machine is shared)")
+    for kappa in args.kappa:
+        run(kappa, args)
+
+
+if __name__ == "__main__":
+    main()
