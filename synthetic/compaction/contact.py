@@ -301,6 +301,43 @@ def penalty(g, c, eps):
     return 0.5 * c * x * x + c * eps * eps / 6.0, -c * x, c
 
 
+@njit(cache=True, inline="always")
+def _gather(pts, grad, s, de, g, dof, vec):
+    """Add term s's force ``de dg/dx`` to ``g`` and write its degrees of freedom (-1: none) and ``dg/dx``."""
+    for q in range(pts.shape[1]):
+        p = pts[s, q]
+        for i in range(2):
+            if p >= 0:
+                dof[2 * q + i] = 2 * p + i
+                vec[2 * q + i] = grad[s, q, i]
+                g[2 * p + i] += de * grad[s, q, i]
+            else:
+                dof[2 * q + i] = -1
+                vec[2 * q + i] = 0.0
+
+
+@njit(cache=True, inline="always")
+def _emit(dof, vec, de, d2e, hess, h, rows, cols, vals, k):
+    """Write a term's stiffness ``E'' dg dg^T + E' d2g`` (``d2g = hess[h]`` when ``h >= 0``) as COO entries
+    from position k (zeros on the unused degrees of freedom); returns the next position."""
+    nd = dof.shape[0]
+    for a in range(nd):
+        for b in range(nd):
+            if dof[a] >= 0 and dof[b] >= 0:
+                rows[k] = dof[a]
+                cols[k] = dof[b]
+                v = d2e * vec[a] * vec[b]
+                if h >= 0:
+                    v += de * hess[h, a, b]
+                vals[k] = v
+            else:
+                rows[k] = 0
+                cols[k] = 0
+                vals[k] = 0.0
+            k += 1
+    return k
+
+
 @njit(cache=True)
 def assemble_contacts(gap, pts, grad, coef, n_dof, want_tangent, eps, hidx, hess):
     """Energy, gradient (n_dof,) and stiffness (COO rows, cols, values) of the contact terms.
@@ -332,31 +369,9 @@ def assemble_contacts(gap, pts, grad, coef, n_dof, want_tangent, eps, hidx, hess
             continue
         e, de, d2e = penalty(gap[s], coef[s], eps)
         energy += e
-        for q in range(npt):
-            p = pts[s, q]
-            for i in range(2):
-                if p >= 0:
-                    dof[2 * q + i] = 2 * p + i
-                    vec[2 * q + i] = grad[s, q, i]
-                    g[2 * p + i] += de * grad[s, q, i]
-                else:
-                    dof[2 * q + i] = -1
-                    vec[2 * q + i] = 0.0
+        _gather(pts, grad, s, de, g, dof, vec)
         if want_tangent:
-            for a in range(nd):
-                for b in range(nd):
-                    if dof[a] >= 0 and dof[b] >= 0:
-                        rows[k] = dof[a]
-                        cols[k] = dof[b]
-                        v = d2e * vec[a] * vec[b]
-                        if hidx[s] >= 0:
-                            v += de * hess[hidx[s], a, b]
-                        vals[k] = v
-                    else:
-                        rows[k] = 0
-                        cols[k] = 0
-                        vals[k] = 0.0
-                    k += 1
+            k = _emit(dof, vec, de, d2e, hess, hidx[s], rows, cols, vals, k)
     return energy, g, rows, cols, vals
 
 
@@ -390,30 +405,8 @@ def model_contacts(gap, pts, grad, coef, n_dof, eps, hidx, hess, mask):
             h = hidx[s]
         else:
             de, d2e, h = coef[s] * gap[s], coef[s], -1
-        for q in range(npt):
-            p = pts[s, q]
-            for i in range(2):
-                if p >= 0:
-                    dof[2 * q + i] = 2 * p + i
-                    vec[2 * q + i] = grad[s, q, i]
-                    g[2 * p + i] += de * grad[s, q, i]
-                else:
-                    dof[2 * q + i] = -1
-                    vec[2 * q + i] = 0.0
-        for a in range(nd):
-            for b in range(nd):
-                if dof[a] >= 0 and dof[b] >= 0:
-                    rows[k] = dof[a]
-                    cols[k] = dof[b]
-                    v = d2e * vec[a] * vec[b]
-                    if h >= 0:
-                        v += de * hess[h, a, b]
-                    vals[k] = v
-                else:
-                    rows[k] = 0
-                    cols[k] = 0
-                    vals[k] = 0.0
-                k += 1
+        _gather(pts, grad, s, de, g, dof, vec)
+        k = _emit(dof, vec, de, d2e, hess, h, rows, cols, vals, k)
     return g, rows, cols, vals
 
 

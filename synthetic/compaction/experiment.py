@@ -185,19 +185,6 @@ class ExperimentSpec:
         return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-@dataclass(frozen=True)
-class SolverStep:
-    """Solver figures of one step (``max_penetration_mm``: deepest active node or point contact)."""
-
-    iterations: int
-    factorizations: int
-    residual_N: float
-    tolerance_N: float
-    seconds: float
-    converged: bool
-    max_penetration_mm: float
-
-
 @dataclass(eq=False)
 class Experiment:
     """A simulated experiment: the exact state of every grain at every step (build with `simulate`).
@@ -217,7 +204,9 @@ class Experiment:
         Force of the grains on each wall.
     contacts_raw : list of dict
         Per step, the solver's contact status (see `synthetic.compaction.truth.contact_report`).
-    solver : list of SolverStep
+    solver : list of `synthetic.compaction.solver.StepStats`
+        Per step: Newton iterations, factorisations, residual and tolerance (N), seconds, converged, deepest
+        penetration of an active term (mm).
     packing_seconds, seconds : float
         Time of the packing and of the whole simulation.
     """
@@ -586,8 +575,7 @@ def simulate(
         positions.append(pos.copy())
         forces.append(rep["wall_forces_N"])
         reports.append(rep)
-        stats.append(SolverStep(st.iterations, st.factorizations, st.residual_N, st.tolerance_N, st.seconds,
-                                st.converged, rep["max_penetration_mm"]))
+        stats.append(dataclasses.replace(st, max_penetration_mm=rep["max_penetration_mm"]))
         msg = (f"step {k}/{spec.n_steps}: piston {walls[k, p]:.2f} mm, force {rep['wall_forces_N'][p]:.4g} N, "
                f"{st.iterations} iterations, {st.seconds:.2f} s, residual {st.residual_N:.2g} N")
         if progress is True:

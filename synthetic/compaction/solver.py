@@ -97,6 +97,21 @@ class ContactTerms:
         return term_forces(self.gap, self.coef, self.eps)
 
 
+def _wall_terms(xy: np.ndarray, point: np.ndarray, radius, walls: np.ndarray, margin: float):
+    """Contact terms of points (nodes, or centres of circles of ``radius``) within ``margin`` of each wall:
+    yields (gaps, points (k, 5), gap gradients (k, 5, 2), indices into ``xy``, wall index)."""
+    for wi, (axis, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
+        g = sign * (xy[:, axis] - walls[wi]) - radius
+        k = np.nonzero(g < margin)[0]
+        if len(k) == 0:
+            continue
+        pts = np.full((len(k), 5), -1, np.int64)
+        pts[:, 0] = point[k]
+        grad = np.zeros((len(k), 5, 2))
+        grad[:, 0, axis] = sign
+        yield g[k], pts, grad, k, wi
+
+
 @dataclass
 class StepStats:
     """Cost and quality of one solve."""
@@ -107,6 +122,7 @@ class StepStats:
     tolerance_N: float
     seconds: float
     converged: bool
+    max_penetration_mm: float = 0.0
 
 
 @njit(cache=True)
@@ -226,6 +242,18 @@ class System:
         reach[self.rigid] = self.rigid_radius
         return centre, reach
 
+    def _node_slots(self, ii: np.ndarray, jj: np.ndarray):
+        """Output slots of node passes: soft grains ``ii`` (slaves) against grains ``jj``, one slot per slave
+        boundary node: (pairs in local indices, slots per pair, first slot, gap, points, gradient arrays,
+        node position along the slave boundary, stiffness ``k w``)."""
+        pairs = np.column_stack([self.local[ii], self.local[jj]]).astype(np.int64)
+        cnt = self.bcount[pairs[:, 0]]
+        slot0 = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
+        S = int(cnt.sum())
+        node = np.concatenate([np.arange(c) for c in cnt])
+        coef = self.penalty * self.weight[self.bstart[pairs[:, 0]].repeat(cnt) + node]
+        return pairs, cnt, slot0, np.empty(S), np.empty((S, 5), np.int64), np.empty((S, 5, 2)), node, coef
+
     def contacts(self, pos: np.ndarray, walls: np.ndarray, *, margin: float | None = None,
                  both_passes: bool = False) -> ContactTerms:
         """Every contact term within ``margin`` (default the system's) at positions ``pos``; ``both_passes``
@@ -239,52 +267,32 @@ class System:
         is_soft = np.zeros(n, bool)
         is_soft[self.soft] = True
         parts = []
-        # soft-soft, both passes
+        # soft-soft
         ss = near & is_soft[:, None] & is_soft[None, :]
         if not both_passes:  # one pass: the grain of higher index is the slave
             ss = np.tril(ss, -1)
         ii, jj = np.nonzero(ss)
         if len(ii):
-            pairs = np.column_stack([self.local[ii], self.local[jj]]).astype(np.int64)
-            cnt = self.bcount[pairs[:, 0]]
-            slot0 = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
-            S = int(cnt.sum())
-            gap, pts, grad = np.empty(S), np.empty((S, 5), np.int64), np.empty((S, 5, 2))
-            tpar = np.empty(S)
+            pairs, cnt, slot0, gap, pts, grad, node, coef = self._node_slots(ii, jj)
+            tpar = np.empty(len(gap))
             cs = np.ascontiguousarray(centre[self.soft])
             polygon_pass(pos, self.bnode, self.bstart, self.bcount, pairs, cs, reach[self.soft], margin,
                          slot0, gap, pts, grad, tpar)
-            node = np.concatenate([np.arange(c) for c in cnt])
-            parts.append((gap, pts, grad, self.penalty * self.weight[self.bstart[pairs[:, 0]].repeat(cnt) + node],
-                          SOFT_SOFT, ii.repeat(cnt), jj.repeat(cnt), node, tpar))
+            parts.append((gap, pts, grad, coef, SOFT_SOFT, ii.repeat(cnt), jj.repeat(cnt), node, tpar))
         # soft-rigid (soft nodes against the circle)
         ii, jj = np.nonzero(near & is_soft[:, None] & ~is_soft[None, :])
         if len(ii):
-            pairs = np.column_stack([self.local[ii], self.local[jj]]).astype(np.int64)
-            cnt = self.bcount[pairs[:, 0]]
-            slot0 = np.concatenate([[0], np.cumsum(cnt)[:-1]]).astype(np.int64)
-            S = int(cnt.sum())
-            gap, pts, grad = np.empty(S), np.empty((S, 5), np.int64), np.empty((S, 5, 2))
+            pairs, cnt, slot0, gap, pts, grad, node, coef = self._node_slots(ii, jj)
             circle_pass(pos, self.bnode, self.bstart, self.bcount, pairs, self.rigid_point, self.rigid_radius,
                         margin, slot0, gap, pts, grad)
-            node = np.concatenate([np.arange(c) for c in cnt])
-            parts.append((gap, pts, grad, self.penalty * self.weight[self.bstart[pairs[:, 0]].repeat(cnt) + node],
-                          SOFT_RIGID, ii.repeat(cnt), jj.repeat(cnt), node))
+            parts.append((gap, pts, grad, coef, SOFT_RIGID, ii.repeat(cnt), jj.repeat(cnt), node))
         # soft-wall
         if len(self.bnode):
             bp = pos[self.bnode]
             grain_of = self.soft.repeat(self.bcount)
             node_of = np.concatenate([np.arange(c) for c in self.bcount])
-            for wi, (axis, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
-                g = sign * (bp[:, axis] - walls[wi])
-                k = np.nonzero(g < margin)[0]
-                if len(k) == 0:
-                    continue
-                pts = np.full((len(k), 5), -1, np.int64)
-                pts[:, 0] = self.bnode[k]
-                grad = np.zeros((len(k), 5, 2))
-                grad[:, 0, axis] = sign
-                parts.append((g[k], pts, grad, self.penalty * self.weight[k], SOFT_WALL, grain_of[k],
+            for g_, pts, grad, k, wi in _wall_terms(bp, self.bnode, 0.0, walls, margin):
+                parts.append((g_, pts, grad, self.penalty * self.weight[k], SOFT_WALL, grain_of[k],
                               np.full(len(k), wi), node_of[k]))
         # rigid-rigid and rigid-wall point contacts
         if len(self.rigid):
@@ -301,16 +309,8 @@ class System:
                 gap = dist - self.rigid_radius[ii] - self.rigid_radius[jj]
                 parts.append((gap, pts, grad, np.full(len(ii), self.point_penalty), RIGID_RIGID,
                               self.rigid[ii], self.rigid[jj], np.full(len(ii), -1)))
-            for wi, (axis, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
-                g = sign * (cp[:, axis] - walls[wi]) - self.rigid_radius
-                k = np.nonzero(g < margin)[0]
-                if len(k) == 0:
-                    continue
-                pts = np.full((len(k), 5), -1, np.int64)
-                pts[:, 0] = self.rigid_point[k]
-                grad = np.zeros((len(k), 5, 2))
-                grad[:, 0, axis] = sign
-                parts.append((g[k], pts, grad, np.full(len(k), self.point_penalty), RIGID_WALL, self.rigid[k],
+            for g_, pts, grad, k, wi in _wall_terms(cp, self.rigid_point, self.rigid_radius, walls, margin):
+                parts.append((g_, pts, grad, np.full(len(k), self.point_penalty), RIGID_WALL, self.rigid[k],
                               np.full(len(k), wi), np.full(len(k), -1)))
         if not parts:
             z = np.zeros(0)

@@ -336,7 +336,8 @@ def save_experiment(exp, path: str | Path) -> Path:
 
 def load_experiment(path: str | Path, spec=None):
     """Read an experiment written by `save_experiment` (``spec``: checked against the stored one)."""
-    from synthetic.compaction.experiment import Experiment, ExperimentSpec, SolverStep
+    from synthetic.compaction.experiment import Experiment, ExperimentSpec
+    from synthetic.compaction.solver import StepStats
 
     with np.load(path, allow_pickle=False) as z:
         stored = json.loads(str(z["spec"]))
@@ -344,7 +345,7 @@ def load_experiment(path: str | Path, spec=None):
         if spec is not None and sp != spec:
             raise ValueError(f"{path}: holds another spec than the one asked for")
         n_frames = len(z["walls_mm"])
-        solver = [SolverStep(int(z["solver_iterations"][k]), int(z["solver_factorizations"][k]),
+        solver = [StepStats(int(z["solver_iterations"][k]), int(z["solver_factorizations"][k]),
                              float(z["solver_residual_N"][k]), float(z["solver_tolerance_N"][k]),
                              float(z["solver_seconds"][k]), bool(z["solver_converged"][k]),
                              float(z["solver_max_penetration_mm"][k])) for k in range(n_frames)]
