@@ -93,7 +93,7 @@ def main() -> None:
     p.add_argument("--quick", action="store_true", help="12 grains, 10 steps")
     p.add_argument("--grains", type=int, default=40)
     p.add_argument("--steps", type=int, default=30)
-    p.add_argument("--box", type=float, nargs=2, default=(170.0, 130.0))
+    p.add_argument("--box", type=float, nargs=2, default=(230.0, 150.0))
     p.add_argument("--kappa", type=float, nargs="*", default=[0.0, 0.5, 1.0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iterations", type=int, default=80)

@@ -6,6 +6,27 @@ previous one (`synthetic.compaction.solver`). The result, an `Experiment`, holds
 every step, the wall forces and the solver's contact status; the truth derived from it (geometry,
 observables, contacts) is in `synthetic.compaction.truth`, the frames in `synthetic.compaction.render`.
 
+The model, and why
+    - Soft grains: P1 triangles, plane-stress incompressible neo-Hookean (`synthetic.compaction.material`):
+      the grains are free cylinders on oiled glass, so plane stress; incompressibility is exact through the
+      out-of-plane stretch, so no locking and no pressure field; the in-plane area shrinks under load,
+      which is why the letter's von Mises measure of C falls below 1.
+    - Rigid grains: rigid disks (E = 1.2 GPa against 0.45 MPa: no visible strain, C = I exactly); their
+      contacts use the exact circle, frictionless, so they translate and never turn (2 degrees of freedom).
+    - Contacts: frictionless penalty (`synthetic.compaction.contact`), node-to-curve for soft grains, point
+      contacts for rigid ones; the penetration stays below a micrometre except for rigid grains pressed
+      against each other past jamming (kappa = 0), where the point penalty is the only compliance left.
+    - Quasi-static: each step minimises the total energy from the previous state (frictionless, so there is
+      no path dependence within a step), with the piston displacement-controlled; gravity acts out of the
+      plane (the grains lie on the scanner) and is left out.
+    - Initial packing: random sequential addition, then the piston squeezes the frictionless rigid disks to
+      their jamming point; step 0 has the piston ``steps_before_contact`` steps before it.
+Known limit
+    A frictionless packing past jamming rearranges at every step (chains buckle, grains slide), and the
+    damped Newton solver can take longer than ``max_iterations`` to follow the rearrangement: such a step is
+    kept, logged and flagged (``solver[k].converged``, ``residual_N``); `bench/bench_compaction.py` prints the
+    figures. Small, ordered packings converge in tens of iterations (the tests).
+
 Coordinates are mm in the box frame: the box's lower corner is the origin, ``x`` to the right and ``y`` down
 (the frame's orientation, so the mm -> px map is a scale and a shift, `synthetic.compaction.render.Layout`).
 Forces are N for the grain height (``grain_height_mm``), stresses Pa.
@@ -422,13 +443,18 @@ class Experiment:
 
         return make_layout(self.box_mm(0), px_per_mm=px_per_mm, margin_mm=margin_mm)
 
-    def render(self, step: int, layout, *, bits: int | None = 8, style=None, quadrature: int = 2,
-               noise: bool = True) -> np.ndarray:
-        """Frame ``step`` (`synthetic.compaction.render.render_frame`)."""
-        from synthetic.compaction.render import render_frame
+    def render(self, step: int, layout, *, bits: int | None = 8, style=None, noise: float | None = None,
+               quadrature: int = 2) -> np.ndarray:
+        """Frame ``step`` (`synthetic.compaction.render.render_frame`): ``bits`` 8, 16 or None (float),
+        ``style`` a `synthetic.compaction.render.RenderStyle` (grey levels, speckle, background, noise),
+        ``noise`` (grey levels) overriding the style's, ``quadrature`` samples per pixel axis."""
+        from synthetic.compaction.render import RenderStyle, render_frame
 
         self._check(0, step)
-        return render_frame(self, step, layout, style=style, bits=bits, quadrature=quadrature, noise=noise)
+        style = style or RenderStyle()
+        if noise is not None:
+            style = dataclasses.replace(style, noise=float(noise))
+        return render_frame(self, step, layout, style=style, bits=bits, quadrature=quadrature)
 
     def write_frames(self, out_dir, layout, *, bits: int = 8, style=None, quadrature: int = 2,
                      compression: str | None = None, steps=None) -> list[Path]:
