@@ -212,6 +212,9 @@ def test_exact_fields_and_boundary(row):
     assert np.isnan(exp.displacement_px(soft, np.array([[-100.0, -100.0]]), k, layout)).all()
     b = exp.boundary_px(soft, k, layout)
     assert metrics.polygon_area(b) == pytest.approx(exp.grain_table(k)["area_mm2"][soft] * 16, rel=1e-12)
+    ms = exp.metrics_settings(layout)
+    box = metrics.Box(*ms["box"]).with_piston(ms["box"][1] - k * ms["piston_step"])
+    assert box.area == pytest.approx(16 * np.prod(np.diff(np.reshape(exp.box_mm(k), (2, 2)), axis=1)), rel=1e-12)
 
 
 # ------------------------------------------------------------------------------------------- rendering

@@ -436,6 +436,15 @@ class Experiment:
 
         return force_log(self, **options)[2]
 
+    def metrics_settings(self, layout) -> dict:
+        """A run's ``[metrics]`` settings for these frames: ``box`` (px at step 0), ``piston_wall``,
+        ``piston_step`` (px per frame), ``pixel_size_mm``, ``grain_height_mm``, ``piston_length_mm``."""
+        x0, x1, y0, y1 = self.box_mm(0)
+        lo, hi = layout.to_px(np.array([x0, y0])), layout.to_px(np.array([x1, y1]))
+        return {"box": [float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])], "piston_wall": self.spec.piston_wall,
+                "piston_step": self.spec.piston_step_mm * layout.px_per_mm, "pixel_size_mm": 1.0 / layout.px_per_mm,
+                "grain_height_mm": self.spec.grain_height_mm, "piston_length_mm": self.piston_length_mm()}
+
     # --------------------------------------------------------------------------------------------- frames
     def layout(self, px_per_mm: float = 4.0, margin_mm: float = 4.0):
         """Frame layout around the box at step 0 (`synthetic.compaction.render.make_layout`)."""
