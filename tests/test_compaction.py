@@ -100,7 +100,8 @@ def _disk_between_plates(delta, *, hb=0.1):
     R = 10.0
     pk = Packing(kinds=("soft",), centers=np.array([[50.0, R]]), radii=np.array([R]))
     m = disk_mesh(R, boundary_spacing=hb, mesh_size=1.0, grading=0.1)
-    s = System(pk, {0: m}, mu=MU, penalty=1000.0, point_penalty=2e4, height=15.0)
+    spec = ExperimentSpec()  # the experiment's contact stiffness
+    s = System(pk, {0: m}, mu=MU, penalty=spec.penalty_N_mm3, point_penalty=spec.point_penalty_N_mm2, height=15.0)
     walls = np.array([0.0, 100.0, delta / 2, 2 * R - delta / 2])
     pos, st = s.solve(s.X0.copy(), walls, piston=3, tolerance=1e-6, force_floor=1e-3, max_iterations=100)
     return s, pos, walls, st, R, m
@@ -156,7 +157,9 @@ def test_row_experiment_converges_and_its_physics_holds(row):
         w = exp.wall_forces_N[k]
         # the force balance on the box closes to the residual forces
         assert abs(w[0] - w[1]) <= exp.system.n_points * exp.solver[k].tolerance_N
-        assert exp.solver[k].max_penetration_mm < 1e-3  # far below a 2400 dpi pixel (10.6 um)
+        # a third of a 2400 dpi pixel (10.6 um) at most: the penetration is the contact pressure over the
+        # penalty (ExperimentSpec.penalty_N_mm3), up to 2.1 um here
+        assert exp.solver[k].max_penetration_mm < 10.6e-3 / 3
     k = exp.n_steps
     for g in range(exp.n_particles):
         C = np.einsum("eji,ejk->eik", exp.deformation_gradient(g, k), exp.deformation_gradient(g, k))
@@ -329,3 +332,18 @@ def test_halving_the_mesh_changes_the_grain_averaged_von_mises_measure_by_less_t
         vm.append(e.grain_table(e.n_steps)["vm_mean"][soft].mean())
     assert vm[0] < 1.0 and vm[1] < 1.0
     assert abs(vm[0] - vm[1]) < 1e-3
+
+
+def test_a_rigid_packing_ends_at_the_pressure_limit():
+    """kappa = 0 past jamming: only the point penalty deforms, so the experiment ends at the last step with
+    P <= max_pressure_Pa, every kept step converged and the disks' overlaps far below a 2400 dpi pixel."""
+    spec = ExperimentSpec(kappa=0.0, n_particles=12, box_mm=(110.0, 80.0), n_steps=10, seed=0)
+    exp = simulate(spec)
+    assert 1 <= exp.n_steps < spec.n_steps
+    assert exp.positions_mm.shape[0] == exp.n_frames == len(exp.solver) == len(exp.contacts_raw)
+    P = exp.summary()["P"]
+    assert P.max() <= spec.max_pressure_Pa
+    assert all(s.converged for s in exp.solver)
+    assert max(s.max_penetration_mm for s in exp.solver) < 1e-3
+    with pytest.raises(ValueError, match="max_pressure_Pa"):
+        ExperimentSpec(max_pressure_Pa=0.0)

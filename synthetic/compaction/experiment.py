@@ -14,18 +14,19 @@ The model, and why
     - Rigid grains: rigid disks (E = 1.2 GPa against 0.45 MPa: no visible strain, C = I exactly); their
       contacts use the exact circle, frictionless, so they translate and never turn (2 degrees of freedom).
     - Contacts: frictionless penalty (`synthetic.compaction.contact`), node-to-curve for soft grains, point
-      contacts for rigid ones; the penetration stays below a micrometre except for rigid grains pressed
-      against each other past jamming (kappa = 0), where the point penalty is the only compliance left.
+      contacts for rigid ones; the penetration is the contact pressure over the penalty, a few
+      micrometres (a third of a 2400 dpi pixel; ``ExperimentSpec.penalty_N_mm3``). Rigid grains pressed
+      against each other past jamming (kappa = 0, or a rigid chain across the box) have no compliance left
+      but the point penalty: the experiment ends before the pressure passes ``max_pressure_Pa``.
     - Quasi-static: each step minimises the total energy from the previous state (frictionless, so there is
       no path dependence within a step), with the piston displacement-controlled; gravity acts out of the
       plane (the grains lie on the scanner) and is left out.
     - Initial packing: random sequential addition, then the piston squeezes the frictionless rigid disks to
       their jamming point; step 0 has the piston ``steps_before_contact`` steps before it.
-Known limit
-    A frictionless packing past jamming rearranges at every step (chains buckle, grains slide), and the
-    damped Newton solver can take longer than ``max_iterations`` to follow the rearrangement: such a step is
-    kept, logged and flagged (``solver[k].converged``, ``residual_N``); `bench/bench_compaction.py` prints the
-    figures. Small, ordered packings converge in tens of iterations (the tests).
+Convergence
+    A frictionless packing past jamming rearranges at every step (chains buckle, grains slide); a step
+    whose damped Newton iterations reach ``max_iterations`` is kept, logged and flagged
+    (``solver[k].converged``, ``residual_N``); `bench/bench_compaction.py` prints the figures.
 
 Coordinates are mm in the box frame: the box's lower corner is the origin, ``x`` to the right and ``y`` down
 (the frame's orientation, so the mm -> px map is a scale and a shift, `synthetic.compaction.render.Layout`).
@@ -57,7 +58,7 @@ __all__ = ["ExperimentSpec", "Experiment", "simulate", "MAX_FILL", "CODE_VERSION
 logger = logging.getLogger(__name__)
 
 #: bumped whenever the simulation's numbers change: part of the cache key
-CODE_VERSION = 1
+CODE_VERSION = 2
 #: largest area fraction of the (uncompressed) box the grains may take: frictionless bidisperse disks between
 #: walls jam near 0.75-0.80, so more grains than this cannot be placed loosely before the first step
 MAX_FILL = 0.74
@@ -101,16 +102,33 @@ class ExperimentSpec:
     rigid_boundary_spacing_mm : float
         Vertex spacing of the rigid grains' polygons (rendering and geometry; their contacts use the circle).
     penalty_N_mm3 : float
-        Contact stiffness of soft-grain nodes (pressure per unit penetration): 1000 N/mm^3 keeps a 0.1 MPa
-        contact pressure to 0.1 um of penetration.
+        Contact stiffness of soft-grain nodes: contact pressure per unit penetration (N/mm^3 = MPa/mm). At
+        30 N/mm^3 a contact pressure of 0.1 MPa (a fifth of E0, beyond the letter's loads) penetrates by
+        3.3 um, a third of the finest pixel (10.6 um at 2400 dpi); against the elastic indentation of a
+        contact of half-width b (about ``p b / E0``) the penalty adds a compliance of ``E0 / (k b)``
+        (0.75 % at b = 2 mm; the Hertz test holds at this value). A node's stiffness ``k w`` is then
+        100-200 times an element's (``mu``): a penalty of 1000 N/mm^3 left Newton chattering on the active
+        set (no loaded step of a random 40-grain packing converged); 30 converges every step.
     point_penalty_N_mm2 : float
-        Stiffness of rigid-rigid and rigid-wall point contacts per mm of thickness.
+        Stiffness of rigid-rigid and rigid-wall point contacts per mm of thickness: a contact force per
+        thickness ``f`` overlaps by ``f / k`` (a chain at P = `max_pressure_Pa` through a 30 mm grain:
+        ``f = P D`` = 6 N/mm, 0.3 um).
     tolerance : float
         Largest residual force on any node relative to the piston force (`synthetic.compaction.solver`).
+        The frames are rendered from the solved FE state, so the DIC truth is exact whatever the residual;
+        the residual decides only how physical the state is (equilibrium, the force balance on the box, P
+        consistent with the geometry). 1e-3 of the piston force on the largest nodal residual is ample.
     force_floor_N : float
         Reference force of the tolerance while the piston force is below it (before jamming).
     max_iterations : int
         Newton iterations per step before the step is reported unconverged.
+    max_pressure_Pa : float
+        The experiment ends at the last step whose pressure ``P`` is at most this (the frames past it are
+        not simulated: fewer than ``n_steps + 1`` frames). A packing whose rigid grains form a chain across
+        the box past jamming (kappa = 0, or a rigid skeleton) has no compliance left but the point penalty:
+        one more 0.5 mm piston step would press the disks into each other by tens of micrometres at MPa
+        pressures, meaningless for rigid bodies. 200 kPa (0.44 E0) is beyond the soft packings' loads of
+        the letter and keeps rigid overlaps below a micrometre (`point_penalty_N_mm2`).
     """
 
     kappa: float = 0.5
@@ -129,11 +147,12 @@ class ExperimentSpec:
     mesh_size_mm: float = 2.5
     mesh_grading: float = 0.5
     rigid_boundary_spacing_mm: float = 0.1
-    penalty_N_mm3: float = 1000.0
+    penalty_N_mm3: float = 30.0
     point_penalty_N_mm2: float = 2.0e4
-    tolerance: float = 1e-4
+    tolerance: float = 1e-3
     force_floor_N: float = 0.1
     max_iterations: int = 80
+    max_pressure_Pa: float = 2.0e5
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> None:
@@ -164,7 +183,7 @@ class ExperimentSpec:
             bad("piston_wall", f"must be one of {WALLS}")
         for name in ("piston_step_mm", "E0_MPa", "E_rigid_MPa", "grain_height_mm", "boundary_spacing_mm",
                      "mesh_size_mm", "mesh_grading", "rigid_boundary_spacing_mm", "penalty_N_mm3",
-                     "point_penalty_N_mm2", "tolerance", "force_floor_N"):
+                     "point_penalty_N_mm2", "tolerance", "force_floor_N", "max_pressure_Pa"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
                 bad(name, "must be a positive number")
@@ -218,7 +237,8 @@ class Experiment:
     reference_centers_mm : ndarray of shape (N, 2)
     radii_mm : ndarray of shape (N,)
     walls_mm : ndarray of shape (n_steps + 1, 4)
-        ``x_min, x_max, y_min, y_max`` at every step.
+        ``x_min, x_max, y_min, y_max`` at every step (``spec.n_steps + 1`` rows, fewer when the pressure
+        reached ``spec.max_pressure_Pa``).
     positions_mm : ndarray of shape (n_steps + 1, n_points, 2)
         Every soft node and rigid centre (`System` order) at every step.
     wall_forces_N : ndarray of shape (n_steps + 1, 4)
@@ -565,6 +585,8 @@ def simulate(
     Notes
     -----
     Reproducible: the same spec gives the same numbers (the packing is seeded, the solver deterministic).
+    The experiment ends early, at the last step with ``P <= spec.max_pressure_Pa`` (its ``n_steps`` is then
+    below ``spec.n_steps``).
     A step whose Newton iterations reach ``spec.max_iterations`` is logged as a warning and kept (its
     residual is in ``solver``).
     """
@@ -597,6 +619,7 @@ def simulate(
                 jam_walls[p])
     pos = system.X0.copy()
     prev = None
+    span = float(walls[0, 3] - walls[0, 2]) if p < 2 else float(walls[0, 1] - walls[0, 0])  # piston length
     positions, forces, reports, stats = [], [], [], []
     for k in range(spec.n_steps + 1):
         start = _predict(system, pos, prev, walls[k - 1] if k else walls[k], walls[k], spec.piston)
@@ -605,8 +628,14 @@ def simulate(
         if not st.converged:
             logger.warning("compaction: step %d not converged after %d iterations (residual %.3g N > %.3g N)",
                            k, st.iterations, st.residual_N, st.tolerance_N)
+        rep = _report(system, new, walls[k], st.tolerance_N, spec.E_rigid_MPa)
+        pressure = rep["wall_forces_N"][p] / (span * spec.grain_height_mm) * 1e6
+        if k > 0 and pressure > spec.max_pressure_Pa:
+            logger.info("compaction: step %d would reach P = %.4g Pa > max_pressure_Pa = %.4g Pa: the experiment "
+                        "ends at step %d", k, pressure, spec.max_pressure_Pa, k - 1)
+            walls = walls[:k]
+            break
         prev, pos = pos, new
-        rep = _report(system, pos, walls[k], st.tolerance_N, spec.E_rigid_MPa)
         positions.append(pos.copy())
         forces.append(rep["wall_forces_N"])
         reports.append(rep)
