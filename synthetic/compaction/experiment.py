@@ -119,7 +119,20 @@ class ExperimentSpec:
         the residual decides only how physical the state is (equilibrium, the force balance on the box, P
         consistent with the geometry). 1e-3 of the piston force on the largest nodal residual is ample.
     force_floor_N : float
-        Reference force of the tolerance while the piston force is below it (before jamming).
+        Reference force of the tolerance while the piston force is below it (before and near jamming):
+        2 N is P = 0.66 kPa on the letter's 202 mm piston (0.9 kPa on 150 mm), below the 1 kPa where the
+        letter puts jamming. Near jamming the packing is floppy (grains slide between barely loaded
+        contacts) and a residual of a thousandth of a millinewton is not worth the Newton iterations it
+        takes; 1e-3 of the force at the jamming threshold is.
+    contact_smoothing_mm : float
+        Half-width ``eps`` of the smoothing of the contact penalty (`synthetic.compaction.contact.penalty`):
+        the contact pressure ramps in quadratically from a gap of ``+eps`` to a penetration of ``eps``,
+        so the Newton model changes smoothly as nodes enter or leave a contact. 0.02 um: a node at zero gap
+        carries ``k eps / 4`` (0.15 Pa), nothing next to the letter's kPa, so the smoothing does not change
+        the physics; 1 um (a tenth of the finest pixel) converged the quick runs in as many Newton
+        iterations (fewer for kappa = 1, more for kappa = 0.5) but puts 7.5 kPa on a node at zero gap, an
+        interaction range that shifts P near jamming. Contacts and their lengths count the nodes that carry
+        pressure (gap below ``eps``).
     max_iterations : int
         Newton iterations per step before the step is reported unconverged.
     max_pressure_Pa : float
@@ -150,7 +163,8 @@ class ExperimentSpec:
     penalty_N_mm3: float = 30.0
     point_penalty_N_mm2: float = 2.0e4
     tolerance: float = 1e-3
-    force_floor_N: float = 0.1
+    force_floor_N: float = 2.0
+    contact_smoothing_mm: float = 2e-5
     max_iterations: int = 80
     max_pressure_Pa: float = 2.0e5
 
@@ -183,7 +197,8 @@ class ExperimentSpec:
             bad("piston_wall", f"must be one of {WALLS}")
         for name in ("piston_step_mm", "E0_MPa", "E_rigid_MPa", "grain_height_mm", "boundary_spacing_mm",
                      "mesh_size_mm", "mesh_grading", "rigid_boundary_spacing_mm", "penalty_N_mm3",
-                     "point_penalty_N_mm2", "tolerance", "force_floor_N", "max_pressure_Pa"):
+                     "point_penalty_N_mm2", "tolerance", "force_floor_N", "max_pressure_Pa",
+                     "contact_smoothing_mm"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating)) and np.isfinite(v) and v > 0):
                 bad(name, "must be a positive number")
@@ -522,7 +537,7 @@ def _meshes(spec: ExperimentSpec, kinds, radii) -> dict[int, DiskMesh]:
 def _build_system(spec: ExperimentSpec, packing: Packing, meshes: dict[int, DiskMesh]) -> System:
     soft = {g: m for g, m in meshes.items() if packing.kinds[g] == "soft"}
     return System(packing, soft, mu=spec.E0_MPa / 3.0, penalty=spec.penalty_N_mm3,
-                  point_penalty=spec.point_penalty_N_mm2, height=spec.grain_height_mm,
+                  point_penalty=spec.point_penalty_N_mm2, height=spec.grain_height_mm, eps=spec.contact_smoothing_mm,
                   margin=max(1.5, 4 * spec.boundary_spacing_mm), project=False)
 
 

@@ -12,10 +12,11 @@ Newton step
     contact terms predicted to act after the step (linearised gap) are in the model and the step is solved
     again until that prediction settles (semi-smooth Newton; without it each new contact costs a few damped
     iterations). Levenberg-Marquardt damping ``lambda D`` (``D`` the stiffness diagonal with a floor)
-    regularises the null space (a rattler, the rotation of a free grain) and indefinite states; ``lambda``
-    shrinks after full steps whose energy decrease matches the model and grows otherwise. The step is
-    capped so that no point moves more than 5 % of the smallest radius in one iteration (no tunnelling
-    through a grain). The step length is the root of the directional derivative of the energy in (0, 1]
+    regularises the null space (a rattler, the rotation of a free grain) and indefinite states, as a trust
+    region: ``lambda`` grows until ``H + lambda D`` is positive definite (no negative pivot in its
+    symmetric factorisation, Sylvester's law of inertia) and the plain step moves no point more than 5 % of
+    the smallest radius (no tunnelling through a grain; the model step is capped to it too); it shrinks
+    after full steps whose energy decrease matches the model and grows otherwise. The step length is the root of the directional derivative of the energy in (0, 1]
     (regula falsi). Since the gradient goes to zero at convergence, the damping moves only the path, not
     the equilibrium.
 Convergence
@@ -407,19 +408,21 @@ class System:
         wall = (c.kind == SOFT_WALL) | (c.kind == RIGID_WALL)
         return self.height * np.bincount(c.master[wall], weights=f[wall], minlength=4)
 
-    def _model_step(self, g, H, c, g_el, H_el, hidx, hess, damp) -> tuple[np.ndarray, int]:
+    @staticmethod
+    def _factor(A) -> tuple[object, int]:
+        """Sparse LU of the symmetric ``A`` without pivoting (symmetric permutation), and its negative pivots:
+        the number of negative eigenvalues of ``A`` (Sylvester's law of inertia, ``A = L D L^T``)."""
+        lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        return lu, int(np.count_nonzero(lu.U.diagonal() < 0.0))
+
+    def _model_step(self, lu, g, H, c, g_el, H_el, hidx, hess, damp) -> tuple[np.ndarray, int]:
         """Newton step of the piecewise-quadratic model: the terms predicted to act after the step (linearised
         gap below ``eps``) are in the model, re-solved until that prediction stops changing (at most 6
-        solves; the plain step when the predicted one is not a descent direction). Returns the step and the
-        number of factorisations."""
+        solves; the plain step when the predicted one is not a descent direction). ``lu`` factors
+        ``H + diag(damp)``. Returns the step and the number of further factorisations."""
         D = sp.diags(damp)
-
-        def solve(A, rhs):
-            lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-            return -lu.solve(rhs)
-
-        d0 = solve(H + D, g)
-        n = 1
+        d0 = -lu.solve(g)
+        n = 0
         mask = c.gap < self.eps
         d = d0
         for _ in range(5):
@@ -429,7 +432,7 @@ class System:
             mask = new
             gm, r, cl, v = model_contacts(c.gap, c.pts, c.grad, c.coef, self.n_dof, self.eps, hidx, hess, mask)
             Hm = H_el + sp.csr_matrix((v, (r, cl)), shape=(self.n_dof, self.n_dof)) if len(v) else H_el
-            d = solve(Hm + D, g_el + gm)
+            d = -self._factor(Hm + D)[0].solve(g_el + gm)
             n += 1
         if not float(g @ d) < 0.0:
             return d0, n
@@ -490,6 +493,7 @@ class System:
         res = tol = np.inf
         it = 0
         converged = False
+        radius = self.max_step  # trust region: the largest move of a point in one iteration, mm
         for it in range(max_iterations + 1):
             fp = self.wall_forces(c)[piston]
             tol = tolerance * max(fp, force_floor)
@@ -500,11 +504,24 @@ class System:
             if it == max_iterations:
                 break
             diag = np.maximum(H.diagonal(), self._damp_floor)
-            d, nf = self._model_step(g, H, c, g_el, H_el, hidx, hess, lam * diag)
+            # Levenberg-Marquardt as a trust region: lambda grows until H + lambda D is positive definite and
+            # the plain Newton step moves no point more than the radius
+            for _ in range(8):
+                lu, neg = self._factor(H + sp.diags(lam * diag))
+                n_fact += 1
+                if neg:
+                    lam = min(max(lam * 10.0, 1e-8), 1e6)
+                    continue
+                big = float(np.max(np.abs(lu.solve(g)), initial=0.0))
+                if big <= radius:
+                    break
+                lam = min(lam * min(100.0, max(2.0, big / radius)), 1e6)
+            d, nf = self._model_step(lu, g, H, c, g_el, H_el, hidx, hess, lam * diag)
             n_fact += nf
             big = float(np.max(np.abs(d)))
-            if big > self.max_step:  # no point moves more than max_step in one iteration (no tunnelling)
-                d *= self.max_step / big
+            if big > radius:  # no point moves more than the radius in one iteration (no tunnelling)
+                d *= radius / big
+                big = radius
             slope = float(g @ d)
             if not slope < 0.0:
                 lam = min(lam * 10.0, 1e6)
@@ -519,8 +536,8 @@ class System:
             E, g, H, c, g_el, H_el, hidx, hess = self._assemble_parts(pos, walls, tangent=True)
             predicted = -(alpha * slope + 0.5 * alpha * alpha * curv)
             rho = (E_old - E) / predicted if predicted > 0 else 0.0
-            logger.debug("newton %d: residual %.3g N (tol %.3g), alpha %.3g, lambda %.2g, rho %.3g, active %d", it, res,
-                         tol, alpha, lam, rho, int(np.sum(c.gap < 0)))
+            logger.debug("newton %d: residual %.3g N (tol %.3g), alpha %.3g, lambda %.2g, radius %.2g, |d| %.2g, "
+                         "rho %.3g, active %d", it, res, tol, alpha, lam, radius, big, rho, int(np.sum(c.gap < 0)))
             if alpha == 1.0 and rho > 0.75:
                 lam = max(lam * (0.01 if rho > 1.5 else 0.1), 1e-12)
             elif alpha < 0.25 or rho < 0.25:

@@ -3,9 +3,10 @@
 Contacts (`contact_report`)
     Two grains are in contact when the solver's contact terms between them carry more than ``min_force``
     (the step's residual tolerance: the force the solution resolves). Contact length ``l``: the length of
-    each side's boundary whose nodes are in the active set (penetrating, ``g < 0``), the ends located by
-    linear interpolation of the gap along the boundary edges (`metrics.contact_length_along` with zero
-    tolerance), averaged over the two sides of a soft-soft contact. A soft grain against a rigid one (or a
+    each side's boundary whose nodes carry contact pressure (gap below the penalty's smoothing ``eps``, a
+    micrometre: `synthetic.compaction.contact.penalty`), the ends located by linear interpolation of the gap
+    along the boundary edges (`metrics.contact_length_along` with tolerance ``eps``), averaged over the two
+    sides of a soft-soft contact. A soft grain against a rigid one (or a
     wall) lies on the circle (line) over the contact, so both sides have the soft side's length (to the
     chord-arc difference, ``h^2 / (24 R^2)`` relative). Rigid grains touch at a point in the model; their
     contact length is the 2-D Hertz width of the PVC contact they stand for, ``l = 2 b``,
@@ -106,7 +107,7 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
     # the energy has one soft-soft pass (slave: the higher index); the other pass only measures lengths
     in_energy = ~((c.kind == SOFT_SOFT) & (c.slave < c.master))
     f = np.where(in_energy, c.force() * h, 0.0)
-    active = c.gap < 0
+    active = c.gap < c.eps  # carrying force (`synthetic.compaction.contact.penalty`)
     radii = system.packing.radii
     n = len(radii)
     out: dict = {"wall_forces_N": system.wall_forces(c),
@@ -125,8 +126,8 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
         gaps = np.full(int(system.bcount[s]), _CAP)
         np.minimum.at(gaps, c.node[sel], np.where(np.isfinite(c.gap[sel]), c.gap[sel], _CAP))
         p = poly(g)
-        length = metrics.contact_length_along(p, gaps, 0.0)
-        act = gaps < 0
+        length = metrics.contact_length_along(p, gaps, c.eps)
+        act = gaps < c.eps
         return length, (p[act].mean(axis=0) if act.any() else np.full(2, np.nan))
 
     gg = np.isin(c.kind, (SOFT_SOFT, SOFT_RIGID, RIGID_RIGID))
