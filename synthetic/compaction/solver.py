@@ -136,6 +136,46 @@ def _scatter_tangent(tangent, emap, data):
                 data[emap[base + 6 * a + b]] += tangent[e, a, b]
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """``a . b`` without BLAS (whose threads, idle-spinning beside numba's and other processes', made each
+    product of a 1e4-vector take milliseconds on a loaded machine)."""
+    return float(np.einsum("i,i->", a, b))
+
+
+def _norm(a: np.ndarray) -> float:
+    return float(np.sqrt(_dot(a, a)))
+
+
+def _pcg(A, b, lu, x0, *, rtol: float = 1e-8, max_iterations: int = 25) -> np.ndarray | None:
+    """``A^-1 b`` by conjugate gradients preconditioned by the factor ``lu`` of a matrix close to ``A``
+    (``A`` minus a change of rank r converges in r + 1 iterations, in exact arithmetic), from ``x0``; None
+    when a direction of non-positive curvature shows up or ``rtol`` is not reached within
+    ``max_iterations`` (the caller factorises ``A``)."""
+    x = x0.copy()
+    r = b - A @ x
+    bn = _norm(b)
+    if bn == 0.0:
+        return np.zeros_like(b)
+    z = lu.solve(r)
+    p = z.copy()
+    rz = _dot(r, z)
+    for _ in range(max_iterations):
+        if _norm(r) <= rtol * bn:
+            return x
+        Ap = A @ p
+        curv = _dot(p, Ap)
+        if not curv > 0.0:
+            return None
+        a = rz / curv
+        x += a * p
+        r -= a * Ap
+        z = lu.solve(r)
+        rz_new = _dot(r, z)
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return x if _norm(r) <= rtol * bn else None
+
+
 class System:
     """Soft FE grains and rigid disks in a box, with the energy, gradient and stiffness of any state.
 
@@ -419,7 +459,10 @@ class System:
         """Newton step of the piecewise-quadratic model: the terms predicted to act after the step (linearised
         gap below ``eps``) are in the model, re-solved until that prediction stops changing (at most 6
         solves; the plain step when the predicted one is not a descent direction). ``lu`` factors
-        ``H + diag(damp)``. Returns the step and the number of further factorisations."""
+        ``H + diag(damp)``; the model's matrix differs from it by the terms whose prediction changed, a
+        change of low rank, so each re-solve is conjugate gradients preconditioned by ``lu`` (a few solves
+        with the factor instead of a factorisation; `_pcg`). Returns the step and the number of further
+        factorisations."""
         D = sp.diags(damp)
         d0 = -lu.solve(g)
         n = 0
@@ -432,9 +475,12 @@ class System:
             mask = new
             gm, r, cl, v = model_contacts(c.gap, c.pts, c.grad, c.coef, self.n_dof, self.eps, hidx, hess, mask)
             Hm = H_el + sp.csr_matrix((v, (r, cl)), shape=(self.n_dof, self.n_dof)) if len(v) else H_el
-            d = -self._factor(Hm + D)[0].solve(g_el + gm)
-            n += 1
-        if not float(g @ d) < 0.0:
+            A = (Hm + D).tocsr()
+            d = _pcg(A, -(g_el + gm), lu, d)
+            if d is None:  # the model is not positive definite, or the change is not of low rank
+                d = -self._factor(A)[0].solve(g_el + gm)
+                n += 1
+        if not _dot(g, d) < 0.0:
             return d0, n
         return d, n
 
@@ -447,7 +493,7 @@ class System:
             trial = pos + a * d
             if not np.isfinite(element_energy(trial, self.tri, self.grad, self.area, self.mu)):
                 return np.inf
-            return float(self.gradient(trial, walls)[1].ravel() @ d.ravel())
+            return _dot(self.gradient(trial, walls)[1].ravel(), d.ravel())
 
         lo, f_lo = 0.0, slope0
         hi = 1.0
@@ -522,7 +568,7 @@ class System:
             if big > radius:  # no point moves more than the radius in one iteration (no tunnelling)
                 d *= radius / big
                 big = radius
-            slope = float(g @ d)
+            slope = _dot(g, d)
             if not slope < 0.0:
                 lam = min(lam * 10.0, 1e6)
                 continue
@@ -530,7 +576,7 @@ class System:
             if not ok:
                 lam = min(lam * 10.0, 1e6)
                 continue
-            curv = float(d @ (H @ d))
+            curv = _dot(d, H @ d)
             pos = pos + alpha * d.reshape(-1, 2)
             E_old = E
             E, g, H, c, g_el, H_el, hidx, hess = self._assemble_parts(pos, walls, tangent=True)
