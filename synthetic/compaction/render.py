@@ -15,7 +15,7 @@ Pixels
 Bands
     Frames are rendered by bands of rows; every grain is rasterised only over its deformed bounding box
     within the band (`raster_grain`, numba), and its speckle is generated once per frame while it is in
-    the bands being rendered. Large frames go to tiled BigTIFF band by band (`tracking.io.write_tiled_tiff`):
+    the bands being rendered. Large frames go to tiled BigTIFF band by band (`dic.frames.write_tiled_tiff`):
     a 500 Mpx frame never exists in memory.
 Kinds
     Soft and rigid grains carry speckles of different mean grey levels (by default those of
@@ -36,7 +36,7 @@ from numba import njit
 
 from synthetic.scene import RIGID_STYLE, SOFT_STYLE, SpeckleStyle
 from synthetic.speckle import Speckle, make_speckle
-from tracking.io import write_tiled_tiff
+from dic.frames import write_tiled_tiff
 
 __all__ = ["Layout", "RenderStyle", "make_layout", "render_frame", "frame_bands", "write_frame", "raster_grain"]
 
