@@ -34,10 +34,15 @@ from synthetic.scene import SpeckleStyle, make_scene
 log = logging.getLogger("pipeline")
 
 
+MODELS = ("mechanical", "kinematic")
+
+
 @dataclass(frozen=True, kw_only=True)
 class SceneConfig:
     """The ``[scene]`` section of ``dic-run --demo`` (``--set scene.KEY=VALUE`` or ``--config``)."""
 
+    model: str = field(default="mechanical", metadata={
+        "doc": "mechanical (a simulated compaction, synthetic.compaction) or kinematic (affine motions)"})
     kappa: tuple[float, ...] = field(default=(0.7,), metadata={
         "doc": "softness ratio(s): one experiment per value, e.g. 0,0.5,1 (then the κ report)"})
     n_particles: int | None = field(default=None, metadata={"doc": "particles per experiment (none: fill the box)"})
@@ -47,6 +52,8 @@ class SceneConfig:
     seed: int = field(default=3, metadata={"doc": "packing, speckles, noise (the same packing for every κ)"})
 
     def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise ValueError(f"scene.model={self.model!r}: must be one of {', '.join(MODELS)}")
         bad = [k for k in self.kappa if not 0.0 <= k <= 1.0]
         if bad:
             raise ValueError(f"scene.kappa={bad}: must be fractions in [0, 1]")
@@ -200,8 +207,13 @@ class Experiment:
 def make_experiment(kappa: float, scene: SceneConfig, out_dir: Path, sections: dict | None = None) -> Experiment:
     """The demo's experiment at softness ratio ``kappa``, its inputs written under ``out_dir``.
 
-    Today the kinematic scene (:func:`demo_scene`); the one place to swap in another experiment.
+    ``scene.model`` picks the simulated compaction (:func:`pipeline.mechanical.make_mechanical_experiment`)
+    or the kinematic scene (:func:`demo_scene`).
     """
+    if scene.model == "mechanical":
+        from pipeline.mechanical import make_mechanical_experiment
+
+        return make_mechanical_experiment(kappa, scene, out_dir, sections)
     t = time.perf_counter()
     sc = demo_scene(px_per_mm=scene.px_per_mm, n_steps=scene.n_steps, seed=scene.seed, box_mm=scene.box_mm,
                     n_particles=scene.n_particles, kappa=kappa)
@@ -298,12 +310,32 @@ def compare_with_truth(out: Path, scene, steps=None) -> dict:
     return {"frames": rows}
 
 
+#: columns of demo_truth.md: key of a row, header, format (rows lacking a key leave the column out)
+_TRUTH_COLUMNS = (
+    ("frame", "frame", "{}"), ("converged", "converged", "{:.3f}"), ("disp_rms", "disp RMS px", "{:.4f}"),
+    ("disp_max", "disp max px", "{:.4f}"), ("vm_rms", "vm RMS", "{:.2e}"), ("phi", "phi", "{:.4f}"),
+    ("phi_true", "phi true", "{:.4f}"), ("Z", "Z", "{:.2f}"), ("Z_true", "Z true", "{:.2f}"),
+    ("contacts_missed", "contacts missed", "{}"), ("contacts_extra", "contacts extra", "{}"),
+    ("contact_length_rel_err", "contact length rel err", "{:.3f}"), ("asphericity_soft", "<a>", "{:.4f}"),
+    ("asphericity_soft_true", "<a> true", "{:.4f}"), ("vm_mean_soft", "<vm>", "{:.4f}"),
+    ("vm_mean_soft_true", "<vm> true", "{:.4f}"),
+)
+
+
 def _write_truth_report(path: Path, errors: dict) -> None:
-    lines = ["# demo: measured against true", "",
-             "| frame | converged | disp RMS px | disp max px | vm RMS | phi | phi true | Z | Z true |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in errors["frames"]:
-        lines.append(f"| {r['frame']} | {r['converged']:.3f} | {r['disp_rms']:.4f} | {r['disp_max']:.4f} | "
-                     f"{r['vm_rms']:.2e} | {r['phi']:.4f} | {r['phi_true']:.4f} | {r['Z']:.2f} | {r['Z_true']:.2f} |")
+    rows = errors["frames"]
+    cols = [c for c in _TRUTH_COLUMNS if rows and all(c[0] in r for r in rows)]
+    lines = ["# demo: measured against true", "", "| " + " | ".join(c[1] for c in cols) + " |",
+             "|" + "---|" * len(cols)]
+    for r in rows:
+        lines.append("| " + " | ".join(fmt.format(r[key]) for key, _, fmt in cols) + " |")
+    fits = errors.get("fits") or []
+    if fits:
+        lines += ["", "## fits: measured against the same fit on the truth", "",
+                  "| quantity | measured | ± | truth | ± | n sigma | agree |", "|---|---|---|---|---|---|---|"]
+        for a in fits:
+            agree = "-" if a.agree is None else ("yes" if a.agree else "NO")
+            lines.append(f"| {a.quantity} | {a.measured:.4g} | {a.measured_stderr:.2g} | {a.truth:.4g} | "
+                         f"{a.truth_stderr:.2g} | {a.n_sigma:.2f} | {agree} {a.reason} |")
     path.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

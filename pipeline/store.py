@@ -462,6 +462,13 @@ class Store:
         """The stored observables of frame ``k`` (its scalars and ``box``)."""
         return dict(self.f["frames"][frame_key(k)]["observables"].attrs)
 
+    def contacts(self, k: int) -> dict[str, np.ndarray]:
+        """The stored contacts of frame ``k``: the datasets of ``/frames/KKKKK/contacts`` (empty if none)."""
+        grp = self.f["frames"][frame_key(k)]
+        if "contacts" not in grp:
+            return {"pairs": np.zeros((0, 2), np.int64), "lengths": np.zeros(0)}
+        return {name: ds[()] for name, ds in grp["contacts"].items()}
+
     # --------------------------------------------------------------------------------------- end of run
     def write_summary(self, columns: dict[str, np.ndarray]) -> None:
         """``/summary``: the per-frame columns of :data:`SUMMARY_COLUMNS` present in ``columns``."""

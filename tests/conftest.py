@@ -14,6 +14,14 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "2")
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _simulation_cache(tmp_path_factory):
+    """The demo's simulations are cached in a folder of the test session, never in the user's home."""
+    if "GRANULAR_DIC_CACHE" not in os.environ:
+        os.environ["GRANULAR_DIC_CACHE"] = str(tmp_path_factory.mktemp("simulations"))
+    yield
+
+
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not DATA.is_dir():

@@ -194,6 +194,8 @@ def test_demo_with_several_kappa(tmp_path, capsys):
         str(tmp_path),
         "--no-progress",
         "--set",
+        "scene.model=kinematic",  # its force log jams in 3 steps: the report's reasons are known
+        "--set",
         "scene.kappa=0,1",
         "--set",
         "scene.n_steps=3",

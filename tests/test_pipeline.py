@@ -226,15 +226,26 @@ def test_toml_config_is_read_and_help_lists_every_setting(experiment, tmp_path, 
     assert "update_zncc" in text and "contact_tolerance" in text
 
 
-def test_demo_command_is_the_same_pipeline(tmp_path, capsys):
-    """``dic-run --demo`` renders, runs and prints measured against true (here on the small scene, set through
-    its [scene] section)."""
+def test_demo_command_is_the_same_pipeline(tmp_path, capsys, monkeypatch):
+    """``dic-run --demo`` simulates the mechanical compaction, renders it, runs the pipeline and prints measured
+    against true (here a small experiment, set through its [scene] section), with truth.h5 beside the frames."""
+    monkeypatch.setenv("GRANULAR_DIC_CACHE", str(tmp_path / "cache"))
     sets = [f"--set=scene.{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}" for k, v in SCENE.items()]
     assert main(["--demo", str(tmp_path / "demo"), "--no-progress", *sets]) == 0
     out = capsys.readouterr().out
-    assert "measured against true" in out and "per particle and frame" in out
-    assert (tmp_path / "demo" / "demo_truth.md").read_text().count("\n| ") == SCENE["n_steps"] + 2
-    shutil.rmtree(tmp_path / "demo" / "frames")
+    assert "measured against true" in out and "per particle and frame" in out and "mechanical compaction" in out
+    d = tmp_path / "demo"
+    table = d.joinpath("demo_truth.md").read_text().split("## fits")[0]
+    rows = [r.split("|")[1:-1] for r in table.splitlines() if r.startswith("| ") and r[2].isdigit()]
+    with h5py.File(d / "truth.h5", "r") as t, h5py.File(d / "run.h5", "r") as f:
+        assert len(rows) == len(t["summary"]["phi"]) == len(f["summary"]["phi"]) == SCENE["n_steps"] + 1
+        # the run and its truth name their per-frame observables alike, and agree where the images can tell
+        assert set(t["summary"]) - {"frame"} <= set(f["summary"])
+        assert np.max(np.abs(f["summary"]["phi"][()] - t["summary"]["phi"][()])) <= 3e-3
+    assert list(sorted(p.name for p in (tmp_path / "cache").iterdir()))[0].startswith("compaction-")
+    for r in rows[1:]:  # displacement RMS, px, against the finite-element map (the frames are rendered from it)
+        assert float(r[2]) <= 0.06, r
+    shutil.rmtree(d / "frames")
 
 
 def test_dask_cluster_gives_the_local_result(experiment, full_run, tmp_path, monkeypatch):

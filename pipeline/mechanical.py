@@ -1,0 +1,227 @@
+"""The demo's mechanical experiment: a simulated compaction (:mod:`synthetic.compaction`) through the pipeline,
+measured against its exact truth.
+
+:func:`make_mechanical_experiment` simulates (or loads from the cache) the experiment of a ``[scene]`` section,
+writes its frames, force log and ``truth.h5``, and gives the run's configuration (the box, piston step and
+calibration from the simulation). :func:`compare_with_compaction_truth` measures a finished run against the
+simulation, frame by frame:
+
+- displacements at every DIC point against the finite-element map (exact: the frames are rendered from it),
+  and the von Mises measure of C at every point against the element's exact gradient;
+- the frame observables of the run (``/frames/KKKKK/observables``, the names of ``/summary``) against the
+  truth's, computed from the exact geometry and the solver's contact status: φ, Z, the soft grains' mean
+  asphericity and mean/std of 𝒞;
+- contacts: the pairs found by the run against the solver's (missed and extra pairs), and the median relative
+  error of the contact lengths over the pairs both have;
+- the report's fits (:func:`metrics.kappa.compare_summaries`) on the run's summary and on the truth's.
+
+The segmented particles are matched to the grains by their reference centroids.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.config import build
+from pipeline.store import Store
+
+log = logging.getLogger("pipeline")
+
+#: the demo's mechanical runs: subsets and grid sized to the grains at 4 px/mm (80 and 120 px), scaled with px/mm
+DEMO_SUBSET_MM, DEMO_STEP_MM, DEMO_RIM_MM, DEMO_WINDOW_MM = 5.25, 1.75, 0.75, 5.0
+#: grains per box area when ``scene.n_particles`` is not given: loose enough to place, dense enough to jam
+#: a few piston steps in (the packing is compressed to contact before step 0)
+DEMO_FILL = 0.62
+#: the letter's jamming threshold scaled to the demo: P at 1 kPa on the letter's box
+DEMO_JAMMING_PA = 1000.0
+
+
+def cache_dir() -> Path:
+    """Folder of cached simulations: ``$GRANULAR_DIC_CACHE`` or ``~/.cache/granular-dic``."""
+    root = os.environ.get("GRANULAR_DIC_CACHE")
+    return Path(root) if root else Path.home() / ".cache" / "granular-dic"
+
+
+def _odd(n: float) -> int:
+    k = max(int(round(n)), 7)
+    return k if k % 2 else k + 1
+
+
+def spec_of(kappa: float, scene):
+    """The :class:`synthetic.compaction.ExperimentSpec` of a ``[scene]`` section at softness ratio ``kappa``."""
+    from synthetic.compaction import ExperimentSpec
+
+    kw = {"kappa": float(kappa), "box_mm": tuple(float(v) for v in scene.box_mm), "n_steps": int(scene.n_steps),
+          "seed": int(scene.seed)}
+    d1, d2 = ExperimentSpec.__dataclass_fields__["diameters_mm"].default
+    grain = np.pi * (d1**2 + d2**2) / 8.0  # mean area of the bidisperse grains, mm^2
+    kw["n_particles"] = (int(scene.n_particles) if scene.n_particles is not None
+                         else max(int(DEMO_FILL * kw["box_mm"][0] * kw["box_mm"][1] / grain), 2))
+    return ExperimentSpec(**kw)
+
+
+def run_sections(exp, layout) -> dict:
+    """The run's configuration sections for the experiment's frames (before the user's)."""
+    ppm = layout.px_per_mm
+    m = exp.metrics_settings(layout)
+    return {
+        "dic": {"subset": _odd(DEMO_SUBSET_MM * ppm)},
+        "grid": {"step": max(int(round(DEMO_STEP_MM * ppm)), 2), "strain_window": DEMO_WINDOW_MM * ppm,
+                 "rim": DEMO_RIM_MM * ppm},
+        "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA},
+    }
+
+
+def _kinds_table(frame: Path, exp, layout, cfg, path: Path) -> Path:
+    """``id,kind`` of every particle the run's segmentation will find, from the simulation (κ = 0 or 1 has one
+    grey level only: the grey-level rule cannot tell the kinds)."""
+    from tracking import segment
+
+    sc = cfg.segmentation
+    table = segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
+                    max_radius=sc.max_radius)
+    match = _match(table.centroids, exp, layout)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["id", "kind"])
+        for pid, g in zip(table.ids, match, strict=True):
+            w.writerow([int(pid), exp.kinds[g]])
+    return path
+
+
+def _match(centroids: np.ndarray, exp, layout) -> np.ndarray:
+    """The grain behind every segmented particle: the nearest reference centre (px)."""
+    ref = layout.to_px(exp.reference_centers_mm)
+    d = np.hypot(*(np.asarray(centroids)[:, None, :] - ref[None]).transpose(2, 0, 1))
+    return np.argmin(d, axis=1)
+
+
+def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dict | None = None,
+                               *, progress=None):
+    """The mechanical experiment at ``kappa`` written under ``out_dir`` (``frames/``, ``force.csv``,
+    ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`."""
+    from pipeline.demo import Experiment
+    from synthetic.compaction import simulate
+
+    t = time.perf_counter()
+    spec = spec_of(kappa, scene)
+    exp = simulate(spec, cache_dir=cache_dir(), progress=progress)
+    t_sim = time.perf_counter() - t
+    bad = [s for s in exp.solver if not s.converged]
+    if bad:
+        log.warning("demo: %d of %d simulated steps did not converge to the solver's tolerance", len(bad),
+                    len(exp.solver))
+    layout = exp.layout(px_per_mm=scene.px_per_mm)
+    out_dir = Path(out_dir)
+    t = time.perf_counter()
+    paths = exp.write_frames(out_dir / "frames", layout)
+    force = out_dir / "force.csv"
+    exp.write_force_log(force)
+    exp.write_truth(out_dir / "truth.h5", layout)
+    user = {sec: dict(v) for sec, v in (sections or {}).items()}
+    base = run_sections(exp, layout)
+
+    def config(extra: dict):
+        merged = {sec: dict(v) for sec, v in base.items()}
+        for sec, values in extra.items():
+            merged.setdefault(sec, {}).update(values)
+        return build(merged)
+
+    cfg = config(user)
+    if cfg.segmentation.kinds is None:
+        table = _kinds_table(paths[0], exp, layout, cfg, out_dir / "kinds.csv")
+        cfg = config(dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
+    n_rigid = exp.kinds.count("rigid")
+    line = (f"mechanical compaction, {exp.n_particles} grains ({n_rigid} rigid, kappa {kappa:g}), {exp.n_steps} "
+            f"steps, frames {layout.shape[1]} x {layout.shape[0]} px; simulated in {t_sim:.1f} s "
+            f"({'cached' if exp.seconds > t_sim + 1 else 'computed'}), rendered in {time.perf_counter() - t:.1f} s")
+    return Experiment(paths, force, cfg, line, lambda run: compare_with_compaction_truth(run, exp, layout))
+
+
+# ------------------------------------------------------------------------------------------ against truth
+def _pair_key(i: int, j: int) -> tuple[int, int]:
+    return (i, j) if i < j else (j, i)
+
+
+def compare_with_compaction_truth(run: Path, exp, layout) -> dict:
+    """Measured against true, per frame, for a run on the frames of ``exp`` rendered with ``layout``.
+
+    Returns
+    -------
+    dict
+        ``"frames"``: one row per frame: ``converged`` (fraction of DIC points), ``disp_rms``, ``disp_max``
+        (px), ``vm_rms`` (per point, soft grains), then ``X`` and ``X_true`` for every observable ``X`` of
+        :data:`OBSERVABLE_NAMES`, ``contacts_missed``, ``contacts_extra``, ``contact_length_rel_err`` (median
+        over the pairs found by both). ``"fits"``: :class:`metrics.kappa.Agreement` rows.
+    """
+    from dic.strain import right_cauchy_green, von_mises
+    from metrics.kappa import compare_summaries
+
+    rows = []
+    with Store(run) as store:
+        match = _match(store.centroids(), exp, layout)
+        kinds = store.kinds()
+        cfg = store.config
+        for k in store.complete_frames():
+            step = k
+            errs, vm_errs, conv = [], [], []
+            for i, g in enumerate(match):
+                X = store.points(i)
+                if not len(X):
+                    continue
+                got = store.fields(k, i, ("u", "v", "von_mises"))
+                true = exp.displacement_px(int(g), X, step, layout)
+                ok = np.isfinite(got["u"]) & np.isfinite(true[:, 0])
+                conv.append(np.isfinite(got["u"]).mean())
+                errs.append(np.hypot(got["u"] - true[:, 0], got["v"] - true[:, 1])[ok])
+                if kinds[i] == "soft":
+                    G = exp.gradient(int(g), X, step, layout)
+                    vm_true = von_mises(right_cauchy_green(G))
+                    vm = got["von_mises"]
+                    keep = np.isfinite(vm) & np.isfinite(vm_true)
+                    vm_errs.append((vm - vm_true)[keep])
+            e = np.concatenate(errs) if errs else np.zeros(0)
+            ev = np.concatenate(vm_errs) if vm_errs else np.zeros(0)
+            obs, tru = store.observables(k), exp.observables(step)
+            row = {"frame": k, "converged": float(np.mean(conv)) if conv else float("nan"),
+                   "disp_rms": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+                   "disp_max": float(e.max()) if e.size else float("nan"),
+                   "vm_rms": float(np.sqrt(np.mean(ev**2))) if ev.size else float("nan")}
+            for name in OBSERVABLE_NAMES:
+                row[name] = float(obs[name])
+                row[f"{name}_true"] = float(tru[name])
+            row.update(_contact_errors(store, k, match, exp, step, layout))
+            rows.append(row)
+        measured = store.summary()
+    kappa = exp.kinds.count("soft") / exp.n_particles
+    laws = cfg.get("laws") if isinstance(cfg, dict) else None
+    jp = float(cfg["metrics"]["jamming_pressure"]) if isinstance(cfg, dict) and "metrics" in cfg else DEMO_JAMMING_PA
+    try:
+        fits = compare_summaries(measured, exp.summary(), kappa=kappa, jamming_pressure=jp, laws=laws)
+    except (ValueError, KeyError) as err:  # a summary too short to fit: say so, do not stop the comparison
+        log.warning("demo: fits not compared: %s", err)
+        fits = []
+    return {"frames": rows, "fits": fits}
+
+
+#: the observables compared frame by frame (names of a run's /frames/KKKKK/observables and /summary)
+OBSERVABLE_NAMES = ("phi", "Z", "n_contacts", "asphericity_soft", "vm_mean_soft", "vm_std_soft")
+
+
+def _contact_errors(store: Store, k: int, match: np.ndarray, exp, step: int, layout) -> dict:
+    got = store.contacts(k)
+    ct = exp.contacts(step, layout)
+    true = {_pair_key(int(a), int(b)): float(l) for (a, b), l in zip(ct.pairs, ct.lengths, strict=True)}
+    mine = {}
+    for (a, b), l in zip(got["pairs"], got["lengths"], strict=True):
+        mine[_pair_key(int(match[a]), int(match[b]))] = float(l)
+    both = sorted(set(true) & set(mine))
+    rel = [abs(mine[p] - true[p]) / true[p] for p in both if true[p] > 0]
+    return {"contacts_missed": len(set(true) - set(mine)), "contacts_extra": len(set(mine) - set(true)),
+            "contact_length_rel_err": float(np.median(rel)) if rel else float("nan")}
