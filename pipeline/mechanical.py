@@ -103,7 +103,7 @@ def _match(centroids: np.ndarray, exp, layout) -> np.ndarray:
 
 
 def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dict | None = None,
-                               *, progress=None):
+                               *, progress=True):
     """The mechanical experiment at ``kappa`` written under ``out_dir`` (``frames/``, ``force.csv``,
     ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`."""
     from pipeline.demo import Experiment

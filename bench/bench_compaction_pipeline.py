@@ -1,0 +1,139 @@
+"""The particle pipeline on the mechanical compaction experiment, measured against its exact truth (issue 10).
+
+For each softness ratio κ the experiment is simulated (or loaded from ``--cache``), rendered at each px/mm,
+run through ``dic-run --particles`` (the demo's configuration, :mod:`pipeline.mechanical`) and compared with the
+simulation frame by frame. Printed: the simulation's cost (per step, per grain), and per κ and px/mm the worst
+frame past step 0 of every figure the issue bounds, with the bound:
+
+    |Δφ| ≤ 2e-3, |ΔZ| ≤ 0.15, median relative error of contact lengths ≤ 10 %, |Δ⟨a⟩| ≤ 2e-3,
+    |Δ⟨𝒞⟩| ≤ 2e-3 (soft grains), displacement RMS ≤ 0.05 px,
+
+and the report's fits against the same fits on the truth (agree within 2 combined standard errors, or both
+not fitted).
+
+    python bench/bench_compaction_pipeline.py --quick          # 12 grains, 10 steps, κ = 0.5, 4 px/mm
+    python bench/bench_compaction_pipeline.py                  # 24 grains, 16 steps, κ = 0, 0.5, 1, 4 and 10 px/mm
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench._common import machine
+from pipeline.demo import SceneConfig
+from pipeline.mechanical import OBSERVABLE_NAMES, cache_dir, make_mechanical_experiment, spec_of
+from pipeline.run import run_particles
+
+BOUNDS = {"dphi": 2e-3, "dZ": 0.15, "len_err": 0.10, "da": 2e-3, "dvm": 2e-3, "disp_rms": 0.05}
+
+
+def worst(rows: list[dict]) -> dict:
+    past = [r for r in rows if r["frame"] > 0] or rows
+
+    def mx(f):
+        v = [f(r) for r in past]
+        v = [x for x in v if np.isfinite(x)]
+        return max(v) if v else float("nan")
+
+    return {
+        "dphi": mx(lambda r: abs(r["phi"] - r["phi_true"])),
+        "dZ": mx(lambda r: abs(r["Z"] - r["Z_true"])),
+        "len_err": mx(lambda r: r["contact_length_rel_err"]),
+        "da": mx(lambda r: abs(r["asphericity_soft"] - r["asphericity_soft_true"])),
+        "dvm": mx(lambda r: abs(r["vm_mean_soft"] - r["vm_mean_soft_true"])),
+        "disp_rms": mx(lambda r: r["disp_rms"]),
+        "missed": int(sum(r["contacts_missed"] for r in past)),
+        "extra": int(sum(r["contacts_extra"] for r in past)),
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--kappa", type=float, nargs="*")
+    p.add_argument("--ppm", type=float, nargs="*", help="px per mm of the frames")
+    p.add_argument("--grains", type=int)
+    p.add_argument("--steps", type=int)
+    p.add_argument("--box", type=float, nargs=2)
+    p.add_argument("--cache", default=None, help="folder of cached simulations (default: pipeline.mechanical)")
+    p.add_argument("--out", default=None, help="keep the runs here (default: a temporary folder)")
+    a = p.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+    if a.cache:
+        import os
+
+        os.environ["GRANULAR_DIC_CACHE"] = a.cache
+    kappas = a.kappa or ([0.5] if a.quick else [0.0, 0.5, 1.0])
+    ppms = a.ppm or ([4.0] if a.quick else [4.0, 10.0])
+    grains = a.grains or (12 if a.quick else 24)
+    steps = a.steps or (10 if a.quick else 16)
+    box = tuple(a.box) if a.box else ((110.0, 80.0) if a.quick else (170.0, 120.0))
+    print(machine())
+    root = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="bench_compaction_"))
+    sim_rows, rows, fit_rows = [], [], []
+    for kappa in kappas:
+        for ppm in ppms:
+            scene = SceneConfig(kappa=(kappa,), n_particles=grains, n_steps=steps, box_mm=box, px_per_mm=ppm, seed=0)
+            d = root / f"kappa_{kappa:g}_ppm_{ppm:g}"
+            t = time.perf_counter()
+            exp = make_mechanical_experiment(kappa, scene, d)
+            t_make = time.perf_counter() - t
+            out = d / "run.h5"
+            if out.exists():
+                out.unlink()
+            t = time.perf_counter()
+            run_particles(exp.frames, out, config=exp.config, force=exp.force, progress=False)
+            t_run = time.perf_counter() - t
+            res = exp.truth(out)
+            w = worst(res["frames"])
+            rows.append((kappa, ppm, len(exp.frames), t_make, t_run, w))
+            agree = [f for f in res["fits"]]
+            fit_rows.append((kappa, ppm, agree))
+        from synthetic.compaction import simulate
+
+        sim = simulate(spec_of(kappa, SceneConfig(kappa=(kappa,), n_particles=grains, n_steps=steps, box_mm=box,
+                                                  seed=0)), cache_dir=cache_dir())
+        n_conv = sum(s.converged for s in sim.solver)
+        sim_rows.append((kappa, sim.n_particles, sim.n_frames, n_conv, sim.seconds,
+                         float(np.mean([s.iterations for s in sim.solver]))))
+
+    print("\nsimulation (synthetic.compaction; a cached one reports the time it took when computed)")
+    print("| κ | grains | frames | converged steps | s | s per step | s per step and grain | Newton its/step |")
+    print("|---|---|---|---|---|---|---|---|")
+    for kappa, n, f, c, s, it in sim_rows:
+        print(f"| {kappa:g} | {n} | {f} | {c} | {s:.1f} | {s / f:.2f} | {s / f / n:.3f} | {it:.1f} |")
+
+    print("\npipeline against truth: the worst frame past step 0 (bound in the header)")
+    print("| κ | px/mm | frames | make s | run s | |Δφ| ≤2e-3 | |ΔZ| ≤0.15 | contact len err ≤0.10 | missed | extra | "
+          "|Δ<a>| ≤2e-3 | |Δ<vm>| ≤2e-3 | disp RMS px ≤0.05 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for kappa, ppm, f, tm, tr, w in rows:
+        def cell(key, fmt, w=w):
+            v = w[key]
+            flag = "" if not np.isfinite(v) or v <= BOUNDS[key] else " ✗"
+            return fmt.format(v) + flag
+
+        print(f"| {kappa:g} | {ppm:g} | {f} | {tm:.0f} | {tr:.0f} | {cell('dphi', '{:.2e}')} | {cell('dZ', '{:.2f}')} | "
+              f"{cell('len_err', '{:.2f}')} | {w['missed']} | {w['extra']} | {cell('da', '{:.2e}')} | "
+              f"{cell('dvm', '{:.2e}')} | {cell('disp_rms', '{:.3f}')} |")
+
+    print("\nthe report's fits against the same fits on the truth (2 combined standard errors)")
+    print("| κ | px/mm | agree | disagree | not compared (why, first) |")
+    print("|---|---|---|---|---|")
+    for kappa, ppm, agree in fit_rows:
+        yes = [a.quantity for a in agree if a.agree]
+        no = [f"{a.quantity} ({a.n_sigma:.1f}σ)" for a in agree if a.agree is False]
+        none = [a for a in agree if a.agree is None]
+        why = f"{len(none)}: {none[0].quantity}: {none[0].reason[:80]}" if none else "0"
+        print(f"| {kappa:g} | {ppm:g} | {', '.join(yes) or '-'} | {', '.join(no) or '-'} | {why} |")
+    print(f"\nobservables compared: {', '.join(OBSERVABLE_NAMES)}; runs in {root}")
+
+
+if __name__ == "__main__":
+    main()
