@@ -10,6 +10,16 @@ grow with the window (a 2400-dpi grain is a subset of millions of pixels).
 
 Warps are 2 x 3 matrices ``W = [A | b]`` mapping reference-window pixels ``(x, y)`` to deformed-window
 pixels (the two windows may have different origins and sizes).
+
+The uniqueness checks of :func:`dic.correlate` (:mod:`dic.uniqueness`) are not applied here, by design:
+``AMBIGUOUS`` and ``REPEATED`` guard a subset of a few speckles against a look-alike inside an FFT search
+region, while this subset holds the whole particle (thousands of speckles) and starts from tracking's own
+pyramid registration and rotation search, with its translation bounded by the kernel (``max_shift``);
+``HIGH_RESIDUAL`` would reject correct registrations, since one affine map of a whole soft particle
+leaves a misfit far beyond the noise (tracking accepts a ZNCC of 0.6); ``ONE_SIDED`` concerns the
+gradient terms of a subset textured on one side, and tracking takes from this fit the particle's pose,
+which the translation and rotation of a body-sized subset pin. The DIC points inside each particle go
+through :func:`dic.correlate`, checks included.
 """
 
 from __future__ import annotations

@@ -29,6 +29,10 @@ class Status(IntEnum):
     LOW_ZNCC = _codes.LOW_ZNCC  #: converged, but the match is poorer than min_zncc
     NAN_INPUT = _codes.NAN_INPUT  #: NaN or inf in the image data under the subset
     NOT_COMPUTED = _codes.NOT_COMPUTED  #: not attempted (e.g. no start could be found)
+    HIGH_RESIDUAL = _codes.HIGH_RESIDUAL  #: converged, but the residual is beyond noise and interpolation
+    ONE_SIDED = _codes.ONE_SIDED  #: the texture lies on one side: it cannot pin the centre's displacement
+    AMBIGUOUS = _codes.AMBIGUOUS  #: too little texture to tell a false match; no larger subset confirmed it
+    REPEATED = _codes.REPEATED  #: the texture repeats within the search region: the match cannot be unique
 
 
 #: statuses that say "the correlation itself failed; another start might succeed"
@@ -38,7 +42,13 @@ RETRYABLE = (
     Status.LOW_ZNCC,
     Status.OUT_OF_BOUNDS,
     Status.NOT_COMPUTED,
+    Status.HIGH_RESIDUAL,
+    Status.AMBIGUOUS,
 )
+
+
+#: statuses given by the uniqueness checks of :mod:`dic.uniqueness` (not by the IC-GN kernels)
+UNIQUENESS = (Status.HIGH_RESIDUAL, Status.ONE_SIDED, Status.AMBIGUOUS, Status.REPEATED)
 
 
 def status_counts(status: np.ndarray) -> dict[str, int]:

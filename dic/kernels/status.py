@@ -16,3 +16,7 @@ LOW_ZNCC = 6  #: converged, but the match is poorer than min_zncc
 NAN_INPUT = 7  #: NaN or inf in the image data under the subset
 NOT_COMPUTED = 8  #: not attempted (e.g. no start could be found)
 
+HIGH_RESIDUAL = 9  #: converged, but the residual is more than noise and interpolation leave (false match)
+ONE_SIDED = 10  #: the subset's texture lies on one side: it cannot pin the displacement at its centre
+AMBIGUOUS = 11  #: too little texture to tell a false match, and a larger subset did not confirm it
+REPEATED = 12  #: the subset's texture repeats within the search region: its match cannot be unique

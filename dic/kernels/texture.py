@@ -1,0 +1,418 @@
+"""Per-subset texture measures for the uniqueness checks of :mod:`dic.uniqueness`.
+
+Two kernels, pure functions of arrays and scalars, float64 sums, ROI-local (subset-centred) coordinates:
+
+* :func:`subset_texture`: what the reference subset holds, from the reference alone: its valid pixels,
+  the sum of squared deviations ``sum (f - mean f)^2``, the sum of squared gradients (Pan's SSSIG,
+  ``sum |grad f|^2``), the expected residual of a correct match (the sum of a per-pixel variance map), and
+  the first and second moments of the pixel positions, plain and weighted by the gradient energy;
+* :func:`match_residual`: the residual a match leaves at its warp and the residual a correct match
+  would leave there, over the pixels no clipping touches.
+
+Positions are in units of the subset half-width ``h``: ``xi = (x - xc) / h``, ``eta = (y - yc) / h``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from dic.kernels.bspline import PAD, interpolate, interpolate_cubic, interpolate_quintic
+from dic.kernels.icgn import warp_point
+
+#: columns of :func:`subset_texture`'s output
+T_VALID, T_SSF, T_SSSIG, T_RESID, T_W, T_WX, T_WY, T_WXX, T_WXY, T_WYY, T_CLIPPED = range(11)
+T_X, T_Y, T_XX, T_XY, T_YY = range(11, 16)
+#: points handled by one workspace allocation (parallel chunks)
+CHUNK = 16
+#: columns of :func:`match_residual`'s output
+R_USED, R_SSR, R_EXPECTED = range(3)
+
+
+@njit(parallel=True, cache=True)
+def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half, stride):
+    """Texture sums of every reference subset.
+
+    Parameters
+    ----------
+    ref_f, ref_gx, ref_gy : ndarray of shape (rows, cols), float64
+        Reference image and its x and y derivatives at the pixel nodes (px units).
+    ref_valid : ndarray of shape (rows, cols), uint8
+        1 where a pixel may enter a subset.
+    resid_var : ndarray of shape (rows, cols), float32
+        Variance of the residual a correct match leaves at each pixel (noise and unresolvable texture).
+    clipped : ndarray of shape (rows, cols) or (1, 1), uint8
+        1 at clipped (saturated) pixels; (1, 1): none is.
+    centers : ndarray of shape (N, 2), int64
+        Subset centres ``(x, y)``.
+    half : int
+        Subset half-width ``h``.
+    stride : int
+        Visit every ``stride``-th pixel along x and y (offsets ``-h, -h + stride, ...``) and scale the sums
+        to the whole subset (1: every pixel; 2 on large subsets costs a quarter, the measures being
+        statistics of many pixels).
+
+    Returns
+    -------
+    ndarray of shape (N, 16), float64
+        Columns ``T_VALID`` (valid pixels), ``T_SSF`` (``sum (f - mean f)^2``), ``T_SSSIG`` (``sum |grad f|^2``),
+        ``T_RESID`` (``sum resid_var``), the moments weighted by ``w = |grad f|^2``: ``T_W`` (``sum w``),
+        ``T_WX``, ``T_WY`` (``sum w xi``, ``sum w eta``), ``T_WXX``, ``T_WXY``, ``T_WYY``; ``T_CLIPPED``
+        (clipped valid pixels), and the plain moments of the valid pixels ``T_X``, ``T_Y``, ``T_XX``,
+        ``T_XY``, ``T_YY`` (with which the noise's share of the weighted ones is taken out, unbiased).
+    """
+    n = centers.shape[0]
+    rows, cols = ref_valid.shape
+    has_clipped = clipped.shape[0] == rows and clipped.shape[1] == cols
+    out = np.zeros((n, 16))
+    per_axis = (2 * half) // stride + 1
+    scale = ((2 * half + 1) / per_axis) ** 2
+    inv_h = 1.0 / half
+    for i in prange(n):
+        cx = centers[i, 0]
+        cy = centers[i, 1]
+        # one pass; values are taken about the centre pixel's so that the sum of squares keeps its digits
+        f0 = ref_f[min(max(cy, 0), rows - 1), min(max(cx, 0), cols - 1)]
+        nv = 0
+        sf = 0.0
+        sff = 0.0
+        sss = 0.0
+        res = 0.0
+        w0 = 0.0
+        wx = 0.0
+        wy = 0.0
+        wxx = 0.0
+        wxy = 0.0
+        wyy = 0.0
+        nc = 0
+        px = 0.0
+        py = 0.0
+        pxx = 0.0
+        pxy = 0.0
+        pyy = 0.0
+        for dy in range(-half, half + 1, stride):
+            yy = cy + dy
+            if yy < 0 or yy >= rows:
+                continue
+            eta = dy * inv_h
+            for dx in range(-half, half + 1, stride):
+                xx = cx + dx
+                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                    continue
+                xi = dx * inv_h
+                d = ref_f[yy, xx] - f0
+                nv += 1
+                sf += d
+                sff += d * d
+                g2 = ref_gx[yy, xx] * ref_gx[yy, xx] + ref_gy[yy, xx] * ref_gy[yy, xx]
+                sss += g2
+                res += resid_var[yy, xx]
+                if has_clipped and clipped[yy, xx] != 0:
+                    nc += 1
+                w0 += g2
+                wx += g2 * xi
+                wy += g2 * eta
+                wxx += g2 * xi * xi
+                wxy += g2 * xi * eta
+                wyy += g2 * eta * eta
+                px += xi
+                py += eta
+                pxx += xi * xi
+                pxy += xi * eta
+                pyy += eta * eta
+        if nv == 0:
+            continue
+        out[i, 0] = nv * scale
+        out[i, 1] = max(sff - sf * sf / nv, 0.0) * scale
+        out[i, 2] = sss * scale
+        out[i, 3] = res * scale
+        out[i, 4] = w0 * scale
+        out[i, 5] = wx * scale
+        out[i, 6] = wy * scale
+        out[i, 7] = wxx * scale
+        out[i, 8] = wxy * scale
+        out[i, 9] = wyy * scale
+        out[i, 10] = nc * scale
+        out[i, 11] = px * scale
+        out[i, 12] = py * scale
+        out[i, 13] = pxx * scale
+        out[i, 14] = pxy * scale
+        out[i, 15] = pyy * scale
+    return out
+
+
+@njit(parallel=True, cache=True)
+def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid, def_clipped, centers, p, half,
+                   order):
+    """The residual of every match at its warp, over the pixels that no clipping touches.
+
+    The ZNSSD residual of pixel ``k`` is ``(f_k - mean f) - (|f~| / |g~|) (g_k - mean g)`` with ``g_k`` the
+    deformed image's B-spline at the warped pixel. Pixels where either image is clipped (saturated: at its
+    extreme value) leave a residual no noise model explains: they are left out, of the means and norms
+    too (the offset and contrast are refitted without them).
+
+    Parameters
+    ----------
+    ref_f : ndarray of shape (rows, cols), float64
+    ref_valid : ndarray of shape (rows, cols), uint8
+    ref_resid, def_resid : ndarray, float32
+        Residual-variance maps of the reference and the deformed image.
+    ref_clipped, def_clipped : ndarray, uint8
+        1 where a reference pixel is clipped / where interpolating the deformed image touches a clipped
+        pixel; a (1, 1) array means none is.
+    def_coef : ndarray of shape (drows + 2 PAD, dcols + 2 PAD), float64
+        B-spline coefficients of the deformed image.
+    centers : ndarray of shape (N, 2), int64
+    p : ndarray of shape (N, 6 or 12), float64
+        Warps in the IC-GN kernel's normalised units; rows with NaN are skipped.
+    half, order : int
+
+    Returns
+    -------
+    ndarray of shape (N, 3), float64
+        ``R_USED`` (pixels in the sums), ``R_SSR`` (sum of squared residuals over them), ``R_EXPECTED``
+        (``sum ref_resid + (|f~| / |g~|)^2 sum def_resid`` over them, the deformed map at the nearest pixel).
+    """
+    n = centers.shape[0]
+    nparam = p.shape[1]
+    rows, cols = ref_valid.shape
+    drows = def_coef.shape[0] - 2 * PAD
+    dcols = def_coef.shape[1] - 2 * PAD
+    side = 2 * half + 1
+    npix = side * side
+    inv_h = 1.0 / half
+    clip_f = ref_clipped.shape[0] == rows and ref_clipped.shape[1] == cols
+    clip_g = def_clipped.shape[0] == drows and def_clipped.shape[1] == dcols
+    out = np.zeros((n, 3))
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    for chunk in prange(n_chunks):
+        fv = np.empty(npix)
+        gv = np.empty(npix)
+        ev = np.empty(npix)
+        gr = np.empty(npix)
+        used = np.empty(npix, np.uint8)
+        wx = np.empty(6)
+        wy = np.empty(6)
+        dwx = np.empty(6)
+        dwy = np.empty(6)
+        for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
+            if not np.isfinite(p[i, 0]):
+                continue
+            cx = centers[i, 0]
+            cy = centers[i, 1]
+            pi = p[i]
+            m = 0
+            inside = True
+            for dy in range(-half, half + 1):
+                yy = cy + dy
+                if yy < 0 or yy >= rows:
+                    continue
+                for dx in range(-half, half + 1):
+                    xx = cx + dx
+                    if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                        continue
+                    xw, yw = warp_point(pi, nparam, dx * inv_h, dy * inv_h)
+                    x = cx + xw * half
+                    y = cy + yw * half
+                    if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
+                        inside = False
+                        break
+                    if order == 3:
+                        g = interpolate_cubic(def_coef, x, y)
+                    elif order == 5:
+                        g = interpolate_quintic(def_coef, x, y, wx, wy)
+                    else:
+                        g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
+                    r = int(y + 0.5)
+                    c = int(x + 0.5)
+                    fv[m] = ref_f[yy, xx]
+                    gv[m] = g
+                    ev[m] = ref_resid[yy, xx]
+                    gr[m] = def_resid[r, c]
+                    u = 1
+                    if clip_f and ref_clipped[yy, xx] != 0:
+                        u = 0
+                    if clip_g and def_clipped[r, c] != 0:
+                        u = 0
+                    used[m] = u
+                    m += 1
+                if not inside:
+                    break
+            if not inside or m == 0:
+                continue
+            # offset and contrast refitted over the pixels kept (clipped ones would bias both)
+            nu = 0
+            fm = 0.0
+            gm = 0.0
+            for k in range(m):
+                if used[k] != 0:
+                    fm += fv[k]
+                    gm += gv[k]
+                    nu += 1
+            if nu < 3:
+                continue
+            fm /= nu
+            gm /= nu
+            ssf = 0.0
+            ssg = 0.0
+            for k in range(m):
+                if used[k] != 0:
+                    ssf += (fv[k] - fm) * (fv[k] - fm)
+                    ssg += (gv[k] - gm) * (gv[k] - gm)
+            if not (ssg > 0.0):
+                continue
+            ratio = math.sqrt(ssf / ssg)
+            ssr = 0.0
+            exp = 0.0
+            for k in range(m):
+                if used[k] == 0:
+                    continue
+                res = (fv[k] - fm) - ratio * (gv[k] - gm)
+                ssr += res * res
+                exp += ev[k] + ratio * ratio * gr[k]
+            out[i, 0] = nu
+            out[i, 1] = ssr
+            out[i, 2] = exp
+    return out
+
+
+@njit(parallel=True, cache=True)
+def highpass(data, taps):
+    """Separable high-pass of ``data``: ``taps`` (odd length) along x, then along y, mirrored at the borders
+    (half-sample symmetric, as ``scipy.ndimage``'s ``"reflect"``); float64 sums, float32 output (it feeds
+    variance maps, for which 7 digits are plenty and half the memory traffic is worth having)."""
+    rows, cols = data.shape
+    r = taps.shape[0] // 2
+    tmp = np.empty((rows, cols))
+    out = np.empty((rows, cols), np.float32)
+    for i in prange(rows):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(-r, r + 1):
+                jj = j + k
+                if jj < 0:
+                    jj = -jj - 1
+                elif jj >= cols:
+                    jj = 2 * cols - jj - 1
+                acc += taps[k + r] * data[i, jj]
+            tmp[i, j] = acc
+    for i in prange(rows):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(-r, r + 1):
+                ii = i + k
+                if ii < 0:
+                    ii = -ii - 1
+                elif ii >= rows:
+                    ii = 2 * rows - ii - 1
+                acc += taps[k + r] * tmp[ii, j]
+            out[i, j] = acc
+    return out
+
+
+@njit(parallel=True, cache=True)
+def _square_pass(mask, radius, grow):
+    """One axis of :func:`square_filter`: along each row of ``mask``."""
+    rows, cols = mask.shape
+    out = np.empty((rows, cols), np.uint8)
+    for i in prange(rows):
+        for j in range(cols):
+            v = 0 if grow else 1
+            for k in range(j - radius, j + radius + 1):
+                m = mask[i, k] if 0 <= k < cols else 0
+                if grow and m != 0:
+                    v = 1
+                    break
+                if not grow and m == 0:
+                    v = 0
+                    break
+            out[i, j] = v
+    return out
+
+
+def square_filter(mask, radius, grow):
+    """Binary dilation (``grow``) or erosion of a uint8 ``mask`` by the ``(2 radius + 1)``-pixel square
+    (separable; pixels beyond the border count as 0)."""
+    rows = _square_pass(mask, radius, grow)
+    return np.ascontiguousarray(_square_pass(np.ascontiguousarray(rows.T), radius, grow).T)
+
+
+@njit(parallel=True, cache=True)
+def summed_area(a):
+    """Zero-padded summed-area table: ``S[i, j] = sum(a[:i, :j])``, float64."""
+    rows, cols = a.shape
+    s = np.zeros((rows + 1, cols + 1))
+    for i in prange(rows):
+        acc = 0.0
+        for j in range(cols):
+            acc += a[i, j]
+            s[i + 1, j + 1] = acc
+    for j in prange(1, cols + 1):
+        acc = 0.0
+        for i in range(1, rows + 1):
+            acc += s[i, j]
+            s[i, j] = acc
+    return s
+
+
+@njit(parallel=True, cache=True)
+def window_all(mask, step, radius):
+    """``out[a, b]``: whether the ``(2 radius + 1)``-pixel square about pixel ``(a step, b step)`` of the uint8
+    ``mask`` lies inside it and is nonzero everywhere (a strided binary erosion)."""
+    rows, cols = mask.shape
+    nr = (rows + step - 1) // step
+    nc = (cols + step - 1) // step
+    out = np.zeros((nr, nc), np.uint8)
+    for a in prange(nr):
+        i = a * step
+        if i < radius or i >= rows - radius:
+            continue
+        for b in range(nc):
+            j = b * step
+            if j < radius or j >= cols - radius:
+                continue
+            ok = 1
+            for ii in range(i - radius, i + radius + 1):
+                for jj in range(j - radius, j + radius + 1):
+                    if mask[ii, jj] == 0:
+                        ok = 0
+                        break
+                if ok == 0:
+                    break
+            out[a, b] = ok
+    return out
+
+
+@njit(cache=True)
+def without_clipped(ref_valid, def_clipped, centers, p, half):
+    """A copy of ``ref_valid`` without the pixels of the given subsets whose warped position (nearest pixel)
+    falls where interpolating the deformed image touches a clipped pixel (``def_clipped``), so that a
+    refinement can ignore saturation (warps ``p`` in the IC-GN kernel's normalised units)."""
+    out = ref_valid.copy()
+    rows, cols = ref_valid.shape
+    drows, dcols = def_clipped.shape
+    nparam = p.shape[1]
+    inv_h = 1.0 / half
+    for i in range(centers.shape[0]):
+        if not np.isfinite(p[i, 0]):
+            continue
+        cx = centers[i, 0]
+        cy = centers[i, 1]
+        pi = p[i]
+        for dy in range(-half, half + 1):
+            yy = cy + dy
+            if yy < 0 or yy >= rows:
+                continue
+            for dx in range(-half, half + 1):
+                xx = cx + dx
+                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+                    continue
+                xw, yw = warp_point(pi, nparam, dx * inv_h, dy * inv_h)
+                x = cx + xw * half
+                y = cy + yw * half
+                if x >= -0.5 and x < dcols - 0.5 and y >= -0.5 and y < drows - 0.5:
+                    if def_clipped[int(y + 0.5), int(x + 0.5)] != 0:
+                        out[yy, xx] = 0
+    return out

@@ -1,0 +1,472 @@
+"""Is a match unique? The tests a converged point must pass, from the data (not from ZNCC alone).
+
+A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this module asks whether it is
+*the* match. Four questions, each answered from the images, with the noise level measured in them:
+
+1. **Does the subset's texture pin every warp parameter?** (reference only, before any correlation) The
+   information of a subset is its gradient energy ``w = |grad f|^2`` (Pan's SSSIG), the noise's expected
+   share (``gradient_noise_gain * sigma^2`` per pixel, spread evenly) taken out of every moment so that
+   they stay unbiased. Where it lies matters: with weights ``w`` at the pixel positions ``xi`` (in
+   half-widths), the centroid ``c`` and covariance ``S`` give the variance of each warp parameter relative
+   to the same information spread evenly over the subset -- ``1 + c^T S^-1 c`` for the displacement at the
+   centre (it is extrapolated from the texture's centroid) and ``m2 / lambda_min(S)`` for the gradient
+   terms (``m2 = (h + 1) / 3h``, the uniform value). Their square root is the subset's *leverage*: 1 for
+   even texture, 2 for a subset textured on exactly one half, the limit ``min_valid_fraction = 0.5`` sets
+   for a masked subset. Above ``Settings.max_leverage`` the point is measured only if a larger subset
+   about it holds its texture well spread (:func:`spread_leverage`) and confirms it (question 3); else it
+   is ``ONE_SIDED``.
+2. **Is the residual what noise leaves?** A correct match leaves the noise of both images plus the
+   texture finer than the interpolation can follow. Both are measured per pixel by a sixth-order binomial
+   high-pass filter (``[1, -6, 15, -20, 15, -6, 1]`` along x and y, normalised to unit gain on white
+   noise: it passes white noise whole, and of a speckle only what lies near the Nyquist frequency, which
+   is also what no interpolation reproduces). The image's noise level is the robust (median absolute)
+   spread of that filter's output away from saturated and missing pixels. The match's residual, with the
+   pixels that a clipped (saturated) pixel touches left out and offset and contrast refitted without
+   them, over the sum of those variances (the deformed image's share scaled by the contrast ratio) is
+   about 1 for a correct match; above ``Settings.max_residual`` the point is ``HIGH_RESIDUAL`` (a false
+   match, decorrelation, or content that is not in the other image, such as a hole). A cheap
+   :func:`screen` from the kernel's own ZNCC decides most points, the exact :func:`residual_ratio` the
+   rest; a match that saturation pulled off is refined once more without the saturated pixels.
+3. **Could a false match look as good?** A subset of ``K = n / l^2`` speckles (``l^2 = 2 sum (f - mean
+   f)^2 / SSSIG``, the squared correlation length of a Gaussian random texture) can be matched to an
+   unrelated texture by tuning its warp; the best of ``M = (2 R + 1)^2 / (2 pi l^2)`` independent places in
+   the search region (``R`` the refinement's reach) reaches a ZNCC ``z_f`` that falls with
+   ``x = K / (2 ALPHA ln M)``: as ``1 - x^-1/2`` for many speckles (the extreme of ``M`` Gaussian
+   correlations of ``K / ALPHA`` independent samples) and as ``FEW * x^4`` for few (measured:
+   ``bench/bench_uniqueness.py``). A subset is *decisive* if such a false match would fail ``min_zncc`` or
+   the residual test by a factor ``MARGIN``. A point whose subset is not decisive is converged only if a
+   larger subset about it -- the smallest decisive one, in steps of 4 px up to ``VERIFY_GROWTH`` times the
+   side -- started from its warp, passes every test itself and agrees with it at the point within
+   ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each) or
+   ``AGREE_FLOOR`` px; otherwise it is ``AMBIGUOUS``.
+4. **Does the texture repeat?** A subset whose own image holds, within the search region and outside its
+   main correlation peak (``LOBE`` correlation lengths), a place that would pass as its match
+   (:func:`look_alike`) cannot have a unique match: ``REPEATED``.
+
+References
+----------
+B. Pan, H. Xie, Z. Wang, K. Qian, Z. Wang, "Study on subset size selection in digital image correlation for
+speckle patterns", Opt. Express 16 (2008) 7037, doi:10.1364/OE.16.007037 (SSSIG).
+B. Pan, Z. Lu, H. Xie, "Mean intensity gradient: an effective global parameter for quality assessment of the
+speckle patterns used in digital image correlation", Opt. Lasers Eng. 48 (2010) 469,
+doi:10.1016/j.optlaseng.2010.03.003.
+J. Immerkaer, "Fast noise variance estimation", Comput. Vis. Image Underst. 64 (1996) 300,
+doi:10.1006/cviu.1996.0060 (noise from a high-pass filter; here of higher order, with a robust spread).
+"""
+
+from __future__ import annotations
+
+import functools
+import weakref
+
+import numpy as np
+
+from dic.kernels import texture as tk
+
+__all__ = [
+    "Texture",
+    "decisive",
+    "false_match_zncc",
+    "gradient_noise_gain",
+    "noise_sigma",
+    "reach",
+    "residual_ratio",
+    "residual_variance",
+    "maps",
+    "texture",
+]
+
+#: sixth-order binomial high-pass (along x, then along y); its 2-D energy is ``sum(HP**2)**2 = 924**2``
+HP = np.array([1.0, -6.0, 15.0, -20.0, 15.0, -6.0, 1.0])
+HP_GAIN = float(np.sum(HP**2))
+#: median of |N(0, 1)|
+_MAD = 0.6744897501960817
+
+#: speckle-area units per independent sample of a false match (``K / ALPHA`` samples); measured 8 to 11 on
+#: unrelated speckle pairs (bench/bench_uniqueness.py), taken on the safe side
+ALPHA = 12.0
+#: ``1 - z_f = FEW * x^4`` for subsets of few speckles (``x < 1``), the measured envelope's lower bound
+FEW = 0.1
+#: a decisive subset's predicted false match fails a test by at least this factor
+MARGIN = 2.0
+#: the largest verification subset, in multiples of the subset side
+VERIFY_GROWTH = 4
+#: a verified point agrees with its larger subset within this many standard deviations of their difference
+AGREE = 4.0
+#: ... or within this many px: differences below the systematic error of subset DIC (interpolation bias,
+#: 0.01 to 0.05 px for a cubic B-spline) are no evidence of another match
+AGREE_FLOOR = 0.05
+#: the smallest residual energy a correct match is granted, relative to the subset's contrast energy
+#: (a noise-free float image still has interpolation error of a few 1e-3 of its contrast)
+RESIDUAL_FLOOR = 1e-5
+
+
+# --------------------------------------------------------------------------------------------- noise level
+def _highpass(data: np.ndarray) -> np.ndarray:
+    """The high-pass at unit gain on white noise, float32."""
+    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN))
+
+
+def _square(mask: np.ndarray, side: int, grow: bool) -> np.ndarray:
+    """Binary dilation (``grow``) or erosion of ``mask`` by a ``side`` x ``side`` square (pixels beyond the
+    border count as False)."""
+    return tk.square_filter(np.ascontiguousarray(mask, dtype=np.uint8), side // 2, grow).view(bool)
+
+
+def _support(ok: np.ndarray) -> np.ndarray:
+    """Pixels whose whole high-pass support lies in ``ok``."""
+    return _square(ok, len(HP), grow=False)
+
+
+def _noise(hp: np.ndarray, ok: np.ndarray) -> float:
+    """Robust spread of the high-pass ``hp`` over the pixels whose filter support lies in ``ok`` (finite, not
+    saturated): on a regular sample of at most ~2.5e5 pixels, which gives the median to ~0.3 %."""
+    step = max(1, int(np.sqrt(ok.size / 2.5e5)))
+    clean = tk.window_all(np.ascontiguousarray(ok, dtype=np.uint8), step, len(HP) // 2).view(bool)
+    sample = np.abs(hp[::step, ::step][clean])
+    return float(np.median(sample) / _MAD) if sample.size else 0.0
+
+
+def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
+    """Standard deviation of the image noise (grey levels, in ``data``'s units).
+
+    The median absolute value of the sixth-order binomial high-pass (unit gain on white noise), over the
+    pixels whose filter support holds no missing or saturated pixel, divided by 0.6745. Quantisation
+    counts as noise (``1 / sqrt(12)`` for a noise-free integer image). 0 when no pixel qualifies.
+    """
+    if not finite.any():
+        return 0.0
+    lo, hi = data[finite].min(), data[finite].max()
+    return _noise(_highpass(data), finite & (data > lo) & (data < hi))
+
+
+def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float, hp: np.ndarray | None = None) -> np.ndarray:
+    """Per-pixel variance a correct match leaves, float32: the squared high-pass (noise plus the texture near
+    the Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
+    pixel."""
+    hp = _highpass(data) if hp is None else hp
+    v = hp * hp
+    if not finite.all():
+        v[~_support(finite)] = sigma * sigma
+    return np.ascontiguousarray(v, dtype=np.float32)
+
+
+class ImageMaps:
+    """What the checks need of one prepared image, computed once (:func:`maps`).
+
+    Attributes
+    ----------
+    noise : float
+        :func:`noise_sigma` of the image.
+    residual : ndarray of shape (rows, cols), float32
+        :func:`residual_variance`.
+    clipped : ndarray of shape (rows, cols) or (1, 1), uint8
+        1 at pixels at the image's extreme values (saturated); (1, 1) when none is.
+    contrast : float
+        Standard deviation of the finite pixels.
+    """
+
+    def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
+        all_finite = bool(finite.all())
+        values = data if all_finite else data[finite]
+        lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 0.0)
+        ext = (data == lo) | (data == hi)
+        if not all_finite:
+            ext &= finite
+        hp = _highpass(data)
+        self.noise = _noise(hp, finite & ~ext) if values.size else 0.0
+        self.residual = residual_variance(data, finite, self.noise, hp)
+        self._order = order
+        self._reach = None
+        self._tables = None
+        if ext.any() and not ext.all():
+            self.clipped = ext.view(np.uint8)
+            self.residual[ext] = 0.0  # a clipped pixel's residual is left out of every test
+        else:
+            self.clipped = np.zeros((1, 1), np.uint8)
+        self.contrast = float(np.std(values)) if values.size else 0.0
+
+    @property
+    def clipped_reach(self) -> np.ndarray:
+        """1 where interpolating the image touches a clipped pixel; (1, 1) zeros when none does."""
+        if self._reach is None:
+            if self.clipped.size > 1:
+                side = 2 * (self._order // 2 + 1) + 1
+                self._reach = _square(self.clipped, side, grow=True).view(np.uint8)
+            else:
+                self._reach = self.clipped
+        return self._reach
+
+    @property
+    def tables(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """Summed-area tables of :attr:`residual` away from clipped pixels' reach and of :attr:`clipped_reach`
+        (None when nothing is clipped), zero-padded: ``S[i, j]`` sums rows ``< i`` and columns ``< j``."""
+        if self._tables is None:
+            if self.clipped_reach.size > 1:
+                away = np.where(self.clipped_reach == 0, self.residual, 0.0)
+                self._tables = (_summed(away), _summed(self.clipped_reach))
+            else:
+                self._tables = (_summed(self.residual), None)
+        return self._tables
+
+
+def _summed(a: np.ndarray) -> np.ndarray:
+    return tk.summed_area(np.ascontiguousarray(a, dtype=np.float64))
+
+
+def _box(table: np.ndarray, r0, r1, c0, c1) -> np.ndarray:
+    return table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
+
+
+_MAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def maps(image) -> ImageMaps:
+    """:class:`ImageMaps` of a :class:`dic.image.Prepared` image, made on first use and kept as long as it."""
+    m = _MAPS.get(image)
+    if m is None:
+        m = _MAPS[image] = ImageMaps(image.data, image.finite, image.order)
+    return m
+
+
+@functools.cache
+def gradient_noise_gain(order: int) -> float:
+    """``E |grad n|^2 / sigma^2`` for white noise ``n`` through the B-spline gradients at the pixel nodes
+    (:func:`dic.bspline.gradients`): the mean over frequency of ``|D / B|^2``, both axes."""
+    from dic.bspline import _DERIV, _VALUE
+
+    w = np.linspace(-np.pi, np.pi, 4096, endpoint=False)
+    k = np.arange(-2, 3)
+    e = np.exp(-1j * np.outer(w, k))
+    B = e @ _VALUE[order]
+    D = e @ _DERIV[order]
+    return float(2.0 * np.mean(np.abs(D / B) ** 2))
+
+
+# ------------------------------------------------------------------------------------------ subset texture
+#: subsets of at least this half-width (21 px and up) are measured on every other pixel along x and y:
+#: their measures are statistics of hundreds of pixels, and the pass costs a quarter
+SPARSE_HALF = 10
+
+class Texture:
+    """Texture measures of ``N`` subsets of half-width ``half`` (from :func:`texture`).
+
+    Attributes
+    ----------
+    valid, ssf, sssig, resid, clipped : ndarray of shape (N,)
+        Valid pixels, ``sum (f - mean f)^2``, ``sum |grad f|^2``, expected residual of the reference image,
+        clipped (saturated) valid pixels.
+    leverage : ndarray of shape (N,)
+        Largest ratio of a warp parameter's standard deviation to that of the same information spread
+        evenly over the subset: inf where the texture has no extent in some direction, NaN where there is
+        no texture above the noise at all.
+    speckles : ndarray of shape (N,)
+        ``K = n / l^2``, the subset's number of speckle correlation areas (0 without texture).
+    length : ndarray of shape (N,)
+        Speckle correlation length ``l`` in px (inf without texture).
+    centre : ndarray of shape (N,)
+        ``1 + c^T S^-1 c``: the variance of the displacement at the subset centre relative to evenly spread
+        texture (inf without texture).
+    """
+
+    def __init__(self, sums: np.ndarray, half: int, sigma: float, grad_gain: float):
+        self._args = (sums, half, sigma, grad_gain)
+        self.half = half
+        self.valid = sums[:, tk.T_VALID]
+        n = np.maximum(self.valid, 1.0)
+        self.ssf = sums[:, tk.T_SSF]
+        self.sssig = sums[:, tk.T_SSSIG]
+        self.resid = sums[:, tk.T_RESID]
+        self.clipped = sums[:, tk.T_CLIPPED]
+        s2 = sigma * sigma
+        # the texture's own share: what the noise adds to both sums taken out
+        signal = np.maximum(self.ssf - (n - 1.0) * s2, 0.0)
+        grad_signal = np.maximum(self.sssig - n * grad_gain * s2, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            l2 = np.where(grad_signal > 0, 2.0 * signal / np.where(grad_signal > 0, grad_signal, 1.0), np.inf)
+        self.length = np.sqrt(l2)
+        self.speckles = np.where(np.isfinite(l2) & (l2 > 0), self.valid / np.where(l2 > 0, l2, 1.0), 0.0)
+        self.leverage, self.centre = _leverage(sums, half, grad_gain * s2)
+
+    def take(self, idx) -> Texture:
+        """The measures of the subsets ``idx`` only."""
+        sums, half, sigma, grad_gain = self._args
+        return Texture(sums[idx], half, sigma, grad_gain)
+
+
+def _leverage(sums: np.ndarray, half: int, grad_noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """(leverage, centre term) of each subset (see :class:`Texture`), from the moments of the gradient
+    energy less the noise's expected share (``grad_noise`` per valid pixel, spread evenly: unbiased)."""
+    w = sums[:, tk.T_W] - grad_noise * sums[:, tk.T_VALID]
+    out = np.full(len(w), np.nan)  # no texture above the noise: NaN (the kernel says what it makes of it)
+    out_centre = np.full(len(w), np.inf)
+    ok = w > 0
+    if not ok.any():
+        return out, out_centre
+    moment = {
+        k: sums[ok, kw] - grad_noise * sums[ok, kp]
+        for k, kw, kp in (("x", tk.T_WX, tk.T_X), ("y", tk.T_WY, tk.T_Y), ("xx", tk.T_WXX, tk.T_XX),
+                          ("xy", tk.T_WXY, tk.T_XY), ("yy", tk.T_WYY, tk.T_YY))
+    }
+    w = w[ok]
+    cx, cy = moment["x"] / w, moment["y"] / w
+    sxx = moment["xx"] / w - cx * cx
+    sxy = moment["xy"] / w - cx * cy
+    syy = moment["yy"] / w - cy * cy
+    det = sxx * syy - sxy * sxy
+    tr = sxx + syy
+    lam_min = 0.5 * (tr - np.sqrt(np.maximum(tr * tr - 4.0 * det, 0.0)))
+    m2 = (half + 1.0) / (3.0 * half)  # E xi^2 over the full square of (2h + 1)^2 pixels
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centre = 1.0 + (syy * cx * cx - 2.0 * sxy * cx * cy + sxx * cy * cy) / det
+        spread = m2 / lam_min
+        lev = np.sqrt(np.maximum(centre, spread))
+    good = (det > 0) & (lam_min > 0) & np.isfinite(lev)
+    out[ok] = np.where(good, lev, np.inf)
+    out_centre[ok] = np.where(good, centre, np.inf)
+    return out, out_centre
+
+
+def displacement_sigma(t: Texture, zncc: np.ndarray, n_params: int) -> np.ndarray:
+    """Standard deviation (px) of the displacement at each subset's centre, from the match's own residual
+    ``sigma^2 H^-1`` with ``H`` approximated by ``SSSIG / 2`` times the positions' moment matrix (texture
+    with no preferred gradient direction): ``sqrt(2 (1 - z) sum (f - mean f)^2 / (n - p) * 2 centre / SSSIG)``."""
+    dof = np.maximum(t.valid - n_params - 2, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var = 2.0 * np.maximum(1.0 - zncc, 0.0) * t.ssf / dof * 2.0 * t.centre / t.sssig
+    return np.sqrt(np.where(np.isfinite(var), var, np.inf))
+
+
+def texture(images, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float) -> Texture:
+    """:class:`Texture` of the subsets at ``centers`` of the reference (``images``: the kernel's
+    :class:`dic.kernels.icgn.Images`, of which the reference's ``ref_f``, ``ref_gx``, ``ref_gy`` and
+    ``ref_valid`` are read; ``m``: the reference's maps)."""
+    sigma = m.noise
+    sums = tk.subset_texture(
+        images.ref_f,
+        images.ref_gx,
+        images.ref_gy,
+        images.ref_valid,
+        m.residual,
+        m.clipped,
+        np.ascontiguousarray(centers, dtype=np.int64),
+        int(half),
+        2 if half >= SPARSE_HALF else 1,
+    )
+    return Texture(sums, int(half), sigma, grad_gain)
+
+
+# --------------------------------------------------------------------------------------------- the tests
+def false_match_zncc(speckles: np.ndarray, length: np.ndarray, reach: float) -> np.ndarray:
+    """The ZNCC the best false match of a subset of ``speckles`` correlation areas may reach among the
+    places within ``reach`` px (see the module docstring)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        places = np.maximum((2.0 * reach + 1.0) ** 2 / (2.0 * np.pi * length * length), 2.0)
+        x = speckles / (2.0 * ALPHA * np.log(places))
+        gap = np.maximum(np.minimum(FEW * x**4, FEW), 1.0 - 1.0 / np.sqrt(x))
+    return np.where(np.isfinite(gap), 1.0 - np.clip(gap, 0.0, 1.0), 1.0)
+
+
+def decisive(t: Texture, *, reach: float, min_zncc: float, max_residual: float, noise_ratio: float) -> np.ndarray:
+    """Whether a false match of each subset would fail ``min_zncc`` or the residual test by ``MARGIN``.
+
+    ``noise_ratio`` is the deformed image's expected residual relative to the reference's (both noise
+    levels' ratio squared, plus one), so that the residual a correct match leaves is ``noise_ratio *
+    t.resid``.
+    """
+    z_f = false_match_zncc(t.speckles, t.length, reach)
+    expected = np.maximum(noise_ratio * t.resid, RESIDUAL_FLOOR * t.ssf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi_false = 2.0 * (1.0 - z_f) * t.ssf / expected
+    return (t.speckles > 0) & ((z_f < min_zncc) | (chi_false >= MARGIN * max_residual))
+
+
+#: the screen passes a match whose approximate residual ratio is below this fraction of max_residual ...
+SCREEN_PASS = 0.5
+#: ... and fails one above this multiple of it (when no clipped pixel is near); the rest get the exact ratio
+SCREEN_FAIL = 4.0
+
+
+def screen(t: Texture, zncc, centers, p_px, n_params: int, ref: ImageMaps, deformed: ImageMaps,
+           max_residual: float) -> np.ndarray:
+    """A cheap verdict on the residual test: 1 pass, -1 fail, 0 undecided (needs :func:`residual_ratio`).
+
+    The residual is the kernel's own, ``2 (1 - ZNCC) sum (f - mean f)^2``, clipped pixels included; the
+    expected residual leaves them out (their maps are 0 there), so the approximate ratio can only exceed the
+    exact one on that account. The deformed image's share is its residual map's mean over the square about
+    the subset's deformed centre (side scaled by ``sqrt(det F)``), times the valid pixels, times the squared
+    ratio of the images' contrasts. A match passes below ``SCREEN_PASS`` times the threshold and fails above
+    ``SCREEN_FAIL`` times it if no clipped pixel is near; the rest are undecided.
+    """
+    n = len(centers)
+    verdict = np.zeros(n, dtype=np.int8)
+    if n == 0 or deformed.contrast <= 0:
+        return verdict
+    vi = 3 if n_params == 6 else 6
+    res_table, clip_table = deformed.tables
+    rows, cols = res_table.shape[0] - 1, res_table.shape[1] - 1
+    det = (1.0 + p_px[:, 1]) * (1.0 + p_px[:, vi + 2]) - p_px[:, 2] * p_px[:, vi + 1]
+    hd = np.rint(t.half * np.sqrt(np.clip(np.abs(det), 0.01, 100.0))).astype(np.int64)
+    xd = np.rint(centers[:, 0] + p_px[:, 0]).astype(np.int64)
+    yd = np.rint(centers[:, 1] + p_px[:, vi]).astype(np.int64)
+    r0, r1 = np.clip(yd - hd, 0, rows), np.clip(yd + hd + 1, 0, rows)
+    c0, c1 = np.clip(xd - hd, 0, cols), np.clip(xd + hd + 1, 0, cols)
+    area = (r1 - r0) * (c1 - c0)
+    ok = (area > 0) & np.isfinite(det)
+    safe = np.where(ok, area, 1)
+    e_def = _box(res_table, r0, r1, c0, c1) / safe * t.valid
+    expected = t.resid + (ref.contrast / deformed.contrast) ** 2 * e_def
+    expected = np.maximum(expected, RESIDUAL_FLOOR * t.ssf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = 2.0 * np.maximum(1.0 - zncc, 0.0) * t.ssf / expected
+    clipped = t.clipped > 0
+    if clip_table is not None:
+        clipped |= _box(clip_table, r0, r1, c0, c1) > 0
+    good = ok & np.isfinite(chi)
+    verdict[good & (chi <= SCREEN_PASS * max_residual)] = 1
+    verdict[good & ~clipped & (chi >= SCREEN_FAIL * max_residual)] = -1
+    return verdict
+
+
+def spread_leverage(max_leverage: float) -> float:
+    """The leverage a larger subset must keep to vouch for a subset whose texture is concentrated (leverage
+    above ``max_leverage``): half-way to evenly spread texture (1.5 for 2: three fifths of it textured), so
+    that a point on the edge of a textured region, whose larger subsets stay half textured, is not."""
+    return 1.0 + 0.5 * (max_leverage - 1.0)
+
+
+#: the main lobe of a subset's autocorrelation, in speckle correlation lengths (it falls to exp(-3) there)
+LOBE = 2.5
+
+
+def main_lobe(length: np.ndarray) -> np.ndarray:
+    """Radius (px) about a subset's own place within which its self-correlation is its main peak."""
+    return np.maximum(LOBE * np.where(np.isfinite(length), length, 0.0), 2.0)
+
+
+def look_alike(t: Texture, z2: np.ndarray, *, min_zncc: float, max_residual: float, noise_ratio: float) -> np.ndarray:
+    """Whether a subset's best other place in its own image (ZNCC ``z2``, noise-free) would pass as its
+    match: above ``min_zncc`` and within ``MARGIN`` of the residual test."""
+    expected = np.maximum(noise_ratio * t.resid, RESIDUAL_FLOOR * t.ssf)
+    z2 = np.where(np.isfinite(z2), z2, -1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi_alt = 2.0 * (1.0 - np.minimum(z2, 1.0)) * t.ssf / expected
+    return (z2 >= min_zncc) & (chi_alt < MARGIN * max_residual)
+
+
+def residual_ratio(t: Texture, residual: np.ndarray) -> np.ndarray:
+    """Residual of each match over the residual a correct match would leave there (``residual``: the
+    output of :func:`dic.kernels.texture.match_residual` for the subsets of ``t``); inf where no pixel
+    could be compared."""
+    used = residual[:, tk.R_USED]
+    floor = RESIDUAL_FLOOR * t.ssf * used / np.maximum(t.valid, 1.0)
+    expected = np.maximum(residual[:, tk.R_EXPECTED], floor)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chi = residual[:, tk.R_SSR] / expected
+    return np.where((used > 0) & np.isfinite(chi), chi, np.inf)
+
+
+def reach(search_radius: int, half: int) -> float:
+    """How far (px) a refinement may move from its start before the kernel calls it diverged."""
+    return float(max(search_radius + 2, half))
+
