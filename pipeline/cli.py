@@ -67,7 +67,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", type=Path, default=None, help="force log CSV (time, one or two sensors)")
     p.add_argument("--config", type=Path, default=None, help="TOML configuration (see the settings below)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override one setting")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted --particles run (its inputs "
+                   "must be unchanged: frames and force log are compared by content)")
+    p.add_argument("--redo-changed", action="store_true",
+                   help="--resume: take a changed force log (its summary, fits and figures are redone); a changed "
+                        "frame always needs a run from scratch")
     p.add_argument("--frame", type=int, default=None, metavar="K",
                    help="--report: also draw Fig. 1b of frame K of every run (negative: from the end)")
     p.add_argument("--allow-mixed", action="store_true",
@@ -190,6 +194,7 @@ def _particles(args) -> int:
     t = time.perf_counter()
     with _executor(args) as executor:
         out = run_particles(frames, args.out, config=cfg, force=args.force, resume=args.resume,
+                            redo_changed=args.redo_changed,
                             progress=False if args.no_progress else None, executor=executor)
     print(f"dic-run: {len(frames)} frames done in {time.perf_counter() - t:.1f} s; wrote {out}")
     print(timing_line(out))
@@ -245,7 +250,10 @@ def _demo(args) -> int:
     sections = config.read_sections(args.config, args.set)
     scene = scene_config(sections.pop("scene", {}))
     config.build(sections)  # every other setting checked before any work
-    res = run_demo(Path(args.demo), scene=scene, sections=sections, progress=False if args.no_progress else None)
+    out = Path(args.demo)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--demo {out}: exists and is not a directory")
+    res = run_demo(out, scene=scene, sections=sections, progress=False if args.no_progress else None)
     worst = []
     for run in res["runs"].values():
         print(timing_line(run["run"]))
@@ -342,8 +350,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.report is not None:
             return _report(args)
         return _pair(args)
-    except (ValueError, FileNotFoundError) as e:  # bad settings or input: one clear line each, non-zero exit
-        for line in str(e).splitlines():
+    except (ValueError, OSError) as e:  # bad settings or input, a file that cannot be written: one clear line
+        for line in str(e).splitlines():  # one line each (--report names every run it refuses on its own line)
             print(f"dic-run: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
