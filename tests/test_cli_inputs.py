@@ -272,7 +272,7 @@ def test_demo_honours_set_and_refuses_unknown_keys(tmp_path, capsys):
     a_file = tmp_path / "FILE"
     a_file.write_text("x")
     assert "FILE" in _refused(capsys, ["--demo", str(a_file)])
-    toml.write_text("[scene]\nn_steps = 1\nn_particles = 4\nbox_mm = [50, 40]\n[grid]\nstep = 9\n")
+    toml.write_text("[scene]\nn_steps = 1\nn_particles = 4\nbox_mm = [80, 60]\n[grid]\nstep = 9\n")
     assert main(["--demo", str(out), "--no-progress", "--config", str(toml), "--set", "dic.subset=19"]) == 0
     with h5py.File(out / "run.h5", "r") as f:
         cfg = json.loads(f.attrs["config"])
