@@ -26,8 +26,8 @@ Convergence
     Newton path through those rearrangements can be long: a step that has not converged within
     ``max_iterations`` is returned as is, flagged, with its residual.
 Linear solves
-    Sparse direct (SuperLU, minimum degree ordering on A^T + A, symmetric mode): each grain is a diagonal
-    block and contacts couple a few boundary nodes, so the factor fill stays per grain.
+    Sparse ``L D L^T`` (QDLDL, approximate minimum degree; its pivots give the inertia): each grain is a
+    diagonal block and contacts couple a few boundary nodes, so the factor fill stays per grain.
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import qdldl
 import scipy.sparse as sp
 from numba import njit
-from scipy.sparse.linalg import splu
 
 from synthetic.compaction.contact import (
     assemble_contacts,
@@ -246,6 +246,7 @@ class System:
         self.rigid_radius = np.ascontiguousarray(packing.radii[self.rigid], dtype=np.float64)
         self.n_points = len(self.X0)
         self.n_dof = 2 * self.n_points
+        self._ldl, self._ldl_pattern = None, None
         self._pattern()
 
     # ------------------------------------------------------------------------------------------ sparsity
@@ -448,23 +449,36 @@ class System:
         wall = (c.kind == SOFT_WALL) | (c.kind == RIGID_WALL)
         return self.height * np.bincount(c.master[wall], weights=f[wall], minlength=4)
 
-    @staticmethod
-    def _factor(A) -> tuple[object, int]:
-        """Sparse LU of the symmetric ``A`` without pivoting (symmetric permutation), and its negative pivots:
-        the number of negative eigenvalues of ``A`` (Sylvester's law of inertia, ``A = L D L^T``)."""
-        lu = splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-        return lu, int(np.count_nonzero(lu.U.diagonal() < 0.0))
+    def _factor(self, A) -> tuple[object, int]:
+        """``A = P L D L^T P^T`` of the symmetric ``A`` (QDLDL, approximate minimum degree ordering), and the
+        number of negative pivots: the negative eigenvalues of ``A`` (Sylvester's law of inertia). The
+        symbolic factorisation is kept while the pattern of ``A`` does not change (the damping loop, and
+        iterations whose contact terms join the same nodes): a numeric refactorisation then costs a third of
+        a new one, and a fifth of SuperLU's."""
+        U = sp.triu(A, format="csc")
+        U.sort_indices()
+        key = self._ldl_pattern
+        if key is not None and np.array_equal(key[0], U.indptr) and np.array_equal(key[1], U.indices):
+            self._ldl.update(U, upper=True)  # a zero pivot leaves d = 0: counted below
+        else:
+            try:
+                self._ldl = qdldl.Solver(U, upper=True)
+            except RuntimeError:  # a zero pivot
+                self._ldl, self._ldl_pattern = None, None
+                return None, 1
+            self._ldl_pattern = (U.indptr.copy(), U.indices.copy())
+        d = self._ldl.factors()[1]
+        return self._ldl, int(np.count_nonzero(~(d > 0.0)))
 
-    def _model_step(self, lu, g, H, c, g_el, H_el, hidx, hess, damp) -> tuple[np.ndarray, int]:
+    def _model_step(self, lu, d0, g, c, g_el, H_el, hidx, hess, damp) -> tuple[np.ndarray, int]:
         """Newton step of the piecewise-quadratic model: the terms predicted to act after the step (linearised
         gap below ``eps``) are in the model, re-solved until that prediction stops changing (at most 6
         solves; the plain step when the predicted one is not a descent direction). ``lu`` factors
-        ``H + diag(damp)``; the model's matrix differs from it by the terms whose prediction changed, a
+        ``H + diag(damp)`` and ``d0 = -lu.solve(g)`` is the plain step; the model's matrix differs from it by the terms whose prediction changed, a
         change of low rank, so each re-solve is conjugate gradients preconditioned by ``lu`` (a few solves
         with the factor instead of a factorisation; `_pcg`). Returns the step and the number of further
         factorisations."""
         D = sp.diags(damp)
-        d0 = -lu.solve(g)
         n = 0
         mask = c.gap < self.eps
         d = d0
@@ -478,8 +492,11 @@ class System:
             A = (Hm + D).tocsr()
             d = _pcg(A, -(g_el + gm), lu, d)
             if d is None:  # the model is not positive definite, or the change is not of low rank
-                d = -self._factor(A)[0].solve(g_el + gm)
+                f, neg = self._factor(A)
                 n += 1
+                if neg:  # the predicted model is not convex: the plain step
+                    return d0, n
+                d = -f.solve(g_el + gm)
         if not _dot(g, d) < 0.0:
             return d0, n
         return d, n
@@ -553,17 +570,22 @@ class System:
             # Levenberg-Marquardt as a trust region: lambda grows until H + lambda D is positive definite and
             # the plain Newton step moves no point more than the radius
             for _ in range(8):
-                lu, neg = self._factor(H + sp.diags(lam * diag))
+                lam_f = lam
+                lu, neg = self._factor(H + sp.diags(lam_f * diag))
                 n_fact += 1
                 if neg:
                     lam = min(max(lam * 10.0, 1e-8), 1e6)
                     continue
-                big = float(np.max(np.abs(lu.solve(g)), initial=0.0))
+                d0 = -lu.solve(g)
+                big = float(np.max(np.abs(d0), initial=0.0))
                 if big <= radius:
                     break
                 lam = min(lam * min(100.0, max(2.0, big / radius)), 1e6)
-            d, nf = self._model_step(lu, g, H, c, g_el, H_el, hidx, hess, lam * diag)
-            n_fact += nf
+            if neg:  # still indefinite at the largest damping tried: a gradient step scaled by the damping
+                d = -g / (lam_f * diag)
+            else:
+                d, nf = self._model_step(lu, d0, g, c, g_el, H_el, hidx, hess, lam_f * diag)
+                n_fact += nf
             big = float(np.max(np.abs(d)))
             if big > radius:  # no point moves more than the radius in one iteration (no tunnelling)
                 d *= radius / big
