@@ -23,28 +23,37 @@ from bench._common import machine, table
 from synthetic.compaction import ExperimentSpec, simulate
 
 
+def _yes(ok: bool) -> str:
+    return "yes" if ok else "NO"
+
+
 def _fits(s: dict) -> dict:
+    """The letter's phenomena on a run's truth (issue 10), each with its verdict."""
     out = {}
     try:
         jam = metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=1e3)
     except ValueError as err:
         return {"jamming": f"not fitted: {err}"}
-    out["jamming"] = f"phi_J = {jam.phi_J:.4f}, Z_J = {jam.Z_J:.2f} (step {jam.index})"
+    out["jamming"] = f"phi_J = {jam.phi_J:.4f}, Z_J = {jam.Z_J:.2f} (step {jam.index}, P > 1 kPa)"
     past = slice(jam.index, None)
     dphi = s["phi"][past] - jam.phi_J
+    out["phi rises monotonically"] = _yes(bool(np.all(np.diff(s["phi"]) > 0)))
+    out["P rises from ~0 at phi_J"] = (f"P before phi_J <= {np.max(s['P'][: jam.index], initial=0.0):.4g} Pa, "
+                                       f"rising after: {_yes(bool(np.all(np.diff(s['P'][past]) > 0)))}")
     try:
         f = metrics.fit_power_law(dphi, s["Z"][past] - jam.Z_J)
-        out["coordination"] = f"alpha = {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}, k = {f['k']:.2f}"
+        out["coordination"] = (f"alpha = {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}, k = {f['k']:.2f}; alpha in "
+                               f"[0.4, 1.2]: {_yes(0.4 <= f['alpha'] <= 1.2)}")
     except ValueError as err:
         out["coordination"] = f"not fitted: {err}"
-    for name, x, y in (("asphericity_vs_P", s["P"][past], s["asphericity_soft"][past]),
-                       ("contact_length_vs_dphi", dphi, s["rel_contact_length"][past])):
+    for name, x, y in (("<a> against P", s["P"][past], s["asphericity_soft"][past]),
+                       ("<l> against phi - phi_J", dphi, s["rel_contact_length"][past])):
         try:
             f = metrics.fit_linear(x, y)
-            out[name] = f"slope {f['slope']:.3g} +- {f.stderr['slope']:.2g}"
+            out[name] = f"slope {f['slope']:.3g} +- {f.stderr['slope']:.2g}; grows: {_yes(f['slope'] > 0)}"
         except ValueError as err:
             out[name] = f"not fitted: {err}"
-    out["vm_mean_soft last"] = f"{s['vm_mean_soft'][-1]:.5f}"
+    out["<vm> at the last step"] = f"{s['vm_mean_soft'][-1]:.5f}; below 1: {_yes(s['vm_mean_soft'][-1] < 1)}"
     return out
 
 

@@ -146,7 +146,7 @@ def _norm(a: np.ndarray) -> float:
     return float(np.sqrt(_dot(a, a)))
 
 
-def _pcg(A, b, lu, x0, *, rtol: float = 1e-8, max_iterations: int = 25) -> np.ndarray | None:
+def _pcg(A, b, lu, x0, *, rtol: float = 1e-8, max_iterations: int = 8) -> np.ndarray | None:
     """``A^-1 b`` by conjugate gradients preconditioned by the factor ``lu`` of a matrix close to ``A``
     (``A`` minus a change of rank r converges in r + 1 iterations, in exact arithmetic), from ``x0``; None
     when a direction of non-positive curvature shows up or ``rtol`` is not reached within
@@ -246,7 +246,7 @@ class System:
         self.rigid_radius = np.ascontiguousarray(packing.radii[self.rigid], dtype=np.float64)
         self.n_points = len(self.X0)
         self.n_dof = 2 * self.n_points
-        self._ldl, self._ldl_pattern = None, None
+        self._ldl: list = []  # (indptr, indices, solver) of the last factorised patterns, newest first
         self._pattern()
 
     # ------------------------------------------------------------------------------------------ sparsity
@@ -452,23 +452,24 @@ class System:
     def _factor(self, A) -> tuple[object, int]:
         """``A = P L D L^T P^T`` of the symmetric ``A`` (QDLDL, approximate minimum degree ordering), and the
         number of negative pivots: the negative eigenvalues of ``A`` (Sylvester's law of inertia). The
-        symbolic factorisation is kept while the pattern of ``A`` does not change (the damping loop, and
-        iterations whose contact terms join the same nodes): a numeric refactorisation then costs a third of
-        a new one, and a fifth of SuperLU's."""
+        symbolic factorisations of the last two patterns are kept (the stiffness's, through the damping loop
+        and the iterations whose contact terms join the same nodes, and the Newton model's, which alternate
+        within an iteration): a numeric refactorisation costs a third of a new one, a fifth of SuperLU's."""
         U = sp.triu(A, format="csc")
         U.sort_indices()
-        key = self._ldl_pattern
-        if key is not None and np.array_equal(key[0], U.indptr) and np.array_equal(key[1], U.indices):
-            self._ldl.update(U, upper=True)  # a zero pivot leaves d = 0: counted below
+        for k, (indptr, indices, ldl) in enumerate(self._ldl):
+            if np.array_equal(indptr, U.indptr) and np.array_equal(indices, U.indices):
+                ldl.update(U, upper=True)  # a zero pivot leaves d = 0: counted below
+                self._ldl.insert(0, self._ldl.pop(k))
+                break
         else:
             try:
-                self._ldl = qdldl.Solver(U, upper=True)
+                ldl = qdldl.Solver(U, upper=True)
             except RuntimeError:  # a zero pivot
-                self._ldl, self._ldl_pattern = None, None
                 return None, 1
-            self._ldl_pattern = (U.indptr.copy(), U.indices.copy())
-        d = self._ldl.factors()[1]
-        return self._ldl, int(np.count_nonzero(~(d > 0.0)))
+            self._ldl = [(U.indptr.copy(), U.indices.copy(), ldl)] + self._ldl[:1]
+        d = ldl.factors()[1]
+        return ldl, int(np.count_nonzero(~(d > 0.0)))
 
     def _model_step(self, lu, d0, g, c, g_el, H_el, hidx, hess, damp) -> tuple[np.ndarray, int]:
         """Newton step of the piecewise-quadratic model: the terms predicted to act after the step (linearised
