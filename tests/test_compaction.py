@@ -347,3 +347,20 @@ def test_a_rigid_packing_ends_at_the_pressure_limit():
     assert max(s.max_penetration_mm for s in exp.solver) < 1e-3
     with pytest.raises(ValueError, match="max_pressure_Pa"):
         ExperimentSpec(max_pressure_Pa=0.0)
+
+
+@pytest.mark.parametrize("kappa", [0.5, 1.0])
+def test_a_random_packing_converges_in_every_step(kappa):
+    """12 random grains squeezed 3.5 mm past jamming (the loaded steps a first solver left unconverged):
+    every step converges to the tolerance, phi rises with the piston, P rises from 0 once the grains jam,
+    and the penetration stays below a third of a 2400 dpi pixel."""
+    spec = ExperimentSpec(kappa=kappa, n_particles=12, box_mm=(110.0, 80.0), n_steps=10, seed=0)
+    exp = simulate(spec)
+    assert exp.n_frames == spec.n_steps + 1
+    assert all(s.converged for s in exp.solver), [(s.iterations, s.residual_N) for s in exp.solver]
+    s = exp.summary()
+    assert np.all(np.diff(s["phi"]) > 0)
+    loaded = np.nonzero(s["P"] > 10.0)[0]
+    assert len(loaded) >= 5 and np.all(np.diff(s["P"][loaded[0] :]) > 0)
+    assert max(st.max_penetration_mm for st in exp.solver) < 10.6e-3 / 3
+    assert s["vm_mean_soft"][-1] < 1.0
