@@ -105,7 +105,7 @@ def main() -> None:
     p.add_argument("--box", type=float, nargs=2, default=(230.0, 150.0))
     p.add_argument("--kappa", type=float, nargs="*", default=[0.0, 0.5, 1.0])
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-iterations", type=int, default=80)
+    p.add_argument("--max-iterations", type=int, default=ExperimentSpec().max_iterations)
     p.add_argument("--cache", default=None, help="cache folder of simulated experiments")
     args = p.parse_args()
     if args.quick:

@@ -26,7 +26,9 @@ The model, and why
 Convergence
     A frictionless packing past jamming rearranges at every step (chains buckle, grains slide); a step
     whose damped Newton iterations reach ``max_iterations`` is kept, logged and flagged
-    (``solver[k].converged``, ``residual_N``); `bench/bench_compaction.py` prints the figures.
+    (``solver[k].converged``, ``residual_N``); `bench/bench_compaction.py` prints the figures. The steps
+    just past jamming are the costly ones (the packing is fragile there: a chain that buckles can unload
+    the piston for a step); deeper in, a step takes 5-40 Newton iterations.
 
 Coordinates are mm in the box frame: the box's lower corner is the origin, ``x`` to the right and ``y`` down
 (the frame's orientation, so the mm -> px map is a scale and a shift, `synthetic.compaction.render.Layout`).
@@ -58,7 +60,7 @@ __all__ = ["ExperimentSpec", "Experiment", "simulate", "MAX_FILL", "CODE_VERSION
 logger = logging.getLogger(__name__)
 
 #: bumped whenever the simulation's numbers change: part of the cache key
-CODE_VERSION = 2
+CODE_VERSION = 3
 #: largest area fraction of the (uncompressed) box the grains may take: frictionless bidisperse disks between
 #: walls jam near 0.75-0.80, so more grains than this cannot be placed loosely before the first step
 MAX_FILL = 0.74
@@ -134,7 +136,10 @@ class ExperimentSpec:
         interaction range that shifts P near jamming. Contacts and their lengths count the nodes that carry
         pressure (gap below ``eps``).
     max_iterations : int
-        Newton iterations per step before the step is reported unconverged.
+        Newton iterations per step before the step is reported unconverged. Most loaded steps of a random
+        40-grain packing converge in 5-40; the steps just past jamming, where force chains buckle and the
+        grains rearrange, took up to 200 (40 grains, kappa = 0.5: 100, 200 (unconverged, residual 0.3 N),
+        170, 50, 200, 155 in the first loaded steps; 80 left two steps of a kappa = 1 run unconverged).
     max_pressure_Pa : float
         The experiment ends at the last step whose pressure ``P`` is at most this (the frames past it are
         not simulated: fewer than ``n_steps + 1`` frames). A packing whose rigid grains form a chain across
@@ -165,7 +170,7 @@ class ExperimentSpec:
     tolerance: float = 1e-3
     force_floor_N: float = 2.0
     contact_smoothing_mm: float = 2e-5
-    max_iterations: int = 80
+    max_iterations: int = 200
     max_pressure_Pa: float = 2.0e5
 
     def __post_init__(self) -> None:
