@@ -2,7 +2,8 @@
 
 Method (per particle, per frame):
 
-1. **Prediction** from the previous frames: linear extrapolation of the translation and of ``M`` (see
+1. **Prediction** from the previous frames: linear extrapolation of the translation and of ``M`` (when that
+   fails, once more from the last frame's motion: a grain that jumped in a rearrangement and stopped; see
    :mod:`tracking.motion`) from the last two successfully tracked frames (the last one alone when there is
    only one, identity at the start).
 2. **Out of frame**: when less than ``min_inside`` of the predicted contour lies inside the frame, the
@@ -674,6 +675,10 @@ def track(
                 for i, tm in enumerate(templates):
                     pred = _predict(histories[i], k, tm.center)
                     st, H, rho = _track_one(tm, cur, coarse_cur, pred, f, s)
+                    if st != TrackStatus.OK and len(histories[i]) > 1:
+                        # a grain that jumped (a rearrangement) and then stops is lost by the extrapolation:
+                        # try again from where it was in the last frame
+                        st, H, rho = _track_one(tm, cur, coarse_cur, _predict(histories[i][-1:], k, tm.center), f, s)
                     status[k, i] = st
                     if st == TrackStatus.OK:
                         mo = ParticleMotion.from_homogeneous(H, tm.center)
