@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from dic.frames import write_tiled_tiff
 from synthetic.scene import RIGID_STYLE, SOFT_STYLE, SpeckleStyle
 from synthetic.speckle import Speckle, make_speckle
-from dic.frames import write_tiled_tiff
 
 __all__ = ["Layout", "RenderStyle", "make_layout", "render_frame", "frame_bands", "write_frame", "raster_grain"]
 
