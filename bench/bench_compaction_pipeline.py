@@ -19,16 +19,19 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from bench._common import machine
-from pipeline.demo import SceneConfig
-from pipeline.mechanical import OBSERVABLE_NAMES, cache_dir, make_mechanical_experiment, spec_of
-from pipeline.run import run_particles
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench._common import machine  # noqa: E402
+from pipeline.demo import SceneConfig  # noqa: E402
+from pipeline.mechanical import OBSERVABLE_NAMES, cache_dir, make_mechanical_experiment, spec_of  # noqa: E402
+from pipeline.run import run_particles  # noqa: E402
 
 BOUNDS = {"dphi": 2e-3, "dZ": 0.15, "len_err": 0.10, "da": 2e-3, "dvm": 2e-3, "disp_rms": 0.05}
 
