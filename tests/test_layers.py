@@ -1,5 +1,6 @@
 """DESIGN.md's layers: each package imports only the ones below it, and synthetic data stay out of the layers
-(only the demo and the CLI's pair demo render synthetic data)."""
+(only the demo, pipeline.demo with its mechanical experiment pipeline.mechanical, and the CLI's pair demo
+render synthetic data)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: layer of each package (dic/kernels is layer 1 inside dic)
 LAYERS = {"dic.kernels": 1, "dic": 2, "tracking": 3, "metrics": 4, "pipeline": 5}
 #: the modules of the layers allowed to import synthetic/
-SYNTHETIC_USERS = {"pipeline.demo", "pipeline.cli"}
+SYNTHETIC_USERS = {"pipeline.demo", "pipeline.mechanical", "pipeline.cli"}
 
 
 def _layer(module: str) -> int | None:
