@@ -2,7 +2,8 @@
 
 Method (per particle, per frame):
 
-1. **Prediction** from the previous frames: linear extrapolation of the translation and of ``M`` (see
+1. **Prediction** from the previous frames: linear extrapolation of the translation and of ``M`` (when that
+   fails, once more from the last frame's motion: a grain that jumped in a rearrangement and stopped; see
    :mod:`tracking.motion`) from the last two successfully tracked frames (the last one alone when there is
    only one, identity at the start).
    From the third frame on, the prediction is tried first by the final IC-GN alone (step 5); when that
@@ -701,8 +702,17 @@ def track(
                 preds = [_predict(histories[i], k, tm.center) for i, tm in enumerate(templates)]
                 known = [len(h) >= 2 for h in histories]
 
-                def one(i, preds=preds, known=known, readers=readers, coarse_cur=coarse_cur):
-                    return _track_one(templates[i], readers.get(), coarse_cur, preds[i], f, s, predicted=known[i])
+                # the fallback: from the last frame's motion alone
+                backs = [_predict(h[-1:], k, tm.center) for h, tm in zip(histories, templates, strict=True)]
+
+                def one(i, preds=preds, known=known, backs=backs, readers=readers, coarse_cur=coarse_cur):
+                    tm, cur_i = templates[i], readers.get()
+                    out = _track_one(tm, cur_i, coarse_cur, preds[i], f, s, predicted=known[i])
+                    if out[0] != TrackStatus.OK and known[i]:
+                        # a grain that jumped (a rearrangement) and then stops is lost by the extrapolation:
+                        # try again (with the searches) from where it was in the last frame
+                        out = _track_one(tm, cur_i, coarse_cur, backs[i], f, s)
+                    return out
 
                 # particles are independent: a thread each (the kernels and OpenCV release the GIL), results
                 # kept in particle order, so the tracks do not depend on the number of threads
