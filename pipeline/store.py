@@ -205,9 +205,10 @@ KILL_AT_ENV = "DIC_RUN_TEST_KILL_AT"
 
 
 def checkpoint(phase: str, n: int | None = None) -> None:
-    """Die here (SIGKILL, nothing flushed or closed) when :data:`KILL_AT_ENV` names this moment."""
+    """Die here (SIGKILL, nothing flushed or closed) when :data:`KILL_AT_ENV` names this moment (one moment, or
+    several separated by commas: the first reached)."""
     want = os.environ.get(KILL_AT_ENV)
-    if want and want == (phase if n is None else f"{phase}:{n}"):
+    if want and (phase if n is None else f"{phase}:{n}") in want.split(","):
         import signal
 
         os.kill(os.getpid(), signal.SIGKILL)

@@ -85,9 +85,11 @@ def test_killed_again_and_again_then_resumed_equals_an_uninterrupted_run(experim
     assert len(err) == 1 and "force.csv" in err[0] and "--redo-changed" in err[0], err
     assert _digest(out) == before
     # 2. at a random moment (a SIGKILL from outside), 3. in the middle of a frame's metrics, 4. in the summary
-    # or the figures; then the resume runs to the end
-    assert _run([*argv, "--resume"], kill_after=float(rng.uniform(2.0, 8.0))) in (-9, 0)
-    assert _run([*argv, "--resume"], kill_at=f"frame:{rng.integers(0, SCENE['n_steps'] + 1)}") in (-9, 0)
+    # or the figures; then the resume runs to the end. A run that gets past the moment meant for it (a fast
+    # machine finishes within the random delay; the frame was done before) still dies before it is marked
+    # complete, so that every kill leaves an unfinished file
+    assert _run([*argv, "--resume"], kill_at="complete", kill_after=float(rng.uniform(2.0, 8.0))) == -9
+    assert _run([*argv, "--resume"], kill_at=f"frame:{rng.integers(0, SCENE['n_steps'] + 1)},complete") == -9
     with h5py.File(out, "r") as f:
         assert not f.attrs["complete"]
     assert _run([*argv, "--resume"], kill_at=str(rng.choice(["summary", "figures", "complete"]))) == -9
