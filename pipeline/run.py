@@ -229,9 +229,25 @@ def check_inputs(frames: Sequence, out: Path, *, config: RunConfig, force: Path 
     the output location, the frames, the force log and the kinds table. Returns the frame paths, the frames'
     forces (None without a log) and the kinds table (None without one); ValueError naming the culprit."""
     check_output(Path(out), resume=resume)
-    paths, _ = check_frames(frames)
+    paths, shape = check_frames(frames)
+    check_box(config.metrics.box, shape)
     forces = read_force(force, config, len(paths)) if force is not None else None
     return paths, forces, read_kinds(config.segmentation.kinds)
+
+
+def check_box(box, shape: tuple[int, int]) -> None:
+    """``metrics.box`` (px of the reference frame) lies at least half inside the frames of ``shape``; else
+    ValueError (a box in mm, or of another image, would give a meaningless packing fraction)."""
+    if box is None:
+        return
+    x0, x1, y0, y1 = (float(v) for v in box)
+    h, w = shape
+    ix = max(0.0, min(x1, w - 0.5) - max(x0, -0.5))
+    iy = max(0.0, min(y1, h - 0.5) - max(y0, -0.5))
+    area = (x1 - x0) * (y1 - y0)
+    if not area > 0 or ix * iy < 0.5 * area:
+        raise ValueError(f"metrics.box={[x0, x1, y0, y1]}: the box (px: x_min, x_max, y_min, y_max) lies mostly "
+                         f"outside the {w} x {h} px frames")
 
 
 def check_output(out: Path, *, resume: bool) -> None:
@@ -292,6 +308,15 @@ def _segment(paths, cfg: RunConfig, kinds):
     t_seg = time.perf_counter() - t
     if len(particles) == 0:
         raise ValueError(f"no particle found in {paths[0]} (check segmentation.threshold)")
+    box = cfg.metrics.box
+    if box is not None:
+        x0, x1, y0, y1 = (float(v) for v in box)
+        c = particles.centroids
+        inside = (c[:, 0] >= x0) & (c[:, 0] <= x1) & (c[:, 1] >= y0) & (c[:, 1] <= y1)
+        if inside.mean() < 0.5 or float(np.sum(particles.areas)) > (x1 - x0) * (y1 - y0):
+            raise ValueError(f"metrics.box={[x0, x1, y0, y1]}: holds {int(inside.sum())} of the {len(particles)} "
+                             f"particles of {paths[0]} (their area {float(np.sum(particles.areas)):.0f} px^2, the "
+                             f"box's {(x1 - x0) * (y1 - y0):.0f} px^2): give the box in px of the reference frame")
     return particles, t_seg
 
 

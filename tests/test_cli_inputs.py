@@ -55,6 +55,8 @@ def _digest(path) -> str:
         ("metrics.box=5", "metrics.box=5"),
         ("metrics.box=[1, 2, 3]", "expected 4 values"),
         ("metrics.box=[10, 5, 0, 100]", "x_min < x_max"),
+        ("metrics.box=[1, 2, 3, 4]", "holds 0 of the"),
+        ("metrics.box=[5000, 9000, 0, 100]", "lies mostly outside"),
         ("bogus.key=1", "[bogus]"),
         ("dic.bogus=1", "dic.bogus"),
         ("dic.subset=nan", "dic.subset=nan"),
