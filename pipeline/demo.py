@@ -142,9 +142,7 @@ def demo_config(scene, **sections):
         "metrics": {"box": [x_left, x_left + width, y_top, y_top + height], "piston_step": step_px,
                     "pixel_size_mm": 1.0 / scene.px_per_mm, "jamming_pressure": 200.0},
     }
-    for sec, values in sections.items():
-        base.setdefault(sec, {}).update(values)
-    return build(base)
+    return with_sections(base, sections)
 
 
 def write_demo_inputs(scene, out_dir: Path) -> tuple[list[Path], Path]:
@@ -161,8 +159,9 @@ def write_demo_inputs(scene, out_dir: Path) -> tuple[list[Path], Path]:
     return paths, force
 
 
-def _kinds_table(frame: Path, scene, cfg: RunConfig, path: Path) -> Path:
-    """``id,kind`` of every particle the run's segmentation will find, from the scene's truth.
+def write_kinds_table(frame: Path, cfg: RunConfig, centers: np.ndarray, kinds, path: Path) -> Path:
+    """``id,kind`` of every particle the run's segmentation will find in ``frame``, from the truth: each takes
+    the kind of the nearest true centre (``centers`` (N, 2) px, ``kinds`` N strings).
 
     The grey-level rule cannot tell the kinds apart when there is one kind only (κ = 0 or 1): the table gives
     the run the true kinds, so its κ is right.
@@ -172,13 +171,26 @@ def _kinds_table(frame: Path, scene, cfg: RunConfig, path: Path) -> Path:
     sc = cfg.segmentation
     table = segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
                     max_radius=sc.max_radius)
-    d = np.hypot(*(table.centroids[:, None, :] - scene.centers[None]).transpose(2, 0, 1))
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["id", "kind"])
-        for pid, j in zip(table.ids, np.argmin(d, axis=1), strict=True):
-            w.writerow([int(pid), scene.kinds[j]])
+        for pid, j in zip(table.ids, nearest(table.centroids, centers), strict=True):
+            w.writerow([int(pid), kinds[j]])
     return path
+
+
+def nearest(points: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """Index of the nearest of ``centers`` (N, 2) for every row of ``points`` (P, 2)."""
+    d = np.hypot(*(np.asarray(points)[:, None, :] - np.asarray(centers)[None]).transpose(2, 0, 1))
+    return np.argmin(d, axis=1)
+
+
+def with_sections(base: dict, sections: dict) -> RunConfig:
+    """``base`` (``{section: {key: value}}``) updated by ``sections``, as a validated RunConfig."""
+    merged = {sec: dict(values) for sec, values in base.items()}
+    for sec, values in sections.items():
+        merged.setdefault(sec, {}).update(values)
+    return build(merged)
 
 
 @dataclass(frozen=True)
@@ -222,7 +234,7 @@ def make_experiment(kappa: float, scene: SceneConfig, out_dir: Path, sections: d
     user = {sec: dict(v) for sec, v in (sections or {}).items()}
     cfg = demo_config(sc, **user)
     if cfg.segmentation.kinds is None:
-        table = _kinds_table(paths[0], sc, cfg, Path(out_dir) / "kinds.csv")
+        table = write_kinds_table(paths[0], cfg, sc.centers, sc.kinds, Path(out_dir) / "kinds.csv")
         cfg = demo_config(sc, **dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
     line = (f"{sc.n_particles} particles ({int(sc.rigid.sum())} rigid, kappa {kappa:g}), {sc.n_steps} steps, frames "
             f"{sc.shape[1]} x {sc.shape[0]} px, rendered in {time.perf_counter() - t:.1f} s")
@@ -272,7 +284,7 @@ def compare_with_truth(out: Path, scene, steps=None) -> dict:
         kinds = store.kinds()
         # the scene's particle behind every segmented one: the nearest reference centre
         cents = store.centroids()
-        match = np.argmin(np.hypot(*(cents[:, None, :] - scene.centers[None]).transpose(2, 0, 1)), axis=1)
+        match = nearest(cents, scene.centers)
         x_left, y_top, width, height = scene.box_px
         rows = []
         for k in store.frames():

@@ -20,7 +20,6 @@ The segmented particles are matched to the grains by their reference centroids.
 
 from __future__ import annotations
 
-import csv
 import logging
 import os
 import time
@@ -28,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.config import build
 from pipeline.store import Store
 
 log = logging.getLogger("pipeline")
@@ -78,35 +76,18 @@ def run_sections(exp, layout) -> dict:
     }
 
 
-def _kinds_table(frame: Path, exp, layout, cfg, path: Path) -> Path:
-    """``id,kind`` of every particle the run's segmentation will find, from the simulation (κ = 0 or 1 has one
-    grey level only: the grey-level rule cannot tell the kinds)."""
-    from tracking import segment
-
-    sc = cfg.segmentation
-    table = segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
-                    max_radius=sc.max_radius)
-    match = _match(table.centroids, exp, layout)
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["id", "kind"])
-        for pid, g in zip(table.ids, match, strict=True):
-            w.writerow([int(pid), exp.kinds[g]])
-    return path
-
-
 def _match(centroids: np.ndarray, exp, layout) -> np.ndarray:
     """The grain behind every segmented particle: the nearest reference centre (px)."""
-    ref = layout.to_px(exp.reference_centers_mm)
-    d = np.hypot(*(np.asarray(centroids)[:, None, :] - ref[None]).transpose(2, 0, 1))
-    return np.argmin(d, axis=1)
+    from pipeline.demo import nearest
+
+    return nearest(centroids, layout.to_px(exp.reference_centers_mm))
 
 
 def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dict | None = None,
                                *, progress=True):
     """The mechanical experiment at ``kappa`` written under ``out_dir`` (``frames/``, ``force.csv``,
     ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`."""
-    from pipeline.demo import Experiment
+    from pipeline.demo import Experiment, with_sections, write_kinds_table
     from synthetic.compaction import simulate
 
     t = time.perf_counter()
@@ -126,17 +107,11 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
     exp.write_truth(out_dir / "truth.h5", layout)
     user = {sec: dict(v) for sec, v in (sections or {}).items()}
     base = run_sections(exp, layout)
-
-    def config(extra: dict):
-        merged = {sec: dict(v) for sec, v in base.items()}
-        for sec, values in extra.items():
-            merged.setdefault(sec, {}).update(values)
-        return build(merged)
-
-    cfg = config(user)
+    cfg = with_sections(base, user)
     if cfg.segmentation.kinds is None:
-        table = _kinds_table(paths[0], exp, layout, cfg, out_dir / "kinds.csv")
-        cfg = config(dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
+        table = write_kinds_table(paths[0], cfg, layout.to_px(exp.reference_centers_mm), exp.kinds,
+                                  out_dir / "kinds.csv")
+        cfg = with_sections(base, dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
     n_rigid = exp.kinds.count("rigid")
     line = (f"mechanical compaction, {exp.n_particles} grains ({n_rigid} rigid, kappa {kappa:g}), {exp.n_steps} "
             f"steps, frames {layout.shape[1]} x {layout.shape[0]} px; simulated in {t_sim:.1f} s "
@@ -200,8 +175,7 @@ def compare_with_compaction_truth(run: Path, exp, layout) -> dict:
             rows.append(row)
         measured = store.summary()
     kappa = exp.kinds.count("soft") / exp.n_particles
-    laws = cfg.get("laws") if isinstance(cfg, dict) else None
-    jp = float(cfg["metrics"]["jamming_pressure"]) if isinstance(cfg, dict) and "metrics" in cfg else DEMO_JAMMING_PA
+    laws, jp = cfg["laws"], float(cfg["metrics"]["jamming_pressure"])
     try:
         fits = compare_summaries(measured, exp.summary(), kappa=kappa, jamming_pressure=jp, laws=laws)
     except (ValueError, KeyError) as err:  # a summary too short to fit: say so, do not stop the comparison
