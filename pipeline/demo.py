@@ -166,11 +166,9 @@ def write_kinds_table(frame: Path, cfg: RunConfig, centers: np.ndarray, kinds, p
     The grey-level rule cannot tell the kinds apart when there is one kind only (κ = 0 or 1): the table gives
     the run the true kinds, so its κ is right.
     """
-    from tracking import segment
+    from pipeline.run import segment_reference
 
-    sc = cfg.segmentation
-    table = segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
-                    max_radius=sc.max_radius)
+    table = segment_reference(frame, cfg)  # the run's own segmentation: the same particles and ids
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["id", "kind"])

@@ -299,12 +299,17 @@ def read_kinds(path: str | None) -> dict[int, str] | None:
     return kinds
 
 
-def _segment(paths, cfg: RunConfig, kinds):
+def segment_reference(frame, cfg: RunConfig, kinds: dict[int, str] | None = None):
+    """The run's segmentation of its reference frame, with the ``[segmentation]`` settings of ``cfg``."""
     sc = cfg.segmentation
+    return segment(frame, threshold=sc.threshold, dark_particles=sc.dark_particles, min_radius=sc.min_radius,
+                   max_radius=sc.max_radius, kinds=kinds, min_plausible_radius=sc.min_plausible_radius,
+                   max_particles=sc.max_particles)
+
+
+def _segment(paths, cfg: RunConfig, kinds):
     t = time.perf_counter()
-    particles = segment(paths[0], threshold=sc.threshold, dark_particles=sc.dark_particles,
-                        min_radius=sc.min_radius, max_radius=sc.max_radius, kinds=kinds,
-                        min_plausible_radius=sc.min_plausible_radius, max_particles=sc.max_particles)
+    particles = segment_reference(paths[0], cfg, kinds)
     t_seg = time.perf_counter() - t
     if len(particles) == 0:
         raise ValueError(f"no particle found in {paths[0]} (check segmentation.threshold)")

@@ -702,16 +702,14 @@ def track(
                 preds = [_predict(histories[i], k, tm.center) for i, tm in enumerate(templates)]
                 known = [len(h) >= 2 for h in histories]
 
-                # the fallback: from the last frame's motion alone
-                backs = [_predict(h[-1:], k, tm.center) for h, tm in zip(histories, templates, strict=True)]
-
-                def one(i, preds=preds, known=known, backs=backs, readers=readers, coarse_cur=coarse_cur):
+                def one(i, k=k, preds=preds, known=known, readers=readers, coarse_cur=coarse_cur, histories=histories):
                     tm, cur_i = templates[i], readers.get()
                     out = _track_one(tm, cur_i, coarse_cur, preds[i], f, s, predicted=known[i])
                     if out[0] != TrackStatus.OK and known[i]:
                         # a grain that jumped (a rearrangement) and then stops is lost by the extrapolation:
                         # try again (with the searches) from where it was in the last frame
-                        out = _track_one(tm, cur_i, coarse_cur, backs[i], f, s)
+                        back = _predict(histories[i][-1:], k, tm.center)
+                        out = _track_one(tm, cur_i, coarse_cur, back, f, s)
                     return out
 
                 # particles are independent: a thread each (the kernels and OpenCV release the GIL), results

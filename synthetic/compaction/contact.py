@@ -52,7 +52,6 @@ __all__ = [
     "term_forces",
 ]
 
-WALLS = ("x_min", "x_max", "y_min", "y_max")
 
 
 @njit(cache=True, inline="always")

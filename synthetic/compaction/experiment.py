@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from metrics.config import WALLS
 from synthetic.compaction.mesh import DiskMesh, disk_mesh
 from synthetic.compaction.packing import grain_kinds_and_radii, jammed_packing
 from synthetic.compaction.solver import (
@@ -64,7 +65,6 @@ CODE_VERSION = 3
 #: largest area fraction of the (uncompressed) box the grains may take: frictionless bidisperse disks between
 #: walls jam near 0.75-0.80, so more grains than this cannot be placed loosely before the first step
 MAX_FILL = 0.74
-WALLS = ("x_min", "x_max", "y_min", "y_max")
 
 
 @dataclass(frozen=True, kw_only=True)

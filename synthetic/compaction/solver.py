@@ -262,8 +262,6 @@ class System:
         rows = uniq // n
         self._indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))]).astype(np.int32)
         self._nnz = len(uniq)
-        self._diag_pos = np.searchsorted(uniq, np.arange(n, dtype=np.int64) * (n + 1))
-        self._el_diag = np.zeros(n)
         # floor of the damping matrix: a stiffness of mu (soft nodes) or mu * perimeter (rigid centres)
         floor = np.full(self.n_points, 1e-3 * self.mu)
         floor[self.rigid_point] = 1e-3 * self.mu * 2 * np.pi * self.rigid_radius
@@ -402,7 +400,6 @@ class System:
             if tangent:
                 data = np.zeros(self._nnz)
                 _scatter_tangent(K, self._emap, data)
-                self._el_diag = data[self._diag_pos]
                 H = sp.csr_matrix((data, self._indices, self._indptr), shape=(self.n_dof, self.n_dof))
         else:
             e_el = 0.0
