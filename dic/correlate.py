@@ -757,26 +757,92 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
-    and that deviation."""
+    and that deviation.
+
+    The larger subset is centred on the point; where its warped image leaves the deformed image (a point
+    near the deformed image's edge under a large stretch, whose own subset still fits), it is shifted
+    inward (:func:`_inward`), still holding the point's own subset, and its warp is carried back to the
+    point."""
     n = len(centers)
     size = _verification_sizes(prob, s, centers, max_leverage)
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)
-    vi = 3 if s.n_params == 6 else 6
     sigma_own = uq.displacement_sigma(tex, zncc, s.n_params)
+    left = np.zeros(n, dtype=bool)
     for side in np.unique(size[size > 0]):
         sel = np.flatnonzero(size == side)
-        sv = replace(s, subset=int(side))
-        pv, st, zv, _ = prob.refine(centers[sel], p_px[sel], sv)
-        t = prob.texture(centers[sel], sv.half)
-        conv = np.flatnonzero(st == Status.CONVERGED)
-        fits = np.zeros(len(sel), dtype=bool)
-        fits[conv] = prob.residual_ok(t.take(conv), centers[sel[conv]], pv[conv], zv[conv], sv.half)
-        gap[sel] = np.hypot(pv[:, 0] - p_px[sel, 0], pv[:, vi] - p_px[sel, vi])
-        sigma[sel] = np.hypot(sigma_own[sel], uq.displacement_sigma(t, zv, s.n_params))
-        ok[sel] = fits & (gap[sel] <= np.maximum(uq.AGREE * sigma[sel], uq.AGREE_FLOOR))
+        ok[sel], gap[sel], sigma[sel], st = _agree(prob, s, int(side), centers[sel], p_px[sel], sigma_own[sel],
+                                                   np.zeros((len(sel), 2), np.int64))
+        left[sel] = st == Status.OUT_OF_BOUNDS
+    k = np.flatnonzero(left)
+    if len(k):
+        d, fits = _inward(prob, s, centers[k], p_px[k], size[k], max_leverage[k])
+        k, d = k[fits], d[fits]
+        for side in np.unique(size[k]):
+            sel = k[size[k] == side]
+            dd = d[size[k] == side]
+            ok[sel], gap[sel], sigma[sel], _ = _agree(prob, s, int(side), centers[sel], p_px[sel], sigma_own[sel], dd)
     return ok, gap, sigma
+
+
+def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d):
+    """Refine the ``side`` px subsets centred at ``centers + d`` from the warps ``p_px`` (about
+    ``centers``) and compare them with ``p_px`` at ``centers``: (agrees, gap px, deviation px, the larger
+    subsets' statuses)."""
+    vi = 3 if s.n_params == 6 else 6
+    sv = replace(s, subset=side)
+    c = centers + d
+    pv, st, zv, _ = prob.refine(c, _move_params(p_px, d.astype(np.float64)), sv)
+    t = prob.texture(c, sv.half)
+    conv = np.flatnonzero(st == Status.CONVERGED)
+    fits = np.zeros(len(c), dtype=bool)
+    fits[conv] = prob.residual_ok(t.take(conv), c[conv], pv[conv], zv[conv], sv.half)
+    back = _move_params(pv, -d.astype(np.float64))
+    gap = np.hypot(back[:, 0] - p_px[:, 0], back[:, vi] - p_px[:, vi])
+    # the larger subset's deviation at its own centre: at the point (off-centre) it is larger, so this errs
+    # on the strict side
+    sigma = np.hypot(sigma_own, uq.displacement_sigma(t, zv, s.n_params))
+    ok = fits & (gap <= np.maximum(uq.AGREE * sigma, uq.AGREE_FLOOR))
+    return ok, gap, sigma, st
+
+
+def _inward(prob: _Problem, s: Settings, centers, p_px, size, max_leverage):
+    """For verification subsets of sides ``size`` about ``centers`` whose warped image leaves the deformed
+    image: the offset (px, integer) of a subset of the same side that still holds the point's own subset
+    (shifted by ``(side - subset) / 2`` along x, y or both) and whose warped image lies farthest inside the
+    deformed image, and whether it fits there (inside, with the valid pixels, the leverage and the
+    decisiveness the centred one had to have)."""
+    n = len(centers)
+    vi = 3 if s.n_params == 6 else 6
+    rows, cols = prob.deformed.shape
+    m = (size - s.subset) // 2
+    reach = s.order // 2 + 1  # interpolation support beyond a sample
+    best = np.full(n, -np.inf)
+    offset = np.zeros((n, 2), dtype=np.int64)
+    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
+    for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+        d = np.column_stack([sx * m, sy * m])
+        xd = centers[:, 0] + d[:, 0] + p_px[:, 0] + ux * d[:, 0] + uy * d[:, 1]
+        yd = centers[:, 1] + d[:, 1] + p_px[:, vi] + vx * d[:, 0] + vy * d[:, 1]
+        hv = size // 2
+        hx = hv * (np.abs(1.0 + ux) + np.abs(uy)) + reach
+        hy = hv * (np.abs(vx) + np.abs(1.0 + vy)) + reach
+        clear = np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
+        take = clear > best
+        best[take] = clear[take]
+        offset[take] = d[take]
+    fits = best >= 0
+    for side in np.unique(size[fits]):
+        sel = np.flatnonzero(fits & (size == side))
+        sv = replace(s, subset=int(side))
+        t = prob.texture(centers[sel] + offset[sel], sv.half)
+        fits[sel] = (
+            (t.valid >= kernel_options(sv).min_valid)
+            & (t.leverage <= max_leverage[sel])
+            & prob.decisive(t, sv.half)
+        )
+    return offset, fits
 
 
 def _from_neighbours(idx, pts, centers, p, status, refine, accept) -> None:

@@ -104,6 +104,27 @@ def test_related_images_keep_their_points(field):
         assert np.sqrt(np.mean(e**2)) <= rms, subset
 
 
+def test_points_near_the_deformed_edge_are_verified_inside_it():
+    """45 % tension: points whose own 15 px subset stays inside the deformed image but whose larger
+    verification subset, centred, would leave it. The verification subset is shifted inward (still holding
+    the point's subset): before, 8 such points came back AMBIGUOUS."""
+    shape, c = (300, 380), (190.0, 150.0)
+    field = sy.rotation(10.0, center=c, scale=(1.45, 1.0))
+    ref, de, _ = sy.image_pair(shape, field, noise=1.5, seed=4)
+    pts = sy.grid_points(shape, step=7, margin=50)
+    X = pts + field.displacement(pts)
+    # the deformed 15 px subset's half-extent along x is about 7 * (1.45 cos 10 + sin 10) = 11.2 px; along y
+    # about 7 * (1.45 sin 10 + cos 10) = 8.7 px (plus 2 px of interpolation support)
+    gap_x = np.minimum(X[:, 0], shape[1] - 1 - X[:, 0]) - 13.2
+    gap_y = np.minimum(X[:, 1], shape[0] - 1 - X[:, 1]) - 10.7
+    near = (np.minimum(gap_x, gap_y) >= 1.0) & (np.minimum(gap_x, gap_y) < 6.0)
+    assert near.sum() >= 20
+    true = field.displacement(pts[near])
+    r = dic.correlate(ref, de, pts[near], settings=dic.Settings(subset=15))
+    assert r.converged.all(), dic.status_counts(r.status)
+    assert np.all(np.hypot(r.u - true[:, 0], r.v - true[:, 1]) <= 0.1)
+
+
 # ------------------------------------------------------------------------------------ half-textured pair
 @pytest.fixture(scope="module")
 def half_textured():
