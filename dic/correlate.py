@@ -809,29 +809,32 @@ def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d):
 
 def _inward(prob: _Problem, s: Settings, centers, p_px, size, max_leverage):
     """For verification subsets of sides ``size`` about ``centers`` whose warped image leaves the deformed
-    image: the offset (px, integer) of a subset of the same side that still holds the point's own subset
-    (shifted by ``(side - subset) / 2`` along x, y or both) and whose warped image lies farthest inside the
-    deformed image, and whether it fits there (inside, with the valid pixels, the leverage and the
-    decisiveness the centred one had to have)."""
+    image: the offset (px, integer) of a subset of the same side shifted along x, y or both whose warped
+    image lies farthest inside the deformed image, and whether it fits there (inside, with the valid
+    pixels, the leverage and the decisiveness the centred one had to have). The shift is ``(side -
+    subset) / 2``, so that the larger subset still holds the point's own subset, or where that is not
+    enough twice that (the point then lies ``subset / 2 - (side - subset) / 2`` px or more inside it)."""
     n = len(centers)
     vi = 3 if s.n_params == 6 else 6
     rows, cols = prob.deformed.shape
     m = (size - s.subset) // 2
     reach = s.order // 2 + 1  # interpolation support beyond a sample
+    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
+    hv = size // 2
+    hx = hv * (np.abs(1.0 + ux) + np.abs(uy)) + reach
+    hy = hv * (np.abs(vx) + np.abs(1.0 + vy)) + reach
     best = np.full(n, -np.inf)
     offset = np.zeros((n, 2), dtype=np.int64)
-    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
-    for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
-        d = np.column_stack([sx * m, sy * m])
-        xd = centers[:, 0] + d[:, 0] + p_px[:, 0] + ux * d[:, 0] + uy * d[:, 1]
-        yd = centers[:, 1] + d[:, 1] + p_px[:, vi] + vx * d[:, 0] + vy * d[:, 1]
-        hv = size // 2
-        hx = hv * (np.abs(1.0 + ux) + np.abs(uy)) + reach
-        hy = hv * (np.abs(vx) + np.abs(1.0 + vy)) + reach
-        clear = np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
-        take = clear > best
-        best[take] = clear[take]
-        offset[take] = d[take]
+    for k in (1, 2):
+        todo = best < 0  # the smaller shift where it fits
+        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+            d = np.column_stack([sx * k * m, sy * k * m])
+            xd = centers[:, 0] + d[:, 0] + p_px[:, 0] + ux * d[:, 0] + uy * d[:, 1]
+            yd = centers[:, 1] + d[:, 1] + p_px[:, vi] + vx * d[:, 0] + vy * d[:, 1]
+            clear = np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
+            take = todo & (clear > best)
+            best[take] = clear[take]
+            offset[take] = d[take]
     fits = best >= 0
     for side in np.unique(size[fits]):
         sel = np.flatnonzero(fits & (size == side))
