@@ -296,9 +296,13 @@ def classify(values: np.ndarray, rule: KindRule = KindRule()) -> tuple[list[str]
 
 
 def _subpixel_contour(
-    grey: np.ndarray, mask: np.ndarray, level: float, origin: tuple[float, float]
+    grey: np.ndarray, mask: np.ndarray, level: float, origin: tuple[float, float], *, bridge: bool = False
 ) -> np.ndarray:
-    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the grey edge at ``level``."""
+    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the grey edge at ``level``.
+
+    With ``bridge``, the stretches along other particles (pixels outside ``mask`` above ``level``: no edge to
+    see there) are bridged by :func:`_bridge_contacts`.
+    """
     eps = 1e-3
     g = np.where(mask, np.maximum(grey, level + eps), np.minimum(grey, level - eps)).astype(np.float64)
     g = np.pad(g, 1, constant_values=level - eps)
@@ -306,8 +310,81 @@ def _subpixel_contour(
     if not contours:
         return np.empty((0, 2))
     c = max(contours, key=len)
+    if bridge:
+        other = np.pad(~mask & (grey > level), 1)
+        r0, c0 = np.floor(c[:, 0]).astype(int), np.floor(c[:, 1]).astype(int)
+        r1, c1 = np.ceil(c[:, 0]).astype(int), np.ceil(c[:, 1]).astype(int)
+        hidden = other[r0, c0] | other[r1, c1]
+        # visible vertices this close to another particle's pixels are brightened by its anti-aliased edge
+        near = cv2.distanceTransform((~other).astype(np.uint8), cv2.DIST_L2, 3)
+        close = (near[r0, c0] < BRIDGE_CLEARANCE_PX) | (near[r1, c1] < BRIDGE_CLEARANCE_PX)
+        if np.allclose(c[0], c[-1]):
+            c, hidden, close = c[:-1], hidden[:-1], close[:-1]
+        c = _bridge_contacts(c, hidden, ~close)
     c = np.column_stack([c[:, 1] - 1 + origin[0], c[:, 0] - 1 + origin[1]])
     return smooth_contour(c, CONTOUR_SMOOTHING_PX)
+
+
+def _circle_fit(p: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Least-squares (Kasa) circle through points ``(K, 2)``: centre and radius, None if degenerate."""
+    if len(p) < 5:
+        return None
+    A = np.column_stack([2.0 * p, np.ones(len(p))])
+    b = np.sum(p**2, axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
+    return (sol[:2], float(np.sqrt(r2))) if r2 > 0 and np.all(np.isfinite(sol)) else None
+
+
+#: visible contour points closer than this to another particle's pixels do not enter the circle that bridges
+#: a contact (the neighbour's anti-aliased edge brightens them), px
+BRIDGE_CLEARANCE_PX = 2.5
+
+
+def _bridge_contacts(c: np.ndarray, hidden: np.ndarray, clear: np.ndarray | None = None) -> np.ndarray:
+    """Bridge the stretches of a closed contour ``c`` (M, 2) that run along another particle (``hidden``).
+
+    There the grey has no edge: the contour follows the split between the two particles' pixels, which fills
+    the neck between two touching grains (measured boundaries then overlap by most of a pixel). Each hidden
+    stretch is replaced by the circle fitted to the visible contour on both sides of it (from half to twice
+    its length plus 16 px away, among the ``clear`` ones: those the neighbour's anti-aliased pixels do not
+    brighten), but
+    never beyond the split: a point moves to the circle along the ray from the circle's centre only where the
+    circle lies inside the split, so a flattened contact (the split is its straight interface) is kept.
+    """
+    m = len(c)
+    if m < 8 or not hidden.any() or hidden.all():
+        return c
+    seg = np.hypot(*np.diff(np.vstack([c, c[:1]]), axis=0).T)
+    s = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    perim = float(seg.sum())
+    x, y = c[:, 0], c[:, 1]
+    r_eq = float(np.sqrt(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / np.pi))
+    mid = c.mean(axis=0)
+    out = c.copy()
+    start = int(np.argmin(hidden))  # a visible vertex: runs do not wrap across it
+    idx = np.roll(np.arange(m), -start)
+    h = hidden[idx]
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], h.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        run = idx[a:b]
+        s0, s1 = s[run[0]], s[run[-1]]
+        length = (s1 - s0) % perim
+        lo, hi = 0.5 * length, 2.0 * length + 16.0
+        before = (s0 - s) % perim
+        after = (s - s1) % perim
+        near = ~hidden & (clear if clear is not None else True) & (((before >= lo) & (before <= hi)) | ((after >= lo) & (after <= hi)))
+        fit = _circle_fit(c[near])
+        if fit is None:
+            continue
+        centre, radius = fit
+        if not (0.5 * r_eq < radius < 2.0 * r_eq and np.hypot(*(centre - mid)) < 0.5 * r_eq):
+            continue  # not the particle's curvature (a flank too short or too straight to fit)
+        d = c[run] - centre
+        rho = np.hypot(d[:, 0], d[:, 1])
+        inside = rho > radius
+        out[run[inside]] = centre + d[inside] * (radius / rho[inside])[:, None]
+    return out
 
 
 #: Gaussian smoothing of the sub-pixel contour along its arc length, px. Where grey edge and mask disagree
@@ -366,8 +443,12 @@ def _make_particle(
     threshold: float,
     origin: tuple[int, int],
     frame_shape: tuple[int, int],
+    *,
+    background: float | None = None,
+    sign: float = 1.0,
 ) -> Particle | None:
-    """Crop ``mask`` to its bounding box and measure it (window origin ``(x0, y0)``)."""
+    """Crop ``mask`` to its bounding box and measure it (window origin ``(x0, y0)``); the contour at the
+    particle's half level (:func:`_half_level`) when ``background`` is given, else at ``threshold``."""
     rows = np.nonzero(mask.any(axis=1))[0]
     cols = np.nonzero(mask.any(axis=0))[0]
     if rows.size == 0:
@@ -386,7 +467,18 @@ def _make_particle(
     if not inner.any():
         inner = m
     vals = grey[a0:a1, b0:b1][inner].astype(np.float64)
-    contour = _subpixel_contour(smooth_grey[a0:a1, b0:b1], m, threshold, (x0, y0))
+    if background is None:
+        contour = _subpixel_contour(smooth_grey[a0:a1, b0:b1], m, threshold, (x0, y0))
+    else:
+        # the contour window keeps a margin of CONTOUR_MARGIN px (where the window has it): a half level
+        # below the threshold moves the edge outwards
+        p0, p1 = max(a0 - CONTOUR_MARGIN, 0), min(a1 + CONTOUR_MARGIN, mask.shape[0])
+        q0, q1 = max(b0 - CONTOUR_MARGIN, 0), min(b1 + CONTOUR_MARGIN, mask.shape[1])
+        g = sign * smooth_grey[p0:p1, q0:q1].astype(np.float64)
+        own = mask[p0:p1, q0:q1]
+        level = _half_level(g, own, sign * threshold, sign * background)
+        contour = _subpixel_contour(g, _mask_at_level(g, own, level, sign * threshold), level,
+                                    (origin[0] + q0, origin[1] + p0), bridge=True)
     on_border = x0 == 0 or y0 == 0 or x0 + m.shape[1] == frame_shape[1] or y0 + m.shape[0] == frame_shape[0]
     return Particle(
         id=pid,
@@ -402,6 +494,43 @@ def _make_particle(
         mask_bits=np.packbits(m.ravel()),
         mask_shape=(int(m.shape[0]), int(m.shape[1])),
     )
+
+
+#: margin of the window in which a particle's contour is traced at its half level, px
+CONTOUR_MARGIN = 2
+
+
+def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float) -> float:
+    """The particle's half level: midway between its grey just inside its edge and the background next to it.
+
+    Inside: the mean over the mask's pixels 1 to 2.5 px from its edge (the speckle there, not the interior's:
+    the demo's speckle, blobs centred inside the grain, is sparser at its edge). Background: the median of the
+    window's pixels below ``threshold`` more than 2 px from the mask (``background``, the frame's, when fewer
+    than 16 such pixels). All in the bright-particle convention (``g`` and the levels multiplied by the
+    sign). An edge rendered by an integrating pixel crosses the half level where it lies (to the ±0.06 px of
+    the linear interpolation between pixel centres, zero on average), whereas the frame's global threshold
+    sits at a different fraction of each particle's contrast (+0.16 px on the demo's bright soft grains,
+    -0.08 px on the darker rigid ones).
+    """
+    depth = cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    rim = (depth > 1.0) & (depth <= 2.5)
+    inside = float(np.mean(g[rim])) if rim.any() else float(np.mean(g[own]))
+    far = cv2.dilate(own.astype(np.uint8), _disk(2)).astype(bool)
+    bg = g[~far & (g < threshold)]
+    local = float(np.median(bg)) if bg.size >= 16 else background
+    return 0.5 * (inside + local)
+
+
+def _mask_at_level(g: np.ndarray, own: np.ndarray, level: float, threshold: float) -> np.ndarray:
+    """``own`` made consistent with ``level`` at its edge: pixels of its outer 2 px band below ``level`` leave
+    it, pixels next to it between ``level`` and ``threshold`` (below the threshold: not another particle's)
+    join it; holes filled, largest component kept. Bright-particle convention."""
+    band = own & ~(cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1] > 2)
+    m = own & ~(band & (g <= level))
+    if level < threshold:
+        ring = cv2.dilate(own.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~own
+        m |= ring & (g > level) & (g < threshold)
+    return _fill_and_keep_largest(m)
 
 
 def _merge_split_particles(labels: np.ndarray, min_solidity: float, min_contact: float) -> np.ndarray:
@@ -702,17 +831,22 @@ def segment(
         logger.info(
             "segment: %s px frame, level 1/%d, threshold %.1f, min radius %.1f px", reader.shape, f, thr, rmin
         )
+        background = float(np.median(sm[~fg])) if (~fg).any() else thr
         regions = [reg for reg in regionprops(labels) if amin <= reg.area * f * f <= amax]
         _check_plausible(regions, f, thr, rmin, max_radius, min_plausible_radius, max_particles, reader)
         found: list[Particle] = []
         for reg in regions:
             if f == 1:
                 r0, c0, r1, c1 = reg.bbox
+                r0, c0 = max(r0 - CONTOUR_MARGIN, 0), max(c0 - CONTOUR_MARGIN, 0)
+                r1, c1 = min(r1 + CONTOUR_MARGIN, labels.shape[0]), min(c1 + CONTOUR_MARGIN, labels.shape[1])
                 own = ndi.binary_fill_holes(labels[r0:r1, c0:c1] == reg.label)
-                p = _make_particle(0, own, level[r0:r1, c0:c1], sm[r0:r1, c0:c1], thr, (c0, r0), reader.shape)
+                p = _make_particle(0, own, level[r0:r1, c0:c1], sm[r0:r1, c0:c1], thr, (c0, r0), reader.shape,
+                                   background=background, sign=sign)
             else:
                 mask, grey, smf, origin = _refine(reader, labels, reg, f, thr, sign, smooth)
-                p = _make_particle(0, mask, grey, smf, thr, origin, reader.shape)
+                p = _make_particle(0, mask, grey, smf, thr, origin, reader.shape, background=background,
+                                   sign=sign)
             if p is not None and amin <= p.area <= amax:
                 found.append(p)
         del labels, level, sm, fg
