@@ -15,8 +15,9 @@ SCANNER_DPI: float = 2400.0
 PIXEL_SIZE_MM: float = 25.4 / SCANNER_DPI
 #: particle (cylinder) height in mm, used to turn a force into a 2-D stress
 GRAIN_HEIGHT_MM: float = 15.0
-#: two deformed boundaries touch where they come closer than this, in px (about 21 um at 2400 dpi)
-CONTACT_TOLERANCE_PX: float = 2.0
+#: two deformed boundaries touch where they come closer than this, in px; 0: where they overlap (the measured
+#: shapes interpenetrate by the indentation the DIC cannot resolve), whatever the resolution (metrics.contacts)
+CONTACT_TOLERANCE_PX: float = 0.0
 #: particles with fewer contacts than this are rattlers (removed iteratively)
 RATTLER_MIN_CONTACTS: int = 2
 #: stress threshold of the jamming point, in Pa (the letter: 1 kPa)
@@ -50,8 +51,10 @@ class MetricsSettings:
     grain_height_mm : float
         Cylinder height, mm: a force f becomes the stress P = f / (piston length x height).
     contact_tolerance : float
-        Two deformed boundaries touch where they come closer than this, px (2 px is about 21 um at
-        2400 dpi).
+        Two deformed boundaries touch where they come closer than this, px; the contact length counts the
+        boundary within it. 0 (default): two grains touch where their measured boundaries overlap, over the
+        length of the overlap, at any resolution (a positive tolerance lengthens every contact by about
+        2 sqrt(2 t R) and, in px, means a different distance at each resolution).
     box : tuple or None
         (x_min, x_max, y_min, y_max) of the box in frame 0, px; None: the particles' extent in each frame.
     piston_wall : str

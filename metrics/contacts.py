@@ -3,16 +3,28 @@
 Contact rule
 ------------
 A boundary point of particle ``i`` touches particle ``j`` when its signed distance to ``j``'s boundary is at
-most ``tolerance`` (default `metrics.config.CONTACT_TOLERANCE_PX` = 2 px, about 21 µm at 2400 dpi, a little
-above the boundary error of the DIC extrapolation). Points inside ``j`` (negative distance: overlap from
-measurement error) touch too. Likewise a point touches a wall when it lies within ``tolerance`` of it or
-beyond it. The contact length seen from ``i`` is the length of ``i``'s boundary that touches, with the ends
-located by linear interpolation of the distance along each edge; the contact length ``l_ij`` is the mean of
-the lengths seen from ``i`` and from ``j``. Two particles are in contact when ``l_ij > min_length``.
+most ``tolerance``; points inside ``j`` (negative distance) touch. Likewise a point touches a wall when it
+lies within ``tolerance`` of it or beyond it. The contact length seen from ``i`` is the length of ``i``'s
+boundary that touches, with the ends located by linear interpolation of the distance along each edge; the
+contact length ``l_ij`` is the mean of the lengths seen from ``i`` and from ``j``. Two particles are in
+contact when ``l_ij > min_length``.
 
-A tolerance lengthens every contact: two boundaries that meet at an angle ``2β`` gain ``t / sin(2β)`` at each
-end, and two tangent disks of radius ``R`` touch over ``2 sqrt(R t)``. Keep ``t`` small compared with the
-particle radius and report it with the results.
+The default tolerance, `metrics.config.CONTACT_TOLERANCE_PX` = 0, counts a contact where the measured
+boundaries *overlap*, over the length of the overlap. The deformed boundaries are the reference contours
+moved by the DIC field, extrapolated from interior points whose subsets are millimetres wide: they follow a
+grain's motion and its smooth strain but not the local flattening of a contact, so two grains pressed
+together show as shapes that interpenetrate by about the indentation, over about the flattened length,
+while two grains that merely touch show a gap or overlap within the boundary error (±0.15 px on the demo's
+frames at 4 and 10 px/mm, `tracking.segment` bridging the contours along contacts). The rule needs no
+distance in pixels, so it means the same contacts at any resolution. A positive tolerance lengthens every
+contact: two boundaries that meet at an angle ``2β`` gain ``t / sin(2β)`` at each end, and two tangent disks
+of radius ``R`` touch over ``2 sqrt(R t)``; in px, it is a different distance at each resolution (2 px is
+0.5 mm at 4 px/mm and 21 µm at 2400 dpi).
+
+What images cannot tell: two grains touching without force from two pressed by a force too small to
+indent them by the boundary error (rigid grains, whose point contacts stay below a pixel at any load, or
+soft grains near jamming); a contact length below the DIC's resolution of the flattening (a few px at the
+demo's subsets).
 
 Relative contact length
 -----------------------
