@@ -260,3 +260,42 @@ def test_strongly_reduced_coarse_level_keeps_every_particle():
     err = np.hypot(*(tracks.centroid[1] - scene.pose(2).centroid[j]).T)
     assert err.max() <= 0.1, err
     assert np.abs(tracks.angle[1] - scene.pose(2).angle[j]).max() <= 0.05
+
+
+def _two_disks(c1, r1, c2, r2, *, grey=(185.0, 135.0), shape=(160, 220), seed=0) -> np.ndarray:
+    """Two disks rendered with 8 x 8 samples a pixel (an integrating sensor) on a background of 10, plus noise."""
+    q = (np.arange(8) + 0.5) / 8 - 0.5
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]].astype(np.float64)
+    img = np.zeros(shape)
+    for dy in q:
+        for dx in q:
+            x, y = xx + dx, yy + dy
+            in1 = (x - c1[0]) ** 2 + (y - c1[1]) ** 2 < r1**2
+            in2 = (x - c2[0]) ** 2 + (y - c2[1]) ** 2 < r2**2
+            img += np.where(in1, grey[0], np.where(in2, grey[1], 10.0))
+    img /= len(q) ** 2
+    return img + 2.0 * np.random.default_rng(seed).standard_normal(shape)
+
+
+def test_contours_lie_on_the_edges_of_bright_and_dark_grains_and_meet_at_their_contact():
+    # a bright (soft-like) and a darker (rigid-like) disk, tangent: each contour at its own half level lies on
+    # its edge (the frame's threshold put them +0.16 and -0.08 px off), and along the contact, where no edge
+    # is seen, the bridged contours meet to the boundary error (the split between their pixels, followed, made
+    # them overlap by ~0.8-1 px)
+    from metrics.geometry import signed_distance
+
+    c1, r1, r2 = np.array([70.3, 80.4]), 40.2, 55.7
+    c2 = c1 + (r1 + r2) * np.array([np.cos(0.3), np.sin(0.3)])
+    img = _two_disks(c1, r1, c2, r2)
+    t = segment(img)
+    assert len(t) == 2
+    j = _match(t.centroids, np.array([c1, c2]))
+    a, b = (t[int(np.flatnonzero(j == i)[0])].contour for i in (0, 1))
+    touch = c1 + r1 * (c2 - c1) / (r1 + r2)
+    for contour, c, r in ((a, c1, r1), (b, c2, r2)):
+        free = np.hypot(*(contour - touch).T) > 15
+        err = np.median(np.hypot(*(contour[free] - c).T) - r)
+        assert abs(err) < 0.03, err
+    gap = min(signed_distance(a, b).min(), signed_distance(b, a).min())
+    assert abs(gap) < 0.25, gap
+

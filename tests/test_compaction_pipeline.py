@@ -1,0 +1,74 @@
+"""The particle pipeline on a small simulated compaction, against its exact truth (issue 10).
+
+A row of four grains (two soft, two rigid: `tests.test_compaction.ROW`, cached per session) rendered at
+4 px/mm and run through ``dic-run --particles`` with the demo's configuration: the packing fraction, the soft
+grains' asphericity and the contacts of every frame past step 0 against the simulation's. The figures are those
+`bench/bench_compaction_pipeline.py` measures on random packings; here they fail when segmentation (contours at
+the frame's threshold: φ off by 3e-3) or the contact rule (a tolerance of px: contacts where grains only touch,
+lengths of tens of px) regress.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.demo import nearest, with_sections, write_kinds_table
+from pipeline.mechanical import compare_with_compaction_truth, run_sections
+from pipeline.run import run_particles
+from pipeline.store import Store
+from synthetic.compaction import ExperimentSpec, simulate
+from tests.test_compaction import ROW
+
+PX_PER_MM = 4.0
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory):
+    d = tmp_path_factory.mktemp("compaction-pipeline")
+    exp = simulate(ExperimentSpec(**ROW), cache_dir=d)
+    layout = exp.layout(px_per_mm=PX_PER_MM)
+    paths = exp.write_frames(d / "frames", layout)
+    force = d / "force.csv"
+    exp.write_force_log(force)
+    base = run_sections(exp, layout)
+    table = write_kinds_table(paths[0], with_sections(base, {}), layout.to_px(exp.reference_centers_mm),
+                              exp.kinds, d / "kinds.csv")
+    cfg = with_sections(base, {"segmentation": {"kinds": str(table)}})
+    out = d / "run.h5"
+    run_particles(paths, out, config=cfg, force=force, progress=False)
+    with Store(out) as store:
+        match = nearest(store.centroids(), layout.to_px(exp.reference_centers_mm))
+        found = {k: {tuple(sorted((int(match[a]), int(match[b])))) for a, b in store.contacts(k)["pairs"]}
+                 for k in store.complete_frames()}
+    return exp, found, compare_with_compaction_truth(out, exp, layout)
+
+
+def test_packing_fraction_and_asphericity_match_the_truth(compared):
+    *_, res = compared
+    rows = [r for r in res["frames"] if r["frame"] > 0]
+    assert rows
+    dphi = max(abs(r["phi"] - r["phi_true"]) for r in rows)
+    da = max(abs(r["asphericity_soft"] - r["asphericity_soft_true"]) for r in rows)
+    assert dphi <= 1.2e-3, dphi  # 1.8e-3 with the contours at the frame's threshold
+    assert da <= 1.2e-3, da  # 2e-3 with them
+
+
+def test_contacts_are_the_loaded_ones_and_their_lengths_those_of_the_truth(compared):
+    exp, found, res = compared
+    soft = np.array([k == "soft" for k in exp.kinds])
+    wrong, n_true = [], 0
+    for k in range(1, exp.n_frames):
+        true = {tuple(int(g) for g in p) for p in exp.contacts(k).pairs}
+        n_true += len(true)
+        # a rigid pair carries its force through a point: its Hertz width (a tenth of a px) and indentation are
+        # far below the boundary error, so no image tells it from two rigid grains that merely touch
+        wrong += [(k, p) for p in true ^ found[k] if soft[list(p)].any()]
+    assert n_true >= 10
+    assert len(wrong) <= 1, wrong  # 9 with a tolerance of 2 px (every touching pair before jamming)
+    errs = [r["contact_length_rel_err"] for r in res["frames"] if r["frame"] > 0]
+    loaded = [e for e in errs if np.isfinite(e)]
+    assert len(loaded) >= 4
+    # the median relative error of the lengths: 0.19 in the last frame (1.25 with a tolerance of 2 px)
+    assert loaded[-1] <= 0.3, errs
+    assert np.median(loaded) <= 1.0, errs
