@@ -8,8 +8,8 @@ frame past step 0 of every figure the issue bounds, with the bound:
     |Δφ| ≤ 2e-3, |ΔZ| ≤ 0.15, median relative error of contact lengths ≤ 10 %, |Δ⟨a⟩| ≤ 2e-3,
     |Δ⟨𝒞⟩| ≤ 2e-3 (soft grains), displacement RMS ≤ 0.05 px,
 
-and the report's fits against the same fits on the truth (agree within 2 combined standard errors, or both
-not fitted).
+the contact length error also in the last (most loaded) frame, and the report's fits against the same fits on
+the truth (agree within 2 combined standard errors, or both not fitted).
 
     python bench/bench_compaction_pipeline.py --quick          # 12 grains, 10 steps, κ = 0.5, 4 px/mm
     python bench/bench_compaction_pipeline.py                  # 24 grains, 16 steps, κ = 0, 0.5, 1, 4 and 10 px/mm
@@ -51,6 +51,7 @@ def worst(rows: list[dict]) -> dict:
         "da": mx(lambda r: abs(r["asphericity_soft"] - r["asphericity_soft_true"])),
         "dvm": mx(lambda r: abs(r["vm_mean_soft"] - r["vm_mean_soft_true"])),
         "disp_rms": mx(lambda r: r["disp_rms"]),
+        "len_err_last": past[-1]["contact_length_rel_err"],
         "missed": int(sum(r["contacts_missed"] for r in past)),
         "extra": int(sum(r["contacts_extra"] for r in past)),
     }
@@ -113,9 +114,9 @@ def main() -> None:
         print(f"| {kappa:g} | {n} | {f} | {c} | {s:.1f} | {s / f:.2f} | {s / f / n:.3f} | {it:.1f} |")
 
     print("\npipeline against truth: the worst frame past step 0 (bound in the header)")
-    print("| κ | px/mm | frames | make s | run s | |Δφ| ≤2e-3 | |ΔZ| ≤0.15 | contact len err ≤0.10 | missed | extra | "
-          "|Δ<a>| ≤2e-3 | |Δ<vm>| ≤2e-3 | disp RMS px ≤0.05 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| κ | px/mm | frames | make s | run s | |Δφ| ≤2e-3 | |ΔZ| ≤0.15 | contact len err ≤0.10 | (last frame) | missed "
+          "| extra | |Δ<a>| ≤2e-3 | |Δ<vm>| ≤2e-3 | disp RMS px ≤0.05 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for kappa, ppm, f, tm, tr, w in rows:
         def cell(key, fmt, w=w):
             v = w[key]
@@ -123,7 +124,7 @@ def main() -> None:
             return fmt.format(v) + flag
 
         print(f"| {kappa:g} | {ppm:g} | {f} | {tm:.0f} | {tr:.0f} | {cell('dphi', '{:.2e}')} | {cell('dZ', '{:.2f}')} | "
-              f"{cell('len_err', '{:.2f}')} | {w['missed']} | {w['extra']} | {cell('da', '{:.2e}')} | "
+              f"{cell('len_err', '{:.2f}')} | {w['len_err_last']:.2f} | {w['missed']} | {w['extra']} | {cell('da', '{:.2e}')} | "
               f"{cell('dvm', '{:.2e}')} | {cell('disp_rms', '{:.3f}')} |")
 
     print("\nthe report's fits against the same fits on the truth (2 combined standard errors)")
