@@ -503,8 +503,9 @@ CONTOUR_MARGIN = 2
 def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float) -> float:
     """The particle's half level: midway between its grey just inside its edge and the background next to it.
 
-    Inside: the mean over the mask's pixels 1 to 2.5 px from its edge (the speckle there, not the interior's:
-    the demo's speckle, blobs centred inside the grain, is sparser at its edge). Background: the median of the
+    Inside: the grey at the edge, extrapolated linearly from the mean over the mask's pixels 1-2 px and
+    2-3 px from its edge (the interior's mean would be wrong where the speckle thins out towards the edge,
+    as the demo's does: blobs centred inside the grain; -0.03 px on its contours, -0.012 px left). Background: the median of the
     window's pixels below ``threshold`` more than 2 px from the mask (``background``, the frame's, when fewer
     than 16 such pixels). All in the bright-particle convention (``g`` and the levels multiplied by the
     sign). An edge rendered by an integrating pixel crosses the half level where it lies (to the ±0.06 px of
@@ -513,8 +514,12 @@ def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: fl
     -0.08 px on the darker rigid ones).
     """
     depth = cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
-    rim = (depth > 1.0) & (depth <= 2.5)
-    inside = float(np.mean(g[rim])) if rim.any() else float(np.mean(g[own]))
+    near, far = (depth > 1.0) & (depth <= 2.0), (depth > 2.0) & (depth <= 3.0)
+    if near.any() and far.any():
+        # the grey at the edge, extrapolated from the two rims 1-2 and 2-3 px deep (mean depths ~1.5 and ~2.5)
+        inside = float(1.75 * np.mean(g[near]) - 0.75 * np.mean(g[far]))
+    else:
+        inside = float(np.mean(g[own]))
     far = cv2.dilate(own.astype(np.uint8), _disk(2)).astype(bool)
     bg = g[~far & (g < threshold)]
     local = float(np.median(bg)) if bg.size >= 16 else background
