@@ -320,7 +320,7 @@ def _subpixel_contour(
         close = (near[r0, c0] < BRIDGE_CLEARANCE_PX) | (near[r1, c1] < BRIDGE_CLEARANCE_PX)
         if np.allclose(c[0], c[-1]):
             c, hidden, close = c[:-1], hidden[:-1], close[:-1]
-        c = _bridge_contacts(c, hidden, ~close)
+        c = _bridge_contacts(c, hidden | close)
     c = np.column_stack([c[:, 1] - 1 + origin[0], c[:, 0] - 1 + origin[1]])
     return smooth_contour(c, CONTOUR_SMOOTHING_PX)
 
@@ -336,21 +336,20 @@ def _circle_fit(p: np.ndarray) -> tuple[np.ndarray, float] | None:
     return (sol[:2], float(np.sqrt(r2))) if r2 > 0 and np.all(np.isfinite(sol)) else None
 
 
-#: visible contour points closer than this to another particle's pixels do not enter the circle that bridges
-#: a contact (the neighbour's anti-aliased edge brightens them), px
+#: contour points closer than this to another particle's pixels are bridged too (the neighbour's anti-aliased
+#: edge brightens them: 0.3-0.6 px outwards at 10 px/mm, where the gap stays below a pixel over tens of px), px
 BRIDGE_CLEARANCE_PX = 2.5
 
 
-def _bridge_contacts(c: np.ndarray, hidden: np.ndarray, clear: np.ndarray | None = None) -> np.ndarray:
+def _bridge_contacts(c: np.ndarray, hidden: np.ndarray) -> np.ndarray:
     """Bridge the stretches of a closed contour ``c`` (M, 2) that run along another particle (``hidden``).
 
     There the grey has no edge: the contour follows the split between the two particles' pixels, which fills
-    the neck between two touching grains (measured boundaries then overlap by most of a pixel). Each hidden
-    stretch is replaced by the circle fitted to the visible contour on both sides of it (from half to twice
-    its length plus 16 px away, among the ``clear`` ones: those the neighbour's anti-aliased pixels do not
-    brighten), but
-    never beyond the split: a point moves to the circle along the ray from the circle's centre only where the
-    circle lies inside the split, so a flattened contact (the split is its straight interface) is kept.
+    the neck between two touching grains (measured boundaries then overlap by most of a pixel), and next to it
+    the neighbour's anti-aliased edge brightens the gap. Each hidden stretch is replaced by the circle fitted
+    to the visible contour on both sides of it (up to twice its length plus 16 px away), but never beyond the
+    contour: a point moves to the circle along the ray from the circle's centre only where the circle lies
+    inside it, so a flattened contact (the split is its straight interface) is kept.
     """
     m = len(c)
     if m < 8 or not hidden.any() or hidden.all():
@@ -370,10 +369,10 @@ def _bridge_contacts(c: np.ndarray, hidden: np.ndarray, clear: np.ndarray | None
         run = idx[a:b]
         s0, s1 = s[run[0]], s[run[-1]]
         length = (s1 - s0) % perim
-        lo, hi = 0.5 * length, 2.0 * length + 16.0
+        hi = 2.0 * length + 16.0
         before = (s0 - s) % perim
         after = (s - s1) % perim
-        near = ~hidden & (clear if clear is not None else True) & (((before >= lo) & (before <= hi)) | ((after >= lo) & (after <= hi)))
+        near = ~hidden & ((before <= hi) | (after <= hi))
         fit = _circle_fit(c[near])
         if fit is None:
             continue
