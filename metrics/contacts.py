@@ -14,8 +14,9 @@ boundaries *overlap*, over the length of the overlap. The deformed boundaries ar
 moved by the DIC field, extrapolated from interior points whose subsets are millimetres wide: they follow a
 grain's motion and its smooth strain but not the local flattening of a contact, so two grains pressed
 together show as shapes that interpenetrate by about the indentation, over about the flattened length,
-while two grains that merely touch show a gap or overlap within the boundary error (±0.15 px on the demo's
-frames at 4 and 10 px/mm, `tracking.segment` bridging the contours along contacts). The rule needs no
+while two grains that merely touch show a gap or overlap within the boundary error (on the demo's frames at
+4 and 10 px/mm, with `tracking.segment` bridging the contours along contacts: a gap of +0.03 to +0.08 px,
+spread 0.04 px, -0.03 to +0.16 px at most). The rule needs no
 distance in pixels, so it means the same contacts at any resolution. A positive tolerance lengthens every
 contact: two boundaries that meet at an angle ``2β`` gain ``t / sin(2β)`` at each end, and two tangent disks
 of radius ``R`` touch over ``2 sqrt(R t)``; in px, it is a different distance at each resolution (2 px is
