@@ -1,7 +1,9 @@
 """Analytic speckle evaluation: a sum of Gaussian blobs at arbitrary material coordinates.
 
 The blobs are binned on a square grid of cell side >= their cut-off radius, so a query looks at the
-3 x 3 neighbouring cells only.
+3 x 3 neighbouring cells only. `blob_sum` is the sum at one point, written once and used by
+`gaussian_blobs` (many points) and by the renderer of the compaction experiment
+(`synthetic.compaction.render`), so both give the same value to the last bit.
 """
 
 from __future__ import annotations
@@ -10,6 +12,66 @@ import math
 
 import numpy as np
 from numba import njit, prange
+
+
+@njit(cache=True, inline="always")
+def blob_sum(px, py, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim):
+    """``sum_k amp_k exp(-|P - c_k|^2 / (2 sigma_k^2))`` at ``P = (px, py)`` over the 3 x 3 cells around it,
+    terms with ``|P - c_k|^2 / (2 sigma_k^2) >= lim`` dropped (see `gaussian_blobs` for the binning)."""
+    ix = int(math.floor((px - x0) / cell))
+    iy = int(math.floor((py - y0) / cell))
+    acc = 0.0
+    for jy in range(iy - 1, iy + 2):
+        if jy < 0 or jy >= ncy:
+            continue
+        for jx in range(ix - 1, ix + 2):
+            if jx < 0 or jx >= ncx:
+                continue
+            c = jy * ncx + jx
+            s = cell_start[c]
+            for k in range(s, s + cell_count[c]):
+                dx = px - cx[k]
+                dy = py - cy[k]
+                q = (dx * dx + dy * dy) / (2.0 * sigma[k] * sigma[k])
+                if q < lim:
+                    acc += amp[k] * math.exp(-q)
+    return acc
+
+
+@njit(cache=True, inline="always")
+def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim):
+    """`blob_sum` at the ``n`` points ``(px[s], py[s])`` into ``acc[:n]``: the same terms in the same order for
+    every point, to the last bit, but each blob loaded once for all of them when they share a cell (the
+    samples of one pixel, as the renderers query them)."""
+    ix = int(math.floor((px[0] - x0) / cell))
+    iy = int(math.floor((py[0] - y0) / cell))
+    same = True
+    for s in range(1, n):
+        if int(math.floor((px[s] - x0) / cell)) != ix or int(math.floor((py[s] - y0) / cell)) != iy:
+            same = False
+    if not same:
+        for s in range(n):
+            acc[s] = blob_sum(px[s], py[s], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy,
+                              lim)
+        return
+    for s in range(n):
+        acc[s] = 0.0
+    for jy in range(iy - 1, iy + 2):
+        if jy < 0 or jy >= ncy:
+            continue
+        for jx in range(ix - 1, ix + 2):
+            if jx < 0 or jx >= ncx:
+                continue
+            c = jy * ncx + jx
+            b = cell_start[c]
+            for k in range(b, b + cell_count[c]):
+                bx, by, two_s2, a = cx[k], cy[k], 2.0 * sigma[k] * sigma[k], amp[k]
+                for s in range(n):
+                    dx = px[s] - bx
+                    dy = py[s] - by
+                    q = (dx * dx + dy * dy) / two_s2
+                    if q < lim:
+                        acc[s] += a * math.exp(-q)
 
 
 @njit(parallel=True, cache=True)
@@ -25,24 +87,5 @@ def gaussian_blobs(X, Y, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y
     out = np.zeros(n, dtype=np.float64)
     lim = 0.5 * cutoff * cutoff
     for i in prange(n):
-        px = X[i]
-        py = Y[i]
-        ix = int(math.floor((px - x0) / cell))
-        iy = int(math.floor((py - y0) / cell))
-        acc = 0.0
-        for jy in range(iy - 1, iy + 2):
-            if jy < 0 or jy >= ncy:
-                continue
-            for jx in range(ix - 1, ix + 2):
-                if jx < 0 or jx >= ncx:
-                    continue
-                c = jy * ncx + jx
-                s = cell_start[c]
-                for k in range(s, s + cell_count[c]):
-                    dx = px - cx[k]
-                    dy = py - cy[k]
-                    q = (dx * dx + dy * dy) / (2.0 * sigma[k] * sigma[k])
-                    if q < lim:
-                        acc += amp[k] * math.exp(-q)
-        out[i] = acc
+        out[i] = blob_sum(X[i], Y[i], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim)
     return out

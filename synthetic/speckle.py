@@ -63,10 +63,14 @@ class Speckle:
         out = self._binned()(X.ravel(), Y.ravel())
         return (out + self.background).reshape(shape)
 
-    def _binned(self):
+    def cells(self) -> tuple:
+        """The blobs binned for `synthetic._blobs.blob_sum`: ``(cx, cy, sigma, amplitude, cell_start,
+        cell_count, cell, x0, y0, ncx, ncy)``, blobs sorted by cell (no cell for an empty speckle)."""
         c = self.centers
         if len(c) == 0:
-            return lambda X, Y: np.zeros_like(X)
+            e = np.empty(0, dtype=np.float64)
+            z = np.zeros(0, dtype=np.int64)
+            return e, e, e, e, z, z, 1.0, 0.0, 0.0, 0, 0
         cell = float(max(self.cutoff * float(self.sigma.max()), 1.0))
         x0, y0 = c[:, 0].min() - cell, c[:, 1].min() - cell
         ncx = int((c[:, 0].max() - x0) // cell) + 2
@@ -80,9 +84,15 @@ class Speckle:
         cy = np.ascontiguousarray(c[order, 1], dtype=np.float64)
         sg = np.ascontiguousarray(self.sigma[order], dtype=np.float64)
         am = np.ascontiguousarray(self.amplitude[order], dtype=np.float64)
+        return cx, cy, sg, am, start, counts, cell, float(x0), float(y0), ncx, ncy
+
+    def _binned(self):
+        if len(self.centers) == 0:
+            return lambda X, Y: np.zeros_like(X)
+        cells = self.cells()
 
         def evaluate(X, Y):
-            return gaussian_blobs(X, Y, cx, cy, sg, am, start, counts, cell, x0, y0, ncx, ncy, self.cutoff)
+            return gaussian_blobs(X, Y, *cells, self.cutoff)
 
         return evaluate
 

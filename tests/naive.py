@@ -134,3 +134,72 @@ def plane_fit_gradient(points: np.ndarray, displacement: np.ndarray, *, window: 
         if rank == 3:
             out[i] = coef[1:].T
     return out
+
+
+def raster_grain(xdef, xref, tri, r0, r1, c0, c1, qoff, out):
+    """Reference points of the samples of rows ``[r0, r1)`` x columns ``[c0, c1)`` covered by a mesh, one
+    triangle after the other (the last one wins on a shared edge); ``out`` ``((r1 - r0) * (c1 - c0) * q * q,
+    2)`` is left untouched (NaN) where no triangle covers a sample (the compaction renderer before numba)."""
+    q = len(qoff)
+    nc = c1 - c0
+    for a, b, c in tri:
+        A = xdef[a]
+        e1, e2 = xdef[b] - A, xdef[c] - A
+        det = e1[0] * e2[1] - e1[1] * e2[0]
+        if det == 0.0:
+            continue
+        xs, ys = (A[0], A[0] + e1[0], A[0] + e2[0]), (A[1], A[1] + e1[1], A[1] + e2[1])
+        i0, i1 = max(r0, int(np.floor(min(ys) - 0.5))), min(r1 - 1, int(np.ceil(max(ys) + 0.5)))
+        j0, j1 = max(c0, int(np.floor(min(xs) - 0.5))), min(c1 - 1, int(np.ceil(max(xs) + 0.5)))
+        if i1 < i0 or j1 < j0:
+            continue
+        ii, bq, jj, aq = np.meshgrid(np.arange(i0, i1 + 1), np.arange(q), np.arange(j0, j1 + 1), np.arange(q),
+                                     indexing="ij")
+        y, x = ii + qoff[bq], jj + qoff[aq]
+        ok = (y >= min(ys)) & (y <= max(ys)) & (x >= min(xs)) & (x <= max(xs))
+        dx, dy = x - A[0], y - A[1]
+        l1 = (dx * e2[1] - dy * e2[0]) / det
+        l2 = (e1[0] * dy - e1[1] * dx) / det
+        ok &= (l1 >= 0.0) & (l2 >= 0.0) & (l1 + l2 <= 1.0)
+        k = (((ii - r0) * nc + (jj - c0)) * q * q + bq * q + aq)[ok]
+        R = xref[a]
+        f1, f2 = xref[b] - R, xref[c] - R
+        out[k, 0] = R[0] + l1[ok] * f1[0] + l2[ok] * f2[0]
+        out[k, 1] = R[1] + l1[ok] * f1[1] + l2[ok] * f2[1]
+
+
+def compaction_band(exp, step: int, layout, style, r0: int, r1: int, quadrature: int) -> np.ndarray:
+    """Rows ``[r0, r1)`` of a compaction frame without noise, the way the renderer did it before numba: the
+    reference point of every sample by `raster_grain`, the speckle there by `synthetic.speckle.Speckle`,
+    coverage-weighted sums in numpy."""
+    from synthetic.compaction.render import grain_speckle
+
+    nodes, weights = np.polynomial.legendre.leggauss(int(quadrature))
+    qoff, qw = nodes / 2.0, weights / 2.0
+    q = len(qoff)
+    cols = layout.shape[1]
+    val = np.zeros((r1 - r0, cols))
+    cov = np.zeros((r1 - r0, cols))
+    w2 = np.outer(qw, qw).ravel()
+    for g in range(exp.n_particles):
+        xdef = layout.to_px(exp.nodes_mm(g, step))
+        x0, y0 = xdef.min(axis=0)
+        x1, y1 = xdef.max(axis=0)
+        i0, i1 = max(r0, int(np.floor(y0 - 1))), min(r1, int(np.ceil(y1 + 1)) + 1)
+        j0, j1 = max(0, int(np.floor(x0 - 1))), min(cols, int(np.ceil(x1 + 1)) + 1)
+        if i1 <= i0 or j1 <= j0:
+            continue
+        n = (i1 - i0) * (j1 - j0) * q * q
+        X = np.full((n, 2), np.nan)
+        raster_grain(xdef, layout.to_px(exp.reference_nodes_mm(g)), exp.elements(g), i0, i1, j0, j1, qoff, X)
+        hit = ~np.isnan(X[:, 0])
+        intensity = np.zeros(n)
+        intensity[hit] = grain_speckle(exp, g, layout, style).intensity(X[hit, 0], X[hit, 1])
+        wt = np.tile(w2, n // (q * q)) * hit
+        shape = (i1 - i0, j1 - j0, q * q)
+        val[i0 - r0 : i1 - r0, j0:j1] += (intensity * wt).reshape(shape).sum(axis=2)
+        cov[i0 - r0 : i1 - r0, j0:j1] += wt.reshape(shape).sum(axis=2)
+    out = val + np.maximum(1.0 - cov, 0.0) * style.background
+    over = cov > 1.0
+    out[over] = val[over] / cov[over]
+    return out

@@ -251,6 +251,33 @@ def test_rendered_pixels_are_the_speckle_at_the_inverse_mapped_point(row):
     assert np.allclose(img[ii.ravel(), jj.ravel()], expect, atol=1e-9)
 
 
+@pytest.mark.parametrize("quadrature", [1, 2, 3])
+def test_renderer_gives_the_pixels_of_the_numpy_reference_with_any_thread_count(row, quadrature):
+    """The numba band renderer (rows in parallel, speckle evaluated in the kernel) against the numpy one it
+    replaced (`tests.naive.compaction_band`): the same bits, with 1 thread or all of them."""
+    import numba
+
+    from synthetic.compaction.render import RenderStyle, frame_bands
+    from tests.naive import compaction_band
+
+    exp, _ = row
+    layout = exp.layout(px_per_mm=3.0)
+    style = RenderStyle(noise=0.0)
+    k = exp.n_steps
+    bands = list(frame_bands(exp, k, layout, style=style, quadrature=quadrature, band_rows=64, noise=False))
+    assert sum(len(b) for _, b in bands) == layout.shape[0]
+    for r0, band in bands:
+        assert np.array_equal(band, compaction_band(exp, k, layout, style, r0, r0 + len(band), quadrature))
+    n = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        one = np.vstack([b for _, b in frame_bands(exp, k, layout, style=style, quadrature=quadrature,
+                                                    band_rows=64, noise=False)])
+    finally:
+        numba.set_num_threads(n)
+    assert np.array_equal(one, np.vstack([b for _, b in bands]))
+
+
 def test_pixel_coverage_of_a_grain_equals_its_exact_area(row):
     from synthetic.compaction.render import RenderStyle
     from synthetic.scene import SpeckleStyle

@@ -14,8 +14,9 @@ Pixels
     the band size) and quantisation to 8 or 16 bits.
 Bands
     Frames are rendered by bands of rows; every grain is rasterised only over its deformed bounding box
-    within the band (`raster_grain`, numba), and its speckle is generated once per frame while it is in
-    the bands being rendered. Large frames go to tiled BigTIFF band by band (`dic.frames.write_tiled_tiff`):
+    within the band (`shade_grain`, numba: rows in parallel, each row one thread's, so the pixels do not
+    depend on the number of threads), and its speckle is generated once per frame while it is in the bands
+    being rendered. Large frames go to tiled BigTIFF band by band (`dic.frames.write_tiled_tiff`):
     a 500 Mpx frame never exists in memory.
 Kinds
     Soft and rigid grains carry speckles of different mean grey levels (by default those of
@@ -32,13 +33,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from dic.frames import write_tiled_tiff
+from synthetic._blobs import blob_sum, blob_sums
 from synthetic.scene import RIGID_STYLE, SOFT_STYLE, SpeckleStyle
 from synthetic.speckle import Speckle, make_speckle
 
-__all__ = ["Layout", "RenderStyle", "make_layout", "render_frame", "frame_bands", "write_frame", "raster_grain"]
+__all__ = ["Layout", "RenderStyle", "make_layout", "render_frame", "frame_bands", "write_frame", "shade_grain"]
 
 logger = logging.getLogger(__name__)
 
@@ -112,46 +114,83 @@ def _gauss(q: int) -> tuple[np.ndarray, np.ndarray]:
     return nodes / 2.0, weights / 2.0
 
 
-@njit(cache=True)
-def raster_grain(xdef, xref, tri, r0, r1, c0, c1, qoff, out):
-    """Reference points of the samples of rows ``[r0, r1)`` x columns ``[c0, c1)`` covered by a mesh.
+@njit(cache=True, inline="always")
+def _numpy_sum(a, n):
+    """``a[:n].sum()`` in numpy's own order (pairwise with 8 accumulators, from 0), for ``n <= 128``: the
+    band renderer gives the same bits as the numpy sum it replaced."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[i]
+        i += 1
+    return res
 
-    Parameters
-    ----------
-    xdef, xref : ndarray of shape (n, 2)
-        Deformed and reference node positions (frame px).
-    tri : ndarray of shape (m, 3), int
-    qoff : ndarray of shape (q,)
-        Sample offsets within a pixel (both axes).
-    out : ndarray of shape ((r1 - r0) * (c1 - c0) * q * q, 2)
-        Out: the reference point of every covered sample (sample ``((i - r0) * (c1 - c0) + j - c0) * q * q
-        + b * q + a`` for row offset ``qoff[b]`` and column offset ``qoff[a]``); untouched elsewhere (the
-        caller fills it with NaN).
+
+@njit(parallel=True, cache=True)
+def shade_grain(xdef, xref, tri, r0, r1, c0, c1, band0, qoff, w2, cx, cy, sigma, amp, cell_start, cell_count,
+                cell, x0, y0, ncx, ncy, lim, level, val, cov):
+    """Add one grain's samples over rows ``[r0, r1)`` x columns ``[c0, c1)`` to a band (rows in parallel).
+
+    Every sample covered by a deformed triangle (the last one in element order where two share an edge, as
+    `raster_grain`) takes the speckle at its reference point (`synthetic._blobs.blob_sum` of the binned blobs,
+    plus ``level``, the speckle's mean grey); pixel ``[i, j]`` gets the weighted sum of its samples added to
+    ``val[i - band0, j]`` and the sum of their weights ``w2`` (sample ``b * q + a``) to ``cov[i - band0, j]``.
+    Each row is one thread's, so the result does not depend on the number of threads.
     """
     q = qoff.shape[0]
+    qq = q * q
     nc = c1 - c0
-    for e in range(tri.shape[0]):
+    ne = tri.shape[0]
+    lo = np.empty(ne, dtype=np.int64)
+    hi = np.empty(ne, dtype=np.int64)
+    for e in range(ne):  # each triangle's rows (an empty range for a degenerate one)
         a, b, c = tri[e, 0], tri[e, 1], tri[e, 2]
-        ax, ay = xdef[a, 0], xdef[a, 1]
-        e1x, e1y = xdef[b, 0] - ax, xdef[b, 1] - ay
-        e2x, e2y = xdef[c, 0] - ax, xdef[c, 1] - ay
-        det = e1x * e2y - e1y * e2x
-        if det == 0.0:
-            continue
-        xmin = min(ax, ax + e1x, ax + e2x)
-        xmax = max(ax, ax + e1x, ax + e2x)
-        ymin = min(ay, ay + e1y, ay + e2y)
-        ymax = max(ay, ay + e1y, ay + e2y)
-        i0 = max(r0, int(math.floor(ymin - 0.5)))
-        i1 = min(r1 - 1, int(math.ceil(ymax + 0.5)))
-        j0 = max(c0, int(math.floor(xmin - 0.5)))
-        j1 = min(c1 - 1, int(math.ceil(xmax + 0.5)))
-        if i1 < i0 or j1 < j0:
-            continue
-        rax, ray = xref[a, 0], xref[a, 1]
-        f1x, f1y = xref[b, 0] - rax, xref[b, 1] - ray
-        f2x, f2y = xref[c, 0] - rax, xref[c, 1] - ray
-        for i in range(i0, i1 + 1):
+        ay = xdef[a, 1]
+        e1x, e1y = xdef[b, 0] - xdef[a, 0], xdef[b, 1] - ay
+        e2x, e2y = xdef[c, 0] - xdef[a, 0], xdef[c, 1] - ay
+        lo[e] = max(r0, int(math.floor(min(ay, ay + e1y, ay + e2y) - 0.5)))
+        hi[e] = min(r1 - 1, int(math.ceil(max(ay, ay + e1y, ay + e2y) + 0.5)))
+        if e1x * e2y - e1y * e2x == 0.0:
+            hi[e] = lo[e] - 1
+    for i in prange(r0, r1):
+        X = np.empty(nc * qq)
+        Y = np.empty(nc * qq)
+        hit = np.zeros(nc * qq, dtype=np.bool_)
+        for e in range(ne):
+            if i < lo[e] or i > hi[e]:
+                continue
+            a, b, c = tri[e, 0], tri[e, 1], tri[e, 2]
+            ax, ay = xdef[a, 0], xdef[a, 1]
+            e1x, e1y = xdef[b, 0] - ax, xdef[b, 1] - ay
+            e2x, e2y = xdef[c, 0] - ax, xdef[c, 1] - ay
+            det = e1x * e2y - e1y * e2x
+            xmin = min(ax, ax + e1x, ax + e2x)
+            xmax = max(ax, ax + e1x, ax + e2x)
+            ymin = min(ay, ay + e1y, ay + e2y)
+            ymax = max(ay, ay + e1y, ay + e2y)
+            j0 = max(c0, int(math.floor(xmin - 0.5)))
+            j1 = min(c1 - 1, int(math.ceil(xmax + 0.5)))
+            if j1 < j0:
+                continue
+            rax, ray = xref[a, 0], xref[a, 1]
+            f1x, f1y = xref[b, 0] - rax, xref[b, 1] - ray
+            f2x, f2y = xref[c, 0] - rax, xref[c, 1] - ray
             for bq in range(q):
                 y = i + qoff[bq]
                 if y < ymin or y > ymax:
@@ -166,9 +205,34 @@ def raster_grain(xdef, xref, tri, r0, r1, c0, c1, qoff, out):
                         l2 = (e1x * dy - e1y * dx) / det
                         if l1 < 0.0 or l2 < 0.0 or l1 + l2 > 1.0:
                             continue
-                        k = ((i - r0) * nc + (j - c0)) * q * q + bq * q + aq
-                        out[k, 0] = rax + l1 * f1x + l2 * f2x
-                        out[k, 1] = ray + l1 * f1y + l2 * f2y
+                        k = (j - c0) * qq + bq * q + aq
+                        X[k] = rax + l1 * f1x + l2 * f2x
+                        Y[k] = ray + l1 * f1y + l2 * f2y
+                        hit[k] = True
+        sv = np.empty(qq)
+        sw = np.empty(qq)
+        g = np.empty(qq)
+        for jj in range(nc):
+            k0 = jj * qq
+            full = True
+            for s in range(qq):
+                full &= hit[k0 + s]
+            if full:  # the pixel inside one triangle or more: its samples together
+                blob_sums(X[k0 : k0 + qq], Y[k0 : k0 + qq], qq, g, cx, cy, sigma, amp, cell_start, cell_count, cell,
+                          x0, y0, ncx, ncy, lim)
+            for s in range(qq):
+                k = k0 + s
+                if hit[k]:
+                    if not full:
+                        g[s] = blob_sum(X[k], Y[k], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx,
+                                        ncy, lim)
+                    sv[s] = (g[s] + level) * w2[s]
+                    sw[s] = w2[s]
+                else:
+                    sv[s] = 0.0
+                    sw[s] = 0.0
+            val[i - band0, c0 + jj] += _numpy_sum(sv, qq)
+            cov[i - band0, c0 + jj] += _numpy_sum(sw, qq)
 
 
 def grain_speckle(exp, grain: int, layout: Layout, style: RenderStyle) -> Speckle:
@@ -184,36 +248,33 @@ def grain_speckle(exp, grain: int, layout: Layout, style: RenderStyle) -> Speckl
     return sp.select(keep)
 
 
-def _render_band(exp, step, layout, style, r0, r1, qoff, qw, speckles, nodes_px, ref_px, bboxes):
+def _render_band(exp, layout, style, r0, r1, qoff, w2, speckles, nodes_px, ref_px, bboxes):
     cols = layout.shape[1]
-    q = len(qoff)
     val = np.zeros((r1 - r0, cols), dtype=np.float64)
     cov = np.zeros((r1 - r0, cols), dtype=np.float64)
-    w2 = np.outer(qw, qw).ravel()  # weight of sample b * q + a
     for g in range(exp.n_particles):
         x0, x1, y0, y1 = bboxes[g]
         i0, i1 = max(r0, int(math.floor(y0 - 1))), min(r1, int(math.ceil(y1 + 1)) + 1)
         j0, j1 = max(0, int(math.floor(x0 - 1))), min(cols, int(math.ceil(x1 + 1)) + 1)
         if i1 <= i0 or j1 <= j0:
             continue
-        n = (i1 - i0) * (j1 - j0) * q * q
-        X = np.full((n, 2), np.nan)
-        raster_grain(nodes_px[g], ref_px[g], exp.meshes[g].elements, i0, i1, j0, j1, qoff, X)
-        hit = ~np.isnan(X[:, 0])
-        if not hit.any():
-            continue
-        sp = speckles.get(g)
-        if sp is None:
-            sp = speckles[g] = grain_speckle(exp, g, layout, style)
-        I = np.zeros(n)
-        I[hit] = sp.intensity(X[hit, 0], X[hit, 1])
-        wt = np.tile(w2, n // (q * q)) * hit
-        shape = (i1 - i0, j1 - j0, q * q)
-        val[i0 - r0 : i1 - r0, j0:j1] += (I * wt).reshape(shape).sum(axis=2)
-        cov[i0 - r0 : i1 - r0, j0:j1] += wt.reshape(shape).sum(axis=2)
-    over = cov > 1.0
-    out = val + np.maximum(1.0 - cov, 0.0) * style.background
-    out[over] = val[over] / cov[over]
+        cells = speckles.get(g)
+        if cells is None:
+            sp = grain_speckle(exp, g, layout, style)
+            cells = speckles[g] = (*sp.cells(), 0.5 * sp.cutoff * sp.cutoff, sp.background)
+        shade_grain(nodes_px[g], ref_px[g], exp.meshes[g].elements, i0, i1, j0, j1, r0, qoff, w2, *cells, val, cov)
+    return _compose(val, cov, float(style.background))
+
+
+@njit(parallel=True, cache=True)
+def _compose(val, cov, background):
+    """Pixel values from the grains' weighted sums ``val`` and coverage ``cov``: the background fills the
+    uncovered fraction; where grains overlap (``cov > 1``) their mean."""
+    out = np.empty_like(val)
+    for i in prange(val.shape[0]):
+        for j in range(val.shape[1]):
+            c = cov[i, j]
+            out[i, j] = val[i, j] / c if c > 1.0 else val[i, j] + max(1.0 - c, 0.0) * background
     return out
 
 
@@ -226,14 +287,15 @@ def frame_bands(exp, step: int, layout: Layout, *, style: RenderStyle | None = N
     if int(quadrature) < 1:
         raise ValueError(f"quadrature={quadrature!r}: must be >= 1")
     qoff, qw = _gauss(int(quadrature))
+    w2 = np.outer(qw, qw).ravel()  # weight of sample b * q + a
     nodes_px = [layout.to_px(exp.nodes_mm(g, step)) for g in range(exp.n_particles)]
     ref_px = [layout.to_px(exp.reference_nodes_mm(g)) for g in range(exp.n_particles)]
     bboxes = [(p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()) for p in nodes_px]
-    speckles: dict[int, Speckle] = {}
+    speckles: dict[int, tuple] = {}  # the binned speckle of the grains in the bands being rendered
     rows = layout.shape[0]
     for r0 in range(0, rows, band_rows):
         r1 = min(rows, r0 + band_rows)
-        band = _render_band(exp, step, layout, style, r0, r1, qoff, qw, speckles, nodes_px, ref_px, bboxes)
+        band = _render_band(exp, layout, style, r0, r1, qoff, w2, speckles, nodes_px, ref_px, bboxes)
         for g in list(speckles):  # forget grains entirely above the next band
             if bboxes[g][3] + 2 < r1:
                 del speckles[g]
