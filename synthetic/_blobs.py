@@ -13,6 +13,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
+#: ``d^2 < _WIDE * lim * 2 sigma^2`` holds for every blob with ``d^2 / (2 sigma^2) < lim`` (rounding
+#: included): a test without a division before the exact one
+_WIDE = 1.0 + 1e-9
+
 
 @njit(cache=True, inline="always")
 def blob_sum(px, py, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim):
@@ -32,9 +36,12 @@ def blob_sum(px, py, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, n
             for k in range(s, s + cell_count[c]):
                 dx = px - cx[k]
                 dy = py - cy[k]
-                q = (dx * dx + dy * dy) / (2.0 * sigma[k] * sigma[k])
-                if q < lim:
-                    acc += amp[k] * math.exp(-q)
+                d2 = dx * dx + dy * dy
+                two_s2 = 2.0 * sigma[k] * sigma[k]
+                if d2 < _WIDE * lim * two_s2:  # no division for the blobs out of reach (most of them)
+                    q = d2 / two_s2
+                    if q < lim:
+                        acc += amp[k] * math.exp(-q)
     return acc
 
 
@@ -66,12 +73,15 @@ def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, 
             b = cell_start[c]
             for k in range(b, b + cell_count[c]):
                 bx, by, two_s2, a = cx[k], cy[k], 2.0 * sigma[k] * sigma[k], amp[k]
+                reach = _WIDE * lim * two_s2
                 for s in range(n):
                     dx = px[s] - bx
                     dy = py[s] - by
-                    q = (dx * dx + dy * dy) / two_s2
-                    if q < lim:
-                        acc[s] += a * math.exp(-q)
+                    d2 = dx * dx + dy * dy
+                    if d2 < reach:
+                        q = d2 / two_s2
+                        if q < lim:
+                            acc[s] += a * math.exp(-q)
 
 
 @njit(parallel=True, cache=True)
