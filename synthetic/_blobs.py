@@ -61,8 +61,19 @@ def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, 
             acc[s] = blob_sum(px[s], py[s], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy,
                               lim)
         return
+    mx = 0.0
+    my = 0.0
     for s in range(n):
         acc[s] = 0.0
+        mx += px[s]
+        my += py[s]
+    mx /= n
+    my /= n
+    spread = 0.0  # the points lie within this of (mx, my)
+    for s in range(n):
+        spread = max(spread, math.sqrt((px[s] - mx) ** 2 + (py[s] - my) ** 2))
+    spread = spread * _WIDE + 1e-9
+    cutoff = math.sqrt(2.0 * lim) * _WIDE
     for jy in range(iy - 1, iy + 2):
         if jy < 0 or jy >= ncy:
             continue
@@ -72,7 +83,11 @@ def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, 
             c = jy * ncx + jx
             b = cell_start[c]
             for k in range(b, b + cell_count[c]):
-                bx, by, two_s2, a = cx[k], cy[k], 2.0 * sigma[k] * sigma[k], amp[k]
+                bx, by = cx[k], cy[k]
+                far = cutoff * sigma[k] + spread
+                if (mx - bx) ** 2 + (my - by) ** 2 >= far * far:  # out of reach of every point
+                    continue
+                two_s2, a = 2.0 * sigma[k] * sigma[k], amp[k]
                 reach = _WIDE * lim * two_s2
                 for s in range(n):
                     dx = px[s] - bx
