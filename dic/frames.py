@@ -32,6 +32,7 @@ import glob as _glob
 import logging
 import os
 import re
+import threading
 from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -44,6 +45,7 @@ __all__ = [
     "IMAGE_SUFFIXES",
     "FrameReader",
     "open_frame",
+    "ThreadReaders",
     "read_image",
     "frame_list",
     "natural_key",
@@ -550,3 +552,32 @@ def chunked_copy(path: str | os.PathLike, cache_dir: str | os.PathLike, *, tile:
                          description=f"tiled copy of {src.name}")
     logger.info("%s: striped and compressed; tiled copy written to %s", src, out)
     return out
+
+
+class ThreadReaders:
+    """One reader of a frame per thread: a TIFF read by tiles/strips seeks in its file, so threads do not
+    share one (memory-mapped and in-memory frames are shared). ``frame`` is what ``shared`` was opened from
+    (path, array or reader); :meth:`get` gives the calling thread's reader, :meth:`close` closes those
+    opened."""
+
+    def __init__(self, frame, shared: FrameReader, channel):
+        path = frame.path if isinstance(frame, FrameReader) else None if isinstance(frame, np.ndarray) else frame
+        self.path = path if shared.mode == "segments" else None
+        self.shared, self.channel = shared, channel
+        self.local = threading.local()
+        self.opened: list[FrameReader] = []
+        self.lock = threading.Lock()
+
+    def get(self) -> FrameReader:
+        if self.path is None:
+            return self.shared
+        r = getattr(self.local, "reader", None)
+        if r is None:
+            r = self.local.reader = open_frame(self.path, channel=self.channel)
+            with self.lock:
+                self.opened.append(r)
+        return r
+
+    def close(self) -> None:
+        for r in self.opened:
+            r.close()

@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -84,9 +85,12 @@ def _match(centroids: np.ndarray, exp, layout) -> np.ndarray:
 
 
 def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dict | None = None,
-                               *, progress=True):
+                               *, progress=True, steps: Sequence[int] | None = None):
     """The mechanical experiment at ``kappa`` written under ``out_dir`` (``frames/``, ``force.csv``,
-    ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`."""
+    ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`.
+
+    ``steps``: the piston steps framed, evenly spaced from 0 (``[0, 5, 10]``: every fifth; default every
+    step). With fewer frames than steps there is no force log (its frames are the steps): no pressure."""
     from pipeline.demo import Experiment, with_sections, write_kinds_table
     from synthetic.compaction import simulate
 
@@ -100,13 +104,23 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
                     len(exp.solver))
     layout = exp.layout(px_per_mm=scene.px_per_mm)
     out_dir = Path(out_dir)
+    stride = 1
+    if steps is not None:
+        steps = [int(k) for k in steps]
+        stride = steps[1] - steps[0] if len(steps) > 1 else 1
+        if steps[0] != 0 or stride < 1 or steps != list(range(0, stride * len(steps), stride)) or \
+                steps[-1] > exp.n_steps:
+            raise ValueError(f"steps={steps}: must be evenly spaced from 0 to at most {exp.n_steps}")
     t = time.perf_counter()
-    paths = exp.write_frames(out_dir / "frames", layout)
-    force = out_dir / "force.csv"
-    exp.write_force_log(force)
+    paths = exp.write_frames(out_dir / "frames", layout, steps=steps)
+    force = None
+    if steps is None:
+        force = out_dir / "force.csv"
+        exp.write_force_log(force)
     exp.write_truth(out_dir / "truth.h5", layout)
     user = {sec: dict(v) for sec, v in (sections or {}).items()}
     base = run_sections(exp, layout)
+    base["metrics"]["piston_step"] *= stride  # px per frame
     cfg = with_sections(base, user)
     if cfg.segmentation.kinds is None:
         table = write_kinds_table(paths[0], cfg, layout.to_px(exp.reference_centers_mm), exp.kinds,
@@ -116,7 +130,8 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
     line = (f"mechanical compaction, {exp.n_particles} grains ({n_rigid} rigid, kappa {kappa:g}), {exp.n_steps} "
             f"steps, frames {layout.shape[1]} x {layout.shape[0]} px; simulated in {t_sim:.1f} s "
             f"({'cached' if exp.seconds > t_sim + 1 else 'computed'}), rendered in {time.perf_counter() - t:.1f} s")
-    return Experiment(paths, force, cfg, line, lambda run: compare_with_compaction_truth(run, exp, layout))
+    return Experiment(paths, force, cfg, line, lambda run: compare_with_compaction_truth(run, exp, layout,
+                                                                                          steps=steps))
 
 
 # ------------------------------------------------------------------------------------------ against truth
@@ -124,8 +139,9 @@ def _pair_key(i: int, j: int) -> tuple[int, int]:
     return (i, j) if i < j else (j, i)
 
 
-def compare_with_compaction_truth(run: Path, exp, layout) -> dict:
-    """Measured against true, per frame, for a run on the frames of ``exp`` rendered with ``layout``.
+def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int] | None = None) -> dict:
+    """Measured against true, per frame, for a run on the frames of ``exp`` rendered with ``layout``
+    (frame ``k`` is step ``steps[k]``; default: step ``k``).
 
     Returns
     -------
@@ -144,7 +160,7 @@ def compare_with_compaction_truth(run: Path, exp, layout) -> dict:
         kinds = store.kinds()
         cfg = store.config
         for k in store.complete_frames():
-            step = k
+            step = k if steps is None else int(steps[k])
             errs, vm_errs, conv = [], [], []
             for i, g in enumerate(match):
                 X = store.points(i)
@@ -177,7 +193,10 @@ def compare_with_compaction_truth(run: Path, exp, layout) -> dict:
     kappa = exp.kinds.count("soft") / exp.n_particles
     laws, jp = cfg["laws"], float(cfg["metrics"]["jamming_pressure"])
     try:
-        fits = compare_summaries(measured, exp.summary(), kappa=kappa, jamming_pressure=jp, laws=laws)
+        truth = exp.summary()
+        if steps is not None:
+            truth = {name: v[list(steps)] for name, v in truth.items()}
+        fits = compare_summaries(measured, truth, kappa=kappa, jamming_pressure=jp, laws=laws)
     except (ValueError, KeyError) as err:  # a summary too short to fit: say so, do not stop the comparison
         log.warning("demo: fits not compared: %s", err)
         fits = []

@@ -203,3 +203,13 @@ def compaction_band(exp, step: int, layout, style, r0: int, r1: int, quadrature:
     over = cov > 1.0
     out[over] = val[over] / cov[over]
     return out
+
+
+def subpixel_contour_levels(grey: np.ndarray, mask: np.ndarray, level: float) -> np.ndarray:
+    """The grey image the segmentation's sub-pixel contour is traced on, built over the whole window as
+    before `tracking.segment._subpixel_contour` converted only the pixels along the mask's edge: the float32
+    grey clamped above ``level`` inside the mask and below it outside, padded by one pixel outside."""
+    eps = 1e-3
+    g = np.asarray(grey, dtype=np.float32)
+    g = np.where(mask, np.maximum(g, level + eps), np.minimum(g, level - eps)).astype(np.float64)
+    return np.pad(g, 1, constant_values=level - eps)

@@ -49,6 +49,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import cv2
@@ -59,7 +60,7 @@ from skimage.measure import find_contours, regionprops
 from skimage.morphology import h_maxima
 from skimage.segmentation import watershed
 
-from dic.frames import FrameReader, open_frame
+from dic.frames import FrameReader, ThreadReaders, open_frame
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 
@@ -232,6 +233,17 @@ def coarse_factor_for(shape: tuple[int, int], coarse_max_side: int) -> int:
     return max(1, int(np.ceil(max(shape) / float(coarse_max_side))))
 
 
+def _threads(threads: int | None) -> int:
+    """``threads``, or numba's thread count (the ``--threads`` of a run)."""
+    if threads is not None:
+        if int(threads) < 1:
+            raise ValueError(f"threads={threads!r}: must be >= 1 or None")
+        return int(threads)
+    import numba
+
+    return int(numba.get_num_threads())
+
+
 def _smooth(img: np.ndarray, sigma: float) -> np.ndarray:
     a = img.astype(np.float32)
     if sigma > 0:
@@ -298,10 +310,20 @@ def classify(values: np.ndarray, rule: KindRule = KindRule()) -> tuple[list[str]
 def _subpixel_contour(
     grey: np.ndarray, mask: np.ndarray, level: float, origin: tuple[float, float]
 ) -> np.ndarray:
-    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the grey edge at ``level``."""
+    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the grey edge at ``level``.
+
+    Marching squares reads the grey level only where a 2 x 2 square holds pixels of the mask and of the
+    outside (elsewhere every corner is clamped to one side of ``level``): only those pixels are converted."""
     eps = 1e-3
-    g = np.where(mask, np.maximum(grey, level + eps), np.minimum(grey, level - eps)).astype(np.float64)
-    g = np.pad(g, 1, constant_values=level - eps)
+    m = np.ascontiguousarray(mask, dtype=bool)
+    g = np.full((m.shape[0] + 2, m.shape[1] + 2), level - eps)  # the padding: outside
+    inner = g[1:-1, 1:-1]
+    inner[m] = level + eps
+    mp = np.pad(m, 1).view(np.uint8)
+    k3 = np.ones((3, 3), np.uint8)
+    edge = (cv2.dilate(mp, k3) != cv2.erode(mp, k3))[1:-1, 1:-1].nonzero()
+    v = np.asarray(grey[edge], dtype=np.float32)  # the float32 grey the contour has always been drawn on
+    inner[edge] = np.where(m[edge], np.maximum(v, level + eps), np.minimum(v, level - eps))
     contours = find_contours(g, level)
     if not contours:
         return np.empty((0, 2))
@@ -343,11 +365,24 @@ def smooth_contour(contour: np.ndarray, sigma_px: float) -> np.ndarray:
     return sm
 
 
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``scipy.ndimage.binary_fill_holes`` (4-connected background), by OpenCV's multi-threaded labelling:
+    the same pixels, several times faster on a full-resolution window."""
+    n, lab = cv2.connectedComponents((~mask).view(np.uint8), connectivity=4)
+    if n <= 1:
+        return mask.copy()
+    open_ = np.zeros(n, dtype=bool)
+    for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
+        open_[edge] = True
+    open_[0] = True  # label 0: the mask itself
+    return ~open_[lab] | mask
+
+
 def _fill_and_keep_largest(mask: np.ndarray) -> np.ndarray:
-    mask = ndi.binary_fill_holes(mask)
-    lab, n = ndi.label(mask)
-    if n > 1:
-        sizes = np.bincount(lab.ravel())
+    mask = _fill_holes(np.ascontiguousarray(mask, dtype=bool))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4)
+    if n > 2:
+        sizes = stats[:, cv2.CC_STAT_AREA].copy()
         sizes[0] = 0
         mask = lab == int(np.argmax(sizes))
     return mask
@@ -356,6 +391,18 @@ def _fill_and_keep_largest(mask: np.ndarray) -> np.ndarray:
 def _disk(radius: int) -> np.ndarray:
     r = max(int(radius), 0)
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def _grey_stats(grey: np.ndarray, where: np.ndarray) -> tuple[float, float]:
+    """Mean and standard deviation of ``grey[where]`` (from its histogram for integer grey: exact sums)."""
+    if grey.dtype.kind == "u" and grey.dtype.itemsize <= 2:
+        hist = np.bincount(grey[where], minlength=1).astype(np.float64)
+        v = np.arange(len(hist), dtype=np.float64)
+        n = hist.sum()
+        mean = float(hist @ v / n)
+        return mean, float(np.sqrt(hist @ (v - mean) ** 2 / n))
+    vals = grey[where].astype(np.float64)
+    return float(vals.mean()), float(vals.std())
 
 
 def _make_particle(
@@ -373,19 +420,19 @@ def _make_particle(
     if rows.size == 0:
         return None
     a0, a1, b0, b1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
-    m = mask[a0:a1, b0:b1]
-    area = float(m.sum())
-    yy, xx = np.nonzero(m)
+    m = np.ascontiguousarray(mask[a0:a1, b0:b1])
+    mo = cv2.moments(m.view(np.uint8), binaryImage=True)  # exact integer sums: the pixel mean of the mask
+    area = float(mo["m00"])
     x0, y0 = origin[0] + b0, origin[1] + a0
-    centroid = np.array([xx.mean() + x0, yy.mean() + y0])
+    centroid = np.array([mo["m10"] / area + x0, mo["m01"] / area + y0])
     radius = float(np.sqrt(area / np.pi))
     er = max(1, int(round(0.1 * radius)))
     # erosion by a disk of er px as a distance threshold: O(pixels) whatever er (cv2.erode with a 285 px
     # disk on a 2400-dpi grain took 0.6 s a particle)
-    inner = cv2.distanceTransform(np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > er
+    inner = cv2.distanceTransform(np.pad(m.view(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > er
     if not inner.any():
         inner = m
-    vals = grey[a0:a1, b0:b1][inner].astype(np.float64)
+    mean, std = _grey_stats(grey[a0:a1, b0:b1], inner)
     contour = _subpixel_contour(smooth_grey[a0:a1, b0:b1], m, threshold, (x0, y0))
     on_border = x0 == 0 or y0 == 0 or x0 + m.shape[1] == frame_shape[1] or y0 + m.shape[0] == frame_shape[0]
     return Particle(
@@ -396,8 +443,8 @@ def _make_particle(
         area=area,
         bbox=(int(x0), int(y0), int(x0 + m.shape[1]), int(y0 + m.shape[0])),
         contour=contour,
-        grey_mean=float(vals.mean()),
-        grey_std=float(vals.std()),
+        grey_mean=mean,
+        grey_std=std,
         on_border=bool(on_border),
         mask_bits=np.packbits(m.ravel()),
         mask_shape=(int(m.shape[0]), int(m.shape[1])),
@@ -550,6 +597,23 @@ def _split(fg: np.ndarray, min_radius: float | None, split_depth: float) -> tupl
     return labels, float(min_radius)
 
 
+def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
+    """``near`` without the pixels that the neighbours get: a watershed of the full-resolution distance
+    transform, restricted to the band between the eroded interiors (markers: their one-pixel rims), splits
+    the shared pixels."""
+    k3 = np.ones((3, 3), np.uint8)
+    rim_m = in_mine.view(bool) & ~cv2.erode(in_mine, k3).view(bool)
+    rim_o = in_other.view(bool) & ~cv2.erode(in_other, k3).view(bool)
+    markers = np.zeros(fg.shape, dtype=np.int32)
+    markers[rim_m] = 1
+    markers[rim_o] = 2
+    region = (fg & ~(in_mine | in_other).view(bool)) | rim_m | rim_o
+    dist = cv2.distanceTransform(fg.view(np.uint8), cv2.DIST_L2, 5)
+    ws = watershed(-dist, markers, mask=region)
+    near &= ws == 1
+    return near
+
+
 def _refine(
     reader: FrameReader,
     coarse_labels: np.ndarray,
@@ -559,41 +623,32 @@ def _refine(
     sign: float,
     smooth: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int]] | None:
-    """Full-resolution mask of one coarse region: ``(mask, grey, smoothed, (x0, y0))`` of its window."""
+    """Full-resolution mask of one coarse region: ``(mask, grey, smoothed, (x0, y0))`` of its window
+    (``smoothed``: the grey window itself, unconverted, when ``smooth`` is 0)."""
     lab = region.label
     cr0, cc0, cr1, cc1 = region.bbox
     pad = 2
     cr0, cc0 = max(cr0 - pad, 0), max(cc0 - pad, 0)
     cr1, cc1 = min(cr1 + pad, coarse_labels.shape[0]), min(cc1 + pad, coarse_labels.shape[1])
     crop = coarse_labels[cr0:cr1, cc0:cc1]
-    own = ndi.binary_fill_holes(crop == lab)
+    own = _fill_holes(crop == lab)
     code = np.where(own, 1, np.where(crop > 0, 2, 0)).astype(np.uint8)
-    up = np.repeat(np.repeat(code, f, axis=0), f, axis=1)
     r0, c0 = cr0 * f, cc0 * f
+    up = np.repeat(np.repeat(code, f, axis=0), f, axis=1)
     grey = reader.read(r0, r0 + up.shape[0], c0, c0 + up.shape[1])
     up = up[: grey.shape[0], : grey.shape[1]]
-    sm = _smooth(grey, smooth)
-    fg = (sign * (sm - threshold)) > 0
+    sm = _smooth(grey, smooth) if smooth > 0 else grey
+    # grey > threshold on the integers themselves: the same pixels as on their float32 copy
+    fg = (sm > threshold) if sign > 0 else (sm < threshold)
     k = _disk(f + 1)
-    mine = (up == 1).astype(np.uint8)
-    other = (up == 2).astype(np.uint8)
+    mine = (up == 1).view(np.uint8)
+    other = (up == 2).view(np.uint8)
     in_mine = cv2.erode(mine, k)
     in_other = cv2.erode(other, k)
-    near = cv2.dilate(mine, k).astype(bool) & ~in_other.astype(bool) & fg
-    if in_other.any() and (near & cv2.dilate(other, k).astype(bool)).any():
-        # contacts: a watershed of the full-resolution distance transform, restricted to the band between
-        # the eroded interiors (markers: their one-pixel rims), splits the shared pixels
-        k3 = np.ones((3, 3), np.uint8)
-        rim_m = in_mine.astype(bool) & ~cv2.erode(in_mine, k3).astype(bool)
-        rim_o = in_other.astype(bool) & ~cv2.erode(in_other, k3).astype(bool)
-        markers = np.zeros(fg.shape, dtype=np.int32)
-        markers[rim_m] = 1
-        markers[rim_o] = 2
-        region = (fg & ~(in_mine | in_other).astype(bool)) | rim_m | rim_o
-        dist = cv2.distanceTransform(fg.astype(np.uint8), cv2.DIST_L2, 5)
-        ws = watershed(-dist, markers, mask=region)
-        near &= ws == 1
-    mask = _fill_and_keep_largest(in_mine.astype(bool) | near)
+    near = cv2.dilate(mine, k).view(bool) & ~in_other.view(bool) & fg
+    if in_other.any() and (near & cv2.dilate(other, k).view(bool)).any():
+        near = _split_contacts(fg, near, in_mine, in_other)
+    mask = _fill_and_keep_largest(in_mine.view(bool) | near)
     return mask, grey, sm, (c0, r0)
 
 
@@ -635,6 +690,7 @@ def segment(
     channel: int | None = None,
     min_plausible_radius: float = 5.0,
     max_particles: int = 100_000,
+    threads: int | None = None,
 ) -> ParticleTable:
     """Find the particles of a reference frame.
 
@@ -670,6 +726,10 @@ def segment(
         specks of a pixel or two. Checked before any region is refined, so the refusal is quick.
     max_particles : int
         The segmentation is refused when more regions than this are kept.
+    threads : int or None
+        Particles refined at full resolution at the same time (threads: OpenCV, NumPy and the watershed
+        release the GIL; each thread reads its windows through its own reader of the file); None: numba's
+        thread count. The table does not depend on it.
 
     Returns
     -------
@@ -704,18 +764,28 @@ def segment(
         )
         regions = [reg for reg in regionprops(labels) if amin <= reg.area * f * f <= amax]
         _check_plausible(regions, f, thr, rmin, max_radius, min_plausible_radius, max_particles, reader)
-        found: list[Particle] = []
-        for reg in regions:
+        readers = ThreadReaders(frame, reader, channel)
+
+        def particle_of(reg) -> Particle | None:
             if f == 1:
                 r0, c0, r1, c1 = reg.bbox
                 own = ndi.binary_fill_holes(labels[r0:r1, c0:c1] == reg.label)
-                p = _make_particle(0, own, level[r0:r1, c0:c1], sm[r0:r1, c0:c1], thr, (c0, r0), reader.shape)
+                return _make_particle(0, own, level[r0:r1, c0:c1], sm[r0:r1, c0:c1], thr, (c0, r0), reader.shape)
+            mask, grey, smf, origin = _refine(readers.get(), labels, reg, f, thr, sign, smooth)
+            return _make_particle(0, mask, grey, smf, thr, origin, reader.shape)
+
+        # one region per task, kept in region order: the table does not depend on the number of threads
+        n_threads = max(1, min(len(regions), _threads(threads)))
+        try:
+            if n_threads == 1:
+                made = [particle_of(reg) for reg in regions]
             else:
-                mask, grey, smf, origin = _refine(reader, labels, reg, f, thr, sign, smooth)
-                p = _make_particle(0, mask, grey, smf, thr, origin, reader.shape)
-            if p is not None and amin <= p.area <= amax:
-                found.append(p)
-        del labels, level, sm, fg
+                with ThreadPoolExecutor(n_threads) as pool:
+                    made = list(pool.map(particle_of, regions))
+        finally:
+            readers.close()
+        found = [p for p in made if p is not None and amin <= p.area <= amax]
+        del fg, made
         order = np.lexsort(
             (np.array([p.centroid[0] for p in found]), np.array([p.centroid[1] for p in found]))
         )

@@ -58,7 +58,7 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
-from dic.frames import FrameReader, open_frame
+from dic.frames import FrameReader, ThreadReaders, open_frame
 from dic.register import register_window
 from dic.rotation import polar_angle, polar_rotation, rotation_matrix
 from tracking.motion import ParticleMotion
@@ -694,7 +694,7 @@ def track(
                     histories[i].append((k, np.zeros(2), np.eye(2)))
                 continue
             cur = open_frame(frames[k], channel=channel)
-            readers = _Readers(frames[k], cur, channel)
+            readers = ThreadReaders(frames[k], cur, channel)
             try:
                 if tuple(cur.shape) != tuple(ref.shape):
                     raise ValueError(f"frame {k} has shape {cur.shape}, the reference {ref.shape}")
@@ -782,33 +782,6 @@ class _Lazy:
             if not self.done:
                 self.value, self.done = self.make(), True
             return self.value
-
-
-class _Readers:
-    """One reader of the current frame per thread: a TIFF read by tiles/strips seeks in its file, so threads
-    do not share one (memory-mapped and in-memory frames are shared)."""
-
-    def __init__(self, frame, shared: FrameReader, channel):
-        path = frame.path if isinstance(frame, FrameReader) else None if isinstance(frame, np.ndarray) else frame
-        self.path = path if shared.mode == "segments" else None
-        self.shared, self.channel = shared, channel
-        self.local = threading.local()
-        self.opened: list[FrameReader] = []
-        self.lock = threading.Lock()
-
-    def get(self) -> FrameReader:
-        if self.path is None:
-            return self.shared
-        r = getattr(self.local, "reader", None)
-        if r is None:
-            r = self.local.reader = open_frame(self.path, channel=self.channel)
-            with self.lock:
-                self.opened.append(r)
-        return r
-
-    def close(self) -> None:
-        for r in self.opened:
-            r.close()
 
 
 def _threads(s: TrackSettings) -> int:
