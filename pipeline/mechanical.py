@@ -94,6 +94,14 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
     from pipeline.demo import Experiment, with_sections, write_kinds_table
     from synthetic.compaction import simulate
 
+    stride = 1
+    if steps is not None:
+        steps = [int(k) for k in steps]
+        stride = steps[1] - steps[0] if len(steps) > 1 else 0
+        if len(steps) < 2 or steps[0] != 0 or stride < 1 or steps != list(range(0, stride * len(steps), stride)) \
+                or steps[-1] > int(scene.n_steps):
+            raise ValueError(f"steps={steps}: must be two or more piston steps evenly spaced from 0 to at most "
+                             f"scene.n_steps={scene.n_steps}")
     t = time.perf_counter()
     spec = spec_of(kappa, scene)
     exp = simulate(spec, cache_dir=cache_dir(), progress=progress)
@@ -104,13 +112,6 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
                     len(exp.solver))
     layout = exp.layout(px_per_mm=scene.px_per_mm)
     out_dir = Path(out_dir)
-    stride = 1
-    if steps is not None:
-        steps = [int(k) for k in steps]
-        stride = steps[1] - steps[0] if len(steps) > 1 else 1
-        if steps[0] != 0 or stride < 1 or steps != list(range(0, stride * len(steps), stride)) or \
-                steps[-1] > exp.n_steps:
-            raise ValueError(f"steps={steps}: must be evenly spaced from 0 to at most {exp.n_steps}")
     t = time.perf_counter()
     paths = exp.write_frames(out_dir / "frames", layout, steps=steps)
     force = None

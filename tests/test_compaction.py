@@ -391,3 +391,13 @@ def test_a_random_packing_converges_in_every_step(kappa):
     assert len(loaded) >= 5 and np.all(np.diff(s["P"][loaded[0] :]) > 0)
     assert max(st.max_penetration_mm for st in exp.solver) < 10.6e-3 / 3
     assert s["vm_mean_soft"][-1] < 1.0
+
+
+@pytest.mark.parametrize("steps", [[0], [1, 2], [0, 2, 3], [0, 3, 6], [0, 0]])
+def test_framed_steps_must_be_evenly_spaced_from_zero(steps, tmp_path):
+    from pipeline.demo import SceneConfig
+    from pipeline.mechanical import make_mechanical_experiment
+
+    with pytest.raises(ValueError, match="evenly spaced from 0"):
+        make_mechanical_experiment(0.5, SceneConfig(kappa=(0.5,), n_particles=4, n_steps=4), tmp_path, steps=steps)
+    assert not any(tmp_path.iterdir())  # refused before any work
