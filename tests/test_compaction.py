@@ -276,6 +276,13 @@ def test_renderer_gives_the_pixels_of_the_numpy_reference_with_any_thread_count(
     finally:
         numba.set_num_threads(n)
     assert np.array_equal(one, np.vstack([b for _, b in bands]))
+    # a range of rows (noise included) is those rows of the whole frame
+    whole = np.vstack([b for _, b in frame_bands(exp, k, layout, quadrature=quadrature, band_rows=64)])
+    part = np.vstack([b for _, b in frame_bands(exp, k, layout, quadrature=quadrature, band_rows=64,
+                                                rows=(64, 100))])
+    assert np.array_equal(part, whole[64:100])
+    with pytest.raises(ValueError, match="rows"):
+        next(frame_bands(exp, k, layout, band_rows=64, rows=(10, 100)))
 
 
 def test_pixel_coverage_of_a_grain_equals_its_exact_area(row):

@@ -279,11 +279,17 @@ def _compose(val, cov, background):
 
 
 def frame_bands(exp, step: int, layout: Layout, *, style: RenderStyle | None = None, quadrature: int = 2,
-                band_rows: int = 256, noise: bool = True) -> Iterator[tuple[int, np.ndarray]]:
-    """Float bands ``(first row, ndarray (rows, cols))`` of frame ``step`` (noise added, not quantised)."""
+                band_rows: int = 256, noise: bool = True, rows: tuple[int, int] | None = None
+                ) -> Iterator[tuple[int, np.ndarray]]:
+    """Float bands ``(first row, ndarray (rows, cols))`` of frame ``step`` (noise added, not quantised);
+    ``rows = (first, stop)`` renders only those rows (``first`` a multiple of ``band_rows``: the same pixels
+    as in the whole frame)."""
     style = style or RenderStyle()
     if band_rows % _NOISE_ROWS or band_rows <= 0:
         raise ValueError(f"band_rows={band_rows}: must be a positive multiple of {_NOISE_ROWS}")
+    start, stop = (0, layout.shape[0]) if rows is None else (int(rows[0]), min(int(rows[1]), layout.shape[0]))
+    if start < 0 or start % band_rows or stop <= start:
+        raise ValueError(f"rows={rows!r}: need 0 <= first < stop, first a multiple of band_rows={band_rows}")
     if int(quadrature) < 1:
         raise ValueError(f"quadrature={quadrature!r}: must be >= 1")
     qoff, qw = _gauss(int(quadrature))
@@ -292,9 +298,8 @@ def frame_bands(exp, step: int, layout: Layout, *, style: RenderStyle | None = N
     ref_px = [layout.to_px(exp.reference_nodes_mm(g)) for g in range(exp.n_particles)]
     bboxes = [(p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()) for p in nodes_px]
     speckles: dict[int, tuple] = {}  # the binned speckle of the grains in the bands being rendered
-    rows = layout.shape[0]
-    for r0 in range(0, rows, band_rows):
-        r1 = min(rows, r0 + band_rows)
+    for r0 in range(start, stop, band_rows):
+        r1 = min(stop, r0 + band_rows)
         band = _render_band(exp, layout, style, r0, r1, qoff, w2, speckles, nodes_px, ref_px, bboxes)
         for g in list(speckles):  # forget grains entirely above the next band
             if bboxes[g][3] + 2 < r1:
