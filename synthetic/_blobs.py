@@ -1,9 +1,9 @@
 """Analytic speckle evaluation: a sum of Gaussian blobs at arbitrary material coordinates.
 
 The blobs are binned on a square grid of cell side >= their cut-off radius, so a query looks at the
-3 x 3 neighbouring cells only. `blob_sum` is the sum at one point, written once and used by
-`gaussian_blobs` (many points) and by the renderer of the compaction experiment
-(`synthetic.compaction.render`), so both give the same value to the last bit.
+3 x 3 neighbouring cells only. `blob_sums` is the sum at a few points, written once and used by
+`gaussian_blobs` (many points, one at a time) and by the renderer of the compaction experiment
+(`synthetic.compaction.render`, a pixel's samples together), so both give the same value to the last bit.
 """
 
 from __future__ import annotations
@@ -19,48 +19,8 @@ _WIDE = 1.0 + 1e-9
 
 
 @njit(cache=True, inline="always")
-def blob_sum(px, py, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim):
-    """``sum_k amp_k exp(-|P - c_k|^2 / (2 sigma_k^2))`` at ``P = (px, py)`` over the 3 x 3 cells around it,
-    terms with ``|P - c_k|^2 / (2 sigma_k^2) >= lim`` dropped (see `gaussian_blobs` for the binning)."""
-    ix = int(math.floor((px - x0) / cell))
-    iy = int(math.floor((py - y0) / cell))
-    acc = 0.0
-    for jy in range(iy - 1, iy + 2):
-        if jy < 0 or jy >= ncy:
-            continue
-        for jx in range(ix - 1, ix + 2):
-            if jx < 0 or jx >= ncx:
-                continue
-            c = jy * ncx + jx
-            s = cell_start[c]
-            for k in range(s, s + cell_count[c]):
-                dx = px - cx[k]
-                dy = py - cy[k]
-                d2 = dx * dx + dy * dy
-                two_s2 = 2.0 * sigma[k] * sigma[k]
-                if d2 < _WIDE * lim * two_s2:  # no division for the blobs out of reach (most of them)
-                    q = d2 / two_s2
-                    if q < lim:
-                        acc += amp[k] * math.exp(-q)
-    return acc
-
-
-@njit(cache=True, inline="always")
-def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim):
-    """`blob_sum` at the ``n`` points ``(px[s], py[s])`` into ``acc[:n]``: the same terms in the same order for
-    every point, to the last bit, but each blob loaded once for all of them when they share a cell (the
-    samples of one pixel, as the renderers query them)."""
-    ix = int(math.floor((px[0] - x0) / cell))
-    iy = int(math.floor((py[0] - y0) / cell))
-    same = True
-    for s in range(1, n):
-        if int(math.floor((px[s] - x0) / cell)) != ix or int(math.floor((py[s] - y0) / cell)) != iy:
-            same = False
-    if not same:
-        for s in range(n):
-            acc[s] = blob_sum(px[s], py[s], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy,
-                              lim)
-        return
+def _shared_cell(px, py, n, acc, ix, iy, cx, cy, sigma, amp, cell_start, cell_count, ncx, ncy, lim):
+    """`blob_sums` of points that all lie in cell ``(ix, iy)``."""
     mx = 0.0
     my = 0.0
     for s in range(n):
@@ -99,6 +59,27 @@ def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, 
                             acc[s] += a * math.exp(-q)
 
 
+@njit(cache=True, inline="always")
+def blob_sums(px, py, n, acc, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim):
+    """``acc[s] = sum_k amp_k exp(-|P_s - c_k|^2 / (2 sigma_k^2))`` at the ``n`` points ``P_s = (px[s], py[s])``,
+    over the 3 x 3 cells around each point's, terms with ``|P - c_k|^2 / (2 sigma_k^2) >= lim`` dropped (see
+    `gaussian_blobs` for the binning). Each point's terms are added in the same order whatever ``n``, so the
+    sums do not depend on how the points are grouped; points that share a cell (the samples of one pixel, as
+    the renderers query them) are done together, each blob loaded once for all of them."""
+    ix = int(math.floor((px[0] - x0) / cell))
+    iy = int(math.floor((py[0] - y0) / cell))
+    same = True
+    for s in range(1, n):
+        if int(math.floor((px[s] - x0) / cell)) != ix or int(math.floor((py[s] - y0) / cell)) != iy:
+            same = False
+    if same:
+        _shared_cell(px, py, n, acc, ix, iy, cx, cy, sigma, amp, cell_start, cell_count, ncx, ncy, lim)
+        return
+    for s in range(n):
+        _shared_cell(px[s : s + 1], py[s : s + 1], 1, acc[s : s + 1], int(math.floor((px[s] - x0) / cell)),
+                     int(math.floor((py[s] - y0) / cell)), cx, cy, sigma, amp, cell_start, cell_count, ncx, ncy, lim)
+
+
 @njit(parallel=True, cache=True)
 def gaussian_blobs(X, Y, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, cutoff):
     """Intensity ``sum_k amp_k exp(-|P - c_k|^2 / (2 sigma_k^2))`` at points ``P = (X[i], Y[i])``.
@@ -112,5 +93,6 @@ def gaussian_blobs(X, Y, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y
     out = np.zeros(n, dtype=np.float64)
     lim = 0.5 * cutoff * cutoff
     for i in prange(n):
-        out[i] = blob_sum(X[i], Y[i], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim)
+        _shared_cell(X[i : i + 1], Y[i : i + 1], 1, out[i : i + 1], int(math.floor((X[i] - x0) / cell)),
+                     int(math.floor((Y[i] - y0) / cell)), cx, cy, sigma, amp, cell_start, cell_count, ncx, ncy, lim)
     return out

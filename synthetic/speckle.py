@@ -64,7 +64,7 @@ class Speckle:
         return (out + self.background).reshape(shape)
 
     def cells(self) -> tuple:
-        """The blobs binned for `synthetic._blobs.blob_sum`: ``(cx, cy, sigma, amplitude, cell_start,
+        """The blobs binned for `synthetic._blobs.blob_sums`: ``(cx, cy, sigma, amplitude, cell_start,
         cell_count, cell, x0, y0, ncx, ncy)``, blobs sorted by cell (no cell for an empty speckle)."""
         c = self.centers
         if len(c) == 0:

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from dic.frames import write_tiled_tiff
-from synthetic._blobs import blob_sum, blob_sums
+from synthetic._blobs import blob_sums
 from synthetic.scene import RIGID_STYLE, SOFT_STYLE, SpeckleStyle
 from synthetic.speckle import Speckle, make_speckle
 
@@ -148,7 +148,7 @@ def shade_grain(xdef, xref, tri, r0, r1, c0, c1, band0, qoff, w2, cx, cy, sigma,
     """Add one grain's samples over rows ``[r0, r1)`` x columns ``[c0, c1)`` to a band (rows in parallel).
 
     Every sample covered by a deformed triangle (the last one in element order where two share an edge, as
-    `raster_grain`) takes the speckle at its reference point (`synthetic._blobs.blob_sum` of the binned blobs,
+    `raster_grain`) takes the speckle at its reference point (`synthetic._blobs.blob_sums` of the binned blobs,
     plus ``level``, the speckle's mean grey); pixel ``[i, j]`` gets the weighted sum of its samples added to
     ``val[i - band0, j]`` and the sum of their weights ``w2`` (sample ``b * q + a``) to ``cov[i - band0, j]``.
     Each row is one thread's, so the result does not depend on the number of threads.
@@ -224,8 +224,8 @@ def shade_grain(xdef, xref, tri, r0, r1, c0, c1, band0, qoff, w2, cx, cy, sigma,
                 k = k0 + s
                 if hit[k]:
                     if not full:
-                        g[s] = blob_sum(X[k], Y[k], cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx,
-                                        ncy, lim)
+                        blob_sums(X[k : k + 1], Y[k : k + 1], 1, g[s : s + 1], cx, cy, sigma, amp, cell_start,
+                                  cell_count, cell, x0, y0, ncx, ncy, lim)
                     sv[s] = (g[s] + level) * w2[s]
                     sw[s] = w2[s]
                 else:
