@@ -61,13 +61,18 @@ def test_contour_and_grey_statistics_from_the_edge_pixels_only(dtype):
     assert mean == pytest.approx(v.mean(), rel=1e-12) and std == pytest.approx(v.std(), rel=1e-10)
 
 
-def test_segmentation_is_the_same_with_any_thread_count():
-    """Refined at full resolution (block level 1/3), one thread or three."""
+def test_segmentation_is_the_same_with_any_thread_count(monkeypatch, caplog):
+    """Refined at full resolution (block level 1/3), one thread, three, or as many as the memory allows."""
     scene = make_scene(px_per_mm=14.0, box_mm=(90.0, 60.0), n_steps=1, seed=4)
     frame = scene.render(0)
     one = seg.segment(frame, coarse_factor=3, threads=1)
     three = seg.segment(frame, coarse_factor=3, threads=3)
     assert one.coarse_factor == 3 and len(one) == scene.n_particles == len(three)
+    monkeypatch.setattr(seg, "REFINE_MEMORY_BYTES", 2.5 * seg._BYTES_PER_WINDOW_PX * 420**2)  # two windows
+    with caplog.at_level("INFO", logger="tracking.segment"):
+        capped = seg.segment(frame, coarse_factor=3, threads=3)
+    assert "2 windows refined at once (of 3 threads)" in caplog.text
+    assert all(np.array_equal(a.mask_bits, b.mask_bits) for a, b in zip(capped, three, strict=True))
     for a, b in zip(one, three, strict=True):
         assert a.bbox == b.bbox and a.kind == b.kind and a.area == b.area
         assert np.array_equal(a.centroid, b.centroid) and np.array_equal(a.mask_bits, b.mask_bits)

@@ -233,6 +233,13 @@ def coarse_factor_for(shape: tuple[int, int], coarse_max_side: int) -> int:
     return max(1, int(np.ceil(max(shape) / float(coarse_max_side))))
 
 
+#: memory the full-resolution windows being refined at the same time may take (bytes), and an estimate of what
+#: one takes per pixel (uint8 grey and masks, int32 markers and labels, float32 distances, the watershed's
+#: float64 and int64 work arrays)
+REFINE_MEMORY_BYTES = 2 * 2**30
+_BYTES_PER_WINDOW_PX = 48
+
+
 def _threads(threads: int | None) -> int:
     """``threads``, or numba's thread count (the ``--threads`` of a run)."""
     if threads is not None:
@@ -729,7 +736,8 @@ def segment(
     threads : int or None
         Particles refined at full resolution at the same time (threads: OpenCV, NumPy and the watershed
         release the GIL; each thread reads its windows through its own reader of the file); None: numba's
-        thread count. The table does not depend on it.
+        thread count. Fewer when their windows would take more than `REFINE_MEMORY_BYTES`. The table does
+        not depend on it.
 
     Returns
     -------
@@ -774,8 +782,16 @@ def segment(
             mask, grey, smf, origin = _refine(readers.get(), labels, reg, f, thr, sign, smooth)
             return _make_particle(0, mask, grey, smf, thr, origin, reader.shape)
 
-        # one region per task, kept in region order: the table does not depend on the number of threads
+        # one region per task, kept in region order: the table does not depend on the number of threads;
+        # as many windows at once as fit in REFINE_MEMORY_BYTES
         n_threads = max(1, min(len(regions), _threads(threads)))
+        if f > 1 and regions:
+            side = max(max(r.bbox[2] - r.bbox[0], r.bbox[3] - r.bbox[1]) + 4 for r in regions) * f
+            fit = max(1, int(REFINE_MEMORY_BYTES // (_BYTES_PER_WINDOW_PX * side * side)))
+            if fit < n_threads:
+                logger.info("segment: %d windows refined at once (of %d threads) to stay within %.1f GB", fit,
+                            n_threads, REFINE_MEMORY_BYTES / 1e9)
+                n_threads = fit
         try:
             if n_threads == 1:
                 made = [particle_of(reg) for reg in regions]
