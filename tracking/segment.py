@@ -233,11 +233,12 @@ def coarse_factor_for(shape: tuple[int, int], coarse_max_side: int) -> int:
     return max(1, int(np.ceil(max(shape) / float(coarse_max_side))))
 
 
-#: memory the full-resolution windows being refined at the same time may take (bytes), and an estimate of what
-#: one takes per pixel (uint8 grey and masks, int32 markers and labels, float32 distances, the watershed's
-#: float64 and int64 work arrays)
+#: memory the full-resolution windows being refined at the same time may take (bytes), and what one takes per
+#: pixel (uint8 grey and masks, int32 markers and labels, float32 distances, the watershed's float64 and int64
+#: work arrays: the peak RSS of bench/bench_segment.py rose from 0.74 to 1.36 GB from one to two threads at
+#: 2400 dpi, windows of ~8.4 Mpx)
 REFINE_MEMORY_BYTES = 2 * 2**30
-_BYTES_PER_WINDOW_PX = 48
+_BYTES_PER_WINDOW_PX = 72
 
 
 def _threads(threads: int | None) -> int:
