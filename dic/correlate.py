@@ -572,10 +572,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     # are left to the kernel, which says which
     one_sided = (tex.valid >= min_valid) & (tex.leverage > s.max_leverage)
     verify_leverage = np.full(n, s.max_leverage)
+    sizes = _Sizes(prob, s, centers)
     if one_sided.any():
         k = np.flatnonzero(one_sided)
         verify_leverage[k] = uq.spread_leverage(s.max_leverage)
-        one_sided[k] = _verification_sizes(prob, s, centers[k], verify_leverage[k]) == 0
+        one_sided[k] = sizes(k, verify_leverage[k]) == 0
         decisive[k] = False
     timings["texture"] = time.perf_counter() - t
     t = time.perf_counter()
@@ -583,7 +584,8 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     repeated = np.zeros(n, dtype=bool)
     if measurable.any():
         idx = np.flatnonzero(measurable)
-        repeated[idx] = _repeated(prob, s, pts[idx], centers[idx], tex.take(idx), decisive[idx])
+        repeated[idx] = _repeated(prob, s, pts[idx], centers[idx], tex.take(idx), decisive[idx],
+                                  lambda j: sizes(idx[j], s.max_leverage))
     timings["repeats"] = time.perf_counter() - t
 
     def refine(idx, p_try):
@@ -599,7 +601,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         timings["icgn"] += time.perf_counter() - t
         # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
         sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)
-        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings)
+        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings, sizes)
         return pn, sn, zn, itn
 
     def fft(idx, p_around):
@@ -663,10 +665,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
     return _assemble(pts, centers, p, status, zncc, iters, s, timings)
 
 
-def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings) -> None:
+def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings,
+           sizes=None) -> None:
     """Demote converged points (in place) that fail the residual test or, where their subset is not
     decisive, the verification by a larger subset whose leverage is within ``verify_leverage`` (per
-    point) (:mod:`dic.uniqueness`)."""
+    point) (:mod:`dic.uniqueness`); ``sizes``: the call's :class:`_Sizes`, if any."""
     t = time.perf_counter()
     conv = np.flatnonzero(sn == Status.CONVERGED)
     if len(conv):
@@ -691,7 +694,8 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
     if len(todo):
         t = time.perf_counter()
         k = idx[todo]
-        ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k])
+        size = None if sizes is None else sizes(k, verify_leverage[k])
+        ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k], size=size)
         sn[todo[~ok]] = int(Status.AMBIGUOUS)
         timings["verify"] += time.perf_counter() - t
 
@@ -715,33 +719,61 @@ def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None)
     return size
 
 
+class _Sizes:
+    """:func:`_verification_sizes` of one call's points (``centers``), each computed once per leverage
+    limit: the ONE_SIDED decision, the repeat test and the verification ask for the same points."""
+
+    def __init__(self, prob: _Problem, s: Settings, centers: np.ndarray):
+        self._args = (prob, s, centers)
+        self._known: dict[float, np.ndarray] = {}  # limit -> size per point, -1 where not yet computed
+
+    def __call__(self, idx: np.ndarray, limit) -> np.ndarray:
+        """Sizes of the points ``idx`` for the leverage ``limit`` (one for all, or per point)."""
+        prob, s, centers = self._args
+        idx = np.asarray(idx, dtype=np.int64)
+        limit = np.broadcast_to(np.asarray(limit, dtype=np.float64), idx.shape)
+        out = np.empty(len(idx), dtype=np.int64)
+        for lim in np.unique(limit):
+            sel = np.flatnonzero(limit == lim)
+            known = self._known.setdefault(float(lim), np.full(len(centers), -1, dtype=np.int64))
+            todo = np.unique(idx[sel][known[idx[sel]] < 0])
+            if len(todo):
+                known[todo] = _verification_sizes(prob, s, centers[todo], float(lim))
+            out[sel] = known[idx[sel]]
+        return out
+
+
 #: spacing of the probes of the repeated-texture test, in subset sides
 REPEAT_PROBES = 5
 
 
-def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive) -> np.ndarray:
+def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive, sizes=None) -> np.ndarray:
     """Points whose texture repeats within the search region (:func:`_repeats`): tested on a coarse grid
     of probe points (``REPEAT_PROBES`` subsets apart: a repeating texture covers a region, and each probe
-    costs an FFT), then point by point around the probes where it does."""
+    costs an FFT), then point by point around the probes where it does. ``sizes(j)``: the verification
+    sizes of points ``j`` (:class:`_Sizes`), computed here if not given."""
     spacing = REPEAT_PROBES * s.subset
     probes = _seed_indices(pts, spacing)
-    flagged = _repeats(prob, s, centers[probes], tex.take(probes), decisive[probes])
+    flagged = _repeats(prob, s, centers[probes], tex.take(probes), decisive[probes],
+                       None if sizes is None else (lambda j: sizes(probes[j])))
     out = np.zeros(len(pts), dtype=bool)
     if not flagged.any():
         return out
     dist, _ = cKDTree(pts[probes[flagged]]).query(pts, distance_upper_bound=1.5 * spacing)
     near = np.flatnonzero(np.isfinite(dist))
-    out[near] = _repeats(prob, s, centers[near], tex.take(near), decisive[near])
+    out[near] = _repeats(prob, s, centers[near], tex.take(near), decisive[near],
+                         None if sizes is None else (lambda j: sizes(near[j])))
     return out
 
 
-def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive) -> np.ndarray:
+def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, sizes=None) -> np.ndarray:
     """Whether each subset -- at its decisive scale: its own side, or its verification side -- matches
     its own reference image elsewhere within the search region (outside the main correlation peak) well
     enough that such a place would pass as a match (:func:`dic.uniqueness.look_alike`)."""
     size = np.where(decisive, s.subset, 0)
     if not decisive.all():
-        size[~decisive] = _verification_sizes(prob, s, centers[~decisive])
+        j = np.flatnonzero(~decisive)
+        size[j] = _verification_sizes(prob, s, centers[j]) if sizes is None else sizes(j)
     out = np.zeros(len(centers), dtype=bool)
     for side in np.unique(size[size > 0]):
         sel = np.flatnonzero(size == side)
@@ -753,13 +785,13 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive) ->
     return out
 
 
-def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage):
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size=None):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
-    and that deviation."""
+    and that deviation. ``size``: the points' :func:`_verification_sizes`, if known."""
     n = len(centers)
-    size = _verification_sizes(prob, s, centers, max_leverage)
+    size = _verification_sizes(prob, s, centers, max_leverage) if size is None else size
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)

@@ -124,7 +124,13 @@ def _noise(hp: np.ndarray, ok: np.ndarray) -> float:
     step = max(1, int(np.sqrt(ok.size / 2.5e5)))
     clean = tk.window_all(np.ascontiguousarray(ok, dtype=np.uint8), step, len(HP) // 2).view(bool)
     sample = np.abs(hp[::step, ::step][clean])
-    return float(np.median(sample) / _MAD) if sample.size else 0.0
+    n = sample.size
+    if not n:
+        return 0.0
+    # the one or two middle values, exactly (a selection on the bit patterns), then their mean as np.median
+    # takes it: the median of the whole sample to the last bit, for a fraction of a sort's cost
+    middle = tk.kth_smallest(sample.view(np.uint32), np.array([n // 2] if n % 2 else [n // 2 - 1, n // 2]))
+    return float(np.median(middle.view(np.float32)) / _MAD)
 
 
 def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
@@ -270,7 +276,6 @@ class Texture:
     """
 
     def __init__(self, sums: np.ndarray, half: int, sigma: float, grad_gain: float):
-        self._args = (sums, half, sigma, grad_gain)
         self.half = half
         self.valid = sums[:, tk.T_VALID]
         n = np.maximum(self.valid, 1.0)
@@ -288,10 +293,16 @@ class Texture:
         self.speckles = np.where(np.isfinite(l2) & (l2 > 0), self.valid / np.where(l2 > 0, l2, 1.0), 0.0)
         self.leverage, self.centre = _leverage(sums, half, grad_gain * s2)
 
+    #: the per-subset arrays (what :meth:`take` slices)
+    _FIELDS = ("valid", "ssf", "sssig", "resid", "clipped", "length", "speckles", "leverage", "centre")
+
     def take(self, idx) -> Texture:
-        """The measures of the subsets ``idx`` only."""
-        sums, half, sigma, grad_gain = self._args
-        return Texture(sums[idx], half, sigma, grad_gain)
+        """The measures of the subsets ``idx`` only (sliced, not derived again: the same values)."""
+        t = object.__new__(Texture)
+        t.half = self.half
+        for name in self._FIELDS:
+            setattr(t, name, getattr(self, name)[idx])
+        return t
 
 
 def _leverage(sums: np.ndarray, half: int, grad_noise: float) -> tuple[np.ndarray, np.ndarray]:

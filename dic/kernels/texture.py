@@ -282,13 +282,30 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
 def highpass(data, taps):
     """Separable high-pass of ``data``: ``taps`` (odd length) along x, then along y, mirrored at the borders
     (half-sample symmetric, as ``scipy.ndimage``'s ``"reflect"``); float64 sums, float32 output (it feeds
-    variance maps, for which 7 digits are plenty and half the memory traffic is worth having)."""
+    variance maps, for which 7 digits are plenty and half the memory traffic is worth having).
+
+    Each output is the same sum, taken in the same order, as a plain loop over the taps; the loops are
+    ordered so that the innermost one runs along a row (vectorised), and only the border columns mirror."""
     rows, cols = data.shape
     r = taps.shape[0] // 2
+    n = taps.shape[0]
     tmp = np.empty((rows, cols))
     out = np.empty((rows, cols), np.float32)
+    lo = r if cols > 2 * r else cols  # columns lo ... hi - 1 need no mirroring
+    hi = cols - r if cols > 2 * r else cols
+    m = hi - lo
     for i in prange(rows):
+        src = data[i]
+        dst = tmp[i, lo:hi]
+        dst[:] = 0.0
+        for k in range(n):
+            t = taps[k]
+            seg = src[k : k + m]  # zero-based loops over slices: no index wrap-around, so they vectorise
+            for j in range(m):
+                dst[j] += t * seg[j]
         for j in range(cols):
+            if j >= lo and j < hi:
+                continue
             acc = 0.0
             for k in range(-r, r + 1):
                 jj = j + k
@@ -296,52 +313,58 @@ def highpass(data, taps):
                     jj = -jj - 1
                 elif jj >= cols:
                     jj = 2 * cols - jj - 1
-                acc += taps[k + r] * data[i, jj]
+                acc += taps[k + r] * src[jj]
             tmp[i, j] = acc
     for i in prange(rows):
+        acc = np.zeros(cols)
+        for k in range(-r, r + 1):
+            ii = i + k
+            if ii < 0:
+                ii = -ii - 1
+            elif ii >= rows:
+                ii = 2 * rows - ii - 1
+            t = taps[k + r]
+            src = tmp[ii]
+            for j in range(cols):
+                acc[j] += t * src[j]
+        o = out[i]
         for j in range(cols):
-            acc = 0.0
-            for k in range(-r, r + 1):
-                ii = i + k
-                if ii < 0:
-                    ii = -ii - 1
-                elif ii >= rows:
-                    ii = 2 * rows - ii - 1
-                acc += taps[k + r] * tmp[ii, j]
-            out[i, j] = acc
+            o[j] = acc[j]
     return out
 
 
 @njit(parallel=True, cache=True)
-def _square_pass(mask, radius, grow):
-    """One axis of :func:`square_filter`: along each row of ``mask``."""
-    rows, cols = mask.shape
-    out = np.empty((rows, cols), np.uint8)
-    for i in prange(rows):
-        for j in range(cols):
-            v = 0 if grow else 1
-            for k in range(j - radius, j + radius + 1):
-                m = mask[i, k] if 0 <= k < cols else 0
-                if grow and m != 0:
-                    v = 1
-                    break
-                if not grow and m == 0:
-                    v = 0
-                    break
-            out[i, j] = v
-    return out
-
-
 def square_filter(mask, radius, grow):
     """Binary dilation (``grow``) or erosion of a uint8 ``mask`` by the ``(2 radius + 1)``-pixel square
-    (separable; pixels beyond the border count as 0)."""
-    rows = _square_pass(mask, radius, grow)
-    return np.ascontiguousarray(_square_pass(np.ascontiguousarray(rows.T), radius, grow).T)
+    (separable; pixels beyond the border count as 0): counts of nonzero pixels in each row's window (from
+    running counts), then in each column's window of those."""
+    rows, cols = mask.shape
+    side = 2 * radius + 1
+    across = np.empty((rows, cols), np.uint8)
+    for i in prange(rows):
+        run = np.zeros(cols + 1, np.int32)
+        for j in range(cols):
+            run[j + 1] = run[j] + (mask[i, j] != 0)
+        for j in range(cols):
+            c = run[min(j + radius + 1, cols)] - run[max(j - radius, 0)]
+            across[i, j] = (c > 0) if grow else (c == side)
+    out = np.empty((rows, cols), np.uint8)
+    for i in prange(rows):
+        count = np.zeros(cols, np.int32)
+        for ii in range(max(i - radius, 0), min(i + radius + 1, rows)):
+            row = across[ii]
+            for j in range(cols):
+                count[j] += row[j]
+        o = out[i]
+        for j in range(cols):
+            o[j] = (count[j] > 0) if grow else (count[j] == side)
+    return out
 
 
 @njit(parallel=True, cache=True)
 def summed_area(a):
-    """Zero-padded summed-area table: ``S[i, j] = sum(a[:i, :j])``, float64."""
+    """Zero-padded summed-area table: ``S[i, j] = sum(a[:i, :j])``, float64 (running sums along each row,
+    then down each column, in blocks of columns so that the second pass reads along rows)."""
     rows, cols = a.shape
     s = np.zeros((rows + 1, cols + 1))
     for i in prange(rows):
@@ -349,39 +372,78 @@ def summed_area(a):
         for j in range(cols):
             acc += a[i, j]
             s[i + 1, j + 1] = acc
-    for j in prange(1, cols + 1):
-        acc = 0.0
-        for i in range(1, rows + 1):
-            acc += s[i, j]
-            s[i, j] = acc
+    block = 64
+    for b in prange((cols + block - 1) // block):
+        j0 = 1 + b * block
+        j1 = min(cols + 1, j0 + block)
+        for i in range(2, rows + 1):
+            for j in range(j0, j1):
+                s[i, j] += s[i - 1, j]
     return s
 
 
 @njit(parallel=True, cache=True)
 def window_all(mask, step, radius):
     """``out[a, b]``: whether the ``(2 radius + 1)``-pixel square about pixel ``(a step, b step)`` of the uint8
-    ``mask`` lies inside it and is nonzero everywhere (a strided binary erosion)."""
+    ``mask`` lies inside it and is nonzero everywhere (a strided binary erosion, from the runs of nonzero
+    pixels along each row)."""
     rows, cols = mask.shape
     nr = (rows + step - 1) // step
     nc = (cols + step - 1) // step
+    side = 2 * radius + 1
+    across = np.zeros((rows, nc), np.uint8)  # the row's segment about each sampled column is all nonzero
+    for i in prange(rows):
+        run = np.empty(cols, np.int32)
+        k = 0
+        for j in range(cols):
+            k = k + 1 if mask[i, j] != 0 else 0
+            run[j] = k
+        for b in range(nc):
+            c = b * step
+            if c >= radius and c + radius < cols and run[c + radius] >= side:
+                across[i, b] = 1
     out = np.zeros((nr, nc), np.uint8)
     for a in prange(nr):
         i = a * step
         if i < radius or i >= rows - radius:
             continue
         for b in range(nc):
-            j = b * step
-            if j < radius or j >= cols - radius:
-                continue
             ok = 1
             for ii in range(i - radius, i + radius + 1):
-                for jj in range(j - radius, j + radius + 1):
-                    if mask[ii, jj] == 0:
-                        ok = 0
-                        break
-                if ok == 0:
+                if across[ii, b] == 0:
+                    ok = 0
                     break
             out[a, b] = ok
+    return out
+
+
+@njit(cache=True)
+def kth_smallest(bits, ks):
+    """The ``ks[m]``-th smallest (0-based) of the non-negative float32 values whose bit patterns are
+    ``bits`` (uint32: their order is the values' order), exactly: a two-pass radix select, each pass a
+    histogram of 16 bits."""
+    n = bits.shape[0]
+    out = np.empty(ks.shape[0], np.uint32)
+    hist = np.zeros(65536, np.int64)
+    for i in range(n):
+        hist[bits[i] >> 16] += 1
+    for m in range(ks.shape[0]):
+        k = ks[m]
+        top = 0
+        below = 0
+        while below + hist[top] <= k:
+            below += hist[top]
+            top += 1
+        low = np.zeros(65536, np.int64)
+        for i in range(n):
+            if bits[i] >> 16 == top:
+                low[bits[i] & 0xFFFF] += 1
+        k -= below
+        j = 0
+        while low[j] <= k:
+            k -= low[j]
+            j += 1
+        out[m] = (np.uint32(top) << 16) | np.uint32(j)
     return out
 
 
