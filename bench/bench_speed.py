@@ -3,8 +3,11 @@ scikit-image's phase_cross_correlation on the same subsets for comparison.
 
     python bench/bench_speed.py
 
-Affine shape, bicubic B-spline, 31 px subsets unless said; warm-up excluded from every timing and
-reported on its own.
+The headline row is the realistic grid (issue 11): a 2048 x 2048 speckle pair, 31 px subsets every 8 px
+(~60 000 points), affine field, 1.5 grey levels of noise, 2 threads; the dense 3 px grid on a 1000 x 800
+pair (where neighbours' starts are nearly exact) follows. Affine shape, bicubic B-spline, 31 px subsets
+unless said; warm-up excluded from every timing and reported on its own. bench/bench_peers.py puts the
+realistic row beside al-dic.
 """
 
 from __future__ import annotations
@@ -48,6 +51,16 @@ def _startup(cache: str) -> tuple[float, float]:
     return float(a), float(b)
 
 
+def realistic_pair(size: int = 2048, step: int = 8):
+    """The realistic grid of issue 11: reference, deformed, points (31 px subsets fit, 40 px margin) and
+    their true displacements."""
+    c = size / 2.0
+    field = sy.Affine(A=((0.01, 0.004), (-0.003, -0.008)), t=(3.3, -2.6), center=(c, c))
+    ref, de, _ = sy.image_pair((size, size), field, noise=1.5, seed=7)
+    pts = sy.grid_points((size, size), step=step, margin=40)
+    return ref, de, pts, field.displacement(pts)
+
+
 def _rate(ref, de, pts, s, repeat=3):
     dic.correlate(ref, de, pts[:64], settings=s)
     best = None
@@ -78,17 +91,40 @@ def main() -> None:
         )
     )
 
+    def row(label, ref, de, pts, true, s):
+        dt, r = _rate(ref, de, pts, s)
+        ok = r.converged
+        e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])[ok]
+        tm = r.timings
+        checks = sum(tm.get(k, 0.0) for k in ("maps", "texture", "repeats", "residual", "verify"))
+        return {
+            "case": label,
+            "POI/s": len(pts) / dt,
+            "iter": float(r.iterations[ok].mean()),
+            "RMS px": float(np.sqrt(np.mean(e**2))),
+            "prefilter s": tm["prefilter"],
+            "fft s": tm["fft"],
+            "icgn s": tm["icgn"],
+            "checks s": checks,
+            "total s": dt,
+        }
+
+    t = time.perf_counter()
+    big = realistic_pair()
+    print(f"\nrendered the 2048 x 2048 pair in {time.perf_counter() - t:.1f} s")
+    rows = [row(f"realistic: 2048^2, 31 px every 8 px ({len(big[2]):,} points), 2 threads", *big,
+                dic.Settings(threads=2))]
+    del big
     field = sy.Affine(A=((0.01, 0.004), (-0.003, -0.008)), t=(3.3, -2.6), center=(500.0, 400.0))
     t = time.perf_counter()
     ref, de, _ = sy.image_pair(SHAPE, field, noise=1.5, seed=7)
-    print(f"\nrendered {SHAPE[1]}x{SHAPE[0]} pair in {time.perf_counter() - t:.1f} s")
+    print(f"rendered {SHAPE[1]}x{SHAPE[0]} pair in {time.perf_counter() - t:.1f} s")
     pts = sy.grid_points(SHAPE, step=3, margin=40)
     true = field.displacement(pts)
 
     # ---- throughput and breakdown
-    rows = []
     for label, s in [
-        ("31 px, 2 threads", dic.Settings(threads=2)),
+        ("dense: 31 px every 3 px, 2 threads", dic.Settings(threads=2)),
         ("31 px, 1 thread", dic.Settings(threads=1)),
         ("31 px, FFT start at every point", dic.Settings(threads=2, seed_spacing=0)),
         ("31 px, tolerance 1e-4", dic.Settings(threads=2, tolerance=1e-4)),
@@ -96,23 +132,9 @@ def main() -> None:
         ("31 px quadratic", dic.Settings(threads=2, shape="quadratic")),
         ("31 px quintic", dic.Settings(threads=2, interpolation="quintic")),
     ]:
-        dt, r = _rate(ref, de, pts, s)
-        ok = r.converged
-        e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])[ok]
-        tm = r.timings
-        rows.append(
-            {
-                "case": label,
-                "POI/s": len(pts) / dt,
-                "iter": float(r.iterations[ok].mean()),
-                "RMS px": float(np.sqrt(np.mean(e**2))),
-                "prefilter s": tm["prefilter"],
-                "fft s": tm["fft"],
-                "icgn s": tm["icgn"],
-                "total s": dt,
-            }
-        )
-    print(f"\nthroughput on {len(pts):,} points (grid step 3 px), affine field, noise 1.5 grey levels")
+        rows.append(row(label, ref, de, pts, true, s))
+    print(f"\nthroughput: the realistic grid, then {len(pts):,} points (grid step 3 px) on {SHAPE[1]}x{SHAPE[0]}; "
+          "affine field, noise 1.5 grey levels; checks = the uniqueness tests' stages")
     print(
         table(
             rows,
@@ -124,6 +146,7 @@ def main() -> None:
                 ("prefilter s", ".3f"),
                 ("fft s", ".3f"),
                 ("icgn s", ".3f"),
+                ("checks s", ".3f"),
                 ("total s", ".3f"),
             ],
         )

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from bench.bench_speed import _rate  # noqa: E402
+from bench.bench_speed import _rate, realistic_pair  # noqa: E402
 from synthetic import speckle as sy  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
@@ -115,10 +115,7 @@ def correct_matches(subsets, data: Path) -> list[dict]:
 def check_costs(repeat: int = 2) -> list[dict]:
     """Seconds of each stage of ``dic.correlate`` on the realistic grid: 31 px subsets every 8 px on a
     2048 x 2048 pair (affine field, 1.5 grey levels of noise), best of ``repeat``."""
-    shape = (2048, 2048)
-    field = sy.Affine(A=((0.01, 0.004), (-0.003, -0.008)), t=(3.3, -2.6), center=(1024.0, 1024.0))
-    ref, de, _ = sy.image_pair(shape, field, noise=1.5, seed=7)
-    pts = sy.grid_points(shape, step=8, margin=40)
+    ref, de, pts, _ = realistic_pair()
     dt, r = _rate(ref, de, pts, dic.Settings(threads=2), repeat=repeat)
     tm = r.timings
     stages = [
