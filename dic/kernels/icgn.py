@@ -386,7 +386,14 @@ def subset_mean(images, cx, cy, half):
 @scalar
 def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
     """One pass over the reference subset: the Gauss-Newton Hessian (upper triangle) into ``H``,
-    ``sum J`` and ``sum J (f - fm)`` into ``vec``; returns ``sum (f - fm)^2`` and ``sum (f - fm)``."""
+    ``sum J`` and ``sum J (f - fm)`` into ``vec``; returns ``sum (f - fm)^2`` and ``sum (f - fm)``.
+
+    Affine warps take the sums row by row: ``J = [gx, gx xi, gx eta, gy, gy xi, gy eta]``, so every entry
+    is a sum of a gradient product (``gx gx``, ``gx gy``, ``gy gy``) times ``1, xi, xi^2`` along the row,
+    times a power of the row's ``eta`` (:func:`_affine_reference_sums`): 12 products per pixel instead
+    of 33 updates of the workspace arrays."""
+    if nparam == 6:
+        return _affine_reference_sums(images, cx, cy, half, fm, vec, H)
     rows, cols = images.ref_valid.shape
     dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
     J, Jsum, Jf = vec[V_J], vec[V_JSUM], vec[V_JF]
@@ -420,6 +427,120 @@ def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
 
 
 @scalar
+def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
+    """:func:`reference_sums` for affine warps (``nparam == 6``), from per-row sums (see there)."""
+    rows, cols = images.ref_valid.shape
+    dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
+    Jsum, Jf = vec[V_JSUM], vec[V_JF]
+    # moments k = 1, xi, eta, xi^2, xi eta, eta^2 of gx gx (row 0 of H's blocks), gx gy, gy gy
+    for r in range(6):
+        for c in range(6):
+            H[r, c] = 0.0
+        Jsum[r] = 0.0
+        Jf[r] = 0.0
+    xx0 = xx1 = xx2 = xx3 = xx4 = xx5 = 0.0
+    xy0 = xy1 = xy2 = xy3 = xy4 = xy5 = 0.0
+    yy0 = yy1 = yy2 = yy3 = yy4 = yy5 = 0.0
+    inv_h = 1.0 / half
+    ssf = 0.0
+    sfc = 0.0
+    for dy in range(dy0, dy1 + 1):
+        yy = cy + dy
+        eta = dy * inv_h
+        # along the row: sums of gx gx, gx gy, gy gy times 1, xi, xi^2; of gx, gy and gx fc, gy fc times 1, xi
+        a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = 0.0
+        sx0 = sx1 = sy0 = sy1 = fx0 = fx1 = fy0 = fy1 = 0.0
+        for dx in range(dx0, dx1 + 1):
+            xx = cx + dx
+            if images.ref_valid[yy, xx] == 0:
+                continue
+            xi = dx * inv_h
+            fc = images.ref_f[yy, xx] - fm
+            ssf += fc * fc
+            sfc += fc
+            gx = images.ref_gx[yy, xx]
+            gy = images.ref_gy[yy, xx]
+            gxx = gx * gx
+            gxy = gx * gy
+            gyy = gy * gy
+            a0 += gxx
+            a1 += gxx * xi
+            a2 += gxx * xi * xi
+            b0 += gxy
+            b1 += gxy * xi
+            b2 += gxy * xi * xi
+            c0 += gyy
+            c1 += gyy * xi
+            c2 += gyy * xi * xi
+            sx0 += gx
+            sx1 += gx * xi
+            sy0 += gy
+            sy1 += gy * xi
+            fx0 += gx * fc
+            fx1 += gx * fc * xi
+            fy0 += gy * fc
+            fy1 += gy * fc * xi
+        e2 = eta * eta
+        xx0 += a0
+        xx1 += a1
+        xx2 += eta * a0
+        xx3 += a2
+        xx4 += eta * a1
+        xx5 += e2 * a0
+        xy0 += b0
+        xy1 += b1
+        xy2 += eta * b0
+        xy3 += b2
+        xy4 += eta * b1
+        xy5 += e2 * b0
+        yy0 += c0
+        yy1 += c1
+        yy2 += eta * c0
+        yy3 += c2
+        yy4 += eta * c1
+        yy5 += e2 * c0
+        Jsum[0] += sx0
+        Jsum[1] += sx1
+        Jsum[2] += eta * sx0
+        Jsum[3] += sy0
+        Jsum[4] += sy1
+        Jsum[5] += eta * sy0
+        Jf[0] += fx0
+        Jf[1] += fx1
+        Jf[2] += eta * fx0
+        Jf[3] += fy0
+        Jf[4] += fy1
+        Jf[5] += eta * fy0
+    h2 = half * half
+    # J = [gx m, gy m] with m = (1, xi, eta): H[r, c] = sum g_r g_c m_r m_c, the moments of m_r m_c
+    H[0, 0] = xx0 * h2
+    H[0, 1] = xx1 * h2
+    H[0, 2] = xx2 * h2
+    H[1, 1] = xx3 * h2
+    H[1, 2] = xx4 * h2
+    H[2, 2] = xx5 * h2
+    H[0, 3] = xy0 * h2
+    H[0, 4] = xy1 * h2
+    H[0, 5] = xy2 * h2
+    H[1, 3] = xy1 * h2
+    H[1, 4] = xy3 * h2
+    H[1, 5] = xy4 * h2
+    H[2, 3] = xy2 * h2
+    H[2, 4] = xy4 * h2
+    H[2, 5] = xy5 * h2
+    H[3, 3] = yy0 * h2
+    H[3, 4] = yy1 * h2
+    H[3, 5] = yy2 * h2
+    H[4, 4] = yy3 * h2
+    H[4, 5] = yy4 * h2
+    H[5, 5] = yy5 * h2
+    for r in range(6):
+        Jsum[r] *= half
+        Jf[r] *= half
+    return ssf, sfc
+
+
+@scalar
 def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     """One pass over the deformed subset at the warp ``vec[V_P]``: ``sum J (g - fm)`` into ``vec``.
 
@@ -435,6 +556,7 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     J, Jg, p = vec[V_J], vec[V_JG], vec[V_P]
     for r in range(nparam):
         Jg[r] = 0.0
+    affine = nparam == 6
     inv_h = 1.0 / half
     sg = 0.0
     sgg = 0.0
@@ -443,6 +565,8 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
         yy = cy + dy
         eta = dy * inv_h
         warp_row(p, nparam, dy, half, row)
+        # affine: sum J g along the row from sums of gx g, gy g times 1 and xi (times eta and half below)
+        a0 = a1 = b0 = b1 = 0.0
         x0, x1, x2 = cx + row[0], row[1], row[2]
         y0, y1, y2 = cy + row[3], row[4], row[5]
         for dx in range(dx0, dx1 + 1):
@@ -460,9 +584,24 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
             sg += g
             sgg += g * g
             sfg += (images.ref_f[yy, xx] - fm) * g
+            if affine:
+                gxg = images.ref_gx[yy, xx] * g
+                gyg = images.ref_gy[yy, xx] * g
+                a0 += gxg
+                a1 += gxg * xi
+                b0 += gyg
+                b1 += gyg * xi
+                continue
             steepest_descent(images.ref_gx[yy, xx] * half, images.ref_gy[yy, xx] * half, xi, eta, nparam, J)
             for r in range(nparam):
                 Jg[r] += J[r] * g
+        if affine:
+            Jg[0] += a0 * half
+            Jg[1] += a1 * half
+            Jg[2] += eta * a0 * half
+            Jg[3] += b0 * half
+            Jg[4] += b1 * half
+            Jg[5] += eta * b0 * half
     return 0, sg, sgg, sfg
 
 
