@@ -34,21 +34,13 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from bench.bench_speed import realistic_pair  # noqa: E402
+from bench.bench_speed import _rate, realistic_pair  # noqa: E402
 
 ALDIC = Path("/work/venv-peers/bin/python")
 
 
 def ours(ref, de, pts, true, s: dic.Settings, repeat: int) -> dict:
-    dic.correlate(ref, de, pts[:64], settings=s)
-    best = None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        r = dic.correlate(ref, de, pts, settings=s)
-        dt = time.perf_counter() - t
-        if best is None or dt < best[0]:
-            best = (dt, r)
-    dt, r = best
+    dt, r = _rate(ref, de, pts, s, repeat)
     ok = r.converged
     e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])[ok]
     return {

@@ -427,20 +427,42 @@ def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
 
 
 @scalar
+def _add_row_moments(m, eta, s0, s1, s2):
+    """``m[0:6] +=`` the moments ``1, xi, eta, xi^2, xi eta, eta^2`` of a quantity, from its sums along one
+    subset row (``eta``) times ``1, xi, xi^2``."""
+    m[0] += s0
+    m[1] += s1
+    m[2] += eta * s0
+    m[3] += s2
+    m[4] += eta * s1
+    m[5] += eta * eta * s0
+
+
+@scalar
+def _add_row_terms(v, o, eta, s0, s1):
+    """``v[o:o + 3] +=`` the sums of a quantity times ``1, xi, eta`` (the affine ``J``'s factors of ``gx``
+    or ``gy``), from its sums along one subset row (``eta``) times ``1, xi``."""
+    v[o] += s0
+    v[o + 1] += s1
+    v[o + 2] += eta * s0
+
+
+@scalar
 def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
-    """:func:`reference_sums` for affine warps (``nparam == 6``), from per-row sums (see there)."""
+    """:func:`reference_sums` for affine warps (``nparam == 6``), from per-row sums (see there); the
+    moments of ``gx gx``, ``gx gy``, ``gy gy`` are gathered in the rows ``V_J``, ``V_JG``, ``V_B`` of ``vec``
+    (scratch until the iterations)."""
     rows, cols = images.ref_valid.shape
     dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
-    Jsum, Jf = vec[V_JSUM], vec[V_JF]
-    # moments k = 1, xi, eta, xi^2, xi eta, eta^2 of gx gx (row 0 of H's blocks), gx gy, gy gy
+    Jsum, Jf, mxx, mxy, myy = vec[V_JSUM], vec[V_JF], vec[V_J], vec[V_JG], vec[V_B]
     for r in range(6):
         for c in range(6):
             H[r, c] = 0.0
         Jsum[r] = 0.0
         Jf[r] = 0.0
-    xx0 = xx1 = xx2 = xx3 = xx4 = xx5 = 0.0
-    xy0 = xy1 = xy2 = xy3 = xy4 = xy5 = 0.0
-    yy0 = yy1 = yy2 = yy3 = yy4 = yy5 = 0.0
+        mxx[r] = 0.0
+        mxy[r] = 0.0
+        myy[r] = 0.0
     inv_h = 1.0 / half
     ssf = 0.0
     sfc = 0.0
@@ -480,60 +502,23 @@ def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
             fx1 += gx * fc * xi
             fy0 += gy * fc
             fy1 += gy * fc * xi
-        e2 = eta * eta
-        xx0 += a0
-        xx1 += a1
-        xx2 += eta * a0
-        xx3 += a2
-        xx4 += eta * a1
-        xx5 += e2 * a0
-        xy0 += b0
-        xy1 += b1
-        xy2 += eta * b0
-        xy3 += b2
-        xy4 += eta * b1
-        xy5 += e2 * b0
-        yy0 += c0
-        yy1 += c1
-        yy2 += eta * c0
-        yy3 += c2
-        yy4 += eta * c1
-        yy5 += e2 * c0
-        Jsum[0] += sx0
-        Jsum[1] += sx1
-        Jsum[2] += eta * sx0
-        Jsum[3] += sy0
-        Jsum[4] += sy1
-        Jsum[5] += eta * sy0
-        Jf[0] += fx0
-        Jf[1] += fx1
-        Jf[2] += eta * fx0
-        Jf[3] += fy0
-        Jf[4] += fy1
-        Jf[5] += eta * fy0
+        _add_row_moments(mxx, eta, a0, a1, a2)
+        _add_row_moments(mxy, eta, b0, b1, b2)
+        _add_row_moments(myy, eta, c0, c1, c2)
+        _add_row_terms(Jsum, 0, eta, sx0, sx1)
+        _add_row_terms(Jsum, 3, eta, sy0, sy1)
+        _add_row_terms(Jf, 0, eta, fx0, fx1)
+        _add_row_terms(Jf, 3, eta, fy0, fy1)
+    # J = [gx m, gy m] with m = (1, xi, eta): H[r, c] = sum g_r g_c m_r m_c, the moment of m_r m_c; moment
+    # index of m_r m_c for r, c in 0..2
     h2 = half * half
-    # J = [gx m, gy m] with m = (1, xi, eta): H[r, c] = sum g_r g_c m_r m_c, the moments of m_r m_c
-    H[0, 0] = xx0 * h2
-    H[0, 1] = xx1 * h2
-    H[0, 2] = xx2 * h2
-    H[1, 1] = xx3 * h2
-    H[1, 2] = xx4 * h2
-    H[2, 2] = xx5 * h2
-    H[0, 3] = xy0 * h2
-    H[0, 4] = xy1 * h2
-    H[0, 5] = xy2 * h2
-    H[1, 3] = xy1 * h2
-    H[1, 4] = xy3 * h2
-    H[1, 5] = xy4 * h2
-    H[2, 3] = xy2 * h2
-    H[2, 4] = xy4 * h2
-    H[2, 5] = xy5 * h2
-    H[3, 3] = yy0 * h2
-    H[3, 4] = yy1 * h2
-    H[3, 5] = yy2 * h2
-    H[4, 4] = yy3 * h2
-    H[4, 5] = yy4 * h2
-    H[5, 5] = yy5 * h2
+    for r in range(3):
+        for c in range(3):
+            k = r + c if r == 0 or c == 0 else r + c + 1  # 1:0, xi:1, eta:2, xi^2:3, xi eta:4, eta^2:5
+            if c >= r:
+                H[r, c] = mxx[k] * h2
+                H[r + 3, c + 3] = myy[k] * h2
+            H[r, c + 3] = mxy[k] * h2
     for r in range(6):
         Jsum[r] *= half
         Jf[r] *= half
@@ -596,12 +581,8 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
             for r in range(nparam):
                 Jg[r] += J[r] * g
         if affine:
-            Jg[0] += a0 * half
-            Jg[1] += a1 * half
-            Jg[2] += eta * a0 * half
-            Jg[3] += b0 * half
-            Jg[4] += b1 * half
-            Jg[5] += eta * b0 * half
+            _add_row_terms(Jg, 0, eta, a0 * half, a1 * half)
+            _add_row_terms(Jg, 3, eta, b0 * half, b1 * half)
     return 0, sg, sgg, sfg
 
 

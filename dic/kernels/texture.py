@@ -278,6 +278,16 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
     return out
 
 
+@njit(cache=True)
+def _mirror(i, n):
+    """Index ``i`` reflected into ``0 ... n - 1`` about the half-sample borders (one reflection)."""
+    if i < 0:
+        return -i - 1
+    if i >= n:
+        return 2 * n - i - 1
+    return i
+
+
 @njit(parallel=True, cache=True)
 def highpass(data, taps):
     """Separable high-pass of ``data``: ``taps`` (odd length) along x, then along y, mirrored at the borders
@@ -308,23 +318,13 @@ def highpass(data, taps):
                 continue
             acc = 0.0
             for k in range(-r, r + 1):
-                jj = j + k
-                if jj < 0:
-                    jj = -jj - 1
-                elif jj >= cols:
-                    jj = 2 * cols - jj - 1
-                acc += taps[k + r] * src[jj]
+                acc += taps[k + r] * src[_mirror(j + k, cols)]
             tmp[i, j] = acc
     for i in prange(rows):
         acc = np.zeros(cols)
         for k in range(-r, r + 1):
-            ii = i + k
-            if ii < 0:
-                ii = -ii - 1
-            elif ii >= rows:
-                ii = 2 * rows - ii - 1
             t = taps[k + r]
-            src = tmp[ii]
+            src = tmp[_mirror(i + k, rows)]
             for j in range(cols):
                 acc[j] += t * src[j]
         o = out[i]
