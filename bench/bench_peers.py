@@ -101,7 +101,7 @@ def main() -> None:
             rows.append(row)
     else:
         print(f"al-dic not found at {args.aldic}: only our row")
-    for row in rows[1:]:
+    for row in rows:
         row["ours / it"] = rows[0]["POI/s"] / row["POI/s"]
     print(table(rows, [("method", "s"), ("POI/s", ",.0f"), ("s", ".2f"), ("converged", ".4f"), ("RMS px", ".4f"),
                        ("max px", ".4f"), ("ours / it", ".2f")]))
