@@ -386,7 +386,14 @@ def subset_mean(images, cx, cy, half):
 @scalar
 def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
     """One pass over the reference subset: the Gauss-Newton Hessian (upper triangle) into ``H``,
-    ``sum J`` and ``sum J (f - fm)`` into ``vec``; returns ``sum (f - fm)^2`` and ``sum (f - fm)``."""
+    ``sum J`` and ``sum J (f - fm)`` into ``vec``; returns ``sum (f - fm)^2`` and ``sum (f - fm)``.
+
+    Affine warps take the sums row by row: ``J = [gx, gx xi, gx eta, gy, gy xi, gy eta]``, so every entry
+    is a sum of a gradient product (``gx gx``, ``gx gy``, ``gy gy``) times ``1, xi, xi^2`` along the row,
+    times a power of the row's ``eta`` (:func:`_affine_reference_sums`): 12 products per pixel instead
+    of 33 updates of the workspace arrays."""
+    if nparam == 6:
+        return _affine_reference_sums(images, cx, cy, half, fm, vec, H)
     rows, cols = images.ref_valid.shape
     dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
     J, Jsum, Jf = vec[V_J], vec[V_JSUM], vec[V_JF]
@@ -420,6 +427,105 @@ def reference_sums(images, cx, cy, half, fm, nparam, vec, H):
 
 
 @scalar
+def _add_row_moments(m, eta, s0, s1, s2):
+    """``m[0:6] +=`` the moments ``1, xi, eta, xi^2, xi eta, eta^2`` of a quantity, from its sums along one
+    subset row (``eta``) times ``1, xi, xi^2``."""
+    m[0] += s0
+    m[1] += s1
+    m[2] += eta * s0
+    m[3] += s2
+    m[4] += eta * s1
+    m[5] += eta * eta * s0
+
+
+@scalar
+def _add_row_terms(v, o, eta, s0, s1):
+    """``v[o:o + 3] +=`` the sums of a quantity times ``1, xi, eta`` (the affine ``J``'s factors of ``gx``
+    or ``gy``), from its sums along one subset row (``eta``) times ``1, xi``."""
+    v[o] += s0
+    v[o + 1] += s1
+    v[o + 2] += eta * s0
+
+
+@scalar
+def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
+    """:func:`reference_sums` for affine warps (``nparam == 6``), from per-row sums (see there); the
+    moments of ``gx gx``, ``gx gy``, ``gy gy`` are gathered in the rows ``V_J``, ``V_JG``, ``V_B`` of ``vec``
+    (scratch until the iterations)."""
+    rows, cols = images.ref_valid.shape
+    dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
+    Jsum, Jf, mxx, mxy, myy = vec[V_JSUM], vec[V_JF], vec[V_J], vec[V_JG], vec[V_B]
+    for r in range(6):
+        for c in range(6):
+            H[r, c] = 0.0
+        Jsum[r] = 0.0
+        Jf[r] = 0.0
+        mxx[r] = 0.0
+        mxy[r] = 0.0
+        myy[r] = 0.0
+    inv_h = 1.0 / half
+    ssf = 0.0
+    sfc = 0.0
+    for dy in range(dy0, dy1 + 1):
+        yy = cy + dy
+        eta = dy * inv_h
+        # along the row: sums of gx gx, gx gy, gy gy times 1, xi, xi^2; of gx, gy and gx fc, gy fc times 1, xi
+        a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = 0.0
+        sx0 = sx1 = sy0 = sy1 = fx0 = fx1 = fy0 = fy1 = 0.0
+        for dx in range(dx0, dx1 + 1):
+            xx = cx + dx
+            if images.ref_valid[yy, xx] == 0:
+                continue
+            xi = dx * inv_h
+            fc = images.ref_f[yy, xx] - fm
+            ssf += fc * fc
+            sfc += fc
+            gx = images.ref_gx[yy, xx]
+            gy = images.ref_gy[yy, xx]
+            gxx = gx * gx
+            gxy = gx * gy
+            gyy = gy * gy
+            a0 += gxx
+            a1 += gxx * xi
+            a2 += gxx * xi * xi
+            b0 += gxy
+            b1 += gxy * xi
+            b2 += gxy * xi * xi
+            c0 += gyy
+            c1 += gyy * xi
+            c2 += gyy * xi * xi
+            sx0 += gx
+            sx1 += gx * xi
+            sy0 += gy
+            sy1 += gy * xi
+            fx0 += gx * fc
+            fx1 += gx * fc * xi
+            fy0 += gy * fc
+            fy1 += gy * fc * xi
+        _add_row_moments(mxx, eta, a0, a1, a2)
+        _add_row_moments(mxy, eta, b0, b1, b2)
+        _add_row_moments(myy, eta, c0, c1, c2)
+        _add_row_terms(Jsum, 0, eta, sx0, sx1)
+        _add_row_terms(Jsum, 3, eta, sy0, sy1)
+        _add_row_terms(Jf, 0, eta, fx0, fx1)
+        _add_row_terms(Jf, 3, eta, fy0, fy1)
+    # J = [gx m, gy m] with m = (1, xi, eta): H[r, c] = sum g_r g_c m_r m_c, the moment of m_r m_c; moment
+    # index of m_r m_c for r, c in 0..2
+    h2 = half * half
+    for r in range(3):
+        for c in range(3):
+            k = r + c if r == 0 or c == 0 else r + c + 1  # 1:0, xi:1, eta:2, xi^2:3, xi eta:4, eta^2:5
+            if c >= r:
+                H[r, c] = mxx[k] * h2
+                H[r + 3, c + 3] = myy[k] * h2
+            H[r, c + 3] = mxy[k] * h2
+    for r in range(6):
+        Jsum[r] *= half
+        Jf[r] *= half
+    return ssf, sfc
+
+
+@scalar
 def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     """One pass over the deformed subset at the warp ``vec[V_P]``: ``sum J (g - fm)`` into ``vec``.
 
@@ -435,6 +541,7 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     J, Jg, p = vec[V_J], vec[V_JG], vec[V_P]
     for r in range(nparam):
         Jg[r] = 0.0
+    affine = nparam == 6
     inv_h = 1.0 / half
     sg = 0.0
     sgg = 0.0
@@ -443,6 +550,8 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
         yy = cy + dy
         eta = dy * inv_h
         warp_row(p, nparam, dy, half, row)
+        # affine: sum J g along the row from sums of gx g, gy g times 1 and xi (times eta and half below)
+        a0 = a1 = b0 = b1 = 0.0
         x0, x1, x2 = cx + row[0], row[1], row[2]
         y0, y1, y2 = cy + row[3], row[4], row[5]
         for dx in range(dx0, dx1 + 1):
@@ -460,9 +569,20 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
             sg += g
             sgg += g * g
             sfg += (images.ref_f[yy, xx] - fm) * g
+            if affine:
+                gxg = images.ref_gx[yy, xx] * g
+                gyg = images.ref_gy[yy, xx] * g
+                a0 += gxg
+                a1 += gxg * xi
+                b0 += gyg
+                b1 += gyg * xi
+                continue
             steepest_descent(images.ref_gx[yy, xx] * half, images.ref_gy[yy, xx] * half, xi, eta, nparam, J)
             for r in range(nparam):
                 Jg[r] += J[r] * g
+        if affine:
+            _add_row_terms(Jg, 0, eta, a0 * half, a1 * half)
+            _add_row_terms(Jg, 3, eta, b0 * half, b1 * half)
     return 0, sg, sgg, sfg
 
 
