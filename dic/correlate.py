@@ -793,8 +793,7 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
 
     The larger subset is centred on the point; where its warped image leaves the deformed image (a point
     near the deformed image's edge under a large stretch, whose own subset still fits), it is shifted
-    inward (:func:`_inward`), still holding the point's own subset, and its warp is carried back to the
-    point."""
+    inward (:func:`_inward`), still holding the point, and its warp is carried back to the point."""
     n = len(centers)
     size = _verification_sizes(prob, s, centers, max_leverage) if size is None else size
     ok = np.zeros(n, dtype=bool)
