@@ -345,25 +345,25 @@ class _Problem:
     def refine_unclipped(self, centers: np.ndarray, p_px: np.ndarray):
         """IC-GN from converged warps ``p_px`` with the reference pixels that these warps carry onto clipped
         (saturated) deformed pixels left out, on the CPU (a few points whose match saturation pulled off)."""
-        md = self.maps[1]
-        reach = md.clipped_reach
+        reach = self.maps[1].clipped_reach
         if reach.size == 1:
             return None
         s = self.s
-        scale = _scale(s.n_params, s.half)
         c = np.ascontiguousarray(centers, dtype=np.int64)
-        p0 = np.ascontiguousarray(p_px * scale)
-        valid = without_clipped(self.images.ref_valid, reach, c, p0, s.half)
-        p, status, zncc, iters = icgn(self.images._replace(ref_valid=valid), c, p0, kernel_options(s))
-        return p / scale, status, zncc, iters
+        valid = without_clipped(self.images.ref_valid, reach, c, np.ascontiguousarray(p_px * _scale(s.n_params, s.half)),
+                                s.half)
+        return self.refine(c, p_px, ref_valid=valid)
 
-    def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None):
-        """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset)."""
+    def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None, *, ref_valid=None):
+        """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset),
+        ``ref_valid`` the reference's valid pixels (then on the CPU)."""
         s = self.s if s is None else s
         scale = _scale(s.n_params, s.half)
         p0 = np.ascontiguousarray(p_px * scale)
         centers = np.ascontiguousarray(centers, dtype=np.int64)
-        if self.backend == "cuda":
+        if ref_valid is not None:
+            p, status, zncc, iters = icgn(self.images._replace(ref_valid=ref_valid), centers, p0, kernel_options(s))
+        elif self.backend == "cuda":
             if self._device is None:
                 self._device = gpu.device_images(*self._prepared, self.images.ref_valid)
             p, status, zncc, iters = gpu.icgn(self._device, centers, p0, kernel_options(s))
