@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dic.kernels.bspline import PAD, interpolate, interpolate_cubic, interpolate_quintic
+from dic.kernels.bspline import PAD, spline_value
 from dic.kernels.icgn import warp_point
 
 #: columns of :func:`subset_texture`'s output
@@ -195,8 +195,6 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
         used = np.empty(npix, np.uint8)
         wx = np.empty(6)
         wy = np.empty(6)
-        dwx = np.empty(6)
-        dwy = np.empty(6)
         for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             if not np.isfinite(p[i, 0]):
                 continue
@@ -219,12 +217,7 @@ def match_residual(ref_f, ref_valid, ref_resid, ref_clipped, def_coef, def_resid
                     if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
                         inside = False
                         break
-                    if order == 3:
-                        g = interpolate_cubic(def_coef, x, y)
-                    elif order == 5:
-                        g = interpolate_quintic(def_coef, x, y, wx, wy)
-                    else:
-                        g = interpolate(def_coef, x, y, order, wx, wy, dwx, dwy)
+                    g = spline_value(def_coef, x, y, order, wx, wy)
                     r = int(y + 0.5)
                     c = int(x + 0.5)
                     fv[m] = ref_f[yy, xx]
