@@ -529,8 +529,9 @@ def _make_particle(
         q0, q1 = max(b0 - CONTOUR_MARGIN, 0), min(b1 + CONTOUR_MARGIN, mask.shape[1])
         g = sign * smooth_grey[p0:p1, q0:q1].astype(np.float64)
         own = mask[p0:p1, q0:q1]
-        level = _half_level(g, own, sign * threshold, sign * background)
-        contour = _subpixel_contour(g, _mask_at_level(g, own, level, sign * threshold), level,
+        depth = _depth(own)
+        level = _half_level(g, own, sign * threshold, sign * background, depth)
+        contour = _subpixel_contour(g, _mask_at_level(g, own, level, sign * threshold, depth), level,
                                     (origin[0] + q0, origin[1] + p0), bridge=True)
     on_border = x0 == 0 or y0 == 0 or x0 + m.shape[1] == frame_shape[1] or y0 + m.shape[0] == frame_shape[0]
     return Particle(
@@ -553,7 +554,13 @@ def _make_particle(
 CONTOUR_MARGIN = 2
 
 
-def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float) -> float:
+def _depth(own: np.ndarray) -> np.ndarray:
+    """Each pixel's (3x3-chamfer) distance from outside ``own``, as :func:`_half_level` and
+    :func:`_mask_at_level` measure their rims and band."""
+    return cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+
+
+def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float, depth: np.ndarray) -> float:
     """The particle's half level: midway between its grey just inside its edge and the background next to it.
 
     Inside: the grey at the edge, extrapolated linearly from the mean over the mask's pixels 1-2 px and
@@ -566,7 +573,6 @@ def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: fl
     sits at a different fraction of each particle's contrast (+0.16 px on the demo's bright soft grains,
     -0.08 px on the darker rigid ones).
     """
-    depth = cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
     near, far = (depth > 1.0) & (depth <= 2.0), (depth > 2.0) & (depth <= 3.0)
     if near.any() and far.any():
         # the grey at the edge, extrapolated from the two rims 1-2 and 2-3 px deep (mean depths ~1.5 and ~2.5)
@@ -579,11 +585,11 @@ def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: fl
     return 0.5 * (inside + local)
 
 
-def _mask_at_level(g: np.ndarray, own: np.ndarray, level: float, threshold: float) -> np.ndarray:
+def _mask_at_level(g: np.ndarray, own: np.ndarray, level: float, threshold: float, depth: np.ndarray) -> np.ndarray:
     """``own`` made consistent with ``level`` at its edge: pixels of its outer 2 px band below ``level`` leave
     it, pixels next to it between ``level`` and ``threshold`` (below the threshold: not another particle's)
     join it; holes filled, largest component kept. Bright-particle convention."""
-    band = own & ~(cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1] > 2)
+    band = own & ~(depth > 2)
     m = own & ~(band & (g <= level))
     if level < threshold:
         ring = cv2.dilate(own.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~own
@@ -913,7 +919,7 @@ def segment(
                 r0, c0, r1, c1 = reg.bbox
                 r0, c0 = max(r0 - CONTOUR_MARGIN, 0), max(c0 - CONTOUR_MARGIN, 0)
                 r1, c1 = min(r1 + CONTOUR_MARGIN, labels.shape[0]), min(c1 + CONTOUR_MARGIN, labels.shape[1])
-                own = ndi.binary_fill_holes(labels[r0:r1, c0:c1] == reg.label)
+                own = _fill_holes(labels[r0:r1, c0:c1] == reg.label)
                 return _make_particle(0, own, level[r0:r1, c0:c1], sm[r0:r1, c0:c1], thr, (c0, r0), reader.shape,
                                       background=background, sign=sign)
             mask, grey, smf, origin = _refine(readers.get(), labels, reg, f, thr, sign, smooth)
