@@ -700,6 +700,12 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
         timings["verify"] += time.perf_counter() - t
 
 
+def _fits(prob: _Problem, sv: Settings, t: uq.Texture, max_leverage) -> np.ndarray:
+    """Whether subsets of texture ``t`` (side ``sv.subset``) can verify a point: the valid pixels the kernel
+    needs, a leverage within ``max_leverage`` and decisive by themselves."""
+    return (t.valid >= kernel_options(sv).min_valid) & (t.leverage <= max_leverage) & prob.decisive(t, sv.half)
+
+
 def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None) -> np.ndarray:
     """The smallest decisive subset side about each centre that is larger than ``s.subset`` and has the
     valid pixels it needs and a leverage within ``max_leverage`` (per point or one for all;
@@ -713,7 +719,7 @@ def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None)
             break
         sv = replace(s, subset=side)
         t = prob.texture(centers[pending], sv.half)
-        fit = (t.valid >= kernel_options(sv).min_valid) & (t.leverage <= limit[pending]) & prob.decisive(t, sv.half)
+        fit = _fits(prob, sv, t, limit[pending])
         size[pending[fit]] = side
         pending = pending[~fit]
     return size
@@ -870,12 +876,7 @@ def _inward(prob: _Problem, s: Settings, centers, p_px, size, max_leverage):
     for side in np.unique(size[fits]):
         sel = np.flatnonzero(fits & (size == side))
         sv = replace(s, subset=int(side))
-        t = prob.texture(centers[sel] + offset[sel], sv.half)
-        fits[sel] = (
-            (t.valid >= kernel_options(sv).min_valid)
-            & (t.leverage <= max_leverage[sel])
-            & prob.decisive(t, sv.half)
-        )
+        fits[sel] = _fits(prob, sv, prob.texture(centers[sel] + offset[sel], sv.half), max_leverage[sel])
     return offset, fits
 
 
