@@ -284,6 +284,10 @@ class _Problem:
         """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
         return uq.texture(self.images, self.maps[0], centers, half, self.grad_gain)
 
+    def texture_growth(self, centers: np.ndarray) -> uq.TextureGrowth:
+        """Texture measures of the reference subsets at ``centers`` grown side by side."""
+        return uq.TextureGrowth(self.images, self.maps[0], centers, self.grad_gain)
+
     def decisive(self, t: uq.Texture, half: int) -> np.ndarray:
         """Whether the subsets of :class:`Texture` ``t`` tell a correct match from a false one by themselves."""
         s = self.s
@@ -714,14 +718,15 @@ def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None)
     limit = np.broadcast_to(np.asarray(s.max_leverage if max_leverage is None else max_leverage, float), len(centers))
     size = np.zeros(len(centers), dtype=np.int64)
     pending = np.arange(len(centers))
+    growth = prob.texture_growth(centers)
     for side in range(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4):
         if not len(pending):
             break
         sv = replace(s, subset=side)
-        t = prob.texture(centers[pending], sv.half)
-        fit = _fits(prob, sv, t, limit[pending])
+        fit = _fits(prob, sv, growth.grow(sv.half), limit[pending])
         size[pending[fit]] = side
         pending = pending[~fit]
+        growth.keep(~fit)
     return size
 
 

@@ -65,6 +65,7 @@ from dic.kernels import texture as tk
 
 __all__ = [
     "Texture",
+    "TextureGrowth",
     "decisive",
     "false_match_zncc",
     "gradient_noise_gain",
@@ -348,23 +349,48 @@ def displacement_sigma(t: Texture, zncc: np.ndarray, n_params: int) -> np.ndarra
     return np.sqrt(np.where(np.isfinite(var), var, np.inf))
 
 
+def _stride(half: int) -> int:
+    return 2 if half >= SPARSE_HALF else 1
+
+
 def texture(images, m: ImageMaps, centers: np.ndarray, half: int, grad_gain: float) -> Texture:
     """:class:`Texture` of the subsets at ``centers`` of the reference (``images``: the kernel's
     :class:`dic.kernels.icgn.Images`, of which the reference's ``ref_f``, ``ref_gx``, ``ref_gy`` and
     ``ref_valid`` are read; ``m``: the reference's maps)."""
-    sigma = m.noise
-    sums = tk.subset_texture(
-        images.ref_f,
-        images.ref_gx,
-        images.ref_gy,
-        images.ref_valid,
-        m.residual,
-        m.clipped,
-        np.ascontiguousarray(centers, dtype=np.int64),
-        int(half),
-        2 if half >= SPARSE_HALF else 1,
-    )
-    return Texture(sums, int(half), sigma, grad_gain)
+    return TextureGrowth(images, m, centers, grad_gain).grow(int(half))
+
+
+class TextureGrowth:
+    """:class:`Texture` of subsets about fixed centres grown side by side (:meth:`grow`), each larger side
+    adding only the pixels the last one did not hold (:func:`dic.kernels.texture.grow_texture_sums`), and
+    :meth:`keep` dropping the centres no longer needed. The same measures as :func:`texture` at each side
+    (to rounding: the sums are added in another order)."""
+
+    def __init__(self, images, m: ImageMaps, centers: np.ndarray, grad_gain: float):
+        self._images, self._m, self._gain = images, m, grad_gain
+        self.centers = np.ascontiguousarray(centers, dtype=np.int64)
+        self._acc = np.zeros((len(self.centers), tk.N_ACC))
+        self._half = -1
+
+    def grow(self, half: int) -> Texture:
+        """The texture of the subsets of half-width ``half`` (not smaller than the last one's)."""
+        if half < self._half:
+            raise ValueError(f"half={half}: subsets only grow (the last was {self._half})")
+        stride = _stride(half)
+        inner = self._half
+        if inner >= 0 and (_stride(inner) != stride or (half - inner) % stride):
+            inner, self._acc = -1, np.zeros_like(self._acc)  # another lattice: summed again from nothing
+        if half != inner:
+            im = self._images
+            self._acc = tk.grow_texture_sums(im.ref_f, im.ref_gx, im.ref_gy, im.ref_valid, self._m.residual,
+                                             self._m.clipped, self.centers, self._acc, inner, half, stride)
+        self._half = half
+        return Texture(tk.texture_from_sums(self._acc, half, stride), half, self._m.noise, self._gain)
+
+    def keep(self, which) -> None:
+        """Keep only the centres ``which`` (a boolean mask or indices)."""
+        self.centers = self.centers[which]
+        self._acc = self._acc[which]
 
 
 # --------------------------------------------------------------------------------------------- the tests

@@ -416,3 +416,35 @@ def test_texture_kernels_equal_the_naive_sums():
     for row, c, p in zip(res, cs, p_px, strict=True):
         assert row[tk.R_USED] == 19 * 19
         assert row[tk.R_SSR] == pytest.approx(naive.match_residual(f, dcoef, 3, c, 9, p), rel=1e-9)
+
+
+def test_grown_texture_equals_the_texture_of_each_side():
+    """TextureGrowth adds only each larger subset's new ring: the same measures as summing the whole
+    subset at every side (strides 1 and 2 on either side of SPARSE_HALF, a ragged valid mask, centres
+    near the border, points dropped along the way)."""
+    from types import SimpleNamespace
+
+    from dic.bspline import coefficients, gradients
+
+    ref, _, _ = sy.image_pair((120, 140), sy.Affine(A=((0.0, 0.0), (0.0, 0.0)), t=(0.0, 0.0)), noise=1.0, seed=5)
+    f = ref.astype(np.float64)
+    _, gx, gy = gradients(coefficients(f, 3), 3)
+    rng = np.random.default_rng(6)
+    valid = (rng.random(f.shape) > 0.3).astype(np.uint8)
+    valid[:, 90:] = 0
+    images = SimpleNamespace(ref_f=f, ref_gx=gx, ref_gy=gy, ref_valid=valid)
+    m = uq.ImageMaps(f, np.ones(f.shape, bool), 3)
+    centers = np.array([[60, 50], [4, 3], [88, 100], [70, 60], [135, 115]], dtype=np.int64)
+    growth = uq.TextureGrowth(images, m, centers, 1.3)
+    keep = np.arange(len(centers))
+    for half in (3, 5, 7, 9, 11, 13, 15, 17, 21):
+        got = growth.grow(half)
+        want = uq.texture(images, m, centers[keep], half, 1.3)
+        assert got.half == want.half == half
+        for name in uq.Texture._FIELDS:
+            np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-12, atol=1e-9, err_msg=name)
+        if half == 9:
+            growth.keep([0, 2, 3, 4])
+            keep = keep[[0, 2, 3, 4]]
+    with pytest.raises(ValueError, match="only grow"):
+        growth.grow(19)

@@ -31,7 +31,12 @@ CHUNK = 16
 R_USED, R_SSR, R_EXPECTED = range(3)
 
 
-@njit(parallel=True, cache=True)
+#: columns of :func:`grow_texture_sums`' raw accumulators (sums in px units about the subset centre, the
+#: grey values about the centre pixel's)
+A_NV, A_SF, A_SFF, A_SSS, A_RES, A_WX, A_WY, A_WXX, A_WXY, A_WYY, A_NC, A_X, A_Y, A_XX, A_XY, A_YY = range(16)
+N_ACC = 16
+
+
 def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, half, stride):
     """Texture sums of every reference subset.
 
@@ -63,30 +68,39 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
         (clipped valid pixels), and the plain moments of the valid pixels ``T_X``, ``T_Y``, ``T_XX``,
         ``T_XY``, ``T_YY`` (with which the noise's share of the weighted ones is taken out, unbiased).
     """
+    acc = grow_texture_sums(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers,
+                            np.zeros((centers.shape[0], N_ACC)), -1, half, stride)
+    return texture_from_sums(acc, half, stride)
+
+
+@njit(parallel=True, cache=True)
+def grow_texture_sums(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers, acc, inner, half, stride):
+    """Raw texture sums of the subsets of half-width ``half`` from those of half-width ``inner``: ``acc``
+    (N, ``N_ACC``) holds the sums over the ``inner`` squares (zeros and ``inner = -1``: none), and the
+    pixels of the ``half`` square outside the ``inner`` one are added (a copy is returned). On a
+    ``stride`` lattice both half-widths must have the same parity (offsets ``-half, -half + stride, ...``).
+    Growing a subset step by step so costs its final area once, not the sum of every step's area.
+    Parameters as :func:`subset_texture`; :func:`texture_from_sums` turns the sums into its columns."""
     n = centers.shape[0]
     rows, cols = ref_valid.shape
     has_clipped = clipped.shape[0] == rows and clipped.shape[1] == cols
-    out = np.zeros((n, 16))
-    per_axis = (2 * half) // stride + 1
-    scale = ((2 * half + 1) / per_axis) ** 2
-    inv_h = 1.0 / half
+    out = acc.copy()
     for i in prange(n):
         cx = centers[i, 0]
         cy = centers[i, 1]
-        # one pass; values are taken about the centre pixel's so that the sum of squares keeps its digits
+        # values are taken about the centre pixel's so that the sum of squares keeps its digits
         f0 = ref_f[min(max(cy, 0), rows - 1), min(max(cx, 0), cols - 1)]
-        nv = 0
+        nv = 0.0
         sf = 0.0
         sff = 0.0
         sss = 0.0
         res = 0.0
-        w0 = 0.0
         wx = 0.0
         wy = 0.0
         wxx = 0.0
         wxy = 0.0
         wyy = 0.0
-        nc = 0
+        nc = 0.0
         px = 0.0
         py = 0.0
         pxx = 0.0
@@ -96,50 +110,85 @@ def subset_texture(ref_f, ref_gx, ref_gy, ref_valid, resid_var, clipped, centers
             yy = cy + dy
             if yy < 0 or yy >= rows:
                 continue
-            eta = dy * inv_h
-            for dx in range(-half, half + 1, stride):
-                xx = cx + dx
-                if xx < 0 or xx >= cols or ref_valid[yy, xx] == 0:
+            ring_row = inner < 0 or dy < -inner or dy > inner
+            dx = -half
+            while dx <= half:
+                if not ring_row and dx == -inner:
+                    dx = inner + stride  # the inner square is already summed
                     continue
-                xi = dx * inv_h
-                d = ref_f[yy, xx] - f0
-                nv += 1
-                sf += d
-                sff += d * d
-                g2 = ref_gx[yy, xx] * ref_gx[yy, xx] + ref_gy[yy, xx] * ref_gy[yy, xx]
-                sss += g2
-                res += resid_var[yy, xx]
-                if has_clipped and clipped[yy, xx] != 0:
-                    nc += 1
-                w0 += g2
-                wx += g2 * xi
-                wy += g2 * eta
-                wxx += g2 * xi * xi
-                wxy += g2 * xi * eta
-                wyy += g2 * eta * eta
-                px += xi
-                py += eta
-                pxx += xi * xi
-                pxy += xi * eta
-                pyy += eta * eta
+                xx = cx + dx
+                if xx >= 0 and xx < cols and ref_valid[yy, xx] != 0:
+                    d = ref_f[yy, xx] - f0
+                    g2 = ref_gx[yy, xx] * ref_gx[yy, xx] + ref_gy[yy, xx] * ref_gy[yy, xx]
+                    nv += 1.0
+                    sf += d
+                    sff += d * d
+                    sss += g2
+                    res += resid_var[yy, xx]
+                    wx += g2 * dx
+                    wy += g2 * dy
+                    wxx += g2 * dx * dx
+                    wxy += g2 * dx * dy
+                    wyy += g2 * dy * dy
+                    if has_clipped and clipped[yy, xx] != 0:
+                        nc += 1.0
+                    px += dx
+                    py += dy
+                    pxx += dx * dx
+                    pxy += dx * dy
+                    pyy += dy * dy
+                dx += stride
+        a = out[i]
+        a[0] += nv
+        a[1] += sf
+        a[2] += sff
+        a[3] += sss
+        a[4] += res
+        a[5] += wx
+        a[6] += wy
+        a[7] += wxx
+        a[8] += wxy
+        a[9] += wyy
+        a[10] += nc
+        a[11] += px
+        a[12] += py
+        a[13] += pxx
+        a[14] += pxy
+        a[15] += pyy
+    return out
+
+
+@njit(cache=True)
+def texture_from_sums(acc, half, stride):
+    """:func:`subset_texture`'s columns from :func:`grow_texture_sums`' raw sums over ``half`` squares:
+    positions in units of ``half``, the sums of a ``stride`` lattice scaled to the whole subset."""
+    n = acc.shape[0]
+    out = np.zeros((n, 16))
+    per_axis = (2 * half) // stride + 1
+    scale = ((2 * half + 1) / per_axis) ** 2
+    inv_h = 1.0 / half
+    inv_h2 = inv_h * inv_h
+    for i in range(n):
+        nv = acc[i, 0]
         if nv == 0:
             continue
+        sf = acc[i, 1]
         out[i, 0] = nv * scale
-        out[i, 1] = max(sff - sf * sf / nv, 0.0) * scale
-        out[i, 2] = sss * scale
-        out[i, 3] = res * scale
-        out[i, 4] = w0 * scale
-        out[i, 5] = wx * scale
-        out[i, 6] = wy * scale
-        out[i, 7] = wxx * scale
-        out[i, 8] = wxy * scale
-        out[i, 9] = wyy * scale
-        out[i, 10] = nc * scale
-        out[i, 11] = px * scale
-        out[i, 12] = py * scale
-        out[i, 13] = pxx * scale
-        out[i, 14] = pxy * scale
-        out[i, 15] = pyy * scale
+        out[i, 1] = max(acc[i, 2] - sf * sf / nv, 0.0) * scale
+        out[i, 2] = acc[i, 3] * scale
+        out[i, 3] = acc[i, 4] * scale
+        out[i, 4] = acc[i, 3] * scale  # the weight is the gradient energy: its sum is the SSSIG
+        out[i, 5] = acc[i, 5] * inv_h * scale
+        out[i, 6] = acc[i, 6] * inv_h * scale
+        out[i, 7] = acc[i, 7] * inv_h2 * scale
+        out[i, 8] = acc[i, 8] * inv_h2 * scale
+        out[i, 9] = acc[i, 9] * inv_h2 * scale
+        out[i, 10] = acc[i, 10] * scale
+        out[i, 11] = acc[i, 11] * inv_h * scale
+        out[i, 12] = acc[i, 12] * inv_h * scale
+        out[i, 13] = acc[i, 13] * inv_h2 * scale
+        out[i, 14] = acc[i, 14] * inv_h2 * scale
+        out[i, 15] = acc[i, 15] * inv_h2 * scale
     return out
 
 
