@@ -550,7 +550,7 @@ def correlate_prepared(
     return r
 
 
-def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
+def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True) -> Result:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     n, nparam = len(pts), s.n_params
@@ -665,6 +665,9 @@ def _run(prob: _Problem, pts, s: Settings, p_start) -> Result:
         again = ok | (status[retry] == Status.NOT_COMPUTED)
         if again.any():
             accept(retry[again], refine(retry[again], q[again]))
+    # --- 3. points whose warped subset leaves the deformed image: the same subset shifted inward
+    if shift:
+        _shifted(prob, s, pts, centers, p, status, zncc, iters, timings)
     timings["total"] = time.perf_counter() - t0
     return _assemble(pts, centers, p, status, zncc, iters, s, timings)
 
@@ -882,6 +885,72 @@ def _inward(prob: _Problem, s: Settings, centers, p_px, size, max_leverage):
         sel = np.flatnonzero(fits & (size == side))
         sv = replace(s, subset=int(side))
         fits[sel] = _fits(prob, sv, prob.texture(centers[sel] + offset[sel], sv.half), max_leverage[sel])
+    return offset, fits
+
+
+def _shifted(prob: _Problem, s: Settings, pts, centers, p, status, zncc, iters, timings) -> None:
+    """Measure (in place) the points whose warped subset left the deformed image (``OUT_OF_BOUNDS``: near
+    its edge, under a stretch or a motion towards it) with a subset of the same side shifted inward along
+    x, y or both, by the fewest pixels that bring its warped image inside, less than the half-width (the
+    point stays inside the subset), started from the nearest converged point's warp.
+    Each shifted subset goes through every test a subset does (:func:`_run`, texture, repeats, residual,
+    verification); its warp is carried back to the point, whose status becomes ``CONVERGED`` only if the
+    shifted subset's is. The displacement at the point is then the shifted subset's affine (or quadratic)
+    warp evaluated off its centre, with a variance up to ``1 + 3 r^2`` times the centre's at a shift of ``r``
+    half-widths along an axis (uniform texture: 1.75 at half the half-width, under 4 at the edge). The
+    values of these points are as exact as the others' where the warp is affine over the subset: the
+    verification of :func:`_agree` carries warps the same way."""
+    out = np.flatnonzero(status == Status.OUT_OF_BOUNDS)
+    donors = np.flatnonzero(status == Status.CONVERGED)
+    if not len(out) or not len(donors):
+        return
+    t = time.perf_counter()
+    _, j = cKDTree(centers[donors]).query(centers[out])
+    near = donors[j]
+    est = _move_params(p[near], (centers[out] - centers[near]).astype(np.float64))
+    d, fits = _shift_inward(prob, s, centers[out], est)
+    k, d = out[fits], d[fits]
+    if len(k):
+        r = _run(prob, pts[k] + d, s, _move_params(est[fits], d.astype(np.float64)), shift=False)
+        ok = np.flatnonzero(r.status == Status.CONVERGED)
+        kk = k[ok]
+        p[kk] = _move_params(r.params[ok], (centers[kk] - r.centers[ok]).astype(np.float64))
+        status[kk], zncc[kk], iters[kk] = int(Status.CONVERGED), r.zncc[ok], r.iterations[ok]
+    timings["shifted"] = time.perf_counter() - t
+
+
+def _shift_inward(prob: _Problem, s: Settings, centers, p_px):
+    """For subsets about ``centers`` whose image under the warps ``p_px`` leaves the deformed image: the
+    smallest integer shift (px) along x, y or both, under ``s.half``, that brings the warped image of
+    the shifted subset inside with the interpolation's reach to spare, the shifted subset staying in the
+    reference image (of the directions at that shift, the one leaving most room), and whether there is
+    one."""
+    n = len(centers)
+    vi = 3 if s.n_params == 6 else 6
+    rows, cols = prob.deformed.shape
+    rrows, rcols = prob.ref.shape
+    h = s.half
+    reach = s.order // 2 + 1
+    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
+    hx = h * (np.abs(1.0 + ux) + np.abs(uy)) + reach
+    hy = h * (np.abs(vx) + np.abs(1.0 + vy)) + reach
+    best = np.full(n, -np.inf)
+    offset = np.zeros((n, 2), dtype=np.int64)
+    for k in range(1, h):
+        todo = best < 0
+        if not todo.any():
+            break
+        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+            dx, dy = sx * k, sy * k
+            cx, cy = centers[:, 0] + dx, centers[:, 1] + dy
+            xd = cx + p_px[:, 0] + ux * dx + uy * dy
+            yd = cy + p_px[:, vi] + vx * dx + vy * dy
+            clear = np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
+            in_ref = (cx >= h) & (cx <= rcols - 1 - h) & (cy >= h) & (cy <= rrows - 1 - h)
+            take = todo & in_ref & (clear > best)
+            best[take] = clear[take]
+            offset[take] = (dx, dy)
+    fits = np.isfinite(best) & (best >= 0)
     return offset, fits
 
 

@@ -23,7 +23,7 @@ class Status(IntEnum):
     CONVERGED = _codes.CONVERGED  #: warp increment fell below the tolerance and ZNCC >= min_zncc
     MAX_ITERATIONS = _codes.MAX_ITERATIONS  #: tolerance not reached within max_iterations
     DIVERGED = _codes.DIVERGED  #: warp left the search region or grew without bound
-    OUT_OF_BOUNDS = _codes.OUT_OF_BOUNDS  #: the warped subset left the deformed image
+    OUT_OF_BOUNDS = _codes.OUT_OF_BOUNDS  #: the warped subset left the deformed image (shifted inward too)
     TOO_FEW_VALID = _codes.TOO_FEW_VALID  #: fewer valid (in-mask, in-image) pixels than min_valid_fraction
     ILL_CONDITIONED = _codes.ILL_CONDITIONED  #: Hessian singular or too ill-conditioned (no or 1-D texture)
     LOW_ZNCC = _codes.LOW_ZNCC  #: converged, but the match is poorer than min_zncc

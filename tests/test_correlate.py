@@ -225,13 +225,24 @@ def test_nan_pixels_are_flagged_not_propagated():
     assert r.converged[~near].mean() > 0.97
 
 
-def test_subset_leaving_the_image_is_flagged():
+def test_subset_leaving_the_image_is_shifted_inward_or_flagged():
+    """A point whose warped subset leaves the deformed image is measured by the same subset shifted inward
+    (still holding the point), to the accuracy of the others; one that has itself left (or whose shifted
+    subset cannot fit) is OUT_OF_BOUNDS."""
     field = sy.translation(6.0, 0.0)
     ref, de, _ = sy.image_pair(SHAPE, field, noise=NOISE, seed=15)
-    pts = np.array([[SHAPE[1] - 12.0, 150.0], [190.0, 150.0]])
+    cols = SHAPE[1]
+    pts = np.array([[cols - 12.0, 150.0], [190.0, 150.0], [cols - 11.0, 100.0], [cols - 5.0, 120.0],
+                    [cols - 12.0, 200.0]])
     r = dic.correlate(ref, de, pts)
-    assert r.status[0] == Status.OUT_OF_BOUNDS
-    assert r.status[1] == Status.CONVERGED
+    assert list(r.status[:3]) == [Status.CONVERGED] * 3  # deformed 6, -, 5 px inside the image
+    assert r.status[3] == Status.OUT_OF_BOUNDS  # deformed 1 px outside
+    np.testing.assert_allclose(r.u[:3], 6.0, atol=0.02)
+    np.testing.assert_allclose(r.v[:3], 0.0, atol=0.02)
+    assert r.timings["shifted"] > 0  # the shifted pass ran (the params refer to the points' own centres)
+    # without a converged neighbour to start from, nothing is shifted
+    r1 = dic.correlate(ref, de, pts[[4]])
+    assert r1.status[0] == Status.OUT_OF_BOUNDS
 
 
 def test_failed_points_have_nan_values_everywhere():
