@@ -449,13 +449,12 @@ def window_all(mask, step, radius):
         i = a * step
         if i < radius or i >= rows - radius:
             continue
-        for b in range(nc):
-            ok = 1
-            for ii in range(i - radius, i + radius + 1):
-                if across[ii, b] == 0:
-                    ok = 0
-                    break
-            out[a, b] = ok
+        o = out[a]
+        o[:] = across[i - radius]
+        for ii in range(i - radius + 1, i + radius + 1):  # along rows: vectorised
+            row = across[ii]
+            for b in range(nc):
+                o[b] &= row[b]
     return out
 
 
