@@ -673,10 +673,10 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True) -> Resul
 
 
 def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings,
-           sizes=None) -> None:
+           sizes: _Sizes) -> None:
     """Demote converged points (in place) that fail the residual test or, where their subset is not
     decisive, the verification by a larger subset whose leverage is within ``verify_leverage`` (per
-    point) (:mod:`dic.uniqueness`); ``sizes``: the call's :class:`_Sizes`, if any."""
+    point) (:mod:`dic.uniqueness`); ``sizes``: the call's :class:`_Sizes`."""
     t = time.perf_counter()
     conv = np.flatnonzero(sn == Status.CONVERGED)
     if len(conv):
@@ -701,8 +701,8 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
     if len(todo):
         t = time.perf_counter()
         k = idx[todo]
-        size = None if sizes is None else sizes(k, verify_leverage[k])
-        ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k], size=size)
+        ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k],
+                           sizes(k, verify_leverage[k]))
         sn[todo[~ok]] = int(Status.AMBIGUOUS)
         timings["verify"] += time.perf_counter() - t
 
@@ -761,33 +761,33 @@ class _Sizes:
 REPEAT_PROBES = 5
 
 
-def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive, sizes=None) -> np.ndarray:
+def _repeated(prob: _Problem, s: Settings, pts, centers, tex: uq.Texture, decisive, sizes) -> np.ndarray:
     """Points whose texture repeats within the search region (:func:`_repeats`): tested on a coarse grid
     of probe points (``REPEAT_PROBES`` subsets apart: a repeating texture covers a region, and each probe
     costs an FFT), then point by point around the probes where it does. ``sizes(j)``: the verification
-    sizes of points ``j`` (:class:`_Sizes`), computed here if not given."""
+    sizes of points ``j`` (:class:`_Sizes`)."""
     spacing = REPEAT_PROBES * s.subset
     probes = _seed_indices(pts, spacing)
     flagged = _repeats(prob, s, centers[probes], tex.take(probes), decisive[probes],
-                       None if sizes is None else (lambda j: sizes(probes[j])))
+                       lambda j: sizes(probes[j]))
     out = np.zeros(len(pts), dtype=bool)
     if not flagged.any():
         return out
     dist, _ = cKDTree(pts[probes[flagged]]).query(pts, distance_upper_bound=1.5 * spacing)
     near = np.flatnonzero(np.isfinite(dist))
     out[near] = _repeats(prob, s, centers[near], tex.take(near), decisive[near],
-                         None if sizes is None else (lambda j: sizes(near[j])))
+                         lambda j: sizes(near[j]))
     return out
 
 
-def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, sizes=None) -> np.ndarray:
+def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, sizes) -> np.ndarray:
     """Whether each subset -- at its decisive scale: its own side, or its verification side -- matches
     its own reference image elsewhere within the search region (outside the main correlation peak) well
     enough that such a place would pass as a match (:func:`dic.uniqueness.look_alike`)."""
     size = np.where(decisive, s.subset, 0)
     if not decisive.all():
         j = np.flatnonzero(~decisive)
-        size[j] = _verification_sizes(prob, s, centers[j]) if sizes is None else sizes(j)
+        size[j] = sizes(j)
     out = np.zeros(len(centers), dtype=bool)
     for side in np.unique(size[size > 0]):
         sel = np.flatnonzero(size == side)
@@ -799,17 +799,16 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, si
     return out
 
 
-def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size=None):
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
-    and that deviation. ``size``: the points' :func:`_verification_sizes`, if known.
+    and that deviation. ``size``: the points' :func:`_verification_sizes`.
 
     The larger subset is centred on the point; where its warped image leaves the deformed image (a point
     near the deformed image's edge under a large stretch, whose own subset still fits), it is shifted
     inward (:func:`_inward`), still holding the point, and its warp is carried back to the point."""
     n = len(centers)
-    size = _verification_sizes(prob, s, centers, max_leverage) if size is None else size
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)
