@@ -217,6 +217,20 @@ class ImageMaps:
         return self._tables
 
 
+    def box_sums(self, r0, r1, c0, c1) -> tuple[np.ndarray, np.ndarray]:
+        """Sum of :attr:`residual` away from clipped pixels' reach over each box ``[r0, r1) x [c0, c1)``,
+        and whether the box touches that reach: from the summed-area :attr:`tables` once the boxes of one
+        call cover the image (made on first such use), else summed directly (a call with few points
+        does not pay two passes over the image)."""
+        if self._tables is None and int(np.sum((r1 - r0) * (c1 - c0))) < self.residual.size:
+            total, near = tk.box_sums(self.residual, self.clipped_reach, *(np.ascontiguousarray(x, dtype=np.int64)
+                                                                           for x in (r0, r1, c0, c1)))
+            return total, near.astype(bool)
+        res_table, clip_table = self.tables
+        near = _box(clip_table, r0, r1, c0, c1) > 0 if clip_table is not None else np.zeros(len(r0), bool)
+        return _box(res_table, r0, r1, c0, c1), near
+
+
 def _summed(a: np.ndarray) -> np.ndarray:
     return tk.summed_area(np.ascontiguousarray(a, dtype=np.float64))
 
@@ -440,8 +454,7 @@ def screen(t: Texture, zncc, centers, p_px, n_params: int, ref: ImageMaps, defor
     if n == 0 or deformed.contrast <= 0:
         return verdict
     vi = 3 if n_params == 6 else 6
-    res_table, clip_table = deformed.tables
-    rows, cols = res_table.shape[0] - 1, res_table.shape[1] - 1
+    rows, cols = deformed.residual.shape
     det = (1.0 + p_px[:, 1]) * (1.0 + p_px[:, vi + 2]) - p_px[:, 2] * p_px[:, vi + 1]
     hd = np.rint(t.half * np.sqrt(np.clip(np.abs(det), 0.01, 100.0))).astype(np.int64)
     xd = np.rint(centers[:, 0] + p_px[:, 0]).astype(np.int64)
@@ -451,14 +464,13 @@ def screen(t: Texture, zncc, centers, p_px, n_params: int, ref: ImageMaps, defor
     area = (r1 - r0) * (c1 - c0)
     ok = (area > 0) & np.isfinite(det)
     safe = np.where(ok, area, 1)
-    e_def = _box(res_table, r0, r1, c0, c1) / safe * t.valid
+    box_res, box_clipped = deformed.box_sums(r0, r1, c0, c1)
+    e_def = box_res / safe * t.valid
     expected = t.resid + (ref.contrast / deformed.contrast) ** 2 * e_def
     expected = np.maximum(expected, RESIDUAL_FLOOR * t.ssf)
     with np.errstate(divide="ignore", invalid="ignore"):
         chi = 2.0 * np.maximum(1.0 - zncc, 0.0) * t.ssf / expected
-    clipped = t.clipped > 0
-    if clip_table is not None:
-        clipped |= _box(clip_table, r0, r1, c0, c1) > 0
+    clipped = (t.clipped > 0) | box_clipped
     good = ok & np.isfinite(chi)
     verdict[good & (chi <= SCREEN_PASS * max_residual)] = 1
     verdict[good & ~clipped & (chi >= SCREEN_FAIL * max_residual)] = -1

@@ -448,3 +448,24 @@ def test_grown_texture_equals_the_texture_of_each_side():
             keep = keep[[0, 2, 3, 4]]
     with pytest.raises(ValueError, match="only grow"):
         growth.grow(19)
+
+
+def test_box_sums_direct_equal_the_summed_area_tables():
+    """ImageMaps.box_sums sums few boxes directly and many from the tables: the same values either way."""
+    rng = np.random.default_rng(8)
+    data = rng.integers(0, 256, (70, 90)).astype(np.float64)  # extremes present: clipped pixels and reach
+    m = uq.ImageMaps(data, np.ones(data.shape, bool), 3)
+    assert m.clipped.size > 1
+    r0 = rng.integers(0, 60, 40)
+    c0 = rng.integers(0, 80, 40)
+    r1, c1 = r0 + rng.integers(0, 11, 40), c0 + rng.integers(0, 11, 40)
+    direct = m.box_sums(r0, r1, c0, c1)
+    assert m._tables is None  # few boxes: no table made
+    table_res, table_clip = m.tables
+    want_res = uq._box(table_res, r0, r1, c0, c1)
+    want_near = uq._box(table_clip, r0, r1, c0, c1) > 0
+    np.testing.assert_allclose(direct[0], want_res, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(direct[1], want_near)
+    assert direct[1].any() and not direct[1].all()
+    again = m.box_sums(r0, r1, c0, c1)  # the tables exist now: used
+    np.testing.assert_array_equal(again[0], want_res)

@@ -424,6 +424,29 @@ def summed_area(a):
     return s
 
 
+@njit(cache=True)
+def box_sums(a, reach, r0, r1, c0, c1):
+    """Sum of ``a`` over each box ``[r0, r1) x [c0, c1)`` away from the pixels where ``reach`` is nonzero,
+    and whether the box holds such a pixel (``reach`` of shape (1, 1): none is): what
+    :func:`summed_area` tables give, summed directly, for calls whose boxes cover less than the image."""
+    n = r0.shape[0]
+    total = np.zeros(n)
+    near = np.zeros(n, np.uint8)
+    has_reach = reach.shape[0] == a.shape[0] and reach.shape[1] == a.shape[1]
+    for k in range(n):
+        acc = 0.0
+        hit = 0
+        for i in range(r0[k], r1[k]):
+            for j in range(c0[k], c1[k]):
+                if has_reach and reach[i, j] != 0:
+                    hit = 1
+                else:
+                    acc += a[i, j]
+        total[k] = acc
+        near[k] = hit
+    return total, near
+
+
 @njit(parallel=True, cache=True)
 def window_all(mask, step, radius):
     """``out[a, b]``: whether the ``(2 radius + 1)``-pixel square about pixel ``(a step, b step)`` of the uint8
