@@ -1,6 +1,7 @@
 """dic.correlate beside al-dic on the realistic grid: POI/s and RMS error against the known field.
 
     python bench/bench_peers.py [--size 2048] [--step 8] [--repeat 2] [--aldic /work/venv-peers/bin/python]
+                                [--pyvale /work/venv-peers/bin/python]
 
 The pair: a 2048 x 2048 speckle pair (``synthetic.speckle``, affine field, 1.5 grey levels of noise), 31 px
 subsets every 8 px (~60 000 points), affine shape, bicubic interpolation, 2 threads. al-dic (Augmented
@@ -14,6 +15,19 @@ row uses 1e-3, about our ``Settings.tolerance``.
 
 al-dic's points are all reported (it fills the ones it calls bad by inverse-distance interpolation); ours are
 the converged ones (NaN elsewhere): the converged fraction is in the table.
+
+pyvale (``pyvale.dic.calculate_2d``, the C++ engine of the Computer Aided Validation Team; ``pip install pyvale``)
+runs in the same environment through bench/_pyvale_runner.py: its reliability-guided scan (multi-window FFT
+start, then forward-additive Levenberg-Marquardt on ZNSSD, affine, cubic B-spline, grown from a seed at the
+centre) with ``num_threads=2``. It lays its own grid (subset corners at multiples of the step); the runner
+crops both images by 1 px so that grid is ours and gives it the ROI of our subsets, so it correlates exactly
+our points. Its timed call includes its prefilters (a 5 px Gaussian of sigma 1 by default, the B-spline
+coefficients) and its result file (it only writes files); its import and a warm-up run on a small crop are
+reported apart. Rows: its defaults (``precision`` 1e-3 relative on ``|dp| / |p|`` and on the cost change,
+FFT windows from ``max_displacement`` 64) and its settings nearest ours (no Gaussian prefilter,
+``max_displacement`` = our ``search_radius``, ``precision`` 2.5e-4, about our 1e-3 px at this field's
+``|p|`` of ~4). Its converged points are those it flags converged with ZNCC >= its ``threshold`` 0.9 (our
+``min_zncc``); RMS and max are over those.
 """
 
 from __future__ import annotations
@@ -37,6 +51,13 @@ from bench._common import machine, table  # noqa: E402
 from bench.bench_speed import _rate, realistic_pair  # noqa: E402
 
 ALDIC = Path("/work/venv-peers/bin/python")
+PYVALE = ALDIC
+# pyvale rows: (label, calculate_2d keyword arguments); subset, step and threads are ours in both
+PYVALE_SETTINGS = (
+    ("its defaults: Gaussian prefilter 5 px, precision 1e-3, max_displacement 64", {}),
+    ("settings near ours: no prefilter, precision 2.5e-4, max_displacement 16",
+     {"image_filter_kernel": 1, "precision": 2.5e-4, "max_displacement": 16}),
+)
 
 
 def ours(ref, de, pts, true, s: dic.Settings, repeat: int) -> dict:
@@ -81,12 +102,61 @@ def aldic(python: Path, ref, de, pts, true, *, subset: int, step: int, search: i
     }
 
 
+class PeerNotRun(RuntimeError):
+    """A peer that could not be run here (not installed, or its run failed): the reason is the message."""
+
+
+def pyvale(python: Path, ref, de, pts, true, *, subset: int, step: int, kwargs: dict, label: str,
+           repeat: int) -> dict:
+    if not python.exists():
+        raise PeerNotRun(f"no Python at {python}")
+    env = dict(os.environ, NUMBA_NUM_THREADS="2", OMP_NUM_THREADS="2", PYTHONPATH="")
+    probe = subprocess.run([str(python), "-c", "import pyvale.dic"], env=env, capture_output=True, text=True)
+    if probe.returncode:
+        raise PeerNotRun(f"import pyvale.dic failed in {python}: {probe.stderr.strip().splitlines()[-1:]}")
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        np.save(folder / "ref.npy", ref)
+        np.save(folder / "def.npy", de)
+        np.save(folder / "points.npy", np.asarray(pts, dtype=np.float64))
+        params = {"subset": subset, "step": step, "threads": 2, "repeat": repeat, "kwargs": kwargs}
+        (folder / "params.json").write_text(json.dumps(params))
+        t = time.perf_counter()
+        run = subprocess.run([str(python), str(ROOT / "bench" / "_pyvale_runner.py"), str(folder)], env=env,
+                             capture_output=True, text=True)
+        wall = time.perf_counter() - t
+        if run.returncode:
+            tail = (run.stderr or run.stdout).strip().splitlines()[-3:]
+            raise PeerNotRun(f"bench/_pyvale_runner.py exited {run.returncode}: {' / '.join(tail)}")
+        out = dict(np.load(folder / "pyvale.npz"))
+    ok = out["converged"] & (out["cost"] >= kwargs.get("threshold", 0.9))
+    du, dv = out["u"] - true[:, 0], out["v"] - true[:, 1]
+    e = np.hypot(du, dv)[ok]
+    return {
+        "method": f"pyvale RG ({subset} px, affine, cubic B-spline; {label})",
+        "POI/s": len(pts) / float(out["t_total"]),
+        "s": float(out["t_total"]),
+        "converged": float(ok.mean()),
+        "RMS px": float(np.sqrt(np.mean(e**2))),
+        "max px": float(e.max()),
+        "detail": {"stages s": {k[2:]: float(v) for k, v in out.items() if k.startswith("s_")}
+                   | {"other (checks, Gaussian)": round(float(out["t_total"]) - sum(float(v) for k, v in out.items()
+                                                                                  if k.startswith("s_")), 3)},
+                   "import s": round(float(out["t_import"]), 2),
+                   f"warm-up s ({int(out['n_warmup'])} points)": round(float(out["t_warmup"]), 2),
+                   "process wall s": round(wall, 2), "points it returned of ours": int(out["found"]),
+                   "others": int(out["extra"]), "mean iterations": round(float(out["niter"][ok].mean()), 2),
+                   "mean error u, v px": (float(f"{du[ok].mean():.2e}"), float(f"{dv[ok].mean():.2e}"))},
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=2048)
     ap.add_argument("--step", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--aldic", type=Path, default=ALDIC, help="the Python of an environment with al-dic installed")
+    ap.add_argument("--pyvale", type=Path, default=PYVALE, help="the Python of an environment with pyvale installed")
     args = ap.parse_args()
     print(f"machine: {machine()}")
     ref, de, pts, true = realistic_pair(args.size, args.step)
@@ -100,7 +170,16 @@ def main() -> None:
             print(f"  al-dic tol {tol:g}: stages (s) {row.pop('detail')}", flush=True)
             rows.append(row)
     else:
-        print(f"al-dic not found at {args.aldic}: only our row")
+        print(f"al-dic not found at {args.aldic}: no al-dic rows")
+    for label, kwargs in PYVALE_SETTINGS:
+        try:
+            row = pyvale(args.pyvale, ref, de, pts, true, subset=s.subset, step=args.step, kwargs=kwargs,
+                         label=label, repeat=args.repeat)
+        except PeerNotRun as exc:
+            print(f"pyvale: not run: {exc}", flush=True)
+            break
+        print(f"  pyvale {label}: {row.pop('detail')}", flush=True)
+        rows.append(row)
     for row in rows:
         row["ours / it"] = rows[0]["POI/s"] / row["POI/s"]
     print(table(rows, [("method", "s"), ("POI/s", ",.0f"), ("s", ".2f"), ("converged", ".4f"), ("RMS px", ".4f"),
