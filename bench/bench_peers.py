@@ -25,8 +25,9 @@ our points. Its timed call includes its prefilters (a 5 px Gaussian of sigma 1 b
 coefficients) and its result file (it only writes files); its import and a warm-up run on a small crop are
 reported apart. Rows: its defaults (``precision`` 1e-3 relative on ``|dp| / |p|`` and on the cost change,
 FFT windows from ``max_displacement`` 64) and its settings nearest ours (no Gaussian prefilter,
-``max_displacement`` = our ``search_radius``, ``precision`` 2.5e-4, about our 1e-3 px at this field's
-``|p|`` of ~4). Its converged points are those it flags converged with ZNCC >= its ``threshold`` 0.9 (our
+``max_displacement`` = our ``search_radius``, ``precision`` 1.4e-4: its step test is relative, ``|dp| < precision
+|p|``, and ``|p|`` is about the displacement, 7 px at this field's median point (2 to 16 px for 90 % of them),
+so our 1e-3 px there). Its converged points are those it flags converged with ZNCC >= its ``threshold`` 0.9 (our
 ``min_zncc``); RMS and max are over those.
 """
 
@@ -55,8 +56,8 @@ PYVALE = ALDIC
 # pyvale rows: (label, calculate_2d keyword arguments); subset, step and threads are ours in both
 PYVALE_SETTINGS = (
     ("its defaults: Gaussian prefilter 5 px, precision 1e-3, max_displacement 64", {}),
-    ("settings near ours: no prefilter, precision 2.5e-4, max_displacement 16",
-     {"image_filter_kernel": 1, "precision": 2.5e-4, "max_displacement": 16}),
+    ("settings near ours: no prefilter, precision 1.4e-4, max_displacement 16",
+     {"image_filter_kernel": 1, "precision": 1.4e-4, "max_displacement": 16}),
 )
 
 
