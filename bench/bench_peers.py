@@ -112,7 +112,8 @@ def pyvale(python: Path, ref, de, pts, true, *, subset: int, step: int, kwargs: 
     if not python.exists():
         raise PeerNotRun(f"no Python at {python}")
     env = dict(os.environ, NUMBA_NUM_THREADS="2", OMP_NUM_THREADS="2", PYTHONPATH="")
-    probe = subprocess.run([str(python), "-c", "import pyvale.dic"], env=env, capture_output=True, text=True)
+    probe = subprocess.run([str(python), "-c", "import pyvale.dic"], env=env, capture_output=True, text=True,
+                           cwd=tempfile.gettempdir())  # its import writes plotter_log.log to the working directory
     if probe.returncode:
         raise PeerNotRun(f"import pyvale.dic failed in {python}: {probe.stderr.strip().splitlines()[-1:]}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -124,7 +125,7 @@ def pyvale(python: Path, ref, de, pts, true, *, subset: int, step: int, kwargs: 
         (folder / "params.json").write_text(json.dumps(params))
         t = time.perf_counter()
         run = subprocess.run([str(python), str(ROOT / "bench" / "_pyvale_runner.py"), str(folder)], env=env,
-                             capture_output=True, text=True)
+                             capture_output=True, text=True, cwd=folder)
         wall = time.perf_counter() - t
         if run.returncode:
             tail = (run.stderr or run.stdout).strip().splitlines()[-3:]
