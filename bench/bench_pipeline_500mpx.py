@@ -5,6 +5,7 @@
     python bench/bench_pipeline_500mpx.py --grid-step 12      # the default DIC grid of dic-run
     python bench/bench_pipeline_500mpx.py --threads 1         # one numba thread (parallel efficiency)
     python bench/bench_pipeline_500mpx.py --workers 2         # the particles on 2 dask worker processes
+    python bench/bench_pipeline_500mpx.py --sizes 20,45,94.5  # cost against size: the same scene at 3 scales
 
 The frames are :func:`synthetic.scene.make_scene`'s compaction experiment with the letter's box (73 speckled
 particles of 20 and 30 mm, 22 rigid) at piston steps 0, 2, 4, ... (``--frames``, at least 4 so that the
@@ -22,6 +23,10 @@ FFT starts, the rest) with the kernel's share of it (the DIC phase's POI/s over 
 points), and the child's peak RSS (``getrusage``), which must stay under 4 GB. The DIC displacement error
 against the scene's exact motion is printed as a check. Numba compiles on the first use of a kernel (cached
 on disk): run once to warm the cache, the second run is the measurement (the warm-up is printed apart).
+
+``--sizes`` measures the same scene at several scales (px/mm) one after the other and ends with one table: the
+steady frame time and its phases, the DIC points per frame, the time per point against the largest scale's
+(proportional to the points within 20 % is the goal), and the peak memory of each scale.
 """
 
 from __future__ import annotations
@@ -139,13 +144,56 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compression", default=None, help="tifffile compression of the frames (default raw)")
     ap.add_argument("--quick", action="store_true", help="20 px/mm (~22 Mpx frames): minutes, not half an hour")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sizes", default=None,
+                    help="cost against size: the same scene at these px/mm, comma-separated (e.g. 20,45,94.5), "
+                         "each measured as above, then one table of time per frame against DIC points")
     args = ap.parse_args(argv)
     if args.quick:
         args.px_per_mm = 20.0
     if args.frames < 3:
         ap.error("--frames must be at least 3 (the reference, the first tracked frame, a steady one)")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    if args.sizes is None:
+        return 0 if _measure(args)["peak"] < 4.0 else 1
+    try:
+        sizes = sorted(float(v) for v in args.sizes.split(","))
+    except ValueError:
+        ap.error(f"--sizes {args.sizes!r}: px/mm values separated by commas")
+    results = [_measure(argparse.Namespace(**{**vars(args), "px_per_mm": v})) for v in sizes]
+    _size_table(results, args)
+    return 0 if all(r["peak"] < 4.0 for r in results) else 1
 
+
+def _size_table(results: list[dict], args) -> None:
+    """Cost against size: each scale's steady frame and its phases per DIC point, against the largest scale's."""
+    big = results[-1]
+    rows = []
+    for r in results:
+        m, n = r["mean"], r["n_points"]
+        rows.append({"px/mm": f"{r['px_per_mm']:g}", "Mpx": r["mpx"], "points": n, "track": m["track"],
+                     "io": m["io"], "dic": m["dic"], "metrics": m["metrics"], "total": m["total"],
+                     "us": 1e6 * m["total"] / n, "dic_us": 1e6 * m["dic"] / n,
+                     "ratio": (m["total"] / n) / (big["mean"]["total"] / big["n_points"]),
+                     "dic_ratio": (m["dic"] / n) / (big["mean"]["dic"] / big["n_points"]), "peak": r["peak"]})
+    print(f"\ncost against size: the same scene (seed {args.seed}), grid step {args.grid_step} px, subset "
+          f"{args.subset} px, steady frames (after the first tracked one), {args.frames} frames per scale")
+    print(table(rows, [("px/mm", ""), ("Mpx", ".0f"), ("points", "d"), ("track", ".1f"), ("io", ".1f"),
+                       ("dic", ".1f"), ("metrics", ".1f"), ("total", ".1f"), ("us", ".0f"), ("ratio", ".2f"),
+                       ("dic_us", ".0f"), ("dic_ratio", ".2f"), ("peak", ".2f")])
+          .replace("| points |", "| DIC points per frame |").replace("| track |", "| tracking (s) |")
+          .replace("| io |", "| reading ROIs (s) |").replace("| dic |", "| DIC (s) |")
+          .replace("| metrics |", "| metrics (s) |").replace("| total |", "| frame (s) |")
+          .replace("| us |", "| frame per point (us) |").replace("| ratio |", f"| per point / {big['px_per_mm']:g} px/mm's |")
+          .replace("| dic_us |", "| DIC per point (us) |")
+          .replace("| dic_ratio |", f"| DIC per point / {big['px_per_mm']:g} px/mm's |")
+          .replace("| peak |", "| peak RSS (GB) |"))
+    within = all(abs(r["ratio"] - 1.0) <= 0.2 for r in rows)
+    print(f"frame time proportional to the DIC points within 20 %: {'yes' if within else 'no'}; "
+          f"peak memory from {min(r['peak'] for r in rows):.2f} to {max(r['peak'] for r in rows):.2f} GB")
+
+
+def _measure(args) -> dict:
+    """Render (once) and run the pipeline at ``args.px_per_mm``; print its report; return its figures."""
     CACHE.mkdir(parents=True, exist_ok=True)
     scene = _scene(args)
     paths = _paths(args)
@@ -244,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"peak RSS: pipeline process {res['rss']:.2f} GB, largest worker {res['rss_workers']:.2f} GB")
     print(f"peak RSS of the pipeline{' and its workers' if args.workers else ' process'} {peak:.2f} GB -> "
           f"{'PASS' if peak < 4.0 else 'FAIL'} (< 4 GB)")
-    return 0 if peak < 4.0 else 1
+    return {"px_per_mm": args.px_per_mm, "mpx": n_mpx, "n_points": n_points, "mean": mean, "peak": peak}
 
 
 def _load() -> str:

@@ -33,7 +33,7 @@ from dic.image import Prepared, check_image
 from dic.kernels.icgn import IcgnOptions, Images, icgn
 from dic.status import Status
 
-__all__ = ["Registration", "register_window"]
+__all__ = ["Registration", "WindowReference", "register_prepared", "register_window"]
 
 #: the kernel's condition-number limit for a whole-window subset (the normalised Hessian of a textured
 #: particle is far below it; a textureless one is not)
@@ -77,29 +77,89 @@ def _subsample(mask: np.ndarray, max_pixels: int | None) -> np.ndarray:
     return out.reshape(mask.shape)
 
 
-def _inside_after(warp: np.ndarray, mask: np.ndarray, shape, edge: float) -> np.ndarray:
-    """``mask`` without the pixels that ``warp`` sends within ``edge`` px of the deformed window's border (or
-    beyond): the kernel stops a subset at its first pixel out of the image, so pixels that leave the window
+def _inside(warp: np.ndarray, xx: np.ndarray, yy: np.ndarray, shape, edge: float) -> np.ndarray:
+    """Whether ``warp`` sends the reference pixels ``(xx, yy)`` at least ``edge`` px inside a deformed window of
+    ``shape``: the kernel stops a subset at its first pixel out of the image, so pixels that leave the window
     under the start warp (a particle cut by the frame, a window that was moved to stay inside it) are not
     offered to it."""
     h, w = shape
+    qx = warp[0, 0] * xx + warp[0, 1] * yy + warp[0, 2]
+    qy = warp[1, 0] * xx + warp[1, 1] * yy + warp[1, 2]
+    return (qx >= edge) & (qy >= edge) & (qx <= w - 1 - edge) & (qy <= h - 1 - edge)
 
-    def inside(xx, yy):
-        qx = warp[0, 0] * xx + warp[0, 1] * yy + warp[0, 2]
-        qy = warp[1, 0] * xx + warp[1, 1] * yy + warp[1, 2]
-        return (qx >= edge) & (qy >= edge) & (qx <= w - 1 - edge) & (qy <= h - 1 - edge)
 
-    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-    if len(rows) == 0:
-        return mask
-    corners = np.array([[cols[0], rows[0]], [cols[-1], rows[0]], [cols[0], rows[-1]], [cols[-1], rows[-1]]], float)
-    if inside(corners[:, 0], corners[:, 1]).all():  # the mask's bounding box stays inside: so does the mask
-        return mask
-    yy, xx = np.nonzero(mask)
-    ok = inside(xx, yy)
-    out = np.zeros_like(mask)
-    out[yy[ok], xx[ok]] = True
-    return out
+class WindowReference:
+    """The reference side of :func:`register_window`, prepared once and reused for every deformed window.
+
+    Tracking registers each particle's reference window in every frame: its B-spline node values and
+    gradients, its mask and the subsample the kernel uses do not change from frame to frame, so they are
+    made once here, and each frame pays only the deformed window's prefilter and the IC-GN.
+
+    Parameters
+    ----------
+    reference : ndarray of shape (H, W)
+        Grey window (any real dtype).
+    mask : ndarray of bool, shape (H, W)
+        Reference pixels that belong to the body.
+    center : (float, float)
+        Reference-window point the subset is centred on (see :func:`register_window`).
+    order : int
+        B-spline order (3 or 5).
+    compact : bool
+        Keep the node values and gradients in float32 (half the memory; they are handed to the kernel in
+        float64, rounded to float32's 6e-8 relative resolution, far below any image's noise), for callers
+        that keep many references at once (a tracked frame's ~100 particles of 1 Mpx each). False keeps the
+        float64 values exactly.
+    """
+
+    def __init__(self, reference: np.ndarray, mask: np.ndarray, center, *, order: int = 3, compact: bool = False):
+        reference = check_image("reference", reference)
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != reference.shape:
+            raise ValueError(f"mask has shape {mask.shape}, reference has {reference.shape}: they must match")
+        rows, cols = reference.shape
+        cx, cy = (int(round(float(v))) for v in center)
+        if not (0 <= cx < cols and 0 <= cy < rows):
+            raise ValueError(f"center {tuple(center)} lies outside the reference window of shape {reference.shape}")
+        prepared = Prepared(reference, order)
+        dtype = np.float32 if compact else np.float64
+        self._nodes = tuple(np.ascontiguousarray(a, dtype=dtype) for a in prepared.gradients)
+        self.mask = mask & prepared.finite
+        self.shape = reference.shape
+        self.order = int(order)
+        self.center = (cx, cy)
+        r, c = np.flatnonzero(self.mask.any(1)), np.flatnonzero(self.mask.any(0))
+        #: corners (x, y) of the mask's bounding box (None: empty mask)
+        self.corners = (None if len(r) == 0 else
+                        np.array([[c[0], r[0]], [c[-1], r[0]], [c[0], r[-1]], [c[-1], r[-1]]], dtype=np.float64))
+        self._uses: dict = {}  # max_pixels -> (uint8 thinned mask, its pixels' x, y)
+
+    def nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Node values and x/y derivatives of the reference's B-spline, float64."""
+        return tuple(a if a.dtype == np.float64 else a.astype(np.float64) for a in self._nodes)
+
+    def subset(self, warp0: np.ndarray, shape, edge: float, max_pixels: int | None):
+        """``(uint8 mask, pixels, half)`` of the kernel's subset for a start ``warp0`` onto a deformed window of
+        ``shape``: the mask thinned to at most ``max_pixels`` (made once per ``max_pixels``), less the pixels
+        that ``warp0`` sends within ``edge`` px of the deformed window's border (checked on the thinned
+        pixels only: a particle whose window fills its reference window loses a thin border band in every
+        frame, and a check over the whole window cost more than the registration)."""
+        if max_pixels not in self._uses:
+            use = _subsample(self.mask, max_pixels)
+            yy, xx = np.nonzero(use)
+            self._uses[max_pixels] = (use.astype(np.uint8), xx.astype(np.float64), yy.astype(np.float64))
+        use, xx, yy = self._uses[max_pixels]
+        if len(xx) and not _inside(warp0, self.corners[:, 0], self.corners[:, 1], shape, edge).all():
+            ok = _inside(warp0, xx, yy, shape, edge)
+            if not ok.all():
+                xx, yy = xx[ok], yy[ok]
+                use = np.zeros_like(use)
+                use[yy.astype(np.intp), xx.astype(np.intp)] = 1
+        if len(xx) == 0:
+            return use, 0, 0
+        cx, cy = self.center
+        half = int(max(3, np.abs(xx - cx).max(), np.abs(yy - cy).max()))
+        return use, len(xx), half
 
 
 def register_window(
@@ -142,28 +202,44 @@ def register_window(
     Returns
     -------
     Registration
+
+    See Also
+    --------
+    WindowReference, register_prepared : the reference prepared once for many deformed windows.
     """
-    reference = check_image("reference", reference)
+    return register_prepared(WindowReference(reference, mask, center, order=order), deformed, warp0,
+                             max_iterations=max_iterations, tolerance=tolerance, max_pixels=max_pixels, edge=edge)
+
+
+def register_prepared(
+    reference: WindowReference,
+    deformed: np.ndarray,
+    warp0: np.ndarray,
+    *,
+    max_iterations: int = 40,
+    tolerance: float = 1e-4,
+    max_pixels: int | None = 200_000,
+    edge: float = 4.0,
+) -> Registration:
+    """:func:`register_window` from a :class:`WindowReference` (its mask, centre and order); the same result.
+
+    Returns
+    -------
+    Registration
+    """
+    if not isinstance(reference, WindowReference):
+        raise TypeError(f"reference must be a WindowReference, got {type(reference).__name__}")
     deformed = check_image("deformed", deformed)
-    mask = np.asarray(mask, dtype=bool)
-    if mask.shape != reference.shape:
-        raise ValueError(f"mask has shape {mask.shape}, reference has {reference.shape}: they must match")
     W0 = np.asarray(warp0, dtype=np.float64)
     if W0.shape != (2, 3) or not np.all(np.isfinite(W0)):
         raise ValueError(f"warp0 must be a finite (2, 3) matrix, got {W0!r}")
-    rows, cols = reference.shape
-    cx, cy = (int(round(float(v))) for v in center)
-    if not (0 <= cx < cols and 0 <= cy < rows):
-        raise ValueError(f"center {tuple(center)} lies outside the reference window of shape {reference.shape}")
-    ref_p, def_p = Prepared(reference, order), Prepared(deformed, order)
-    use = _subsample(_inside_after(W0, mask & ref_p.finite, deformed.shape, edge), max_pixels)
-    n_pixels = int(use.sum())
+    order = reference.order
+    use, n_pixels, half = reference.subset(W0, deformed.shape, edge, max_pixels)
     nan = np.full((2, 3), np.nan)
     if n_pixels == 0:
         return Registration(nan, float("nan"), 0, Status.TOO_FEW_VALID, 0)
-    yy, xx = np.nonzero(use)
-    half = int(max(3, np.abs(xx - cx).max(), np.abs(yy - cy).max()))
-    images = Images(*ref_p.gradients, use.astype(np.uint8), def_p.coef, def_p.bad)
+    def_p = Prepared(deformed, order)
+    images = Images(*reference.nodes(), use, def_p.coef, def_p.bad)
     opts = IcgnOptions.make(
         half=half,
         order=order,
@@ -176,6 +252,7 @@ def register_window(
     )
     # the start as the kernel's affine parameters about the subset centre c: x = c + (u, v) + (I + G)(X - c)
     A, b = W0[:, :2], W0[:, 2]
+    cx, cy = reference.center
     c = np.array([cx, cy], dtype=np.float64)
     u = A @ c + b - c
     p_px = np.array([[u[0], A[0, 0] - 1.0, A[0, 1], u[1], A[1, 0], A[1, 1] - 1.0]])

@@ -276,6 +276,7 @@ LIMITS: dict[str, Limit] = {
     "tracking.max_points": Limit(lo=16, hi=2**31 - 1),
     "tracking.gauss_size": Limit(lo=1, hi=255, odd=True),
     "tracking.predicted_zncc": Limit(lo=0, hi=1),
+    "tracking.predicted_points": Limit(lo=16, hi=2**31 - 1),
     "tracking.threads": Limit(lo=1, hi=4096),
     "metrics.pixel_size_mm": Limit(lo=0, lo_open=True, hi=1e3),
     "metrics.grain_height_mm": Limit(lo=0, lo_open=True, hi=1e6),

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dic.register import register_window
+from dic.register import WindowReference, register_prepared, register_window
 from dic.rotation import polar_angle, polar_rotation, rotation_matrix
 from dic.status import Status
 from synthetic import speckle as sy
@@ -81,3 +81,28 @@ def test_register_window_flags_what_it_cannot_measure():
         register_window(ref, de, mask[:10], _warp(0, (0, 0)), C)
     with pytest.raises(ValueError, match="center"):
         register_window(ref, de, mask, _warp(0, (0, 0)), (-5.0, 3.0))
+
+
+def test_a_prepared_reference_serves_many_frames_with_the_results_of_fresh_ones():
+    """Tracking prepares each particle's reference once (WindowReference) and registers every frame against
+    it: the result is the one-shot register_window's, frame after frame, cut windows included (the thinned
+    pixels that leave the window are dropped per frame, the cached subset is not changed by it)."""
+    field, ref, de, mask = _disk_pair(t=(0.3, 0.2))
+    _, _, de2, _ = _disk_pair(angle=-0.8, t=(-0.6, 0.9))
+    cut = de[:, : int(C[0] + R) - 20]
+    starts = [(de, _warp(1.5, (0.3, 0.2))), (cut, _warp(1.5, (0.3, 0.2))), (de2, _warp(-0.8, (-0.6, 0.9))),
+              (de, _warp(1.5, (0.3, 0.2)))]
+    exact = WindowReference(ref, mask, C)
+    compact = WindowReference(ref, mask, C, compact=True)
+    for image, W0 in starts:
+        fresh = register_window(ref, image, mask, W0, C, max_pixels=3000)
+        again = register_prepared(exact, image, W0, max_pixels=3000)
+        assert fresh.converged and again.converged
+        np.testing.assert_array_equal(again.warp, fresh.warp)
+        assert again.n_pixels == fresh.n_pixels and again.iterations == fresh.iterations
+        small = register_prepared(compact, image, W0, max_pixels=3000)  # float32 nodes: rounding only
+        np.testing.assert_allclose(small.warp, fresh.warp, atol=1e-6)
+    assert register_prepared(exact, cut, starts[1][1], max_pixels=3000).n_pixels < 0.95 * 3000
+    assert register_prepared(exact, de, starts[0][1], max_pixels=3000).n_pixels > 2000  # the cache is intact
+    with pytest.raises(TypeError, match="WindowReference"):
+        register_prepared(ref, de, starts[0][1])

@@ -6,6 +6,7 @@ Requirements of issue 4: >= 30 touching particles, every one found and classifie
 
 from __future__ import annotations
 
+import importlib
 import logging
 from functools import lru_cache
 
@@ -119,12 +120,24 @@ def test_tracking_ten_steps_meets_accuracy():
     assert np.abs(tracks.matrix[10][soft] - F_true[soft]).max() < 2e-3
 
 
-def test_prediction_alone_from_the_third_frame(caplog):
+def test_prediction_alone_from_the_third_frame(caplog, monkeypatch):
     """From the third frame on a steadily moving particle is tracked by the final IC-GN from its prediction
-    alone (no search), with the same result as the searches give, within the accuracy bounds."""
+    alone (no search, ``predicted_points`` pixels), with the same result as the searches give, within the
+    accuracy bounds; each particle's reference side of that IC-GN is prepared once, not once per frame."""
     scene, frames, table = _scene(), _frames()[:5], _table()
+    track_module = importlib.import_module("tracking.track")
+    made = []
+
+    class Counted(track_module.WindowReference):
+        def __init__(self, *args, **kwargs):
+            made.append(1)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(track_module, "WindowReference", Counted)
     with caplog.at_level(logging.INFO, logger="tracking.track"):
         fast = track(frames, table)
+    assert len(made) == len(table)  # 4 frames registered, one reference per particle
+    monkeypatch.undo()
     lines = [r.getMessage() for r in caplog.records if "searched" in r.getMessage()]
     n = len(table)
     assert f" {n} searched" in lines[0], lines  # frame 1: only the reference to extrapolate from
@@ -142,6 +155,8 @@ def test_prediction_alone_from_the_third_frame(caplog):
         assert np.abs(fast.angle[k] - scene.pose(k).angle[j]).max() <= 0.05
     with pytest.raises(ValueError, match="predicted_zncc"):
         TrackSettings(predicted_zncc=1.5)
+    with pytest.raises(ValueError, match="predicted_points"):
+        TrackSettings(predicted_points=0)
 
 
 def test_coarse_level_path_matches_truth():

@@ -25,8 +25,9 @@ Method (per particle, per frame):
    affine model, whose polar rotation is reported (and whose full ``M`` is kept as a DIC starting guess).
    When the first level correlates poorly (below ``search_below``), a few rotations around the prediction
    (``rotation_search_deg``) are tried and the best one kept.
-5. **Finish**: the engine's IC-GN (:func:`dic.register.register_window`: the DIC kernel, ZNSSD, cubic
-   B-spline, with the particle's mask as one subset of at most ``max_points`` pixels) refines the affine map
+5. **Finish**: the engine's IC-GN (:func:`dic.register.register_prepared`: the DIC kernel, ZNSSD, cubic
+   B-spline, with the particle's mask as one subset of at most ``max_points`` pixels; its reference side
+   prepared once, :class:`dic.register.WindowReference`) refines the affine map
    at full resolution; rigid particles keep its polar rotation (about the centroid), soft ones the whole
    map. ECC interpolates bilinearly, which biases sub-pixel results on speckle by a few hundredths of a
    pixel; the B-spline IC-GN does not.
@@ -59,7 +60,7 @@ import cv2
 import numpy as np
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
-from dic.register import register_window
+from dic.register import WindowReference, register_prepared
 from dic.rotation import polar_angle, polar_rotation, rotation_matrix
 from tracking.motion import ParticleMotion
 from tracking.segment import ParticleTable, coarse_factor_for
@@ -125,6 +126,10 @@ class TrackSettings:
         From a particle's third frame on (two tracked frames to extrapolate from), the final IC-GN runs
         first from the prediction alone; when it converges with at least this correlation the searches
         (coarse level, pyramid ECC, rotations) are skipped. 1 always searches.
+    predicted_points : int
+        The IC-GN from the prediction alone uses at most this many mask pixels (a regular subsample): it
+        starts within a fraction of a pixel, and a particle's pose from 50 000 pixels is good to ~1e-3 px and
+        ~1e-4 deg (``bench/bench_tracking_memory.py``); its cost is a tenth of a frame's searches.
     """
 
     coarse_max_side: int = 2048
@@ -143,12 +148,14 @@ class TrackSettings:
     max_points: int = 200_000
     gauss_size: int = 5
     predicted_zncc: float = 0.9
+    predicted_points: int = 50_000
     threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.threads is not None and int(self.threads) < 1:
             raise ValueError(f"TrackSettings.threads={self.threads!r}: must be >= 1 or None")
-        for name in ("coarse_max_side", "max_window", "min_level_side", "max_iterations", "gauss_size"):
+        for name in ("coarse_max_side", "max_window", "min_level_side", "max_iterations", "gauss_size",
+                     "predicted_points"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrackSettings.{name}={getattr(self, name)!r}: must be >= 1")
         if self.gauss_size % 2 == 0:
@@ -296,6 +303,15 @@ class _Template:
     coarse_image: np.ndarray | None = None
     coarse_mask: np.ndarray | None = None
     coarse_origin: tuple[int, int] | None = None  # coarse pixel (col, row) of [0, 0]
+    registration: WindowReference | None = None  # the final IC-GN's reference side, made on first use
+
+    def reference(self) -> WindowReference:
+        """The final IC-GN's reference (B-spline nodes and gradients of ``image`` on ``mask``), made once: each
+        frame then prepares only its own window."""
+        if self.registration is None:
+            centre = self.center - np.array(self.origin, dtype=np.float64)
+            self.registration = WindowReference(self.image, self.mask > 0, centre, compact=True)
+        return self.registration
 
 
 def _prepare(particle, reader: FrameReader, coarse: np.ndarray | None, f: int, s: TrackSettings) -> _Template:
@@ -503,24 +519,24 @@ def _register(
     return _finish(tm, cur, (ix, iy), H, rigid, s)
 
 
-def _finish(tm: _Template, cur: np.ndarray, at: tuple[int, int], H: np.ndarray, rigid: bool, s: TrackSettings):
+def _finish(tm: _Template, cur: np.ndarray, at: tuple[int, int], H: np.ndarray, rigid: bool, s: TrackSettings,
+            points: int | None = None):
     """The engine's IC-GN (ZNSSD, cubic B-spline) at full resolution from the frame map ``H``, the particle as
-    one subset, on ``cur`` (the current frame's window at ``at``); a rigid particle keeps the rotation of the
-    fitted affine map (its polar rotation), about the centroid. Returns ``(H, zncc, status)``."""
+    one subset of at most ``points`` pixels (default ``max_points``), on ``cur`` (the current frame's window at
+    ``at``); a rigid particle keeps the rotation of the fitted affine map (its polar rotation), about the
+    centroid. Returns ``(H, zncc, status)``."""
     ox, oy = tm.origin
     ix, iy = at
     T_tm, T_in = _T(ox, oy, 1.0), _T(ix, iy, 1.0)
     W0 = _warp_from(H, T_in, T_tm).astype(np.float64)
     centre = tm.center - np.array([ox, oy], dtype=np.float64)
-    reg = register_window(
-        tm.image,
+    reg = register_prepared(
+        tm.reference(),
         cur,
-        tm.mask > 0,
         W0,
-        centre,
         max_iterations=s.max_iterations,
         tolerance=s.tolerance,
-        max_pixels=s.max_points,
+        max_pixels=s.max_points if points is None else points,
     )
     if not reg.converged:
         logger.debug("particle %d: IC-GN %s after %d iterations", tm.index, reg.status.name, reg.iterations)
@@ -765,7 +781,7 @@ def _from_prediction(tm: _Template, cur: FrameReader, H: np.ndarray, s: TrackSet
     mid = np.array([ox + (wid - 1) / 2.0, oy + (hgt - 1) / 2.0, 1.0])
     d = (H @ mid)[:2] - mid[:2]
     win, at = _read_input(cur, (ox + int(round(d[0])), oy + int(round(d[1]))), (hgt, wid))
-    return _finish(tm, win, at, H, tm.rigid or not s.affine_soft, s)
+    return _finish(tm, win, at, H, tm.rigid or not s.affine_soft, s, points=s.predicted_points)
 
 
 class _Lazy:
