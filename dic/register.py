@@ -147,7 +147,7 @@ class WindowReference:
         if max_pixels not in self._uses:
             use = _subsample(self.mask, max_pixels)
             yy, xx = np.nonzero(use)
-            self._uses[max_pixels] = (use.astype(np.uint8), xx.astype(np.float64), yy.astype(np.float64))
+            self._uses[max_pixels] = (use.astype(np.uint8), xx.astype(np.int32), yy.astype(np.int32))
         use, xx, yy = self._uses[max_pixels]
         if len(xx) and not _inside(warp0, self.corners[:, 0], self.corners[:, 1], shape, edge).all():
             ok = _inside(warp0, xx, yy, shape, edge)
