@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dic.correlate import _scale
-from dic.image import Prepared, check_image
+from dic.image import Prepared, _normalised, check_image
 from dic.kernels.icgn import IcgnOptions, Images, icgn
 from dic.status import Status
 
@@ -106,9 +106,11 @@ class WindowReference:
     order : int
         B-spline order (3 or 5).
     compact : bool
-        Keep the node values and gradients in float32 (half the memory; they are handed to the kernel in
-        float64, rounded to float32's 6e-8 relative resolution, far below any image's noise), for callers
-        that keep many references at once (a tracked frame's ~100 particles of 1 Mpx each). False keeps the
+        For callers that keep many references at once (tracking: ~100 particles of up to 1 Mpx each, for the
+        whole run): the gradients are kept in float32 (rounded to float32's 6e-8 relative resolution, far
+        below any image's noise; handed to the kernel in float64) and the node values are not kept (an
+        interpolating spline's node values are the pixels: they are taken from ``reference``, which is kept
+        by reference, not copied, and must not change), 8 bytes a pixel instead of 24. False keeps the
         float64 values exactly.
     """
 
@@ -122,8 +124,15 @@ class WindowReference:
         if not (0 <= cx < cols and 0 <= cy < rows):
             raise ValueError(f"center {tuple(center)} lies outside the reference window of shape {reference.shape}")
         prepared = Prepared(reference, order)
-        dtype = np.float32 if compact else np.float64
-        self._nodes = tuple(np.ascontiguousarray(a, dtype=dtype) for a in prepared.gradients)
+        f, fx, fy = prepared.gradients
+        self._image = None
+        if compact:
+            fx, fy = (np.ascontiguousarray(a, dtype=np.float32) for a in (fx, fy))
+            if prepared.all_finite:  # the node values of an interpolating spline are the (scaled) pixels
+                self._image, f = reference, None
+            else:
+                f = np.ascontiguousarray(f, dtype=np.float32)
+        self._nodes = (f, fx, fy)
         self.mask = mask & prepared.finite
         self.shape = reference.shape
         self.order = int(order)
@@ -136,7 +145,10 @@ class WindowReference:
 
     def nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Node values and x/y derivatives of the reference's B-spline, float64."""
-        return tuple(a if a.dtype == np.float64 else a.astype(np.float64) for a in self._nodes)
+        f, fx, fy = self._nodes
+        if f is None:
+            f = _normalised(np.asarray(self._image, dtype=np.float64))
+        return tuple(a if a.dtype == np.float64 else a.astype(np.float64) for a in (f, fx, fy))
 
     def subset(self, warp0: np.ndarray, shape, edge: float, max_pixels: int | None):
         """``(uint8 mask, pixels, half)`` of the kernel's subset for a start ``warp0`` onto a deformed window of
@@ -195,7 +207,8 @@ def register_window(
     max_pixels : int or None
         Use at most this many mask pixels (a regular subsample in raster order); None: all.
     edge : float
-        Mask pixels that ``warp0`` sends within this many px of the deformed window's border are left out.
+        Pixels of the thinned mask that ``warp0`` sends within this many px of the deformed window's border are
+        left out.
     order : int
         B-spline order (3 or 5).
 
