@@ -56,9 +56,14 @@ import cv2
 import numpy as np
 from scipy import ndimage as ndi
 from skimage.filters import threshold_otsu
-from skimage.measure import find_contours, regionprops
+from skimage.measure import regionprops
+from skimage.measure._find_contours import (
+    _assemble_contours,  # find_contours in two steps, see _subpixel_contour
+)
+from skimage.measure._find_contours_cy import _get_contour_segments
 from skimage.morphology import h_maxima
 from skimage.segmentation import watershed
+from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
 
@@ -327,15 +332,15 @@ def _subpixel_contour(
     outside (elsewhere every corner is clamped to one side of ``level``): only those pixels are converted."""
     eps = 1e-3
     m = np.ascontiguousarray(mask, dtype=bool)
-    g = np.full((m.shape[0] + 2, m.shape[1] + 2), level - eps)  # the padding: outside
+    mp = np.pad(m, 1)
+    g = np.where(mp, level + eps, level - eps)  # float64; the padding: outside
     inner = g[1:-1, 1:-1]
-    inner[m] = level + eps
-    mp = np.pad(m, 1).view(np.uint8)
     k3 = np.ones((3, 3), np.uint8)
-    edge = (cv2.dilate(mp, k3) != cv2.erode(mp, k3))[1:-1, 1:-1].nonzero()
+    edge = (cv2.dilate(mp.view(np.uint8), k3) != cv2.erode(mp.view(np.uint8), k3))[1:-1, 1:-1].nonzero()
     v = np.asarray(grey[edge], dtype=np.float32)  # the float32 grey the contour has always been drawn on
     inner[edge] = np.where(m[edge], np.maximum(v, level + eps), np.minimum(v, level - eps))
-    contours = find_contours(g, level)
+    # skimage.measure.find_contours(g, level) without its float64 copy of the window
+    contours = _assemble_contours(_get_contour_segments(g, float(level), False, None))
     if not contours:
         return np.empty((0, 2))
     c = max(contours, key=len)
@@ -345,7 +350,8 @@ def _subpixel_contour(
         r1, c1 = np.ceil(c[:, 0]).astype(int), np.ceil(c[:, 1]).astype(int)
         hidden = other[r0, c0] | other[r1, c1]
         # visible vertices this close to another particle's pixels are brightened by its anti-aliased edge
-        near = cv2.distanceTransform((~other).astype(np.uint8), cv2.DIST_L2, 3)
+        tiles = _tiles_holding(other.shape, np.concatenate([r0, r1]), np.concatenate([c0, c1]))
+        near = _chamfer_near((~other).view(np.uint8), tiles, BRIDGE_CLEARANCE_PX)
         close = (near[r0, c0] < BRIDGE_CLEARANCE_PX) | (near[r1, c1] < BRIDGE_CLEARANCE_PX)
         if np.allclose(c[0], c[-1]):
             c, hidden, close = c[:-1], hidden[:-1], close[:-1]
@@ -527,7 +533,11 @@ def _make_particle(
         # below the threshold moves the edge outwards
         p0, p1 = max(a0 - CONTOUR_MARGIN, 0), min(a1 + CONTOUR_MARGIN, mask.shape[0])
         q0, q1 = max(b0 - CONTOUR_MARGIN, 0), min(b1 + CONTOUR_MARGIN, mask.shape[1])
-        g = sign * smooth_grey[p0:p1, q0:q1].astype(np.float64)
+        # float32 holds the grey (uint8/uint16 or the float32 smoothed window) exactly, and half the bytes of
+        # float64: the means and the median below are taken over float64 copies of the pixels they gather
+        g = smooth_grey[p0:p1, q0:q1].astype(np.float32)
+        if sign < 0:
+            np.negative(g, out=g)
         own = mask[p0:p1, q0:q1]
         depth = _depth(own)
         level = _half_level(g, own, sign * threshold, sign * background, depth)
@@ -554,10 +564,51 @@ def _make_particle(
 CONTOUR_MARGIN = 2
 
 
+#: side of the square tiles in which the distances that matter only near an edge are computed, px
+EDGE_TILE_PX = 64
+
+
+def _tile_grid(shape: tuple[int, int], hit: np.ndarray, reach: int) -> Iterator[tuple[int, ...]]:
+    """The tiles of ``EDGE_TILE_PX`` px over an array of ``shape`` flagged in ``hit`` (one flag a tile), each as
+    ``(r0, r1, c0, c1, R0, R1, C0, C1)``: the tile, and the tile grown by ``reach`` px (cut at the array's
+    edges)."""
+    t = EDGE_TILE_PX
+    h, w = shape
+    for i, j in zip(*np.nonzero(hit), strict=True):
+        r0, c0 = int(i) * t, int(j) * t
+        r1, c1 = min(r0 + t, h), min(c0 + t, w)
+        yield r0, r1, c0, c1, max(r0 - reach, 0), min(r1 + reach, h), max(c0 - reach, 0), min(c1 + reach, w)
+
+
+def _tiles_holding(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Flags of the tiles of ``EDGE_TILE_PX`` px that hold one of the pixels ``(rows, cols)``."""
+    t = EDGE_TILE_PX
+    hit = np.zeros((-(-shape[0] // t), -(-shape[1] // t)), dtype=bool)
+    hit[rows // t, cols // t] = True
+    return hit
+
+
+def _chamfer_near(img: np.ndarray, tiles: np.ndarray, limit: float) -> np.ndarray:
+    """``cv2.distanceTransform(img, cv2.DIST_L2, 3)`` (uint8, 0: the sources) exactly in the flagged
+    ``tiles`` (see :func:`_tiles_holding`) wherever it is below ``limit``, and at least ``limit`` where it is
+    not; elsewhere ``limit + 1``.
+
+    The distance is computed only in the tiles that hold those pixels, each grown by a margin: a source
+    farther than the margin lies more than ``0.955 x margin`` away (the chamfer's cheapest step), beyond
+    ``limit``; cv2 treats the outside of an array as no source, as the full-window call does at the
+    window's edge."""
+    reach = int(np.ceil(limit / 0.955)) + 1
+    out = np.full(img.shape, np.float32(max(limit, 0.0)) + np.float32(1.0), dtype=np.float32)
+    for r0, r1, c0, c1, R0, R1, C0, C1 in _tile_grid(img.shape, tiles, reach):
+        d = cv2.distanceTransform(np.ascontiguousarray(img[R0:R1, C0:C1]), cv2.DIST_L2, 3)
+        out[r0:r1, c0:c1] = d[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+    return out
+
+
 def _depth(own: np.ndarray) -> np.ndarray:
     """Each pixel's (3x3-chamfer) distance from outside ``own``, as :func:`_half_level` and
     :func:`_mask_at_level` measure their rims and band."""
-    return cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    return cv2.distanceTransform(np.pad(own.view(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
 
 
 def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float, depth: np.ndarray) -> float:
@@ -576,12 +627,12 @@ def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: fl
     near, far = (depth > 1.0) & (depth <= 2.0), (depth > 2.0) & (depth <= 3.0)
     if near.any() and far.any():
         # the grey at the edge, extrapolated from the two rims 1-2 and 2-3 px deep (mean depths ~1.5 and ~2.5)
-        inside = float(1.75 * np.mean(g[near]) - 0.75 * np.mean(g[far]))
+        inside = float(1.75 * np.mean(g[near].astype(np.float64)) - 0.75 * np.mean(g[far].astype(np.float64)))
     else:
-        inside = float(np.mean(g[own]))
-    far = cv2.dilate(own.astype(np.uint8), _disk(2)).astype(bool)
+        inside = float(np.mean(g[own].astype(np.float64)))
+    far = cv2.dilate(own.view(np.uint8), _disk(2)).view(bool)
     bg = g[~far & (g < threshold)]
-    local = float(np.median(bg)) if bg.size >= 16 else background
+    local = float(np.median(bg.astype(np.float64))) if bg.size >= 16 else background
     return 0.5 * (inside + local)
 
 
@@ -592,7 +643,7 @@ def _mask_at_level(g: np.ndarray, own: np.ndarray, level: float, threshold: floa
     band = own & ~(depth > 2)
     m = own & ~(band & (g <= level))
     if level < threshold:
-        ring = cv2.dilate(own.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~own
+        ring = cv2.dilate(own.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool) & ~own
         m |= ring & (g > level) & (g < threshold)
     return _fill_and_keep_largest(m)
 
@@ -743,6 +794,45 @@ def _split(fg: np.ndarray, min_radius: float | None, split_depth: float) -> tupl
     return labels, float(min_radius)
 
 
+#: side of the tiles (in blocks of the coarse level) in which :func:`_morph_blocks` works
+MORPH_TILE_BLOCKS = 6
+
+
+def _morph_blocks(op, img: np.ndarray, kernel: np.ndarray, blocks: np.ndarray, f: int) -> np.ndarray:
+    """``op(img, kernel)`` (``cv2.erode`` or ``cv2.dilate``, their default borders) of a full-resolution window
+    whose pixels are ``blocks`` (coarse level, bool) repeated ``f`` times along each axis and cut to
+    ``img.shape``: the same pixels, computed only in the tiles where they can differ from ``img``.
+
+    A pixel's result differs from its own value only within the kernel's reach of a pixel of the other value,
+    i.e. in blocks whose neighbourhood of ``ceil(reach / f)`` blocks is not uniform; the full-window call spent
+    most of its time in the interior of the particle (4 calls of 0.1 s on a 2400-dpi grain's window). Each
+    tile of ``MORPH_TILE_BLOCKS`` blocks is computed with a margin of the kernel's reach (cut at the window's
+    edges, where the operation's own border applies as in the full-window call)."""
+    reach = max(kernel.shape) // 2
+    nb = -(-reach // f)
+    side = 2 * nb + 1
+    b = blocks.view(np.uint8)
+    mixed = (cv2.dilate(b, np.ones((side, side), np.uint8)) != cv2.erode(b, np.ones((side, side), np.uint8)))
+    t = MORPH_TILE_BLOCKS
+    th, tw = -(-mixed.shape[0] // t), -(-mixed.shape[1] // t)
+    pad = np.zeros((th * t, tw * t), dtype=bool)
+    pad[: mixed.shape[0], : mixed.shape[1]] = mixed
+    active = pad.reshape(th, t, tw, t).any(axis=(1, 3))
+    out = img.copy()
+    h, w = img.shape
+    step = t * f
+    for i, j in zip(*np.nonzero(active), strict=True):
+        r0, c0 = i * step, j * step
+        r1, c1 = min(r0 + step, h), min(c0 + step, w)
+        if r0 >= h or c0 >= w:
+            continue
+        R0, C0 = max(r0 - reach, 0), max(c0 - reach, 0)
+        R1, C1 = min(r1 + reach, h), min(c1 + reach, w)
+        res = op(np.ascontiguousarray(img[R0:R1, C0:C1]), kernel)
+        out[r0:r1, c0:c1] = res[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+    return out
+
+
 def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
     """``near`` without the pixels that the neighbours get: a watershed of the full-resolution distance
     transform, restricted to the band between the eroded interiors (markers: their one-pixel rims), splits
@@ -750,14 +840,35 @@ def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
     k3 = np.ones((3, 3), np.uint8)
     rim_m = in_mine.view(bool) & ~cv2.erode(in_mine, k3).view(bool)
     rim_o = in_other.view(bool) & ~cv2.erode(in_other, k3).view(bool)
-    markers = np.zeros(fg.shape, dtype=np.int32)
-    markers[rim_m] = 1
-    markers[rim_o] = 2
     region = (fg & ~(in_mine | in_other).view(bool)) | rim_m | rim_o
     dist = cv2.distanceTransform(fg.view(np.uint8), cv2.DIST_L2, 5)
-    ws = watershed(-dist, markers, mask=region)
-    near &= ws == 1
+    near &= _flood(dist, rim_m, rim_o, region) == 1
     return near
+
+
+def _flood(dist: np.ndarray, first: np.ndarray, second: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """``skimage.segmentation.watershed(-dist, markers, mask=region)`` with ``markers`` 1 on ``first`` and 2 on
+    ``second`` (both inside ``region``): the same labels, pixel for pixel.
+
+    The public function converts, pads and copies every array over the whole window (float64 image, int8 mask,
+    int32 markers: 0.5 s on a 2400-dpi grain's 8 Mpx window, where the flood itself visits only the band
+    ``region``); here the padded arrays are filled only where the flood reads them (the image at the
+    region's pixels, the rest left as allocated) and handed to the same flood, ``watershed_raveled``, with
+    the same raveled marker order and 4-neighbour offsets, so its heap runs through the same sequence.
+    """
+    h, w = region.shape
+    mask = np.zeros((h + 2, w + 2), dtype=np.int8)
+    mask[1:-1, 1:-1] = region
+    image = np.empty((h + 2, w + 2), dtype=np.float64)
+    np.negative(dist, out=image[1:-1, 1:-1], where=region)
+    out = np.zeros((h + 2, w + 2), dtype=np.int32)
+    inner = out[1:-1, 1:-1]
+    np.copyto(inner, 1, where=first)
+    np.copyto(inner, 2, where=second)
+    offsets = np.array([-(w + 2), -1, 1, w + 2], dtype=np.intp)  # skimage's order for connectivity 1
+    strides = np.array([w + 2, 1], dtype=np.intp)
+    watershed_raveled(image.ravel(), np.flatnonzero(out), offsets, mask.ravel(), strides, 0.0, out.ravel(), False)
+    return inner
 
 
 def _refine(
@@ -789,10 +900,10 @@ def _refine(
     k = _disk(f + 1)
     mine = (up == 1).view(np.uint8)
     other = (up == 2).view(np.uint8)
-    in_mine = cv2.erode(mine, k)
-    in_other = cv2.erode(other, k)
-    near = cv2.dilate(mine, k).view(bool) & ~in_other.view(bool) & fg
-    if in_other.any() and (near & cv2.dilate(other, k).view(bool)).any():
+    in_mine = _morph_blocks(cv2.erode, mine, k, own, f)
+    in_other = _morph_blocks(cv2.erode, other, k, code == 2, f)
+    near = _morph_blocks(cv2.dilate, mine, k, own, f).view(bool) & ~in_other.view(bool) & fg
+    if in_other.any() and (near & _morph_blocks(cv2.dilate, other, k, code == 2, f).view(bool)).any():
         near = _split_contacts(fg, near, in_mine, in_other)
     mask = _fill_and_keep_largest(in_mine.view(bool) | near)
     return mask, grey, sm, (c0, r0)
