@@ -61,11 +61,10 @@ from skimage.measure._find_contours import (
     _assemble_contours,  # find_contours in two steps, see _subpixel_contour
 )
 from skimage.measure._find_contours_cy import _get_contour_segments
-from skimage.morphology import h_maxima
-from skimage.segmentation import watershed
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
+from tracking._morphology import h_maxima
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 
@@ -688,6 +687,15 @@ def _merge_split_particles(labels: np.ndarray, min_solidity: float, min_contact:
     return labels
 
 
+def _label_filter(op, labels: np.ndarray, size: int) -> np.ndarray:
+    """``ndi.maximum_filter(labels, size)`` (``op=cv2.dilate``) or ``ndi.minimum_filter`` (``cv2.erode``) of
+    integer labels, through OpenCV on their float32 copy (exact below 2**24; ndimage's default "reflect"
+    border adds only values already in each window, as OpenCV's default border does)."""
+    if labels.size and int(labels.max()) >= 2**24:
+        return (ndi.maximum_filter if op is cv2.dilate else ndi.minimum_filter)(labels, size)
+    return op(labels.astype(np.float32), np.ones((size, size), np.uint8)).astype(labels.dtype)
+
+
 def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> np.ndarray:
     """Re-split the pixels near contacts along the power lines of the particles' equivalent circles.
 
@@ -706,27 +714,22 @@ def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> n
     cut = np.zeros(big + 1, dtype=bool)
     cut[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = True
     cut[0] = False
-    idx = np.arange(1, n + 1)
+    rows = np.arange(labels.shape[0], dtype=np.float64)[:, None]
+    cols = np.arange(labels.shape[1], dtype=np.float64)[None, :]
     for _ in range(iterations):
-        ones = np.ones(labels.shape, dtype=np.uint8)
-        area = ndi.sum_labels(ones, labels, idx)
-        with np.errstate(
-            invalid="ignore", divide="ignore"
-        ):  # labels emptied by a merge give NaN: never chosen
-            com = np.array(ndi.center_of_mass(ones, labels, idx)).reshape(-1, 2)
-        cy, cx = com[:, 0], com[:, 1]
+        # ndi.sum_labels and ndi.center_of_mass of ones: sums of integers, exact in float64 in any order
+        flat = labels.ravel()
+        area = np.bincount(flat, minlength=n + 1)[1 : n + 1].astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):  # labels emptied by a merge give NaN: never chosen
+            cy = np.bincount(flat, weights=np.broadcast_to(rows, labels.shape).ravel(), minlength=n + 1)[1:] / area
+            cx = np.bincount(flat, weights=np.broadcast_to(cols, labels.shape).ravel(), minlength=n + 1)[1:] / area
         r2 = area / np.pi
         filled = np.where(labels == 0, big, labels)
-        contact = (labels > 0) & (ndi.maximum_filter(labels, 3) != ndi.minimum_filter(filled, 3))
-        contact &= ndi.minimum_filter(filled, 3) != big
-        contact |= (
-            (labels > 0)
-            & (ndi.maximum_filter(labels, 3) != labels)
-            & (ndi.minimum_filter(filled, 3) == labels)
-        )
-        zone = cv2.dilate(contact.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool) & (
-            labels > 0
-        )
+        hi3, lo3 = _label_filter(cv2.dilate, labels, 3), _label_filter(cv2.erode, filled, 3)
+        contact = (labels > 0) & (hi3 != lo3)
+        contact &= lo3 != big
+        contact |= (labels > 0) & (hi3 != labels) & (lo3 == labels)
+        zone = cv2.dilate(contact.view(np.uint8), np.ones((size, size), np.uint8)).view(bool) & (labels > 0)
         yy, xx = np.nonzero(zone)
         if yy.size == 0:
             return labels
@@ -738,7 +741,7 @@ def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> n
             return (xx - cx[k]) ** 2 + (yy - cy[k]) ** 2 - r2[k]
 
         best_pow = power(best)
-        for cand in (ndi.maximum_filter(labels, size)[yy, xx], ndi.minimum_filter(filled, size)[yy, xx]):
+        for cand in (_label_filter(cv2.dilate, labels, size)[yy, xx], _label_filter(cv2.erode, filled, size)[yy, xx]):
             cand = np.where((cand > 0) & (cand != big) & ~cut[cand] & ~cut[cur], cand, cur)
             pw = power(cand)
             better = pw < best_pow
@@ -781,13 +784,13 @@ def _split(fg: np.ndarray, min_radius: float | None, split_depth: float) -> tupl
     del holes
     dist = ndi.distance_transform_edt(work)
     h = max(1.0, split_depth * float(min_radius))
-    peaks = h_maxima(dist, h).astype(np.uint8)
+    peaks = h_maxima(dist, h)  # uint8, skimage's pixels (tracking._morphology)
     # maxima of one particle can come as several (diagonal or nearby) pixels: merge those closer than
     # half the smallest radius (the centres of two particles are at least twice that apart)
     peaks = cv2.dilate(peaks, _disk(max(1, int(0.25 * float(min_radius)))))
     markers, n = ndi.label(peaks > 0, structure=np.ones((3, 3)))
     logger.debug("watershed: %d markers (h = %.2f px)", n, h)
-    labels = watershed(-dist, markers, mask=work)
+    labels = np.ascontiguousarray(_flood(dist, work, markers.astype(np.int32, copy=False)))
     labels[~fg] = 0
     labels = _merge_split_particles(labels, 0.95, 0.8)
     labels = _power_split(labels)
@@ -842,19 +845,20 @@ def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
     rim_o = in_other.view(bool) & ~cv2.erode(in_other, k3).view(bool)
     region = (fg & ~(in_mine | in_other).view(bool)) | rim_m | rim_o
     dist = cv2.distanceTransform(fg.view(np.uint8), cv2.DIST_L2, 5)
-    near &= _flood(dist, rim_m, rim_o, region) == 1
+    near &= _flood(dist, region, ((1, rim_m), (2, rim_o))) == 1
     return near
 
 
-def _flood(dist: np.ndarray, first: np.ndarray, second: np.ndarray, region: np.ndarray) -> np.ndarray:
-    """``skimage.segmentation.watershed(-dist, markers, mask=region)`` with ``markers`` 1 on ``first`` and 2 on
-    ``second`` (both inside ``region``): the same labels, pixel for pixel.
+def _flood(dist: np.ndarray, region: np.ndarray, seeds) -> np.ndarray:
+    """``skimage.segmentation.watershed(-dist, markers, mask=region)`` (connectivity 1): the same labels,
+    pixel for pixel. ``seeds``: the int32 markers, or pairs ``(label, where)`` that paint them.
 
     The public function converts, pads and copies every array over the whole window (float64 image, int8 mask,
     int32 markers: 0.5 s on a 2400-dpi grain's 8 Mpx window, where the flood itself visits only the band
     ``region``); here the padded arrays are filled only where the flood reads them (the image at the
-    region's pixels, the rest left as allocated) and handed to the same flood, ``watershed_raveled``, with
-    the same raveled marker order and 4-neighbour offsets, so its heap runs through the same sequence.
+    region's pixels, the rest left as allocated; the markers inside the region, as its ``markers * mask``)
+    and handed to the same flood, ``watershed_raveled``, with the same raveled marker order and 4-neighbour
+    offsets, so its heap runs through the same sequence.
     """
     h, w = region.shape
     mask = np.zeros((h + 2, w + 2), dtype=np.int8)
@@ -863,8 +867,11 @@ def _flood(dist: np.ndarray, first: np.ndarray, second: np.ndarray, region: np.n
     np.negative(dist, out=image[1:-1, 1:-1], where=region)
     out = np.zeros((h + 2, w + 2), dtype=np.int32)
     inner = out[1:-1, 1:-1]
-    np.copyto(inner, 1, where=first)
-    np.copyto(inner, 2, where=second)
+    if isinstance(seeds, np.ndarray):
+        np.copyto(inner, seeds, where=region)
+    else:
+        for label, where in seeds:
+            np.copyto(inner, label, where=where & region)
     offsets = np.array([-(w + 2), -1, 1, w + 2], dtype=np.intp)  # skimage's order for connectivity 1
     strides = np.array([w + 2, 1], dtype=np.intp)
     watershed_raveled(image.ravel(), np.flatnonzero(out), offsets, mask.ravel(), strides, 0.0, out.ravel(), False)
