@@ -3,7 +3,7 @@ segmentation through them is the one through those functions, bit for bit.
 
 Each primitive is compared with its public counterpart on random inputs with ties and plateaus (skimage's
 watershed, h-maxima and grey reconstruction, OpenCV's whole-window erosion/dilation and distance transform,
-ndimage's rank filters, find_contours); the last test segments a rendered scene at the block level 1/3 once
+ndimage's rank filters, find_contours, the exact distance transform's threshold); one test segments a rendered scene at the block level 1/3 once
 with the primitives and once with the counterparts patched in, and asks for the same table."""
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from skimage.segmentation import watershed
 
 import tracking.segment  # noqa: F401  (the module, not the function the package exports)
 from synthetic.scene import make_scene
-from tracking._morphology import h_maxima, reconstruct_by_dilation
+from tracking._morphology import deeper_than, h_maxima, reconstruct_by_dilation
 
 seg = sys.modules["tracking.segment"]
 
@@ -133,9 +133,23 @@ def test_segmentation_through_the_fast_primitives_is_the_public_functions_one(mo
     monkeypatch.setattr(seg, "_label_filter",
                         lambda op, lab, size: (ndi.maximum_filter if op is cv2.dilate else ndi.minimum_filter)(lab, size))
     monkeypatch.setattr(seg, "_chamfer_near", lambda img, tiles, limit: cv2.distanceTransform(img, cv2.DIST_L2, 3))
+    monkeypatch.setattr(seg, "deeper_than", lambda m, r: cv2.distanceTransform(
+        np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > r)
     slow = seg.segment(frame, coarse_factor=3, threads=1)
     assert len(fast) == len(slow) == scene.n_particles
     for a, b in zip(fast, slow, strict=True):
         assert a.bbox == b.bbox and a.kind == b.kind and a.area == b.area and a.grey_mean == b.grey_mean
         assert np.array_equal(a.centroid, b.centroid) and np.array_equal(a.mask_bits, b.mask_bits)
         assert np.array_equal(a.contour, b.contour)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_deeper_than_is_the_exact_distance_transform_threshold(seed):
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 140)), int(rng.integers(1, 140)))
+    m = ndi.gaussian_filter(rng.random(shape), 1 + 3 * rng.random()) > 0.4 + 0.2 * rng.random()
+    dist = cv2.distanceTransform(np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    for r in (0, 1, 3, 7, 30):
+        assert np.array_equal(deeper_than(m, r), dist > r)
+    with pytest.raises(ValueError, match="radius"):
+        deeper_than(m, 1.5)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["h_maxima", "reconstruct_by_dilation"]
+__all__ = ["deeper_than", "h_maxima", "reconstruct_by_dilation"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -126,3 +126,78 @@ def h_maxima(image: np.ndarray, h: float) -> np.ndarray:
     shifted = image - h - resolution
     rec = reconstruct_by_dilation(shifted, image)
     return (image - rec >= h).astype(np.uint8)
+
+
+@numba.njit(cache=True, nogil=True)
+def _deeper_than(m: np.ndarray, r: int) -> np.ndarray:  # pragma: no cover - compiled
+    h, w = m.shape
+    big = h + w + 2
+    # vertical distance of each pixel to the nearest pixel outside m in its column (rows -1 and h: outside)
+    vd = np.empty((h, w), dtype=np.int32)
+    for j in range(w):
+        vd[0, j] = 1 if m[0, j] else 0
+    for i in range(1, h):
+        for j in range(w):
+            vd[i, j] = vd[i - 1, j] + 1 if m[i, j] else 0
+    for j in range(w):
+        if vd[h - 1, j] > 1:
+            vd[h - 1, j] = 1
+    for i in range(h - 2, -1, -1):
+        for j in range(w):
+            up = vd[i + 1, j] + 1
+            if up < vd[i, j]:
+                vd[i, j] = up
+    # a pixel at vertical distance v <= r in column l covers the columns l - s .. l + s of its row, s the
+    # largest integer with s^2 + v^2 <= r^2: the pixels within r of it; columns -1 and w are outside
+    span = np.empty(r + 1, dtype=np.int64)
+    for v in range(r + 1):
+        s = int(np.sqrt(float(r * r - v * v)))
+        while s * s > r * r - v * v:
+            s -= 1
+        while (s + 1) * (s + 1) <= r * r - v * v:
+            s += 1
+        span[v] = s
+    out = np.empty((h, w), dtype=np.bool_)
+    cover = np.zeros(w + 1, dtype=np.int32)
+    for i in range(h):
+        cover[:] = 0
+        for col in range(-1, w + 1):
+            v = 0 if col < 0 or col >= w else vd[i, col]
+            if v > r or v >= big:
+                continue
+            s = span[v]
+            a = max(col - s, 0)
+            b = min(col + s, w - 1)
+            if a <= b:
+                cover[a] += 1
+                cover[b + 1] -= 1
+        run = 0
+        for j in range(w):
+            run += cover[j]
+            out[i, j] = run == 0
+    return out
+
+
+def deeper_than(mask: np.ndarray, radius: int) -> np.ndarray:
+    """Pixels of ``mask`` farther than ``radius`` px (Euclidean) from every pixel outside it, the outside of
+    the array included: ``cv2.distanceTransform(np.pad(mask, 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    > radius``, in integers (no pixel lies within ``radius`` of it along a column distance ``v`` and a row
+    distance ``s`` with ``s^2 + v^2 <= radius^2``): three passes over the array, where the exact transform
+    computes every distance.
+
+    Parameters
+    ----------
+    mask : ndarray of shape (M, N), bool
+    radius : int
+        >= 0.
+
+    Returns
+    -------
+    ndarray of shape (M, N), bool
+    """
+    mask = np.ascontiguousarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask of shape {mask.shape}: must be 2-D")
+    if int(radius) != radius or radius < 0:
+        raise ValueError(f"radius={radius!r}: must be an integer >= 0")
+    return _deeper_than(mask, int(radius))

@@ -64,7 +64,7 @@ from skimage.measure._find_contours_cy import _get_contour_segments
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
-from tracking._morphology import h_maxima
+from tracking._morphology import deeper_than, h_maxima
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 
@@ -520,8 +520,8 @@ def _make_particle(
     radius = float(np.sqrt(area / np.pi))
     er = max(1, int(round(0.1 * radius)))
     # erosion by a disk of er px as a distance threshold: O(pixels) whatever er (cv2.erode with a 285 px
-    # disk on a 2400-dpi grain took 0.6 s a particle)
-    inner = cv2.distanceTransform(np.pad(m.view(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > er
+    # disk on a 2400-dpi grain took 0.6 s a particle; the exact distance transform 0.15 s, deeper_than 0.03 s)
+    inner = deeper_than(m, er)
     if not inner.any():
         inner = m
     mean, std = _grey_stats(grey[a0:a1, b0:b1], inner)
@@ -865,11 +865,13 @@ def _flood(dist: np.ndarray, region: np.ndarray, seeds) -> np.ndarray:
     mask[1:-1, 1:-1] = region
     image = np.empty((h + 2, w + 2), dtype=np.float64)
     np.negative(dist, out=image[1:-1, 1:-1], where=region)
-    out = np.zeros((h + 2, w + 2), dtype=np.int32)
-    inner = out[1:-1, 1:-1]
     if isinstance(seeds, np.ndarray):
+        out = np.zeros((h + 2, w + 2), dtype=np.int32)
+        inner = out[1:-1, 1:-1]
         np.copyto(inner, seeds, where=region)
-    else:
+    else:  # a few labels: uint8 output (the flood copies labels, any integer type)
+        out = np.zeros((h + 2, w + 2), dtype=np.uint8 if max(lab for lab, _ in seeds) < 256 else np.int32)
+        inner = out[1:-1, 1:-1]
         for label, where in seeds:
             np.copyto(inner, label, where=where & region)
     offsets = np.array([-(w + 2), -1, 1, w + 2], dtype=np.intp)  # skimage's order for connectivity 1
