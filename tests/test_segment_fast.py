@@ -90,7 +90,7 @@ def test_clearance_distance_is_exact_below_its_limit(seed):
     full = cv2.distanceTransform(img, cv2.DIST_L2, 3)
     rows, cols = rng.integers(0, shape[0], 500), rng.integers(0, shape[1], 500)
     for limit in (seg.BRIDGE_CLEARANCE_PX, 1.2, 6.0):
-        got = seg._chamfer_near(img, seg._tiles_holding(shape, rows, cols), limit)[rows, cols]
+        got = seg._chamfer_at(img, rows, cols, limit)
         ref = full[rows, cols]
         assert np.array_equal(got[ref < limit], ref[ref < limit]) and (got[ref >= limit] >= limit).all()
 
@@ -132,7 +132,7 @@ def test_segmentation_through_the_fast_primitives_is_the_public_functions_one(mo
     monkeypatch.setattr(seg, "h_maxima", skm.h_maxima)
     monkeypatch.setattr(seg, "_label_filter",
                         lambda op, lab, size: (ndi.maximum_filter if op is cv2.dilate else ndi.minimum_filter)(lab, size))
-    monkeypatch.setattr(seg, "_chamfer_near", lambda img, tiles, limit: cv2.distanceTransform(img, cv2.DIST_L2, 3))
+    monkeypatch.setattr(seg, "_chamfer_at", lambda img, r, c, limit: cv2.distanceTransform(img, cv2.DIST_L2, 3)[r, c])
     monkeypatch.setattr(seg, "deeper_than", lambda m, r: cv2.distanceTransform(
         np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > r)
     slow = seg.segment(frame, coarse_factor=3, threads=1)

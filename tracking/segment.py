@@ -349,9 +349,9 @@ def _subpixel_contour(
         r1, c1 = np.ceil(c[:, 0]).astype(int), np.ceil(c[:, 1]).astype(int)
         hidden = other[r0, c0] | other[r1, c1]
         # visible vertices this close to another particle's pixels are brightened by its anti-aliased edge
-        tiles = _tiles_holding(other.shape, np.concatenate([r0, r1]), np.concatenate([c0, c1]))
-        near = _chamfer_near((~other).view(np.uint8), tiles, BRIDGE_CLEARANCE_PX)
-        close = (near[r0, c0] < BRIDGE_CLEARANCE_PX) | (near[r1, c1] < BRIDGE_CLEARANCE_PX)
+        near = _chamfer_at((~other).view(np.uint8), np.concatenate([r0, r1]), np.concatenate([c0, c1]),
+                           BRIDGE_CLEARANCE_PX).reshape(2, -1)
+        close = (near[0] < BRIDGE_CLEARANCE_PX) | (near[1] < BRIDGE_CLEARANCE_PX)
         if np.allclose(c[0], c[-1]):
             c, hidden, close = c[:-1], hidden[:-1], close[:-1]
         c = _bridge_contacts(c, hidden | close)
@@ -567,40 +567,30 @@ CONTOUR_MARGIN = 2
 EDGE_TILE_PX = 64
 
 
-def _tile_grid(shape: tuple[int, int], hit: np.ndarray, reach: int) -> Iterator[tuple[int, ...]]:
-    """The tiles of ``EDGE_TILE_PX`` px over an array of ``shape`` flagged in ``hit`` (one flag a tile), each as
-    ``(r0, r1, c0, c1, R0, R1, C0, C1)``: the tile, and the tile grown by ``reach`` px (cut at the array's
-    edges)."""
-    t = EDGE_TILE_PX
-    h, w = shape
-    for i, j in zip(*np.nonzero(hit), strict=True):
-        r0, c0 = int(i) * t, int(j) * t
-        r1, c1 = min(r0 + t, h), min(c0 + t, w)
-        yield r0, r1, c0, c1, max(r0 - reach, 0), min(r1 + reach, h), max(c0 - reach, 0), min(c1 + reach, w)
+def _chamfer_at(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, limit: float) -> np.ndarray:
+    """``cv2.distanceTransform(img, cv2.DIST_L2, 3)[rows, cols]`` (uint8 ``img``, 0: the sources) wherever it
+    is below ``limit``; at least ``limit`` where it is not.
 
-
-def _tiles_holding(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Flags of the tiles of ``EDGE_TILE_PX`` px that hold one of the pixels ``(rows, cols)``."""
-    t = EDGE_TILE_PX
-    hit = np.zeros((-(-shape[0] // t), -(-shape[1] // t)), dtype=bool)
-    hit[rows // t, cols // t] = True
-    return hit
-
-
-def _chamfer_near(img: np.ndarray, tiles: np.ndarray, limit: float) -> np.ndarray:
-    """``cv2.distanceTransform(img, cv2.DIST_L2, 3)`` (uint8, 0: the sources) exactly in the flagged
-    ``tiles`` (see :func:`_tiles_holding`) wherever it is below ``limit``, and at least ``limit`` where it is
-    not; elsewhere ``limit + 1``.
-
-    The distance is computed only in the tiles that hold those pixels, each grown by a margin: a source
-    farther than the margin lies more than ``0.955 x margin`` away (the chamfer's cheapest step), beyond
-    ``limit``; cv2 treats the outside of an array as no source, as the full-window call does at the
+    The distance is computed only in the tiles of ``EDGE_TILE_PX`` px that hold those pixels, each grown by a
+    margin: a source beyond the margin lies more than ``0.955 x margin`` away (the chamfer's cheapest step),
+    beyond ``limit``; cv2 treats the outside of an array as no source, as the full-window call does at the
     window's edge."""
+    t = EDGE_TILE_PX
+    h, w = img.shape
     reach = int(np.ceil(limit / 0.955)) + 1
-    out = np.full(img.shape, np.float32(max(limit, 0.0)) + np.float32(1.0), dtype=np.float32)
-    for r0, r1, c0, c1, R0, R1, C0, C1 in _tile_grid(img.shape, tiles, reach):
+    rows, cols = np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)
+    out = np.empty(rows.shape, dtype=np.float32)
+    key = (rows // t) * (-(-w // t)) + cols // t
+    order = np.argsort(key, kind="stable")
+    bounds = np.flatnonzero(np.diff(key[order])) + 1
+    for run in np.split(order, bounds):
+        if run.size == 0:
+            continue
+        r0, c0 = (rows[run[0]] // t) * t, (cols[run[0]] // t) * t
+        R0, C0 = max(r0 - reach, 0), max(c0 - reach, 0)
+        R1, C1 = min(r0 + t + reach, h), min(c0 + t + reach, w)
         d = cv2.distanceTransform(np.ascontiguousarray(img[R0:R1, C0:C1]), cv2.DIST_L2, 3)
-        out[r0:r1, c0:c1] = d[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+        out[run] = d[rows[run] - R0, cols[run] - C0]
     return out
 
 
