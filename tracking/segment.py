@@ -463,6 +463,8 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
     for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
         open_[edge] = True
     open_[0] = True  # label 0: the mask itself
+    if open_.all():  # no hole: nothing to gather
+        return mask.copy()
     return ~open_[lab] | mask
 
 
