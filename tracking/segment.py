@@ -15,7 +15,8 @@ Pipeline (scikit-image / SciPy / OpenCV for every step):
 4. **Split.** Touching particles are split by a marker watershed (``skimage.segmentation.watershed``) of the
    negative Euclidean distance transform; markers are its h-maxima (``skimage.morphology.h_maxima``, h =
    ``split_depth * min_radius``), so a neck between two particles splits them while boundary roughness
-   does not. Two adjacent regions that share a boundary of at least 0.8 x the smaller one's radius and
+   does not (both computed through faster routes that return skimage's pixels: :mod:`tracking._morphology`
+   and :func:`_flood`). Two adjacent regions that share a boundary of at least 0.8 x the smaller one's radius and
    whose union has a solidity of at least 0.95 are one particle cut by a large dark patch: merged.
 5. **Contacts** (at the working level): pixels within 3 px of a boundary between two particles go to the
    one with the smaller power distance ``|x - c|^2 - r^2`` to its equivalent circle (for touching disks:
