@@ -15,7 +15,8 @@ Pipeline (scikit-image / SciPy / OpenCV for every step):
 4. **Split.** Touching particles are split by a marker watershed (``skimage.segmentation.watershed``) of the
    negative Euclidean distance transform; markers are its h-maxima (``skimage.morphology.h_maxima``, h =
    ``split_depth * min_radius``), so a neck between two particles splits them while boundary roughness
-   does not. Two adjacent regions that share a boundary of at least 0.8 x the smaller one's radius and
+   does not (both computed through faster routes that return skimage's pixels: :mod:`tracking._morphology`
+   and :func:`_flood`). Two adjacent regions that share a boundary of at least 0.8 x the smaller one's radius and
    whose union has a solidity of at least 0.95 are one particle cut by a large dark patch: merged.
 5. **Contacts** (at the working level): pixels within 3 px of a boundary between two particles go to the
    one with the smaller power distance ``|x - c|^2 - r^2`` to its equivalent circle (for touching disks:
@@ -56,11 +57,15 @@ import cv2
 import numpy as np
 from scipy import ndimage as ndi
 from skimage.filters import threshold_otsu
-from skimage.measure import find_contours, regionprops
-from skimage.morphology import h_maxima
-from skimage.segmentation import watershed
+from skimage.measure import regionprops
+from skimage.measure._find_contours import (
+    _assemble_contours,  # find_contours in two steps, see _subpixel_contour
+)
+from skimage.measure._find_contours_cy import _get_contour_segments
+from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
+from tracking._morphology import deeper_than, h_maxima
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 
@@ -327,15 +332,15 @@ def _subpixel_contour(
     outside (elsewhere every corner is clamped to one side of ``level``): only those pixels are converted."""
     eps = 1e-3
     m = np.ascontiguousarray(mask, dtype=bool)
-    g = np.full((m.shape[0] + 2, m.shape[1] + 2), level - eps)  # the padding: outside
+    mp = np.pad(m, 1)
+    g = np.where(mp, level + eps, level - eps)  # float64; the padding: outside
     inner = g[1:-1, 1:-1]
-    inner[m] = level + eps
-    mp = np.pad(m, 1).view(np.uint8)
     k3 = np.ones((3, 3), np.uint8)
-    edge = (cv2.dilate(mp, k3) != cv2.erode(mp, k3))[1:-1, 1:-1].nonzero()
+    edge = (cv2.dilate(mp.view(np.uint8), k3) != cv2.erode(mp.view(np.uint8), k3))[1:-1, 1:-1].nonzero()
     v = np.asarray(grey[edge], dtype=np.float32)  # the float32 grey the contour has always been drawn on
     inner[edge] = np.where(m[edge], np.maximum(v, level + eps), np.minimum(v, level - eps))
-    contours = find_contours(g, level)
+    # skimage.measure.find_contours(g, level) without its float64 copy of the window
+    contours = _assemble_contours(_get_contour_segments(g, float(level), False, None))
     if not contours:
         return np.empty((0, 2))
     c = max(contours, key=len)
@@ -345,8 +350,9 @@ def _subpixel_contour(
         r1, c1 = np.ceil(c[:, 0]).astype(int), np.ceil(c[:, 1]).astype(int)
         hidden = other[r0, c0] | other[r1, c1]
         # visible vertices this close to another particle's pixels are brightened by its anti-aliased edge
-        near = cv2.distanceTransform((~other).astype(np.uint8), cv2.DIST_L2, 3)
-        close = (near[r0, c0] < BRIDGE_CLEARANCE_PX) | (near[r1, c1] < BRIDGE_CLEARANCE_PX)
+        near = _chamfer_at((~other).view(np.uint8), np.concatenate([r0, r1]), np.concatenate([c0, c1]),
+                           BRIDGE_CLEARANCE_PX).reshape(2, -1)
+        close = (near[0] < BRIDGE_CLEARANCE_PX) | (near[1] < BRIDGE_CLEARANCE_PX)
         if np.allclose(c[0], c[-1]):
             c, hidden, close = c[:-1], hidden[:-1], close[:-1]
         c = _bridge_contacts(c, hidden | close)
@@ -458,6 +464,8 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
     for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
         open_[edge] = True
     open_[0] = True  # label 0: the mask itself
+    if open_.all():  # no hole: nothing to gather
+        return mask.copy()
     return ~open_[lab] | mask
 
 
@@ -515,8 +523,8 @@ def _make_particle(
     radius = float(np.sqrt(area / np.pi))
     er = max(1, int(round(0.1 * radius)))
     # erosion by a disk of er px as a distance threshold: O(pixels) whatever er (cv2.erode with a 285 px
-    # disk on a 2400-dpi grain took 0.6 s a particle)
-    inner = cv2.distanceTransform(np.pad(m.view(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > er
+    # disk on a 2400-dpi grain took 0.6 s a particle; the exact distance transform 0.15 s, deeper_than 0.03 s)
+    inner = deeper_than(m, er)
     if not inner.any():
         inner = m
     mean, std = _grey_stats(grey[a0:a1, b0:b1], inner)
@@ -527,7 +535,11 @@ def _make_particle(
         # below the threshold moves the edge outwards
         p0, p1 = max(a0 - CONTOUR_MARGIN, 0), min(a1 + CONTOUR_MARGIN, mask.shape[0])
         q0, q1 = max(b0 - CONTOUR_MARGIN, 0), min(b1 + CONTOUR_MARGIN, mask.shape[1])
-        g = sign * smooth_grey[p0:p1, q0:q1].astype(np.float64)
+        # float32 holds the grey (uint8/uint16 or the float32 smoothed window) exactly, and half the bytes of
+        # float64: the means and the median below are taken over float64 copies of the pixels they gather
+        g = smooth_grey[p0:p1, q0:q1].astype(np.float32)
+        if sign < 0:
+            np.negative(g, out=g)
         own = mask[p0:p1, q0:q1]
         depth = _depth(own)
         level = _half_level(g, own, sign * threshold, sign * background, depth)
@@ -554,10 +566,41 @@ def _make_particle(
 CONTOUR_MARGIN = 2
 
 
+#: side of the square tiles in which the distances that matter only near an edge are computed, px
+EDGE_TILE_PX = 64
+
+
+def _chamfer_at(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, limit: float) -> np.ndarray:
+    """``cv2.distanceTransform(img, cv2.DIST_L2, 3)[rows, cols]`` (uint8 ``img``, 0: the sources) wherever it
+    is below ``limit``; at least ``limit`` where it is not.
+
+    The distance is computed only in the tiles of ``EDGE_TILE_PX`` px that hold those pixels, each grown by a
+    margin: a source beyond the margin lies more than ``0.955 x margin`` away (the chamfer's cheapest step),
+    beyond ``limit``; cv2 treats the outside of an array as no source, as the full-window call does at the
+    window's edge."""
+    t = EDGE_TILE_PX
+    h, w = img.shape
+    reach = int(np.ceil(limit / 0.955)) + 1
+    rows, cols = np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)
+    out = np.empty(rows.shape, dtype=np.float32)
+    key = (rows // t) * (-(-w // t)) + cols // t
+    order = np.argsort(key, kind="stable")
+    bounds = np.flatnonzero(np.diff(key[order])) + 1
+    for run in np.split(order, bounds):
+        if run.size == 0:
+            continue
+        r0, c0 = (rows[run[0]] // t) * t, (cols[run[0]] // t) * t
+        R0, C0 = max(r0 - reach, 0), max(c0 - reach, 0)
+        R1, C1 = min(r0 + t + reach, h), min(c0 + t + reach, w)
+        d = cv2.distanceTransform(np.ascontiguousarray(img[R0:R1, C0:C1]), cv2.DIST_L2, 3)
+        out[run] = d[rows[run] - R0, cols[run] - C0]
+    return out
+
+
 def _depth(own: np.ndarray) -> np.ndarray:
     """Each pixel's (3x3-chamfer) distance from outside ``own``, as :func:`_half_level` and
     :func:`_mask_at_level` measure their rims and band."""
-    return cv2.distanceTransform(np.pad(own.astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    return cv2.distanceTransform(np.pad(own.view(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
 
 
 def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float, depth: np.ndarray) -> float:
@@ -576,12 +619,12 @@ def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: fl
     near, far = (depth > 1.0) & (depth <= 2.0), (depth > 2.0) & (depth <= 3.0)
     if near.any() and far.any():
         # the grey at the edge, extrapolated from the two rims 1-2 and 2-3 px deep (mean depths ~1.5 and ~2.5)
-        inside = float(1.75 * np.mean(g[near]) - 0.75 * np.mean(g[far]))
+        inside = float(1.75 * np.mean(g[near].astype(np.float64)) - 0.75 * np.mean(g[far].astype(np.float64)))
     else:
-        inside = float(np.mean(g[own]))
-    far = cv2.dilate(own.astype(np.uint8), _disk(2)).astype(bool)
+        inside = float(np.mean(g[own].astype(np.float64)))
+    far = cv2.dilate(own.view(np.uint8), _disk(2)).view(bool)
     bg = g[~far & (g < threshold)]
-    local = float(np.median(bg)) if bg.size >= 16 else background
+    local = float(np.median(bg.astype(np.float64))) if bg.size >= 16 else background
     return 0.5 * (inside + local)
 
 
@@ -592,7 +635,7 @@ def _mask_at_level(g: np.ndarray, own: np.ndarray, level: float, threshold: floa
     band = own & ~(depth > 2)
     m = own & ~(band & (g <= level))
     if level < threshold:
-        ring = cv2.dilate(own.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & ~own
+        ring = cv2.dilate(own.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool) & ~own
         m |= ring & (g > level) & (g < threshold)
     return _fill_and_keep_largest(m)
 
@@ -637,6 +680,15 @@ def _merge_split_particles(labels: np.ndarray, min_solidity: float, min_contact:
     return labels
 
 
+def _label_filter(op, labels: np.ndarray, size: int) -> np.ndarray:
+    """``ndi.maximum_filter(labels, size)`` (``op=cv2.dilate``) or ``ndi.minimum_filter`` (``cv2.erode``) of
+    integer labels, through OpenCV on their float32 copy (exact below 2**24; ndimage's default "reflect"
+    border adds only values already in each window, as OpenCV's default border does)."""
+    if labels.size and int(labels.max()) >= 2**24:
+        return (ndi.maximum_filter if op is cv2.dilate else ndi.minimum_filter)(labels, size)
+    return op(labels.astype(np.float32), np.ones((size, size), np.uint8)).astype(labels.dtype)
+
+
 def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> np.ndarray:
     """Re-split the pixels near contacts along the power lines of the particles' equivalent circles.
 
@@ -655,27 +707,22 @@ def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> n
     cut = np.zeros(big + 1, dtype=bool)
     cut[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = True
     cut[0] = False
-    idx = np.arange(1, n + 1)
+    rows = np.arange(labels.shape[0], dtype=np.float64)[:, None]
+    cols = np.arange(labels.shape[1], dtype=np.float64)[None, :]
     for _ in range(iterations):
-        ones = np.ones(labels.shape, dtype=np.uint8)
-        area = ndi.sum_labels(ones, labels, idx)
-        with np.errstate(
-            invalid="ignore", divide="ignore"
-        ):  # labels emptied by a merge give NaN: never chosen
-            com = np.array(ndi.center_of_mass(ones, labels, idx)).reshape(-1, 2)
-        cy, cx = com[:, 0], com[:, 1]
+        # ndi.sum_labels and ndi.center_of_mass of ones: sums of integers, exact in float64 in any order
+        flat = labels.ravel()
+        area = np.bincount(flat, minlength=n + 1)[1 : n + 1].astype(np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):  # labels emptied by a merge give NaN: never chosen
+            cy = np.bincount(flat, weights=np.broadcast_to(rows, labels.shape).ravel(), minlength=n + 1)[1:] / area
+            cx = np.bincount(flat, weights=np.broadcast_to(cols, labels.shape).ravel(), minlength=n + 1)[1:] / area
         r2 = area / np.pi
         filled = np.where(labels == 0, big, labels)
-        contact = (labels > 0) & (ndi.maximum_filter(labels, 3) != ndi.minimum_filter(filled, 3))
-        contact &= ndi.minimum_filter(filled, 3) != big
-        contact |= (
-            (labels > 0)
-            & (ndi.maximum_filter(labels, 3) != labels)
-            & (ndi.minimum_filter(filled, 3) == labels)
-        )
-        zone = cv2.dilate(contact.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool) & (
-            labels > 0
-        )
+        hi3, lo3 = _label_filter(cv2.dilate, labels, 3), _label_filter(cv2.erode, filled, 3)
+        contact = (labels > 0) & (hi3 != lo3)
+        contact &= lo3 != big
+        contact |= (labels > 0) & (hi3 != labels) & (lo3 == labels)
+        zone = cv2.dilate(contact.view(np.uint8), np.ones((size, size), np.uint8)).view(bool) & (labels > 0)
         yy, xx = np.nonzero(zone)
         if yy.size == 0:
             return labels
@@ -687,7 +734,7 @@ def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> n
             return (xx - cx[k]) ** 2 + (yy - cy[k]) ** 2 - r2[k]
 
         best_pow = power(best)
-        for cand in (ndi.maximum_filter(labels, size)[yy, xx], ndi.minimum_filter(filled, size)[yy, xx]):
+        for cand in (_label_filter(cv2.dilate, labels, size)[yy, xx], _label_filter(cv2.erode, filled, size)[yy, xx]):
             cand = np.where((cand > 0) & (cand != big) & ~cut[cand] & ~cut[cur], cand, cur)
             pw = power(cand)
             better = pw < best_pow
@@ -730,17 +777,56 @@ def _split(fg: np.ndarray, min_radius: float | None, split_depth: float) -> tupl
     del holes
     dist = ndi.distance_transform_edt(work)
     h = max(1.0, split_depth * float(min_radius))
-    peaks = h_maxima(dist, h).astype(np.uint8)
+    peaks = h_maxima(dist, h)  # uint8, skimage's pixels (tracking._morphology)
     # maxima of one particle can come as several (diagonal or nearby) pixels: merge those closer than
     # half the smallest radius (the centres of two particles are at least twice that apart)
     peaks = cv2.dilate(peaks, _disk(max(1, int(0.25 * float(min_radius)))))
     markers, n = ndi.label(peaks > 0, structure=np.ones((3, 3)))
     logger.debug("watershed: %d markers (h = %.2f px)", n, h)
-    labels = watershed(-dist, markers, mask=work)
+    labels = np.ascontiguousarray(_flood(dist, work, markers.astype(np.int32, copy=False)))
     labels[~fg] = 0
     labels = _merge_split_particles(labels, 0.95, 0.8)
     labels = _power_split(labels)
     return labels, float(min_radius)
+
+
+#: side of the tiles (in blocks of the coarse level) in which :func:`_morph_blocks` works
+MORPH_TILE_BLOCKS = 6
+
+
+def _morph_blocks(op, img: np.ndarray, kernel: np.ndarray, blocks: np.ndarray, f: int) -> np.ndarray:
+    """``op(img, kernel)`` (``cv2.erode`` or ``cv2.dilate``, their default borders) of a full-resolution window
+    whose pixels are ``blocks`` (coarse level, bool) repeated ``f`` times along each axis and cut to
+    ``img.shape``: the same pixels, computed only in the tiles where they can differ from ``img``.
+
+    A pixel's result differs from its own value only within the kernel's reach of a pixel of the other value,
+    i.e. in blocks whose neighbourhood of ``ceil(reach / f)`` blocks is not uniform; the full-window call spent
+    most of its time in the interior of the particle (4 calls of 0.1 s on a 2400-dpi grain's window). Each
+    tile of ``MORPH_TILE_BLOCKS`` blocks is computed with a margin of the kernel's reach (cut at the window's
+    edges, where the operation's own border applies as in the full-window call)."""
+    reach = max(kernel.shape) // 2
+    nb = -(-reach // f)
+    side = 2 * nb + 1
+    b = blocks.view(np.uint8)
+    mixed = (cv2.dilate(b, np.ones((side, side), np.uint8)) != cv2.erode(b, np.ones((side, side), np.uint8)))
+    t = MORPH_TILE_BLOCKS
+    th, tw = -(-mixed.shape[0] // t), -(-mixed.shape[1] // t)
+    pad = np.zeros((th * t, tw * t), dtype=bool)
+    pad[: mixed.shape[0], : mixed.shape[1]] = mixed
+    active = pad.reshape(th, t, tw, t).any(axis=(1, 3))
+    out = img.copy()
+    h, w = img.shape
+    step = t * f
+    for i, j in zip(*np.nonzero(active), strict=True):
+        r0, c0 = i * step, j * step
+        r1, c1 = min(r0 + step, h), min(c0 + step, w)
+        if r0 >= h or c0 >= w:
+            continue
+        R0, C0 = max(r0 - reach, 0), max(c0 - reach, 0)
+        R1, C1 = min(r1 + reach, h), min(c1 + reach, w)
+        res = op(np.ascontiguousarray(img[R0:R1, C0:C1]), kernel)
+        out[r0:r1, c0:c1] = res[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+    return out
 
 
 def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
@@ -750,14 +836,41 @@ def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
     k3 = np.ones((3, 3), np.uint8)
     rim_m = in_mine.view(bool) & ~cv2.erode(in_mine, k3).view(bool)
     rim_o = in_other.view(bool) & ~cv2.erode(in_other, k3).view(bool)
-    markers = np.zeros(fg.shape, dtype=np.int32)
-    markers[rim_m] = 1
-    markers[rim_o] = 2
     region = (fg & ~(in_mine | in_other).view(bool)) | rim_m | rim_o
     dist = cv2.distanceTransform(fg.view(np.uint8), cv2.DIST_L2, 5)
-    ws = watershed(-dist, markers, mask=region)
-    near &= ws == 1
+    near &= _flood(dist, region, ((1, rim_m), (2, rim_o))) == 1
     return near
+
+
+def _flood(dist: np.ndarray, region: np.ndarray, seeds) -> np.ndarray:
+    """``skimage.segmentation.watershed(-dist, markers, mask=region)`` (connectivity 1): the same labels,
+    pixel for pixel. ``seeds``: the int32 markers, or pairs ``(label, where)`` that paint them.
+
+    The public function converts, pads and copies every array over the whole window (float64 image, int8 mask,
+    int32 markers: 0.5 s on a 2400-dpi grain's 8 Mpx window, where the flood itself visits only the band
+    ``region``); here the padded arrays are filled only where the flood reads them (the image at the
+    region's pixels, the rest left as allocated; the markers inside the region, as its ``markers * mask``)
+    and handed to the same flood, ``watershed_raveled``, with the same raveled marker order and 4-neighbour
+    offsets, so its heap runs through the same sequence.
+    """
+    h, w = region.shape
+    mask = np.zeros((h + 2, w + 2), dtype=np.int8)
+    mask[1:-1, 1:-1] = region
+    image = np.empty((h + 2, w + 2), dtype=np.float64)
+    np.negative(dist, out=image[1:-1, 1:-1], where=region)
+    if isinstance(seeds, np.ndarray):
+        out = np.zeros((h + 2, w + 2), dtype=np.int32)
+        inner = out[1:-1, 1:-1]
+        np.copyto(inner, seeds, where=region)
+    else:  # a few labels: uint8 output (the flood copies labels, any integer type)
+        out = np.zeros((h + 2, w + 2), dtype=np.uint8 if max(lab for lab, _ in seeds) < 256 else np.int32)
+        inner = out[1:-1, 1:-1]
+        for label, where in seeds:
+            np.copyto(inner, label, where=where & region)
+    offsets = np.array([-(w + 2), -1, 1, w + 2], dtype=np.intp)  # skimage's order for connectivity 1
+    strides = np.array([w + 2, 1], dtype=np.intp)
+    watershed_raveled(image.ravel(), np.flatnonzero(out), offsets, mask.ravel(), strides, 0.0, out.ravel(), False)
+    return inner
 
 
 def _refine(
@@ -789,10 +902,10 @@ def _refine(
     k = _disk(f + 1)
     mine = (up == 1).view(np.uint8)
     other = (up == 2).view(np.uint8)
-    in_mine = cv2.erode(mine, k)
-    in_other = cv2.erode(other, k)
-    near = cv2.dilate(mine, k).view(bool) & ~in_other.view(bool) & fg
-    if in_other.any() and (near & cv2.dilate(other, k).view(bool)).any():
+    in_mine = _morph_blocks(cv2.erode, mine, k, own, f)
+    in_other = _morph_blocks(cv2.erode, other, k, code == 2, f)
+    near = _morph_blocks(cv2.dilate, mine, k, own, f).view(bool) & ~in_other.view(bool) & fg
+    if in_other.any() and (near & _morph_blocks(cv2.dilate, other, k, code == 2, f).view(bool)).any():
         near = _split_contacts(fg, near, in_mine, in_other)
     mask = _fill_and_keep_largest(in_mine.view(bool) | near)
     return mask, grey, sm, (c0, r0)
