@@ -27,6 +27,8 @@ from metrics.fields import (
     deformed_boundary,
     frame_strain,
     particle_strain,
+    rigid_boundary,
+    rigid_motion,
     valid_points,
     von_mises_field,
 )
@@ -86,6 +88,8 @@ __all__ = [
     "find_contacts",
     "StrainStats",
     "deformed_boundary",
+    "rigid_boundary",
+    "rigid_motion",
     "frame_strain",
     "particle_strain",
     "valid_points",

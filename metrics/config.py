@@ -65,6 +65,11 @@ class MetricsSettings:
         Piston length, mm; None: the box side it faces.
     jamming_pressure : float
         The jamming point is the first frame with P above this, Pa (the letter: 1 kPa).
+    rigid_boundary : bool
+        True (default): a rigid grain's deformed boundary is its reference contour carried by the rigid
+        motion fitted to all its DIC points (`metrics.rigid_boundary`: the boundary error is the reference
+        contour's); False: extrapolated from the nearest points like a soft grain's
+        (`metrics.deformed_boundary`, which adds their noise: 0.05-0.1 px at the demo's contacts).
     """
 
     pixel_size_mm: float = PIXEL_SIZE_MM
@@ -75,6 +80,7 @@ class MetricsSettings:
     piston_step: float = 0.0
     piston_length_mm: float | None = None
     jamming_pressure: float = JAMMING_PRESSURE_PA
+    rigid_boundary: bool = True
 
     def __post_init__(self) -> None:
         if self.piston_wall not in WALLS:

@@ -33,6 +33,8 @@ __all__ = [
     "particle_strain",
     "frame_strain",
     "deformed_boundary",
+    "rigid_motion",
+    "rigid_boundary",
 ]
 
 
@@ -217,3 +219,75 @@ def deformed_boundary(
     A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (M, k, 3)
     coef = np.linalg.pinv(A, rcond=1e-8) @ dv[idx]  # (M, 3, 2); row 0 is the value at the contour point
     return X_b + coef[:, 0, :]
+
+
+def rigid_motion(
+    points: np.ndarray, u: np.ndarray, v: np.ndarray, *, status: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares rigid motion ``x = c' + R (X - c)`` of a particle's measured displacement field.
+
+    The rotation ``R`` and translation minimise ``sum |X + u(X) - (c' + R (X - c))|^2`` over the valid points
+    (2-D Procrustes without scaling: the angle of the cross-covariance), ``c`` and ``c'`` the centroids of the
+    valid reference and deformed points.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        Reference positions, px.
+    u, v : ndarray of shape (N,)
+        Displacements, px; NaN points are left out.
+    status : ndarray of shape (N,), optional
+        `dic.Status` codes; only converged points are used.
+
+    Returns
+    -------
+    R : ndarray of shape (2, 2)
+    c, c_def : ndarray of shape (2,)
+
+    Raises
+    ------
+    ValueError
+        Fewer than 2 valid points, or inconsistent shapes.
+    """
+    X = np.asarray(points, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 2:
+        raise ValueError(f"points must have shape (N, 2), got {X.shape}")
+    disp = np.stack([np.asarray(u, dtype=np.float64).ravel(), np.asarray(v, dtype=np.float64).ravel()], axis=1)
+    if disp.shape[0] != X.shape[0]:
+        raise ValueError(f"u and v must have {X.shape[0]} entries, got {disp.shape[0]}")
+    ok = valid_points(disp, status) & np.all(np.isfinite(X), axis=1)
+    if int(ok.sum()) < 2:
+        raise ValueError(f"rigid_motion needs at least 2 valid points, got {int(ok.sum())} of {len(X)}")
+    P, Q = X[ok], X[ok] + disp[ok]
+    c, c_def = P.mean(axis=0), Q.mean(axis=0)
+    a, b = P - c, Q - c_def
+    angle = np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
+    cs, sn = np.cos(angle), np.sin(angle)
+    return np.array([[cs, -sn], [sn, cs]]), c, c_def
+
+
+def rigid_boundary(
+    contour: np.ndarray, points: np.ndarray, u: np.ndarray, v: np.ndarray, *, status: np.ndarray | None = None
+) -> np.ndarray:
+    """Move a rigid particle's reference contour by the rigid motion of its whole measured field.
+
+    A rigid grain does not deform, so its deformed boundary is its reference contour carried by one rigid
+    motion (:func:`rigid_motion`) fitted to every valid point: the noise of the points averages out over the
+    grain (the local affine extrapolation of :func:`deformed_boundary` carries the noise of the few points near
+    the edge, amplified by the distance to it: 0.05-0.1 px at the demo's contacts), and the boundary error is
+    the reference contour's.
+
+    Parameters
+    ----------
+    contour : ndarray of shape (M, 2)
+        Reference boundary, px.
+    points, u, v, status
+        As :func:`rigid_motion`.
+
+    Returns
+    -------
+    ndarray of shape (M, 2)
+        Deformed boundary, px.
+    """
+    R, c, c_def = rigid_motion(points, u, v, status=status)
+    return c_def + (as_polygon(contour) - c) @ R.T

@@ -4,8 +4,8 @@
 
 1. per grain: the least-squares displacement gradient over a strain window (:mod:`dic.strain`), the
    right Cauchy-Green tensor C and its von Mises measure at every point, the deformed boundary (the
-   reference contour moved by the field), its area, perimeter and asphericity, and the mean and standard
-   deviation of the von Mises measure;
+   reference contour moved by the field; a rigid grain's by the rigid motion of its whole field), its area,
+   perimeter and asphericity, and the mean and standard deviation of the von Mises measure;
 2. per frame: the box (with the piston where the frame's step put it), the packing fraction, the contacts
    between deformed boundaries and with the walls, the coordination with and without rattlers, the mean
    relative contact length, and the soft grains' pooled von Mises statistics and mean asphericity.
@@ -26,7 +26,7 @@ from dic.status import Status
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from metrics.config import MetricsSettings
 from metrics.contacts import Contacts, coordination, find_contacts
-from metrics.fields import StrainStats, deformed_boundary, frame_strain, particle_strain
+from metrics.fields import StrainStats, deformed_boundary, frame_strain, particle_strain, rigid_boundary
 from metrics.geometry import Box, packing_fraction, shape_descriptors
 
 logger = logging.getLogger(__name__)
@@ -166,7 +166,8 @@ def frame_box(settings: MetricsSettings, frame: int, boundaries: Sequence[np.nda
     return Box(float(pts[:, 0].min()), float(pts[:, 0].max()), float(pts[:, 1].min()), float(pts[:, 1].max()))
 
 
-def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, frame: int) -> GrainObservables:
+def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, frame: int,
+           rigid: bool) -> GrainObservables:
     ok = status == Status.CONVERGED
     grad = least_squares_gradient(grain.points, disp, window=window, valid=ok)
     C = right_cauchy_green(grad)
@@ -174,7 +175,8 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
     n_ok = int(ok.sum())
     boundary = np.full((len(grain.contour), 2), np.nan)
     if n_ok >= 3:
-        boundary = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
+        move = rigid_boundary if rigid and grain.kind == "rigid" else deformed_boundary
+        boundary = move(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
     if np.all(np.isfinite(boundary)):
         area, perimeter, asph = (float(d[0]) for d in shape_descriptors([boundary]))
     else:
@@ -225,7 +227,8 @@ def frame_observables(
         raise ValueError("frame_observables needs at least one grain")
     settings = MetricsSettings() if settings is None else settings
     per = tuple(
-        _grain(g, np.asarray(d, dtype=np.float64).reshape(-1, 2), np.asarray(s), strain_window, frame)
+        _grain(g, np.asarray(d, dtype=np.float64).reshape(-1, 2), np.asarray(s), strain_window, frame,
+               settings.rigid_boundary)
         for g, d, s in zip(grains, displacements, statuses, strict=True)
     )
     boundaries = [p.boundary for p in per]

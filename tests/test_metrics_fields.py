@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from dic.status import Status
-from metrics import deformed_boundary, frame_strain, particle_strain, polygon_area, von_mises_field
+from metrics import (
+    deformed_boundary,
+    frame_strain,
+    particle_strain,
+    polygon_area,
+    rigid_boundary,
+    rigid_motion,
+    von_mises_field,
+)
 
 
 def disk_setup(rng, *, centre=(1200.0, 800.0), radius=300.0, n_points=400, m=256):
@@ -107,3 +115,30 @@ def test_frame_strain_pools_points_exactly():
     assert pooled.mean == pytest.approx(allvm.mean(), rel=1e-12)
     assert pooled.std == pytest.approx(allvm.std(), rel=1e-10)
     assert (pooled.n_valid, pooled.n_dropped) == (167, 10)
+
+
+def test_rigid_boundary_carries_the_contour_by_the_fitted_rotation_and_translation():
+    rng = np.random.default_rng(7)
+    centre = np.array([300.0, 250.0])
+    contour, points = disk_setup(rng, centre=centre, radius=60.0, n_points=300)
+    a = np.deg2rad(3.0)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    shift = np.array([4.25, -1.5])
+    disp = centre + shift + (points - centre) @ R.T - points
+    u, v = disp[:, 0].copy(), disp[:, 1].copy()
+    status = np.full(len(points), Status.CONVERGED)
+    status[:30] = Status.DIVERGED
+    u[:30] += 50.0  # garbage that must not be used
+    got_R, c, c_def = rigid_motion(points, u, v, status=status)
+    np.testing.assert_allclose(got_R, R, atol=1e-12)
+    want = centre + shift + (contour - centre) @ R.T
+    np.testing.assert_allclose(rigid_boundary(contour, points, u, v, status=status), want, atol=1e-9)
+    # noise of 0.05 px on every point: the whole-grain fit averages it out where the local affine extrapolation
+    # of the nearest points carries it to the edge
+    noisy_u = u + rng.normal(0.0, 0.05, len(u))
+    noisy_v = v + rng.normal(0.0, 0.05, len(v))
+    err_rigid = np.hypot(*(rigid_boundary(contour, points, noisy_u, noisy_v, status=status) - want).T)
+    err_local = np.hypot(*(deformed_boundary(contour, points, noisy_u, noisy_v, status=status) - want).T)
+    assert err_rigid.max() < 0.02 < np.sqrt(np.mean(err_local**2))
+    with pytest.raises(ValueError, match="at least 2 valid"):
+        rigid_motion(points, np.full(len(points), np.nan), v)
