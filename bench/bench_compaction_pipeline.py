@@ -12,7 +12,7 @@ the contact length error also in the last (most loaded) frame, and the report's 
 the truth (agree within 2 combined standard errors, or both not fitted).
 
     python bench/bench_compaction_pipeline.py --quick          # 12 grains, 10 steps, κ = 0.5, 4 px/mm
-    python bench/bench_compaction_pipeline.py                  # 24 grains, 16 steps, κ = 0, 0.5, 1, 4 and 10 px/mm
+    python bench/bench_compaction_pipeline.py                  # 40 grains, 12 steps, κ = 0, 0.5, 1, 4 and 10 px/mm
     python bench/bench_compaction_pipeline.py --letter-scale   # the --quick experiment at 94.5 px/mm (2400 dpi),
                                                                # steps 0, 1, 2 (3 frames of 11 000 x 8 300 px)
 
@@ -40,6 +40,10 @@ from pipeline.demo import SceneConfig  # noqa: E402
 from pipeline.mechanical import OBSERVABLE_NAMES, cache_dir, make_mechanical_experiment, spec_of  # noqa: E402
 from pipeline.run import run_particles  # noqa: E402
 
+#: the full run: enough grains that one wrong contact (ΔZ = 2 / N) is well inside the bound on ΔZ (0.05 at 40
+#: grains, 0.17 at 12), in a box they fill to 0.62 before compression (the demo's fill), fewer steps than the
+#: demo's to keep the run short (jamming comes about two steps in)
+FULL_GRAINS, FULL_STEPS, FULL_BOX_MM = 40, 12, (220.0, 150.0)
 BOUNDS = {"dphi": 2e-3, "dZ": 0.15, "len_err": 0.10, "da": 2e-3, "dvm": 2e-3, "disp_rms": 0.05}
 
 
@@ -89,9 +93,9 @@ def main() -> None:
         os.environ["GRANULAR_DIC_CACHE"] = a.cache
     kappas = a.kappa or ([0.5] if a.quick else [0.0, 0.5, 1.0])
     ppms = a.ppm or ([4.0] if a.quick else [4.0, 10.0])
-    grains = a.grains or (12 if a.quick else 24)
-    steps = a.steps or (10 if a.quick else 16)
-    box = tuple(a.box) if a.box else ((110.0, 80.0) if a.quick else (170.0, 120.0))
+    grains = a.grains or (12 if a.quick else FULL_GRAINS)
+    steps = a.steps or (10 if a.quick else FULL_STEPS)
+    box = tuple(a.box) if a.box else ((110.0, 80.0) if a.quick else FULL_BOX_MM)
     print(machine())
     root = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="bench_compaction_"))
     sim_rows, rows, fit_rows = [], [], []
@@ -128,7 +132,8 @@ def main() -> None:
     for kappa, n, f, c, s, it in sim_rows:
         print(f"| {kappa:g} | {n} | {f} | {c} | {s:.1f} | {s / f:.2f} | {s / f / n:.3f} | {it:.1f} |")
 
-    print("\npipeline against truth: the worst frame past step 0 (bound in the header)")
+    print(f"\npipeline against truth ({grains} grains, {steps} steps, box {box[0]:g} x {box[1]:g} mm): the worst frame "
+          "past step 0 (bound in the header)")
     print("| κ | px/mm | frames | make s | run s | |Δφ| ≤2e-3 | |ΔZ| ≤0.15 | contact len err ≤0.10 | (last frame) | missed "
           "| extra | |Δ<a>| ≤2e-3 | |Δ<vm>| ≤2e-3 | disp RMS px ≤0.05 |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")

@@ -34,6 +34,10 @@ log = logging.getLogger("pipeline")
 
 #: the demo's mechanical runs: subsets and grid sized to the grains at 4 px/mm (80 and 120 px), scaled with px/mm
 DEMO_SUBSET_MM, DEMO_STEP_MM, DEMO_RIM_MM, DEMO_WINDOW_MM = 5.25, 1.75, 0.75, 5.0
+#: ... except the subset, at most this many px: the speckle is drawn in px (`synthetic.compaction.render`), so
+#: 21 px hold the same texture at any px/mm, while a subset of 5.25 mm (53 px at 10 px/mm) spans strain
+#: gradients near the contacts that its affine shape cannot follow (displacement RMS 0.083 px at 10 px/mm)
+DEMO_SUBSET_MAX_PX = 21
 #: grains per box area when ``scene.n_particles`` is not given: loose enough to place, dense enough to jam
 #: a few piston steps in (the packing is compressed to contact before step 0)
 DEMO_FILL = 0.62
@@ -70,7 +74,7 @@ def run_sections(exp, layout) -> dict:
     ppm = layout.px_per_mm
     m = exp.metrics_settings(layout)
     return {
-        "dic": {"subset": _odd(DEMO_SUBSET_MM * ppm)},
+        "dic": {"subset": _odd(min(DEMO_SUBSET_MM * ppm, DEMO_SUBSET_MAX_PX))},
         "grid": {"step": max(int(round(DEMO_STEP_MM * ppm)), 2), "strain_window": DEMO_WINDOW_MM * ppm,
                  "rim": DEMO_RIM_MM * ppm},
         "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA},

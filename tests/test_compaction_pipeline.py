@@ -2,7 +2,8 @@
 
 A row of four grains (two soft, two rigid: `tests.test_compaction.ROW`, cached per session) rendered at
 4 px/mm and run through ``dic-run --particles`` with the demo's configuration: the packing fraction, the soft
-grains' asphericity and the contacts of every frame past step 0 against the simulation's. The figures are those
+grains' asphericity and the contacts of every frame past step 0 against the simulation's; and at 10 px/mm, its
+first and last steps only: the displacements at every DIC point against the finite-element map. The figures are those
 `bench/bench_compaction_pipeline.py` measures on random packings; here they fail when segmentation (contours at
 the frame's threshold: φ off by 3e-3) or the contact rule (a tolerance of px: contacts where grains only touch,
 lengths of tens of px) regress.
@@ -23,20 +24,34 @@ from tests.test_compaction import ROW
 PX_PER_MM = 4.0
 
 
-@pytest.fixture(scope="module")
-def compared(tmp_path_factory):
-    d = tmp_path_factory.mktemp("compaction-pipeline")
-    exp = simulate(ExperimentSpec(**ROW), cache_dir=d)
-    layout = exp.layout(px_per_mm=PX_PER_MM)
-    paths = exp.write_frames(d / "frames", layout)
-    force = d / "force.csv"
-    exp.write_force_log(force)
+def _run(d, exp, px_per_mm, steps=None):
+    """The demo's pipeline on ``exp`` rendered at ``px_per_mm`` (the piston ``steps`` framed, default all)."""
+    layout = exp.layout(px_per_mm=px_per_mm)
+    paths = exp.write_frames(d / "frames", layout, steps=steps)
+    force = None
     base = run_sections(exp, layout)
+    if steps is None:
+        force = d / "force.csv"
+        exp.write_force_log(force)
+    else:
+        base["metrics"]["piston_step"] *= steps[1] - steps[0]
     table = write_kinds_table(paths[0], with_sections(base, {}), layout.to_px(exp.reference_centers_mm),
                               exp.kinds, d / "kinds.csv")
     cfg = with_sections(base, {"segmentation": {"kinds": str(table)}})
     out = d / "run.h5"
     run_particles(paths, out, config=cfg, force=force, progress=False)
+    return out, layout
+
+
+@pytest.fixture(scope="module")
+def row_experiment(tmp_path_factory):
+    return simulate(ExperimentSpec(**ROW), cache_dir=tmp_path_factory.mktemp("compaction-cache"))
+
+
+@pytest.fixture(scope="module")
+def compared(tmp_path_factory, row_experiment):
+    d, exp = tmp_path_factory.mktemp("compaction-pipeline"), row_experiment
+    out, layout = _run(d, exp, PX_PER_MM)
     with Store(out) as store:
         match = nearest(store.centroids(), layout.to_px(exp.reference_centers_mm))
         found = {k: {tuple(sorted((int(match[a]), int(match[b])))) for a, b in store.contacts(k)["pairs"]}
@@ -74,3 +89,16 @@ def test_contacts_are_the_loaded_ones_and_their_lengths_those_of_the_truth(compa
     # the median relative error of the lengths: 0.19 in the last frame (1.25 with a tolerance of 2 px)
     assert loaded[-1] <= 0.3, errs
     assert np.median(loaded) <= 1.0, errs
+
+
+def test_displacements_at_10_px_per_mm_follow_the_contacts(tmp_path_factory, row_experiment):
+    d, exp = tmp_path_factory.mktemp("compaction-pipeline-10"), row_experiment
+    steps = [0, exp.n_frames - 1]  # the reference and the most loaded step: the largest strain gradients
+    out, layout = _run(d, exp, 10.0, steps=steps)
+    (row,) = [r for r in compare_with_compaction_truth(out, exp, layout, steps=steps)["frames"] if r["frame"] > 0]
+    # the issue's bound; 0.091 px with subsets of 5.25 mm (53 px, whose affine shape cannot follow the
+    # gradients near the contacts), 0.039 with the demo's 21 px (pipeline.mechanical.DEMO_SUBSET_MAX_PX)
+    assert row["disp_rms"] <= 0.05, row["disp_rms"]
+    assert abs(row["phi"] - row["phi_true"]) <= 1e-3, row
+    # 2e-4 with 53 px subsets, 1.6e-3 with 21 px: noisier points make a rougher boundary (the issue's bound)
+    assert abs(row["asphericity_soft"] - row["asphericity_soft_true"]) <= 2e-3, row
