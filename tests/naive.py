@@ -39,6 +39,32 @@ def _warp(p: np.ndarray, dx: np.ndarray, dy: np.ndarray) -> tuple[np.ndarray, np
     return sum(c * b for c, b in zip(p[:n], basis, strict=True)), sum(c * b for c, b in zip(p[n:], basis, strict=True))
 
 
+def deformed_sums(ref_f, gx, gy, valid, coef, center, half: int, p_px, order: int = 3):
+    """What the IC-GN kernel accumulates over the deformed subset at one warp (``p_px``, pixel units), pixel by
+    pixel with scipy's B-spline: ``(status, sum g', sum g'^2, sum (f - fm) g', sum J g')`` with ``g' = g - fm``,
+    ``fm`` the mean of the valid reference pixels and ``J`` the kernel's steepest-descent row in its normalised
+    units (``half`` times the gradient times ``1, xi, eta`` and, quadratic, ``xi^2 / 2, xi eta, eta^2 / 2``).
+    Status 3 (OUT_OF_BOUNDS) when a valid pixel's warped position leaves the deformed image, sums then None."""
+    cx, cy = center
+    rows, cols = ref_f.shape
+    dy, dx = (a.ravel() for a in np.mgrid[-half : half + 1, -half : half + 1])
+    keep = (cx + dx >= 0) & (cx + dx < cols) & (cy + dy >= 0) & (cy + dy < rows)
+    keep[keep] &= valid[(cy + dy)[keep], (cx + dx)[keep]] != 0
+    dx, dy = dx[keep], dy[keep]
+    yy, xx = cy + dy, cx + dx
+    fm = ref_f[yy, xx].mean()
+    u, v = _warp(np.asarray(p_px, dtype=np.float64), dx.astype(np.float64), dy.astype(np.float64))
+    x, y = xx + u, yy + v
+    drows, dcols = coef.shape[0] - 2 * PAD, coef.shape[1] - 2 * PAD
+    if not np.all((x >= 0) & (x <= dcols - 1) & (y >= 0) & (y <= drows - 1)):
+        return 3, None
+    g = spline_value(coef, x, y, order) - fm
+    xi, eta = dx / half, dy / half
+    basis = [np.ones_like(xi), xi, eta] + ([0.5 * xi * xi, xi * eta, 0.5 * eta * eta] if len(p_px) == 12 else [])
+    J = np.array([half * gx[yy, xx] * b for b in basis] + [half * gy[yy, xx] * b for b in basis])
+    return 0, (g.sum(), (g * g).sum(), ((ref_f[yy, xx] - fm) * g).sum(), J @ g)
+
+
 def znssd_fit(ref: np.ndarray, deformed: np.ndarray, center, half: int, p0, order: int = 3) -> np.ndarray:
     """The warp (pixel units, about ``center``) minimising the ZNSSD directly (scipy least squares).
 

@@ -247,3 +247,74 @@ def test_row_form_of_the_warp_is_the_point_form(nparam, rng):
     got = _rows(p, nparam, half, d, d)
     want = np.array([[np.array(K.warp_point(p, nparam, dx / half, dy / half)) * half for dx in d] for dy in d])
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+@njit(cache=True)
+def _deformed_sums(images, centers, p, half, order):
+    """``icgn.deformed_sums`` at warps ``p`` (normalised units): status, the three sums and ``sum J g'``."""
+    n, nparam = p.shape
+    out = np.full((n, 4 + nparam), np.nan)
+    vec = np.zeros((K.VEC_ROWS, nparam))
+    wxy = np.empty((3, 6))
+    for i in range(n):
+        _, fm = K.subset_mean(images, centers[i, 0], centers[i, 1], half)
+        vec[K.V_P, :] = p[i]
+        st, sg, sgg, sfg = K.deformed_sums(images, centers[i, 0], centers[i, 1], half, fm, nparam, order, vec,
+                                           wxy[0], wxy[1], wxy[2])
+        out[i, 0] = st
+        if st == 0:
+            out[i, 1:4] = sg, sgg, sfg
+            out[i, 4:] = vec[K.V_JG]
+    return out
+
+
+@pytest.mark.parametrize("nparam", [6, 12])
+def test_vectorised_rows_of_the_deformed_sums_match_the_pixel_loop_and_scipy(nparam, rng):
+    """The deformed-subset sums of the kernel: its vectorised cubic rows (no missing pixels), its pixel loop
+    (the same inputs with an all-clear missing-pixel map, which routes every row there) and scipy's spline
+    pixel by pixel (tests/naive.py) agree, for warps inside the image, warps leaving it by a fraction of a
+    pixel or more (OUT_OF_BOUNDS from both paths) and masked subsets."""
+    img = ndimage.gaussian_filter(rng.random((60, 75)), 1.5) * 200
+    de = ndimage.gaussian_filter(rng.random((58, 71)), 1.5) * 200  # another size: the deformed window
+    coef = bspline.coefficients(de, 3)
+    f, gx, gy = bspline.gradients(bspline.coefficients(img, 3), 3)
+    valid = np.ones(img.shape, np.uint8)
+    valid[40:, 50:] = 0  # masked corner: subsets about (52, 42) are partly masked
+    valid[10:13, 20:24] = 0
+    half = 7
+    centers = np.array([[30, 30], [21, 11], [52, 42], [8, 8], [66, 30], [7, 30], [40, 7]], dtype=np.int64)
+    scale = np.ones(nparam)
+    vi = nparam // 2
+    scale[[0, vi]] = 1.0 / half
+    if nparam == 12:
+        scale[[3, 4, 5, 9, 10, 11]] = half
+    cases = []
+    for c in centers:
+        for _ in range(3):
+            p = rng.normal(0, 0.02, nparam)
+            p[[0, vi]] = rng.uniform(-1.5, 1.5, 2)
+            if nparam == 12:
+                p[[3, 4, 5, 9, 10, 11]] = rng.normal(0, 2e-3, 6)
+            cases.append((c, p))
+    # the subset about (8, 8) (leftmost pixel x = 1) moved to just outside the left edge (by 1e-9 px and by
+    # 0.3 px) and to just inside it (1e-9 px)
+    for eps in (1e-9, 0.3, -1e-9):
+        p = np.zeros(nparam)
+        p[0] = -1.0 - eps
+        cases.append((np.array([8, 8]), p))
+    c = np.array([c for c, _ in cases], dtype=np.int64)
+    p_px = np.array([p for _, p in cases])
+    p = p_px * scale
+    fast = _deformed_sums(K.Images(f, gx, gy, valid, coef, np.zeros((1, 1), np.uint8)), c, p, half, 3)
+    loop = _deformed_sums(K.Images(f, gx, gy, valid, coef, np.zeros(de.shape, np.uint8)), c, p, half, 3)
+    np.testing.assert_array_equal(fast[:, 0], loop[:, 0])
+    np.testing.assert_allclose(fast, loop, rtol=1e-11, atol=1e-9)
+    for k, (cc, pp) in enumerate(cases):
+        st, sums = naive.deformed_sums(f, gx, gy, valid, coef, cc, half, pp)
+        assert fast[k, 0] == st, (k, cc, pp)
+        if st == 0:
+            want = np.concatenate([sums[:3], sums[3]])
+            np.testing.assert_allclose(fast[k, 1:], want, rtol=1e-9, atol=1e-7 * np.abs(want).max())
+    statuses = set(fast[:, 0].astype(int))
+    assert statuses == {0, Status.OUT_OF_BOUNDS}, statuses
+    assert fast[-3, 0] == Status.OUT_OF_BOUNDS and fast[-2, 0] == Status.OUT_OF_BOUNDS and fast[-1, 0] == 0

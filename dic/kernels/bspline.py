@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import math
 
+from numba import uint64
+
 from dic.kernels.targets import scalar
 
 # ``scalar``: helpers inlined into the CPU kernels that call them, and compiled from the same bodies as
@@ -114,7 +116,12 @@ def interpolate(c, x, y, order, wx, wy, dwx, dwy):
 
 @scalar
 def interpolate_cubic(c, x, y):
-    """Cubic B-spline value at image point ``(x, y)``: :func:`interpolate` unrolled for order 3 (hot path)."""
+    """Cubic B-spline value at image point ``(x, y)``: :func:`interpolate` unrolled for order 3 (hot path).
+
+    ``x`` and ``y`` must be at least -1 (every caller checks that the point lies in the image first): the
+    coefficient indices are then non-negative and are computed as unsigned integers, which spares numba's
+    negative-index correction on each of the 16 reads and lets LLVM vectorise a loop of calls over pixels
+    (gathers). The same value, bit for bit, as with signed indices."""
     fx = math.floor(x)
     fy = math.floor(y)
     t = x - fx
@@ -131,12 +138,19 @@ def interpolate_cubic(c, x, y):
     b3 = t2 * t * (1.0 / 6.0)
     b1 = 0.5 * t2 * t - t2 + 2.0 / 3.0
     b2 = 1.0 - b0 - b1 - b3
-    r = int(fy) - 1 + PAD
-    q = int(fx) - 1 + PAD
-    v0 = a0 * c[r, q] + a1 * c[r, q + 1] + a2 * c[r, q + 2] + a3 * c[r, q + 3]
-    v1 = a0 * c[r + 1, q] + a1 * c[r + 1, q + 1] + a2 * c[r + 1, q + 2] + a3 * c[r + 1, q + 3]
-    v2 = a0 * c[r + 2, q] + a1 * c[r + 2, q + 1] + a2 * c[r + 2, q + 2] + a3 * c[r + 2, q + 3]
-    v3 = a0 * c[r + 3, q] + a1 * c[r + 3, q + 1] + a2 * c[r + 3, q + 2] + a3 * c[r + 3, q + 3]
+    # floor + PAD - 1 >= PAD - 2 > 0: unsigned (uint64 of the float, not of an int: the form that vectorises)
+    r0 = uint64(fy + (PAD - 1))
+    q0 = uint64(fx + (PAD - 1))
+    r1 = r0 + uint64(1)
+    r2 = r0 + uint64(2)
+    r3 = r0 + uint64(3)
+    q1 = q0 + uint64(1)
+    q2 = q0 + uint64(2)
+    q3 = q0 + uint64(3)
+    v0 = a0 * c[r0, q0] + a1 * c[r0, q1] + a2 * c[r0, q2] + a3 * c[r0, q3]
+    v1 = a0 * c[r1, q0] + a1 * c[r1, q1] + a2 * c[r1, q2] + a3 * c[r1, q3]
+    v2 = a0 * c[r2, q0] + a1 * c[r2, q1] + a2 * c[r2, q2] + a3 * c[r2, q3]
+    v3 = a0 * c[r3, q0] + a1 * c[r3, q1] + a2 * c[r3, q2] + a3 * c[r3, q3]
     return b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3
 
 

@@ -42,10 +42,10 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, uint64
 
 from dic.kernels import status as S
-from dic.kernels.bspline import PAD, spline_value
+from dic.kernels.bspline import PAD, interpolate_cubic, spline_value
 from dic.kernels.targets import scalar
 
 __all__ = ["Images", "IcgnOptions", "icgn", "refine_point", "CHUNK", "VEC_ROWS"]
@@ -376,10 +376,12 @@ def subset_mean(images, cx, cy, half):
     nv = 0
     sf = 0.0
     for dy in range(dy0, dy1 + 1):
+        yy = cy + dy
         for dx in range(dx0, dx1 + 1):
-            if images.ref_valid[cy + dy, cx + dx] != 0:
-                nv += 1
-                sf += images.ref_f[cy + dy, cx + dx]
+            xx = uint64(cx + dx)  # >= 0: unsigned, no negative-index correction (the loop vectorises)
+            valid = images.ref_valid[yy, xx] != 0
+            nv += valid
+            sf += images.ref_f[yy, xx] if valid else 0.0
     return nv, sf / max(nv, 1)
 
 
@@ -473,15 +475,15 @@ def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
         a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = 0.0
         sx0 = sx1 = sy0 = sy1 = fx0 = fx1 = fy0 = fy1 = 0.0
         for dx in range(dx0, dx1 + 1):
-            xx = cx + dx
-            if images.ref_valid[yy, xx] == 0:
-                continue
+            # branch-free (an invalid pixel enters as zeros: what skipping it gives), so that it vectorises
+            xx = uint64(cx + dx)
+            valid = images.ref_valid[yy, xx] != 0
             xi = dx * inv_h
-            fc = images.ref_f[yy, xx] - fm
+            fc = images.ref_f[yy, xx] - fm if valid else 0.0
             ssf += fc * fc
             sfc += fc
-            gx = images.ref_gx[yy, xx]
-            gy = images.ref_gy[yy, xx]
+            gx = images.ref_gx[yy, xx] if valid else 0.0
+            gy = images.ref_gy[yy, xx] if valid else 0.0
             gxx = gx * gx
             gxy = gx * gy
             gyy = gy * gy
@@ -526,22 +528,107 @@ def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
 
 
 @scalar
+def _row_inside(a, b, c, d0, d1, hi):
+    """Whether ``a + d (b + d c)`` lies within ``[-0.5, hi + 0.5]`` for every ``d`` in ``[d0, d1]`` (False when
+    not finite): at the ends and, for ``c != 0``, at the vertex."""
+    v = a + d0 * (b + d0 * c)
+    ok = v >= -0.5 and v <= hi + 0.5
+    v = a + d1 * (b + d1 * c)
+    ok = ok and v >= -0.5 and v <= hi + 0.5
+    if ok and c != 0.0:
+        d = -0.5 * b / c
+        if d > d0 and d < d1:
+            v = a + d * (b + d * c)
+            ok = v >= -0.5 and v <= hi + 0.5
+    return ok
+
+
+@scalar
+def _cubic_row_sums(images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h):
+    """The sums of :func:`deformed_sums` along one subset row (cubic B-spline), for a row whose warped
+    pixels all lie within half a pixel of the deformed image (:func:`_row_inside`), none on a missing pixel.
+
+    Branch-free, so that LLVM vectorises it over the row's pixels: an invalid reference pixel contributes
+    ``g = 0`` (exactly what skipping it gives), and a valid one warped outside the image is counted, not
+    returned at (the caller returns OUT_OF_BOUNDS for the row, as for a pixel of the general loop).
+
+    Returns ``(outside, sum g', sum g'^2, sum (f - fm) g', sum gx g' (1, xi, xi^2), sum gy g' (1, xi, xi^2))``.
+    """
+    c = images.def_coef
+    xmax = c.shape[1] - 2 * PAD - 1.0
+    ymax = c.shape[0] - 2 * PAD - 1.0
+    outside = 0
+    sg = sgg = sfg = ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
+    for dx in range(dx0, dx1 + 1):
+        xx = uint64(cx + dx)
+        valid = images.ref_valid[yy, xx] != 0
+        x = x0 + dx * (x1 + dx * x2)
+        y = y0 + dx * (y1 + dx * y2)
+        outside += valid & ((x < 0.0) | (x > xmax) | (y < 0.0) | (y > ymax))
+        g = interpolate_cubic(c, x, y) - fm
+        g = g if valid else 0.0
+        xi = dx * inv_h
+        sg += g
+        sgg += g * g
+        sfg += (images.ref_f[yy, xx] - fm) * g
+        gxg = images.ref_gx[yy, xx] * g
+        gyg = images.ref_gy[yy, xx] * g
+        ga0 += gxg
+        ga1 += gxg * xi
+        ga2 += gxg * xi * xi
+        gb0 += gyg
+        gb1 += gyg * xi
+        gb2 += gyg * xi * xi
+    return outside, sg, sgg, sfg, ga0, ga1, ga2, gb0, gb1, gb2
+
+
+@scalar
+def _add_row_quadratic_terms(v, o, eta, s0, s1, s2):
+    """``v[o:o + 6] +=`` the sums of a quantity times ``1, xi, eta, xi^2 / 2, xi eta, eta^2 / 2`` (the quadratic
+    ``J``'s factors of ``gx`` or ``gy``), from its sums along one subset row (``eta``) times ``1, xi, xi^2``."""
+    v[o] += s0
+    v[o + 1] += s1
+    v[o + 2] += eta * s0
+    v[o + 3] += 0.5 * s2
+    v[o + 4] += eta * s1
+    v[o + 5] += 0.5 * eta * eta * s0
+
+
+@scalar
+def _add_row_jg(Jg, nparam, eta, half, ga0, ga1, ga2, gb0, gb1, gb2):
+    """``Jg +=`` one subset row's ``sum J g``, from its sums of ``gx g`` and ``gy g`` times ``1, xi, xi^2``
+    (the steepest-descent row, :func:`steepest_descent`, is ``half`` times a gradient times monomials of
+    ``xi`` and ``eta``)."""
+    if nparam == 6:
+        _add_row_terms(Jg, 0, eta, ga0 * half, ga1 * half)
+        _add_row_terms(Jg, 3, eta, gb0 * half, gb1 * half)
+        return
+    _add_row_quadratic_terms(Jg, 0, eta, ga0 * half, ga1 * half, ga2 * half)
+    _add_row_quadratic_terms(Jg, 6, eta, gb0 * half, gb1 * half, gb2 * half)
+
+
+@scalar
 def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     """One pass over the deformed subset at the warp ``vec[V_P]``: ``sum J (g - fm)`` into ``vec``.
 
     Returns ``(status, sum g', sum g'^2, sum (f - fm) g')`` with ``g' = g - fm`` (shifted by the reference
     mean, which keeps the variance free of cancellation); status is 0, or OUT_OF_BOUNDS / NAN_INPUT for a
     subset whose warp leaves the deformed image or touches a missing pixel.
+
+    Row by row: ``sum J g'`` from the row's sums of ``gx g'``, ``gy g'`` times ``1, xi, xi^2``
+    (:func:`_add_row_jg`). A cubic row inside the image, with no missing pixel in the deformed image, goes
+    through the vectorised :func:`_cubic_row_sums`; other rows (quintic, near the border, missing pixels)
+    through the pixel loop here, which stops at the first pixel outside or on a missing pixel.
     """
     rows, cols = images.ref_valid.shape
     drows = images.def_coef.shape[0] - 2 * PAD
     dcols = images.def_coef.shape[1] - 2 * PAD
     check_bad = images.def_bad.shape[0] == drows and images.def_bad.shape[1] == dcols
+    fast = order == 3 and not check_bad
     dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
-    J, Jg, p = vec[V_J], vec[V_JG], vec[V_P]
+    Jg, p = vec[V_JG], vec[V_P]
     for r in range(nparam):
         Jg[r] = 0.0
-    affine = nparam == 6
     inv_h = 1.0 / half
     sg = 0.0
     sgg = 0.0
@@ -550,39 +637,44 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
         yy = cy + dy
         eta = dy * inv_h
         warp_row(p, nparam, dy, half, row)
-        # affine: sum J g along the row from sums of gx g, gy g times 1 and xi (times eta and half below)
-        a0 = a1 = b0 = b1 = 0.0
         x0, x1, x2 = cx + row[0], row[1], row[2]
         y0, y1, y2 = cy + row[3], row[4], row[5]
+        if fast and _row_inside(x0, x1, x2, dx0, dx1, dcols - 1.0) and _row_inside(y0, y1, y2, dx0, dx1,
+                                                                                   drows - 1.0):
+            outside, s0, s1, s2, ga0, ga1, ga2, gb0, gb1, gb2 = _cubic_row_sums(
+                images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h)
+            if outside != 0:
+                return S.OUT_OF_BOUNDS, sg, sgg, sfg
+            sg += s0
+            sgg += s1
+            sfg += s2
+            _add_row_jg(Jg, nparam, eta, half, ga0, ga1, ga2, gb0, gb1, gb2)
+            continue
+        ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
         for dx in range(dx0, dx1 + 1):
             xx = cx + dx
             if images.ref_valid[yy, xx] == 0:
                 continue
             x = x0 + dx * (x1 + dx * x2)
             y = y0 + dx * (y1 + dx * y2)
-            xi = dx * inv_h
             if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
                 return S.OUT_OF_BOUNDS, sg, sgg, sfg
             if check_bad and images.def_bad[int(y + 0.5), int(x + 0.5)] != 0:
                 return S.NAN_INPUT, sg, sgg, sfg
             g = spline_value(images.def_coef, x, y, order, wx, wy) - fm
+            xi = dx * inv_h
             sg += g
             sgg += g * g
             sfg += (images.ref_f[yy, xx] - fm) * g
-            if affine:
-                gxg = images.ref_gx[yy, xx] * g
-                gyg = images.ref_gy[yy, xx] * g
-                a0 += gxg
-                a1 += gxg * xi
-                b0 += gyg
-                b1 += gyg * xi
-                continue
-            steepest_descent(images.ref_gx[yy, xx] * half, images.ref_gy[yy, xx] * half, xi, eta, nparam, J)
-            for r in range(nparam):
-                Jg[r] += J[r] * g
-        if affine:
-            _add_row_terms(Jg, 0, eta, a0 * half, a1 * half)
-            _add_row_terms(Jg, 3, eta, b0 * half, b1 * half)
+            gxg = images.ref_gx[yy, xx] * g
+            gyg = images.ref_gy[yy, xx] * g
+            ga0 += gxg
+            ga1 += gxg * xi
+            ga2 += gxg * xi * xi
+            gb0 += gyg
+            gb1 += gyg * xi
+            gb2 += gyg * xi * xi
+        _add_row_jg(Jg, nparam, eta, half, ga0, ga1, ga2, gb0, gb1, gb2)
     return 0, sg, sgg, sfg
 
 
