@@ -45,6 +45,7 @@ def run(folder: Path) -> None:
     best = None
     for _ in range(1 + prm["repeat"]):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         f = normalize_one(ref, roi)
         g = normalize_one(de, roi)
         mask = np.ones_like(f)
@@ -60,7 +61,8 @@ def run(folder: Path) -> None:
         ctx = local_icgn_precompute(nodes, grads, f, para)
         U, F, _, conv_iter, bad, _ = local_icgn(start, nodes, grads, f, g, para, para.tol, ctx=ctx)
         t3 = time.perf_counter()
-        times = {"prepare": t1 - t0, "fft": t2 - t1, "icgn": t3 - t2, "total": t3 - t0}
+        times = {"prepare": t1 - t0, "fft": t2 - t1, "icgn": t3 - t2, "total": t3 - t0,
+                 "cpu": time.process_time() - c0}
         if best is None or times["total"] < best[0]["total"]:
             best = (times, U, conv_iter, int(bad))
     times, U, conv_iter, bad = best

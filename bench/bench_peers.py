@@ -1,6 +1,7 @@
 """dic.correlate beside al-dic on the realistic grid: POI/s and RMS error against the known field.
 
     python bench/bench_peers.py [--size 2048] [--step 8] [--repeat 2] [--aldic /work/venv-peers/bin/python]
+                                [--baseline /work/main]
 
 The pair: a 2048 x 2048 speckle pair (``synthetic.speckle``, affine field, 1.5 grey levels of noise), 31 px
 subsets every 8 px (~60 000 points), affine shape, bicubic interpolation, 2 threads. al-dic (Augmented
@@ -10,10 +11,19 @@ folder, with the same nodes, subset and step: its FFT integer search on its grid
 IC-GN (its Sections 3 and 4; the ADMM global steps that follow are left out: they smooth the field, they
 do not find it). Both are timed warm (their compile and start-up apart), best of ``--repeat``; al-dic gets
 ``NUMBA_NUM_THREADS=2``. al-dic's IC-GN stops at ``tol`` = 1e-2 (its default) on ``|dp|``; the second al-dic
-row uses 1e-3, about our ``Settings.tolerance``.
+row uses 1e-3, about our ``Settings.tolerance``. Our last row is ours at 1e-2, al-dic's default, reported beside
+our default row (1e-3): the comparison at matched tolerance, both errors shown.
 
 al-dic's points are all reported (it fills the ones it calls bad by inverse-distance interpolation); ours are
 the converged ones (NaN elsewhere): the converged fraction is in the table.
+
+Besides the wall time (``s``, and ``POI/s`` from it), ``CPU s`` is the processor time of the timed run, all
+threads together (``time.process_time``): on a machine shared with other work the wall time depends on what
+else runs, the processor time much less; ``ours / it (CPU)`` compares those.
+
+``--baseline PATH`` adds the row of another checkout of this project (an older ``dic``, e.g. the main branch
+before a change), timed the same way in a subprocess on the same images: before and after in one run, with
+the same load on the machine.
 """
 
 from __future__ import annotations
@@ -34,19 +44,78 @@ sys.path.insert(0, str(ROOT))
 
 import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
-from bench.bench_speed import _rate, realistic_pair  # noqa: E402
+from bench.bench_speed import realistic_pair  # noqa: E402
 
 ALDIC = Path("/work/venv-peers/bin/python")
+#: al-dic's default IC-GN tolerance, at which the matched-tolerance row of ours runs too
+MATCHED_TOL = 1e-2
 
 
 def ours(ref, de, pts, true, s: dic.Settings, repeat: int) -> dict:
-    dt, r = _rate(ref, de, pts, s, repeat)
+    dt, dc, r = _timed(ref, de, pts, s, repeat)
     ok = r.converged
     e = np.hypot(r.u - true[:, 0], r.v - true[:, 1])[ok]
     return {
         "method": f"dic.correlate ({s.subset} px, {s.shape}, {s.interpolation}, tolerance {s.tolerance:g})",
         "POI/s": len(pts) / dt,
         "s": dt,
+        "CPU s": dc,
+        "converged": float(ok.mean()),
+        "RMS px": float(np.sqrt(np.mean(e**2))),
+        "max px": float(e.max()),
+    }
+
+
+BASELINE = """
+import sys, time
+import numpy as np, dic
+folder = sys.argv[1]
+ref, de, pts = (np.load(f"{folder}/{k}.npy") for k in ("ref", "def", "points"))
+s = dic.Settings(threads=2)
+dic.correlate(ref, de, pts[:64], settings=s)
+best = None
+for _ in range(int(sys.argv[2])):
+    t, c = time.perf_counter(), time.process_time()
+    r = dic.correlate(ref, de, pts, settings=s)
+    dt, dc = time.perf_counter() - t, time.process_time() - c
+    if best is None or dt < best[0]:
+        best = (dt, dc, r)
+dt, dc, r = best
+np.savez(f"{folder}/baseline.npz", dt=dt, cpu=dc, u=r.u, v=r.v, converged=r.converged)
+"""
+
+
+def _timed(ref, de, pts, s: dic.Settings, repeat: int):
+    """Warm-up, then the fastest of ``repeat`` runs: (wall s, CPU s, result)."""
+    dic.correlate(ref, de, pts[:64], settings=s)
+    best = None
+    for _ in range(repeat):
+        t, c = time.perf_counter(), time.process_time()
+        r = dic.correlate(ref, de, pts, settings=s)
+        dt, dc = time.perf_counter() - t, time.process_time() - c
+        if best is None or dt < best[0]:
+            best = (dt, dc, r)
+    return best
+
+
+def baseline(checkout: Path, ref, de, pts, true, repeat: int) -> dict:
+    """Our row computed by the ``dic`` of another checkout (a subprocess with that checkout first on the path)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        np.save(folder / "ref.npy", ref)
+        np.save(folder / "def.npy", de)
+        np.save(folder / "points.npy", np.asarray(pts, dtype=np.float64))
+        env = dict(os.environ, PYTHONPATH=str(checkout))
+        subprocess.run([sys.executable, "-c", BASELINE, str(folder), str(repeat)], env=env, cwd=checkout, check=True,
+                       capture_output=True, text=True)
+        out = dict(np.load(folder / "baseline.npz"))
+    ok = out["converged"]
+    e = np.hypot(out["u"] - true[:, 0], out["v"] - true[:, 1])[ok]
+    return {
+        "method": f"dic.correlate of {checkout} (defaults as above)",
+        "POI/s": len(pts) / float(out["dt"]),
+        "s": float(out["dt"]),
+        "CPU s": float(out["cpu"]),
         "converged": float(ok.mean()),
         "RMS px": float(np.sqrt(np.mean(e**2))),
         "max px": float(e.max()),
@@ -73,6 +142,7 @@ def aldic(python: Path, ref, de, pts, true, *, subset: int, step: int, search: i
         "method": f"al-dic local IC-GN ({subset} px subset, affine, Catmull-Rom bicubic, tol {tol:g})",
         "POI/s": len(pts) / float(out["t_total"]),
         "s": float(out["t_total"]),
+        "CPU s": float(out["t_cpu"]),
         "converged": float(np.mean(out["conv_iter"] <= out["max_iter"])),
         "RMS px": float(np.sqrt(np.mean(e[good] ** 2))),
         "max px": float(e[good].max()),
@@ -87,12 +157,19 @@ def main() -> None:
     ap.add_argument("--step", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--aldic", type=Path, default=ALDIC, help="the Python of an environment with al-dic installed")
+    ap.add_argument("--baseline", type=Path, help="another checkout of this project, timed in the same run")
     args = ap.parse_args()
     print(f"machine: {machine()}")
     ref, de, pts, true = realistic_pair(args.size, args.step)
     print(f"{args.size} x {args.size} pair, {len(pts):,} points every {args.step} px")
     s = dic.Settings(threads=2)
     rows = [ours(ref, de, pts, true, s, args.repeat)]
+    if args.baseline is not None:
+        rows.append(baseline(args.baseline.resolve(), ref, de, pts, true, args.repeat))
+    # matched convergence tolerance: ours at al-dic's default (1e-2), beside our default row above
+    matched = ours(ref, de, pts, true, dic.Settings(threads=2, tolerance=MATCHED_TOL), args.repeat)
+    matched["method"] += " [matched to al-dic's default tol]"
+    rows.append(matched)
     if args.aldic.exists():
         for tol in (1e-2, 1e-3):
             row = aldic(args.aldic, ref, de, pts, true, subset=s.subset, step=args.step, search=s.search_radius,
@@ -103,8 +180,15 @@ def main() -> None:
         print(f"al-dic not found at {args.aldic}: only our row")
     for row in rows:
         row["ours / it"] = rows[0]["POI/s"] / row["POI/s"]
-    print(table(rows, [("method", "s"), ("POI/s", ",.0f"), ("s", ".2f"), ("converged", ".4f"), ("RMS px", ".4f"),
-                       ("max px", ".4f"), ("ours / it", ".2f")]))
+        row["ours / it (CPU)"] = row["CPU s"] / rows[0]["CPU s"]
+    print(table(rows, [("method", "s"), ("POI/s", ",.0f"), ("s", ".2f"), ("CPU s", ".2f"), ("converged", ".4f"),
+                       ("RMS px", ".4f"), ("max px", ".4f"), ("ours / it", ".2f"), ("ours / it (CPU)", ".2f")]))
+    peer = [r for r in rows if r["method"].startswith("al-dic") and f"tol {MATCHED_TOL:g})" in r["method"]]
+    if peer:
+        print(f"matched tolerance {MATCHED_TOL:g} (ours and al-dic's default): ours / al-dic "
+              f"{matched['POI/s'] / peer[0]['POI/s']:.2f} (wall), {peer[0]['CPU s'] / matched['CPU s']:.2f} (CPU); "
+              f"default rows: {rows[0]['POI/s'] / peer[0]['POI/s']:.2f} (wall), "
+              f"{peer[0]['CPU s'] / rows[0]['CPU s']:.2f} (CPU)")
 
 
 if __name__ == "__main__":

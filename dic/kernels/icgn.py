@@ -527,59 +527,64 @@ def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
     return ssf, sfc
 
 
-@scalar
-def _row_inside(a, b, c, d0, d1, hi):
-    """Whether ``a + d (b + d c)`` lies within ``[-0.5, hi + 0.5]`` for every ``d`` in ``[d0, d1]`` (False when
-    not finite): at the ends and, for ``c != 0``, at the vertex."""
-    v = a + d0 * (b + d0 * c)
-    ok = v >= -0.5 and v <= hi + 0.5
-    v = a + d1 * (b + d1 * c)
-    ok = ok and v >= -0.5 and v <= hi + 0.5
-    if ok and c != 0.0:
-        d = -0.5 * b / c
-        if d > d0 and d < d1:
-            v = a + d * (b + d * c)
-            ok = v >= -0.5 and v <= hi + 0.5
-    return ok
+def _make_row_sums(general: bool):
+    """The row sums of :func:`deformed_sums`: for any order and a missing-pixel map (``general``), or for the
+    cubic spline and none (a copy of the same source with those branches gone: the one LLVM vectorises)."""
+
+    @scalar
+    def row_sums(images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h, order, check_bad, wx, wy):
+        """The sums of :func:`deformed_sums` along one subset row.
+
+        Branch-free for the cubic spline, so that LLVM vectorises it over the row's pixels: an invalid reference
+        pixel contributes ``g = 0`` (exactly what skipping it gives); a valid one warped outside the image, or
+        onto a missing pixel (``check_bad``), is counted, not returned at (the caller returns OUT_OF_BOUNDS, or
+        else NAN_INPUT, for the row); the spline is read at the warped point clamped into the image (the point
+        itself for a pixel that counts), so that no read leaves the coefficients, whatever the warp.
+
+        Returns ``(outside, missing, sum g', sum g'^2, sum (f - fm) g', sum gx g' (1, xi, xi^2),
+        sum gy g' (1, xi, xi^2))``.
+        """
+        c = images.def_coef
+        xmax = c.shape[1] - 2 * PAD - 1.0
+        ymax = c.shape[0] - 2 * PAD - 1.0
+        outside = 0
+        missing = 0
+        sg = sgg = sfg = ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
+        for dx in range(dx0, dx1 + 1):
+            xx = uint64(cx + dx)
+            valid = images.ref_valid[yy, xx] != 0
+            x = x0 + dx * (x1 + dx * x2)
+            y = y0 + dx * (y1 + dx * y2)
+            inside = (x >= 0.0) & (x <= xmax) & (y >= 0.0) & (y <= ymax)  # False for NaN
+            outside += valid & (not inside)
+            # read at the point clamped into the image (NaN to 0): itself for a pixel that counts
+            x = x if x >= 0.0 else 0.0
+            x = x if x <= xmax else xmax
+            y = y if y >= 0.0 else 0.0
+            y = y if y <= ymax else ymax
+            if general and check_bad:
+                missing += valid & (images.def_bad[uint64(y + 0.5), uint64(x + 0.5)] != 0)
+            g = (spline_value(c, x, y, order, wx, wy) if general else interpolate_cubic(c, x, y)) - fm
+            g = g if valid else 0.0
+            xi = dx * inv_h
+            sg += g
+            sgg += g * g
+            sfg += (images.ref_f[yy, xx] - fm) * g
+            gxg = images.ref_gx[yy, xx] * g
+            gyg = images.ref_gy[yy, xx] * g
+            ga0 += gxg
+            ga1 += gxg * xi
+            ga2 += gxg * xi * xi
+            gb0 += gyg
+            gb1 += gyg * xi
+            gb2 += gyg * xi * xi
+        return outside, missing, sg, sgg, sfg, ga0, ga1, ga2, gb0, gb1, gb2
+
+    return row_sums
 
 
-@scalar
-def _cubic_row_sums(images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h):
-    """The sums of :func:`deformed_sums` along one subset row (cubic B-spline), for a row whose warped
-    pixels all lie within half a pixel of the deformed image (:func:`_row_inside`), none on a missing pixel.
-
-    Branch-free, so that LLVM vectorises it over the row's pixels: an invalid reference pixel contributes
-    ``g = 0`` (exactly what skipping it gives), and a valid one warped outside the image is counted, not
-    returned at (the caller returns OUT_OF_BOUNDS for the row, as for a pixel of the general loop).
-
-    Returns ``(outside, sum g', sum g'^2, sum (f - fm) g', sum gx g' (1, xi, xi^2), sum gy g' (1, xi, xi^2))``.
-    """
-    c = images.def_coef
-    xmax = c.shape[1] - 2 * PAD - 1.0
-    ymax = c.shape[0] - 2 * PAD - 1.0
-    outside = 0
-    sg = sgg = sfg = ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
-    for dx in range(dx0, dx1 + 1):
-        xx = uint64(cx + dx)
-        valid = images.ref_valid[yy, xx] != 0
-        x = x0 + dx * (x1 + dx * x2)
-        y = y0 + dx * (y1 + dx * y2)
-        outside += valid & ((x < 0.0) | (x > xmax) | (y < 0.0) | (y > ymax))
-        g = interpolate_cubic(c, x, y) - fm
-        g = g if valid else 0.0
-        xi = dx * inv_h
-        sg += g
-        sgg += g * g
-        sfg += (images.ref_f[yy, xx] - fm) * g
-        gxg = images.ref_gx[yy, xx] * g
-        gyg = images.ref_gy[yy, xx] * g
-        ga0 += gxg
-        ga1 += gxg * xi
-        ga2 += gxg * xi * xi
-        gb0 += gyg
-        gb1 += gyg * xi
-        gb2 += gyg * xi * xi
-    return outside, sg, sgg, sfg, ga0, ga1, ga2, gb0, gb1, gb2
+_row_sums = _make_row_sums(True)
+_cubic_row_sums = _make_row_sums(False)
 
 
 @scalar
@@ -615,16 +620,14 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     mean, which keeps the variance free of cancellation); status is 0, or OUT_OF_BOUNDS / NAN_INPUT for a
     subset whose warp leaves the deformed image or touches a missing pixel.
 
-    Row by row: ``sum J g'`` from the row's sums of ``gx g'``, ``gy g'`` times ``1, xi, xi^2``
-    (:func:`_add_row_jg`). A cubic row inside the image, with no missing pixel in the deformed image, goes
-    through the vectorised :func:`_cubic_row_sums`; other rows (quintic, near the border, missing pixels)
-    through the pixel loop here, which stops at the first pixel outside or on a missing pixel.
+    Row by row (:func:`_row_sums`, vectorised for the cubic spline): ``sum J g'`` from the row's sums of
+    ``gx g'``, ``gy g'`` times ``1, xi, xi^2`` (:func:`_add_row_jg`); the pass stops after the first row with a
+    valid pixel outside (OUT_OF_BOUNDS, which wins within a row) or on a missing pixel (NAN_INPUT).
     """
     rows, cols = images.ref_valid.shape
     drows = images.def_coef.shape[0] - 2 * PAD
     dcols = images.def_coef.shape[1] - 2 * PAD
     check_bad = images.def_bad.shape[0] == drows and images.def_bad.shape[1] == dcols
-    fast = order == 3 and not check_bad
     dy0, dy1, dx0, dx1 = subset_bounds(cx, cy, half, rows, cols)
     Jg, p = vec[V_JG], vec[V_P]
     for r in range(nparam):
@@ -639,41 +642,19 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
         warp_row(p, nparam, dy, half, row)
         x0, x1, x2 = cx + row[0], row[1], row[2]
         y0, y1, y2 = cy + row[3], row[4], row[5]
-        if fast and _row_inside(x0, x1, x2, dx0, dx1, dcols - 1.0) and _row_inside(y0, y1, y2, dx0, dx1,
-                                                                                   drows - 1.0):
-            outside, s0, s1, s2, ga0, ga1, ga2, gb0, gb1, gb2 = _cubic_row_sums(
-                images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h)
-            if outside != 0:
-                return S.OUT_OF_BOUNDS, sg, sgg, sfg
-            sg += s0
-            sgg += s1
-            sfg += s2
-            _add_row_jg(Jg, nparam, eta, half, ga0, ga1, ga2, gb0, gb1, gb2)
-            continue
-        ga0 = ga1 = ga2 = gb0 = gb1 = gb2 = 0.0
-        for dx in range(dx0, dx1 + 1):
-            xx = cx + dx
-            if images.ref_valid[yy, xx] == 0:
-                continue
-            x = x0 + dx * (x1 + dx * x2)
-            y = y0 + dx * (y1 + dx * y2)
-            if not (x >= 0.0 and x <= dcols - 1.0 and y >= 0.0 and y <= drows - 1.0):
-                return S.OUT_OF_BOUNDS, sg, sgg, sfg
-            if check_bad and images.def_bad[int(y + 0.5), int(x + 0.5)] != 0:
-                return S.NAN_INPUT, sg, sgg, sfg
-            g = spline_value(images.def_coef, x, y, order, wx, wy) - fm
-            xi = dx * inv_h
-            sg += g
-            sgg += g * g
-            sfg += (images.ref_f[yy, xx] - fm) * g
-            gxg = images.ref_gx[yy, xx] * g
-            gyg = images.ref_gy[yy, xx] * g
-            ga0 += gxg
-            ga1 += gxg * xi
-            ga2 += gxg * xi * xi
-            gb0 += gyg
-            gb1 += gyg * xi
-            gb2 += gyg * xi * xi
+        if order == 3 and not check_bad:
+            outside, missing, s0, s1, s2, ga0, ga1, ga2, gb0, gb1, gb2 = _cubic_row_sums(
+                images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h, order, check_bad, wx, wy)
+        else:
+            outside, missing, s0, s1, s2, ga0, ga1, ga2, gb0, gb1, gb2 = _row_sums(
+                images, yy, cx, dx0, dx1, x0, x1, x2, y0, y1, y2, fm, inv_h, order, check_bad, wx, wy)
+        if outside != 0:
+            return S.OUT_OF_BOUNDS, sg, sgg, sfg
+        if missing != 0:
+            return S.NAN_INPUT, sg, sgg, sfg
+        sg += s0
+        sgg += s1
+        sfg += s2
         _add_row_jg(Jg, nparam, eta, half, ga0, ga1, ga2, gb0, gb1, gb2)
     return 0, sg, sgg, sfg
 
