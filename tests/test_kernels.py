@@ -270,8 +270,8 @@ def _deformed_sums(images, centers, p, half, order):
 
 @pytest.mark.parametrize("nparam", [6, 12])
 def test_vectorised_rows_of_the_deformed_sums_match_the_pixel_loop_and_scipy(nparam, rng):
-    """The deformed-subset sums of the kernel: its vectorised cubic rows (no missing pixels), its pixel loop
-    (the same inputs with an all-clear missing-pixel map, which routes every row there) and scipy's spline
+    """The deformed-subset sums of the kernel: its vectorised cubic rows (no missing-pixel map), its general
+    rows (the same inputs with an all-clear missing-pixel map, which routes every row there) and scipy's spline
     pixel by pixel (tests/naive.py) agree, for warps inside the image, warps leaving it by a fraction of a
     pixel or more (OUT_OF_BOUNDS from both paths) and masked subsets."""
     img = ndimage.gaussian_filter(rng.random((60, 75)), 1.5) * 200
