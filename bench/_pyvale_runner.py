@@ -85,12 +85,12 @@ def correlate(ref, de, pts, prm: dict, out: Path) -> tuple[float, dict]:
     kwargs = dict(prm["kwargs"])
     out.mkdir(parents=True, exist_ok=True)
     log = io.StringIO()
-    t = time.perf_counter()
+    t, tc = time.perf_counter(), time.process_time()
     with contextlib.redirect_stdout(log):
         pdic.calculate_2d(reference=r, deformed=d, roi_mask=roi, seed=seed, subset_size=subset, subset_step=step,
                           num_threads=prm["threads"], output_basepath=out, output_binary=True,
                           output_below_threshold=True, output_prefix="res_", print_level=3, **kwargs)
-    dt = time.perf_counter() - t
+    dt, cpu = time.perf_counter() - t, time.process_time() - tc
     files = sorted(out.glob("res_*"))
     res = pdic.import_2d(data=files, delimiter=",", binary=True, layout="column", print_level=0)
     # back to our points: pyvale's centre (cropped image) + the crop offset
@@ -111,7 +111,7 @@ def correlate(ref, de, pts, prm: dict, out: Path) -> tuple[float, dict]:
     for f in files:
         f.unlink()
     return dt, {"stages": _stages(log.getvalue()), "u": u, "v": v, "converged": conv, "cost": cost, "niter": niter,
-                "found": found, "extra": len(res.ss_x) - found}
+                "found": found, "extra": len(res.ss_x) - found, "t_cpu": cpu}
 
 
 def run(folder: Path) -> None:
