@@ -851,6 +851,25 @@ def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d):
     return ok, gap, sigma, st
 
 
+#: the shift directions tried for subsets whose warped image leaves the deformed image
+_DIRECTIONS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _clearance(prob: _Problem, s: Settings, centers, p_px, half, d) -> np.ndarray:
+    """Least distance (px) between the deformed image's border and the warped image of the subsets of
+    half-width ``half`` (one, or per point) centred at ``centers + d``, under the warps ``p_px`` (about
+    ``centers``), the interpolation's reach kept clear: negative where that image leaves the deformed one."""
+    vi = 3 if s.n_params == 6 else 6
+    rows, cols = prob.deformed.shape
+    reach = s.order // 2 + 1  # interpolation support beyond a sample
+    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
+    hx = half * (np.abs(1.0 + ux) + np.abs(uy)) + reach
+    hy = half * (np.abs(vx) + np.abs(1.0 + vy)) + reach
+    xd = centers[:, 0] + d[:, 0] + p_px[:, 0] + ux * d[:, 0] + uy * d[:, 1]
+    yd = centers[:, 1] + d[:, 1] + p_px[:, vi] + vx * d[:, 0] + vy * d[:, 1]
+    return np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
+
+
 def _inward(prob: _Problem, s: Settings, centers, p_px, size, max_leverage):
     """For verification subsets of sides ``size`` about ``centers`` whose warped image leaves the deformed
     image: the offset (px, integer) of a subset of the same side shifted along x, y or both whose warped
@@ -859,23 +878,14 @@ def _inward(prob: _Problem, s: Settings, centers, p_px, size, max_leverage):
     subset) / 2``, so that the larger subset still holds the point's own subset, or where that is not
     enough twice that (the point then lies ``subset / 2 - (side - subset) / 2`` px or more inside it)."""
     n = len(centers)
-    vi = 3 if s.n_params == 6 else 6
-    rows, cols = prob.deformed.shape
     m = (size - s.subset) // 2
-    reach = s.order // 2 + 1  # interpolation support beyond a sample
-    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
-    hv = size // 2
-    hx = hv * (np.abs(1.0 + ux) + np.abs(uy)) + reach
-    hy = hv * (np.abs(vx) + np.abs(1.0 + vy)) + reach
     best = np.full(n, -np.inf)
     offset = np.zeros((n, 2), dtype=np.int64)
     for k in (1, 2):
         todo = best < 0  # the smaller shift where it fits
-        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+        for sx, sy in _DIRECTIONS:
             d = np.column_stack([sx * k * m, sy * k * m])
-            xd = centers[:, 0] + d[:, 0] + p_px[:, 0] + ux * d[:, 0] + uy * d[:, 1]
-            yd = centers[:, 1] + d[:, 1] + p_px[:, vi] + vx * d[:, 0] + vy * d[:, 1]
-            clear = np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
+            clear = _clearance(prob, s, centers, p_px, size // 2, d)
             take = todo & (clear > best)
             best[take] = clear[take]
             offset[take] = d[take]
@@ -925,26 +935,18 @@ def _shift_inward(prob: _Problem, s: Settings, centers, p_px):
     reference image (of the directions at that shift, the one leaving most room), and whether there is
     one."""
     n = len(centers)
-    vi = 3 if s.n_params == 6 else 6
-    rows, cols = prob.deformed.shape
     rrows, rcols = prob.ref.shape
     h = s.half
-    reach = s.order // 2 + 1
-    ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
-    hx = h * (np.abs(1.0 + ux) + np.abs(uy)) + reach
-    hy = h * (np.abs(vx) + np.abs(1.0 + vy)) + reach
     best = np.full(n, -np.inf)
     offset = np.zeros((n, 2), dtype=np.int64)
     for k in range(1, h):
         todo = best < 0
         if not todo.any():
             break
-        for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)):
+        for sx, sy in _DIRECTIONS:
             dx, dy = sx * k, sy * k
             cx, cy = centers[:, 0] + dx, centers[:, 1] + dy
-            xd = cx + p_px[:, 0] + ux * dx + uy * dy
-            yd = cy + p_px[:, vi] + vx * dx + vy * dy
-            clear = np.minimum.reduce([xd - hx, cols - 1 - xd - hx, yd - hy, rows - 1 - yd - hy])
+            clear = _clearance(prob, s, centers, p_px, h, np.broadcast_to(np.array([dx, dy]), (n, 2)))
             in_ref = (cx >= h) & (cx <= rcols - 1 - h) & (cy >= h) & (cy <= rrows - 1 - h)
             take = todo & in_ref & (clear > best)
             best[take] = clear[take]
