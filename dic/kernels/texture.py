@@ -31,9 +31,9 @@ CHUNK = 16
 R_USED, R_SSR, R_EXPECTED = range(3)
 
 
-#: columns of :func:`grow_texture_sums`' raw accumulators (sums in px units about the subset centre, the
-#: grey values about the centre pixel's)
-A_NV, A_SF, A_SFF, A_SSS, A_RES, A_WX, A_WY, A_WXX, A_WXY, A_WYY, A_NC, A_X, A_Y, A_XX, A_XY, A_YY = range(16)
+#: columns of :func:`grow_texture_sums`' raw accumulators, sums in px about the subset centre and grey values
+#: about the centre pixel's: valid pixels, sum d, sum d^2, SSSIG, residual variance, w dx, w dy, w dx^2, w dx dy,
+#: w dy^2 (w = |grad f|^2), clipped pixels, dx, dy, dx^2, dx dy, dy^2
 N_ACC = 16
 
 
