@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dic.rotation import polar_angle, rotation_matrix
 from dic.status import Status
 from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
 from metrics.config import BOUNDARY_NEIGHBOURS
@@ -261,9 +262,8 @@ def rigid_motion(
     P, Q = X[ok], X[ok] + disp[ok]
     c, c_def = P.mean(axis=0), Q.mean(axis=0)
     a, b = P - c, Q - c_def
-    angle = np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]))
-    cs, sn = np.cos(angle), np.sin(angle)
-    return np.array([[cs, -sn], [sn, cs]]), c, c_def
+    # the least-squares rotation of a onto b: the polar angle of sum b a^T
+    return rotation_matrix(polar_angle(b.T @ a)), c, c_def
 
 
 def rigid_boundary(
