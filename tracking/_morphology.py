@@ -108,8 +108,8 @@ def reconstruct_by_dilation(seed: np.ndarray, mask: np.ndarray) -> np.ndarray:
     if seed.ndim != 2 or seed.shape != mask.shape:
         raise ValueError(f"seed {seed.shape} and mask {mask.shape}: must be 2-D arrays of one shape")
     dtype = np.float32 if mask.dtype in (np.float16, np.float32) else np.float64
-    rec = _reconstruct(np.ascontiguousarray(seed.astype(dtype), dtype=np.float64),
-                       np.ascontiguousarray(mask.astype(dtype), dtype=np.float64))
+    rec = _reconstruct(np.ascontiguousarray(seed.astype(dtype, copy=False), dtype=np.float64),
+                       np.ascontiguousarray(mask.astype(dtype, copy=False), dtype=np.float64))
     return rec.astype(dtype, copy=False)
 
 
