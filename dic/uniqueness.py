@@ -103,11 +103,6 @@ RESIDUAL_FLOOR = 1e-5
 
 
 # --------------------------------------------------------------------------------------------- noise level
-def _highpass(data: np.ndarray) -> np.ndarray:
-    """The high-pass at unit gain on white noise, float32."""
-    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN))
-
-
 def _square(mask: np.ndarray, side: int, grow: bool) -> np.ndarray:
     """Binary dilation (``grow``) or erosion of ``mask`` by a ``side`` x ``side`` square (pixels beyond the
     border count as False)."""
@@ -119,12 +114,20 @@ def _support(ok: np.ndarray) -> np.ndarray:
     return _square(ok, len(HP), grow=False)
 
 
-def _noise(hp: np.ndarray, ok: np.ndarray) -> float:
-    """Robust spread of the high-pass ``hp`` over the pixels whose filter support lies in ``ok`` (finite, not
-    saturated): on a regular sample of at most ~2.5e5 pixels, which gives the median to ~0.3 %."""
-    step = max(1, int(np.sqrt(ok.size / 2.5e5)))
-    clean = tk.window_all(np.ascontiguousarray(ok, dtype=np.uint8), step, len(HP) // 2).view(bool)
-    sample = np.abs(hp[::step, ::step][clean])
+#: the noise level is the median of a regular sample of at most this many high-pass values: ~0.5 % precision
+#: (the sample's own spread), for a cost that does not grow with the image
+NOISE_SAMPLE = 65536
+
+
+def _noise(data: np.ndarray, finite: np.ndarray, all_finite: bool, exclude: np.ndarray) -> float:
+    """Robust spread of the unit-gain high-pass of ``data`` over the pixels whose filter support is finite
+    and holds no ``exclude``-d (saturated) pixel, on a regular sample of at most :data:`NOISE_SAMPLE` of
+    them (the filter taken at the sampled pixels only)."""
+    step = max(1, int(np.sqrt(data.size / NOISE_SAMPLE)))
+    vals, ok = tk.highpass_at(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN),
+                              np.ascontiguousarray(finite, dtype=np.uint8), all_finite,
+                              np.ascontiguousarray(exclude, dtype=np.uint8), step)
+    sample = np.abs(vals[ok.view(bool)])
     n = sample.size
     if not n:
         return 0.0
@@ -134,28 +137,33 @@ def _noise(hp: np.ndarray, ok: np.ndarray) -> float:
     return float(np.median(middle.view(np.float32)) / _MAD)
 
 
+def _stats(data: np.ndarray, finite: np.ndarray) -> tuple:
+    """:func:`dic.kernels.texture.value_stats` of an image and its finite-pixel map."""
+    all_finite = bool(finite.all())
+    return (all_finite, *tk.value_stats(np.ascontiguousarray(data, dtype=np.float64),
+                                        np.ascontiguousarray(finite, dtype=np.uint8), all_finite))
+
+
 def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
     """Standard deviation of the image noise (grey levels, in ``data``'s units).
 
     The median absolute value of the sixth-order binomial high-pass (unit gain on white noise), over the
-    pixels whose filter support holds no missing or saturated pixel, divided by 0.6745. Quantisation
-    counts as noise (``1 / sqrt(12)`` for a noise-free integer image). 0 when no pixel qualifies.
+    pixels whose filter support holds no missing or saturated pixel (on a regular sample of at most
+    :data:`NOISE_SAMPLE` of them), divided by 0.6745. Quantisation counts as noise (``1 / sqrt(12)`` for a
+    noise-free integer image). 0 when no pixel qualifies.
     """
-    if not finite.any():
-        return 0.0
-    lo, hi = data[finite].min(), data[finite].max()
-    return _noise(_highpass(data), finite & (data > lo) & (data < hi))
+    all_finite, _, _, n, _, ext, _ = _stats(data, finite)
+    return _noise(data, finite, all_finite, ext) if n else 0.0
 
 
-def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float, hp: np.ndarray | None = None) -> np.ndarray:
+def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float) -> np.ndarray:
     """Per-pixel variance a correct match leaves, float32: the squared high-pass (noise plus the texture near
     the Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
     pixel."""
-    hp = _highpass(data) if hp is None else hp
-    v = hp * hp
+    v = tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN), square=True)
     if not finite.all():
         v[~_support(finite)] = sigma * sigma
-    return np.ascontiguousarray(v, dtype=np.float32)
+    return v
 
 
 class ImageMaps:
@@ -174,24 +182,23 @@ class ImageMaps:
     """
 
     def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
-        all_finite = bool(finite.all())
-        values = data if all_finite else data[finite]
-        lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 0.0)
-        ext = (data == lo) | (data == hi)
+        all_finite, lo, hi, n, std, ext, n_ext = _stats(data, finite)
+        self.noise = _noise(data, finite, all_finite, ext) if n else 0.0
+        # the squared high-pass, 0 at clipped pixels (a clipped pixel's residual is left out of every test)
+        # unless every pixel is one (a constant image) or none is; sigma^2 where its support holds a missing pixel
+        clipped = 0 < n_ext < ext.size
+        self.residual = tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN),
+                                    square=True, zero=ext if clipped else None)
         if not all_finite:
-            ext &= finite
-        hp = _highpass(data)
-        self.noise = _noise(hp, finite & ~ext) if values.size else 0.0
-        self.residual = residual_variance(data, finite, self.noise, hp)
+            unsupported = ~_support(finite)
+            if clipped:
+                unsupported &= ext == 0
+            self.residual[unsupported] = self.noise * self.noise
         self._order = order
         self._reach = None
         self._tables = None
-        if ext.any() and not ext.all():
-            self.clipped = ext.view(np.uint8)
-            self.residual[ext] = 0.0  # a clipped pixel's residual is left out of every test
-        else:
-            self.clipped = np.zeros((1, 1), np.uint8)
-        self.contrast = float(np.std(values)) if values.size else 0.0
+        self.clipped = ext if clipped else np.zeros((1, 1), np.uint8)
+        self.contrast = std
 
     @property
     def clipped_reach(self) -> np.ndarray:

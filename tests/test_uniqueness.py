@@ -377,8 +377,24 @@ def test_highpass_and_filters_equal_scipy():
         want = f(m, np.ones((5, 5), bool), border_value=0)
         np.testing.assert_array_equal(tk.square_filter(m.astype(np.uint8), 2, grow).astype(bool), want)
     np.testing.assert_allclose(tk.summed_area(a)[1:, 1:], a.cumsum(0).cumsum(1), atol=1e-12)
-    w = tk.window_all(m.astype(np.uint8), 3, 2).astype(bool)
-    np.testing.assert_array_equal(w, ndimage.binary_erosion(m, np.ones((5, 5), bool), border_value=0)[::3, ::3])
+    # the high-pass at sampled pixels: the same bits as the whole map, where the support is finite and clear
+    full = tk.highpass(a, uq.HP)
+    exclude = (rng.random(a.shape) > 0.995).astype(np.uint8)
+    holes = rng.random(a.shape) > 0.005
+    np.testing.assert_array_equal(tk.highpass(a, uq.HP, square=True, zero=exclude), np.where(exclude, 0, full * full))
+    for finite, step in ((holes, 3), (holes, 1), (np.ones_like(m), 1), (np.ones_like(m), 4)):
+        vals, ok = tk.highpass_at(a, uq.HP, finite.astype(np.uint8), bool(finite.all()), exclude, step)
+        usable = finite & (exclude == 0)
+        want = ndimage.binary_erosion(usable, np.ones((7, 7), bool), border_value=0)[::step, ::step]
+        np.testing.assert_array_equal(ok.astype(bool), want)
+        np.testing.assert_array_equal(vals[want], full[::step, ::step][want])
+        assert want.sum() > 20
+    stats = tk.value_stats(a, m.astype(np.uint8), False)
+    lo, hi = a[m].min(), a[m].max()
+    assert stats[:3] == (lo, hi, m.sum())
+    assert stats[3] == pytest.approx(np.std(a[m]), rel=1e-13)
+    np.testing.assert_array_equal(stats[4], m & ((a == lo) | (a == hi)))
+    assert stats[5] == 2
 
 
 def test_texture_kernels_equal_the_naive_sums():

@@ -28,23 +28,31 @@ def node_gradients(coef, v, d, lo, hi):
     fx = np.empty((rows, cols))
     fy = np.empty((rows, cols))
     for i in prange(rows):
-        ii = i + PAD - 2
-        for j in range(cols):
-            jj = j + PAD - 2
-            sv = 0.0
-            sx = 0.0
-            sy = 0.0
-            for a in range(lo, hi):
-                rv = 0.0
-                rd = 0.0
-                for b in range(lo, hi):
-                    c = coef[ii + a, jj + b]
-                    rv += v[b] * c
-                    rd += d[b] * c
-                sv += v[a] * rv
-                sx += v[a] * rd
-                sy += d[a] * rv
-            f[i, j] = sv
-            fx[i, j] = sx
-            fy[i, j] = sy
+        # each node's sums in the order of a loop over (a, b) at that node, taken along the row (vectorised)
+        rv = np.empty(cols)
+        rd = np.empty(cols)
+        sv = f[i]
+        sx = fx[i]
+        sy = fy[i]
+        sv[:] = 0.0
+        sx[:] = 0.0
+        sy[:] = 0.0
+        for a in range(lo, hi):
+            rv[:] = 0.0
+            rd[:] = 0.0
+            row = coef[i + PAD - 2 + a]
+            for b in range(lo, hi):
+                vb = v[b]
+                db = d[b]
+                seg = row[PAD - 2 + b : PAD - 2 + b + cols]
+                for j in range(cols):
+                    c = seg[j]
+                    rv[j] += vb * c
+                    rd[j] += db * c
+            va = v[a]
+            da = d[a]
+            for j in range(cols):
+                sv[j] += va * rv[j]
+                sx[j] += va * rd[j]
+                sy[j] += da * rv[j]
     return f, fx, fy

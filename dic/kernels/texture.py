@@ -330,19 +330,28 @@ def _mirror(i, n):
     return i
 
 
-@njit(parallel=True, cache=True)
-def highpass(data, taps):
+def highpass(data, taps, square=False, zero=None):
     """Separable high-pass of ``data``: ``taps`` (odd length) along x, then along y, mirrored at the borders
     (half-sample symmetric, as ``scipy.ndimage``'s ``"reflect"``); float64 sums, float32 output (it feeds
     variance maps, for which 7 digits are plenty and half the memory traffic is worth having).
 
-    Each output is the same sum, taken in the same order, as a plain loop over the taps; the loops are
-    ordered so that the innermost one runs along a row (vectorised), and only the border columns mirror."""
+    ``square``: the output's square (in float32, as ``out * out`` would be); ``zero``: a uint8 map of pixels
+    whose output is 0 (or None). Each output is the same sum, taken in the same order, as a plain loop over
+    the taps (:func:`highpass_at` takes it at chosen pixels, to the same bits)."""
+    zero = np.zeros((1, 1), np.uint8) if zero is None else zero
+    return _highpass(data, taps, square, zero)
+
+
+@njit(parallel=True, cache=True)
+def _highpass(data, taps, square, zero):
+    """:func:`highpass`: the loops are ordered so that the innermost one runs along a row (vectorised), and
+    only the border columns mirror."""
     rows, cols = data.shape
     r = taps.shape[0] // 2
     n = taps.shape[0]
     tmp = np.empty((rows, cols))
     out = np.empty((rows, cols), np.float32)
+    has_zero = zero.shape[0] == rows and zero.shape[1] == cols and rows * cols > 1
     lo = r if cols > 2 * r else cols  # columns lo ... hi - 1 need no mirroring
     hi = cols - r if cols > 2 * r else cols
     m = hi - lo
@@ -372,7 +381,120 @@ def highpass(data, taps):
         o = out[i]
         for j in range(cols):
             o[j] = acc[j]
+        if square:
+            for j in range(cols):
+                o[j] = o[j] * o[j]
+        if has_zero:
+            z = zero[i]
+            for j in range(cols):
+                if z[j] != 0:
+                    o[j] = 0.0
     return out
+
+
+@njit(parallel=True, cache=True)
+def highpass_at(data, taps, finite, all_finite, exclude, step):
+    """The :func:`highpass` (same sums, same order, same bits) at the pixels ``(a step, b step)`` whose filter
+    support lies inside the image and holds only pixels that are finite (``finite`` nonzero, unless
+    ``all_finite``) and not excluded (``exclude`` nonzero): ``(values, ok)``, both of shape
+    ``(ceil(rows / step), ceil(cols / step))``, ``ok`` 1 where the value was taken (else the value is 0).
+    A sample of the filter's output for a noise estimate costs its pixels, not the image's."""
+    rows, cols = data.shape
+    r = taps.shape[0] // 2
+    n = taps.shape[0]
+    nr = (rows + step - 1) // step
+    nc = (cols + step - 1) // step
+    vals = np.zeros((nr, nc), np.float32)
+    ok = np.zeros((nr, nc), np.uint8)
+    for a in prange(nr):
+        i = a * step
+        if i < r or i >= rows - r:
+            continue
+        h = np.empty(n)
+        bad = np.zeros(cols, np.uint8)  # a pixel of the column's support rows i - r ... i + r is unusable
+        for ii in range(i - r, i + r + 1):  # along rows: vectorised
+            e = exclude[ii]
+            if all_finite:
+                for j in range(cols):
+                    bad[j] |= e[j]
+            else:
+                f = finite[ii]
+                for j in range(cols):
+                    bad[j] |= e[j] | (f[j] == 0)
+        run = 0  # usable columns in a row up to j + r
+        for jj in range(cols):
+            run = run + 1 if bad[jj] == 0 else 0
+            j = jj - r  # the sample whose support ends at column jj
+            if j < r or j % step != 0 or run < n:
+                continue
+            b = j // step
+            for k in range(n):  # the row pass at column j of rows i - r ... i + r, as highpass sums it
+                src = data[i - r + k]
+                s = 0.0
+                for kk in range(n):
+                    s += taps[kk] * src[j - r + kk]
+                h[k] = s
+            acc = 0.0
+            for k in range(n):
+                acc += taps[k] * h[k]
+            vals[a, b] = acc
+            ok[a, b] = 1
+    return vals, ok
+
+
+@njit(parallel=True, cache=True)
+def value_stats(data, finite, all_finite):
+    """``(lo, hi, n, std, extremes, n_extremes)`` of the pixels of ``data`` that are finite (``finite``
+    nonzero, unless ``all_finite``): smallest and largest value, their count, standard deviation (mean and
+    squared deviations summed row by row in float64), and the uint8 map of the finite pixels at ``lo`` or
+    ``hi`` with its count (zeros and 0 when no pixel is finite)."""
+    rows, cols = data.shape
+    row_lo = np.full(rows, np.inf)
+    row_hi = np.full(rows, -np.inf)
+    row_n = np.zeros(rows, np.int64)
+    row_s = np.zeros(rows)
+    for i in prange(rows):
+        lo_i, hi_i, n_i, s_i = np.inf, -np.inf, 0, 0.0
+        for j in range(cols):
+            if all_finite or finite[i, j] != 0:
+                x = data[i, j]
+                lo_i = min(lo_i, x)
+                hi_i = max(hi_i, x)
+                n_i += 1
+                s_i += x
+        row_lo[i], row_hi[i], row_n[i], row_s[i] = lo_i, hi_i, n_i, s_i
+    n = 0
+    total = 0.0
+    lo, hi = np.inf, -np.inf
+    for i in range(rows):
+        n += row_n[i]
+        total += row_s[i]
+        lo = min(lo, row_lo[i])
+        hi = max(hi, row_hi[i])
+    ext = np.zeros((rows, cols), np.uint8)
+    if n == 0:
+        return 0.0, 0.0, 0, 0.0, ext, 0
+    mean = total / n
+    row_n_ext = np.zeros(rows, np.int64)
+    for i in prange(rows):
+        s_i = 0.0
+        c = 0
+        for j in range(cols):
+            if all_finite or finite[i, j] != 0:
+                x = data[i, j]
+                d = x - mean
+                s_i += d * d
+                if x == lo or x == hi:
+                    ext[i, j] = 1
+                    c += 1
+        row_s[i] = s_i
+        row_n_ext[i] = c
+    var = 0.0
+    n_ext = 0
+    for i in range(rows):
+        var += row_s[i]
+        n_ext += row_n_ext[i]
+    return lo, hi, n, math.sqrt(var / n), ext, n_ext
 
 
 @njit(parallel=True, cache=True)
@@ -445,40 +567,6 @@ def box_sums(a, reach, r0, r1, c0, c1):
         total[k] = acc
         near[k] = hit
     return total, near
-
-
-@njit(parallel=True, cache=True)
-def window_all(mask, step, radius):
-    """``out[a, b]``: whether the ``(2 radius + 1)``-pixel square about pixel ``(a step, b step)`` of the uint8
-    ``mask`` lies inside it and is nonzero everywhere (a strided binary erosion, from the runs of nonzero
-    pixels along each row)."""
-    rows, cols = mask.shape
-    nr = (rows + step - 1) // step
-    nc = (cols + step - 1) // step
-    side = 2 * radius + 1
-    across = np.zeros((rows, nc), np.uint8)  # the row's segment about each sampled column is all nonzero
-    for i in prange(rows):
-        run = np.empty(cols, np.int32)
-        k = 0
-        for j in range(cols):
-            k = k + 1 if mask[i, j] != 0 else 0
-            run[j] = k
-        for b in range(nc):
-            c = b * step
-            if c >= radius and c + radius < cols and run[c + radius] >= side:
-                across[i, b] = 1
-    out = np.zeros((nr, nc), np.uint8)
-    for a in prange(nr):
-        i = a * step
-        if i < radius or i >= rows - radius:
-            continue
-        o = out[a]
-        o[:] = across[i - radius]
-        for ii in range(i - radius + 1, i + radius + 1):  # along rows: vectorised
-            row = across[ii]
-            for b in range(nc):
-                o[b] &= row[b]
-    return out
 
 
 @njit(cache=True)
