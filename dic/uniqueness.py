@@ -119,22 +119,27 @@ def _support(ok: np.ndarray) -> np.ndarray:
 NOISE_SAMPLE = 65536
 
 
-def _noise(data: np.ndarray, finite: np.ndarray, all_finite: bool, exclude: np.ndarray) -> float:
-    """Robust spread of the unit-gain high-pass of ``data`` over the pixels whose filter support is finite
-    and holds no ``exclude``-d (saturated) pixel, on a regular sample of at most :data:`NOISE_SAMPLE` of
-    them (the filter taken at the sampled pixels only)."""
-    step = max(1, int(np.sqrt(data.size / NOISE_SAMPLE)))
-    vals, ok = tk.highpass_at(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN),
-                              np.ascontiguousarray(finite, dtype=np.uint8), all_finite,
-                              np.ascontiguousarray(exclude, dtype=np.uint8), step)
-    sample = np.abs(vals[ok.view(bool)])
+def _noise(squared: np.ndarray, finite: np.ndarray, all_finite: bool, exclude: np.ndarray) -> float:
+    """Robust spread of the unit-gain high-pass, from its square ``squared`` (float32), over the pixels whose
+    filter support is finite and holds no ``exclude``-d (saturated) pixel, on a regular sample of at most
+    :data:`NOISE_SAMPLE` of them. The square's order is the magnitude's, and a float's magnitude is the
+    square root of its rounded square, exactly: the median of ``|hp|`` to the last bit."""
+    step = max(1, int(np.sqrt(squared.size / NOISE_SAMPLE)))
+    vals, ok = tk.support_sample(squared, np.ascontiguousarray(finite, dtype=np.uint8), all_finite,
+                                 np.ascontiguousarray(exclude, dtype=np.uint8), step, len(HP) // 2)
+    sample = vals[ok.view(bool)]
     n = sample.size
     if not n:
         return 0.0
     # the one or two middle values, exactly (a selection on the bit patterns), then their mean as np.median
     # takes it: the median of the whole sample to the last bit, for a fraction of a sort's cost
     middle = tk.kth_smallest(sample.view(np.uint32), np.array([n // 2] if n % 2 else [n // 2 - 1, n // 2]))
-    return float(np.median(middle.view(np.float32)) / _MAD)
+    return float(np.median(np.sqrt(middle.view(np.float32))) / _MAD)
+
+
+def _squared_highpass(data: np.ndarray, zero: np.ndarray | None) -> np.ndarray:
+    """The unit-gain high-pass squared, float32, 0 where ``zero`` is nonzero."""
+    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN), square=True, zero=zero)
 
 
 def _stats(data: np.ndarray, finite: np.ndarray) -> tuple:
@@ -153,14 +158,14 @@ def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
     noise-free integer image). 0 when no pixel qualifies.
     """
     all_finite, _, _, n, _, ext, _ = _stats(data, finite)
-    return _noise(data, finite, all_finite, ext) if n else 0.0
+    return _noise(_squared_highpass(data, None), finite, all_finite, ext) if n else 0.0
 
 
 def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float) -> np.ndarray:
     """Per-pixel variance a correct match leaves, float32: the squared high-pass (noise plus the texture near
     the Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
     pixel."""
-    v = tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN), square=True)
+    v = _squared_highpass(data, None)
     if not finite.all():
         v[~_support(finite)] = sigma * sigma
     return v
@@ -183,12 +188,12 @@ class ImageMaps:
 
     def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
         all_finite, lo, hi, n, std, ext, n_ext = _stats(data, finite)
-        self.noise = _noise(data, finite, all_finite, ext) if n else 0.0
         # the squared high-pass, 0 at clipped pixels (a clipped pixel's residual is left out of every test)
-        # unless every pixel is one (a constant image) or none is; sigma^2 where its support holds a missing pixel
+        # unless every pixel is one (a constant image) or none is; sigma^2 where its support holds a missing
+        # pixel; the noise level from it, before that (where no clipped or missing pixel reaches)
         clipped = 0 < n_ext < ext.size
-        self.residual = tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN),
-                                    square=True, zero=ext if clipped else None)
+        self.residual = _squared_highpass(data, ext if clipped else None)
+        self.noise = _noise(self.residual, finite, all_finite, ext) if n else 0.0
         if not all_finite:
             unsupported = ~_support(finite)
             if clipped:

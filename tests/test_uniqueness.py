@@ -377,17 +377,20 @@ def test_highpass_and_filters_equal_scipy():
         want = f(m, np.ones((5, 5), bool), border_value=0)
         np.testing.assert_array_equal(tk.square_filter(m.astype(np.uint8), 2, grow).astype(bool), want)
     np.testing.assert_allclose(tk.summed_area(a)[1:, 1:], a.cumsum(0).cumsum(1), atol=1e-12)
-    # the high-pass at sampled pixels: the same bits as the whole map, where the support is finite and clear
+    # the squared high-pass with pixels zeroed; the strided sample where the support is finite and clear; a
+    # float32 magnitude is the square root of its rounded square (the noise median is taken on squares)
     full = tk.highpass(a, uq.HP)
     exclude = (rng.random(a.shape) > 0.995).astype(np.uint8)
+    squared = tk.highpass(a, uq.HP, square=True, zero=exclude)
+    np.testing.assert_array_equal(squared, np.where(exclude, 0, full * full))
+    np.testing.assert_array_equal(np.sqrt(full * full), np.abs(full))
     holes = rng.random(a.shape) > 0.005
-    np.testing.assert_array_equal(tk.highpass(a, uq.HP, square=True, zero=exclude), np.where(exclude, 0, full * full))
     for finite, step in ((holes, 3), (holes, 1), (np.ones_like(m), 1), (np.ones_like(m), 4)):
-        vals, ok = tk.highpass_at(a, uq.HP, finite.astype(np.uint8), bool(finite.all()), exclude, step)
+        vals, ok = tk.support_sample(squared, finite.astype(np.uint8), bool(finite.all()), exclude, step, 3)
         usable = finite & (exclude == 0)
         want = ndimage.binary_erosion(usable, np.ones((7, 7), bool), border_value=0)[::step, ::step]
         np.testing.assert_array_equal(ok.astype(bool), want)
-        np.testing.assert_array_equal(vals[want], full[::step, ::step][want])
+        np.testing.assert_array_equal(vals[want], squared[::step, ::step][want])
         assert want.sum() > 20
     stats = tk.value_stats(a, m.astype(np.uint8), False)
     lo, hi = a[m].min(), a[m].max()

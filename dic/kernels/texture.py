@@ -27,6 +27,8 @@ T_VALID, T_SSF, T_SSSIG, T_RESID, T_W, T_WX, T_WY, T_WXX, T_WXY, T_WYY, T_CLIPPE
 T_X, T_Y, T_XX, T_XY, T_YY = range(11, 16)
 #: points handled by one workspace allocation (parallel chunks)
 CHUNK = 16
+#: output rows of one block of :func:`highpass` (its row pass kept in cache for the column pass)
+HP_ROWS = 32
 #: columns of :func:`match_residual`'s output
 R_USED, R_SSR, R_EXPECTED = range(3)
 
@@ -337,7 +339,7 @@ def highpass(data, taps, square=False, zero=None):
 
     ``square``: the output's square (in float32, as ``out * out`` would be); ``zero``: a uint8 map of pixels
     whose output is 0 (or None). Each output is the same sum, taken in the same order, as a plain loop over
-    the taps (:func:`highpass_at` takes it at chosen pixels, to the same bits)."""
+    the taps."""
     zero = np.zeros((1, 1), np.uint8) if zero is None else zero
     return _highpass(data, taps, square, zero)
 
@@ -349,70 +351,73 @@ def _highpass(data, taps, square, zero):
     rows, cols = data.shape
     r = taps.shape[0] // 2
     n = taps.shape[0]
-    tmp = np.empty((rows, cols))
     out = np.empty((rows, cols), np.float32)
     has_zero = zero.shape[0] == rows and zero.shape[1] == cols and rows * cols > 1
     lo = r if cols > 2 * r else cols  # columns lo ... hi - 1 need no mirroring
     hi = cols - r if cols > 2 * r else cols
     m = hi - lo
-    for i in prange(rows):
-        src = data[i]
-        dst = tmp[i, lo:hi]
-        dst[:] = 0.0
-        for k in range(n):
-            t = taps[k]
-            seg = src[k : k + m]  # zero-based loops over slices: no index wrap-around, so they vectorise
-            for j in range(m):
-                dst[j] += t * seg[j]
-        for j in range(cols):
-            if j >= lo and j < hi:
-                continue
-            acc = 0.0
+    nb = (rows + HP_ROWS - 1) // HP_ROWS
+    for blk in prange(nb):  # a block of output rows from the row pass of its rows and r more on each side
+        i0 = blk * HP_ROWS
+        i1 = min(rows, i0 + HP_ROWS)
+        tmp = np.empty((i1 - i0 + 2 * r, cols))
+        for t_i in range(i1 - i0 + 2 * r):
+            src = data[_mirror(i0 - r + t_i, rows)]
+            dst = tmp[t_i, lo:hi]
+            dst[:] = 0.0
+            for k in range(n):
+                t = taps[k]
+                seg = src[k : k + m]  # zero-based loops over slices: no index wrap-around, so they vectorise
+                for j in range(m):
+                    dst[j] += t * seg[j]
+            for j in range(cols):
+                if j >= lo and j < hi:
+                    continue
+                acc = 0.0
+                for k in range(-r, r + 1):
+                    acc += taps[k + r] * src[_mirror(j + k, cols)]
+                tmp[t_i, j] = acc
+        acc = np.empty(cols)
+        for i in range(i0, i1):
+            acc[:] = 0.0
             for k in range(-r, r + 1):
-                acc += taps[k + r] * src[_mirror(j + k, cols)]
-            tmp[i, j] = acc
-    for i in prange(rows):
-        acc = np.zeros(cols)
-        for k in range(-r, r + 1):
-            t = taps[k + r]
-            src = tmp[_mirror(i + k, rows)]
+                t = taps[k + r]
+                src = tmp[i + k - i0 + r]  # the row pass of row _mirror(i + k)
+                for j in range(cols):
+                    acc[j] += t * src[j]
+            o = out[i]
             for j in range(cols):
-                acc[j] += t * src[j]
-        o = out[i]
-        for j in range(cols):
-            o[j] = acc[j]
-        if square:
-            for j in range(cols):
-                o[j] = o[j] * o[j]
-        if has_zero:
-            z = zero[i]
-            for j in range(cols):
-                if z[j] != 0:
-                    o[j] = 0.0
+                o[j] = acc[j]
+            if square:
+                for j in range(cols):
+                    o[j] = o[j] * o[j]
+            if has_zero:
+                z = zero[i]
+                for j in range(cols):
+                    if z[j] != 0:
+                        o[j] = 0.0
     return out
 
 
 @njit(parallel=True, cache=True)
-def highpass_at(data, taps, finite, all_finite, exclude, step):
-    """The :func:`highpass` (same sums, same order, same bits) at the pixels ``(a step, b step)`` whose filter
-    support lies inside the image and holds only pixels that are finite (``finite`` nonzero, unless
-    ``all_finite``) and not excluded (``exclude`` nonzero): ``(values, ok)``, both of shape
-    ``(ceil(rows / step), ceil(cols / step))``, ``ok`` 1 where the value was taken (else the value is 0).
-    A sample of the filter's output for a noise estimate costs its pixels, not the image's."""
-    rows, cols = data.shape
-    r = taps.shape[0] // 2
-    n = taps.shape[0]
+def support_sample(values, finite, all_finite, exclude, step, radius):
+    """``values`` at the pixels ``(a step, b step)`` whose ``(2 radius + 1)``-pixel square lies inside the
+    image and holds only pixels that are finite (``finite`` nonzero, unless ``all_finite``) and not excluded
+    (``exclude`` nonzero): ``(sample, ok)``, both of shape ``(ceil(rows / step), ceil(cols / step))``, ``ok``
+    1 where the value was taken (else the sample is 0). The square test runs along rows: a strided binary
+    erosion, from the runs of usable pixels."""
+    rows, cols = values.shape
+    side = 2 * radius + 1
     nr = (rows + step - 1) // step
     nc = (cols + step - 1) // step
-    vals = np.zeros((nr, nc), np.float32)
+    sample = np.zeros((nr, nc), values.dtype)
     ok = np.zeros((nr, nc), np.uint8)
     for a in prange(nr):
         i = a * step
-        if i < r or i >= rows - r:
+        if i < radius or i >= rows - radius:
             continue
-        h = np.empty(n)
-        bad = np.zeros(cols, np.uint8)  # a pixel of the column's support rows i - r ... i + r is unusable
-        for ii in range(i - r, i + r + 1):  # along rows: vectorised
+        bad = np.zeros(cols, np.uint8)  # some pixel of the column in rows i - radius ... i + radius is unusable
+        for ii in range(i - radius, i + radius + 1):  # along rows: vectorised
             e = exclude[ii]
             if all_finite:
                 for j in range(cols):
@@ -421,25 +426,18 @@ def highpass_at(data, taps, finite, all_finite, exclude, step):
                 f = finite[ii]
                 for j in range(cols):
                     bad[j] |= e[j] | (f[j] == 0)
-        run = 0  # usable columns in a row up to j + r
-        for jj in range(cols):
-            run = run + 1 if bad[jj] == 0 else 0
-            j = jj - r  # the sample whose support ends at column jj
-            if j < r or j % step != 0 or run < n:
+        run = np.empty(cols, np.int32)  # usable columns ending at j
+        k = 0
+        for j in range(cols):
+            k = k + 1 if bad[j] == 0 else 0
+            run[j] = k
+        for b in range(nc):
+            j = b * step
+            if j < radius or j >= cols - radius or run[j + radius] < side:
                 continue
-            b = j // step
-            for k in range(n):  # the row pass at column j of rows i - r ... i + r, as highpass sums it
-                src = data[i - r + k]
-                s = 0.0
-                for kk in range(n):
-                    s += taps[kk] * src[j - r + kk]
-                h[k] = s
-            acc = 0.0
-            for k in range(n):
-                acc += taps[k] * h[k]
-            vals[a, b] = acc
+            sample[a, b] = values[i, j]
             ok[a, b] = 1
-    return vals, ok
+    return sample, ok
 
 
 @njit(parallel=True, cache=True)
