@@ -707,10 +707,20 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
         timings["verify"] += time.perf_counter() - t
 
 
-def _fits(prob: _Problem, sv: Settings, t: uq.Texture, max_leverage) -> np.ndarray:
-    """Whether subsets of texture ``t`` (side ``sv.subset``) can verify a point: the valid pixels the kernel
-    needs, a leverage within ``max_leverage`` and decisive by themselves."""
-    return (t.valid >= kernel_options(sv).min_valid) & (t.leverage <= max_leverage) & prob.decisive(t, sv.half)
+def _fits(prob: _Problem, s: Settings, t: uq.Texture, max_leverage) -> np.ndarray:
+    """Whether subsets of texture ``t`` (sides ``2 t.half + 1``, one for all or one per subset) can verify a
+    point: the valid pixels the kernel needs, a leverage within ``max_leverage`` and decisive by themselves."""
+    half = np.asarray(t.half)
+    min_valid = np.maximum(s.n_params, np.ceil(s.min_valid_fraction * (2 * half + 1) ** 2))
+    reach = np.maximum(s.search_radius + 2, half).astype(np.float64)  # uq.reach, per subset
+    decisive = uq.decisive(t, reach=reach, min_zncc=s.min_zncc, max_residual=s.max_residual,
+                           noise_ratio=prob.noise_ratio)
+    return (t.valid >= min_valid) & (t.leverage <= max_leverage) & decisive
+
+
+#: verification sides tried for all pending points one by one (most points are decided by the first); the
+#: points still pending get every larger side at once (one derivation of all their measures, not one per side)
+EAGER_SIDES = 2
 
 
 def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None) -> np.ndarray:
@@ -722,14 +732,20 @@ def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None)
     size = np.zeros(len(centers), dtype=np.int64)
     pending = np.arange(len(centers))
     growth = prob.texture_growth(centers)
-    for side in range(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4):
+    sides = np.arange(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4)
+    for side in sides[:EAGER_SIDES]:
         if not len(pending):
-            break
-        sv = replace(s, subset=side)
-        fit = _fits(prob, sv, growth.grow(sv.half), limit[pending])
+            return size
+        fit = _fits(prob, s, growth.grow(int(side) // 2), limit[pending])
         size[pending[fit]] = side
         pending = pending[~fit]
         growth.keep(~fit)
+    rest = sides[EAGER_SIDES:]
+    if len(pending) and len(rest):
+        fit = _fits(prob, s, growth.grow_all(rest // 2), np.tile(limit[pending], len(rest)))
+        fit = fit.reshape(len(rest), len(pending))
+        found = fit.any(axis=0)
+        size[pending[found]] = rest[np.argmax(fit[:, found], axis=0)]
     return size
 
 

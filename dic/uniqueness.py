@@ -302,8 +302,8 @@ class Texture:
         texture (inf without texture).
     """
 
-    def __init__(self, sums: np.ndarray, half: int, sigma: float, grad_gain: float):
-        self.half = half
+    def __init__(self, sums: np.ndarray, half, sigma: float, grad_gain: float):
+        self.half = half  # one for all subsets, or one per subset (an array)
         self.valid = sums[:, tk.T_VALID]
         n = np.maximum(self.valid, 1.0)
         self.ssf = sums[:, tk.T_SSF]
@@ -326,13 +326,13 @@ class Texture:
     def take(self, idx) -> Texture:
         """The measures of the subsets ``idx`` only (sliced, not derived again: the same values)."""
         t = object.__new__(Texture)
-        t.half = self.half
+        t.half = self.half[idx] if np.ndim(self.half) else self.half
         for name in self._FIELDS:
             setattr(t, name, getattr(self, name)[idx])
         return t
 
 
-def _leverage(sums: np.ndarray, half: int, grad_noise: float) -> tuple[np.ndarray, np.ndarray]:
+def _leverage(sums: np.ndarray, half, grad_noise: float) -> tuple[np.ndarray, np.ndarray]:
     """(leverage, centre term) of each subset (see :class:`Texture`), from the moments of the gradient
     energy less the noise's expected share (``grad_noise`` per valid pixel, spread evenly: unbiased)."""
     w = sums[:, tk.T_W] - grad_noise * sums[:, tk.T_VALID]
@@ -354,6 +354,7 @@ def _leverage(sums: np.ndarray, half: int, grad_noise: float) -> tuple[np.ndarra
     det = sxx * syy - sxy * sxy
     tr = sxx + syy
     lam_min = 0.5 * (tr - np.sqrt(np.maximum(tr * tr - 4.0 * det, 0.0)))
+    half = half[ok] if np.ndim(half) else half
     m2 = (half + 1.0) / (3.0 * half)  # E xi^2 over the full square of (2h + 1)^2 pixels
     with np.errstate(divide="ignore", invalid="ignore"):
         centre = 1.0 + (syy * cx * cx - 2.0 * sxy * cx * cy + sxx * cy * cy) / det
@@ -400,6 +401,18 @@ class TextureGrowth:
 
     def grow(self, half: int) -> Texture:
         """The texture of the subsets of half-width ``half`` (not smaller than the last one's)."""
+        return Texture(self.sums(half), half, self._m.noise, self._gain)
+
+    def grow_all(self, halves) -> Texture:
+        """The textures of the subsets at every half-width of ``halves`` (increasing) in one :class:`Texture`,
+        side after side (``len(halves) * len(centers)`` subsets; its ``half`` one per subset): the measures
+        of every side derived at once, the same values as :meth:`grow` side by side."""
+        sums = np.concatenate([self.sums(int(h)) for h in halves]) if len(halves) else np.zeros((0, 16))
+        return Texture(sums, np.repeat(np.asarray(halves, dtype=np.int64), len(self.centers)), self._m.noise,
+                       self._gain)
+
+    def sums(self, half: int) -> np.ndarray:
+        """:func:`dic.kernels.texture.texture_from_sums` of the subsets grown to half-width ``half``."""
         if half < self._half:
             raise ValueError(f"half={half}: subsets only grow (the last was {self._half})")
         stride = _stride(half)
@@ -411,7 +424,7 @@ class TextureGrowth:
             self._acc = tk.grow_texture_sums(im.ref_f, im.ref_gx, im.ref_gy, im.ref_valid, self._m.residual,
                                              self._m.clipped, self.centers, self._acc, inner, half, stride)
         self._half = half
-        return Texture(tk.texture_from_sums(self._acc, half, stride), half, self._m.noise, self._gain)
+        return tk.texture_from_sums(self._acc, half, stride)
 
     def keep(self, which) -> None:
         """Keep only the centres ``which`` (a boolean mask or indices)."""

@@ -208,6 +208,35 @@ def test_leverage_of_one_sided_texture():
             assert np.all(t.leverage <= 1.5), t.leverage
 
 
+def test_verification_sizes_side_by_side_and_all_at_once_agree():
+    # the sides past the first EAGER_SIDES are tested for all pending points at once: the same sizes as
+    # testing each side in turn (a texture that ends, speckle that fades, limits per point)
+    from dic.correlate import _fits, _Problem, _verification_sizes
+    from dic.image import Prepared
+
+    rows, cols = 160, 220
+    img = sy.render(sy.make_speckle((-20, cols + 20, -20, rows + 20), seed=5), (rows, cols), None, noise=0.5, seed=6)
+    img = img.astype(float)
+    img[:, 120:] = 40.0 + np.random.default_rng(0).normal(0, 0.5, (rows, cols - 120))
+    img[:, 60:120] = 40.0 + (img[:, 60:120] - 40.0) * np.linspace(1.0, 0.05, 60)  # contrast fading to the edge
+    centers = np.array([[x, y] for x in range(20, 200, 4) for y in (40, 80, 120)], dtype=np.int64)
+    for subset, limits in ((11, 2.0), (15, np.where(np.arange(len(centers)) % 2, 1.5, 2.0))):
+        s = dic.Settings(subset=subset)
+        prob = _Problem(Prepared(img, 3), Prepared(img, 3), None, s)
+        limit = np.broadcast_to(np.asarray(limits, float), len(centers))
+        want = np.zeros(len(centers), dtype=np.int64)
+        growth, pending = prob.texture_growth(centers), np.arange(len(centers))
+        for side in range(subset + 4, uq.VERIFY_GROWTH * subset + 1, 4):
+            fit = _fits(prob, s, growth.grow(side // 2), limit[pending])
+            want[pending[fit]] = side
+            pending = pending[~fit]
+            growth.keep(~fit)
+        got = _verification_sizes(prob, s, centers, limits)
+        np.testing.assert_array_equal(got, want)
+        sizes = set(got.tolist())
+        assert 0 in sizes and len(sizes - {0, subset + 4, subset + 8}) >= 2, sizes  # the batched sides decide some
+
+
 # ------------------------------------------------------------------------------- holes and foreign content
 @pytest.mark.parametrize("subset", [11, 31])
 def test_points_in_a_hole_or_in_foreign_content_do_not_converge(subset):
