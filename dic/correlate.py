@@ -712,8 +712,7 @@ def _fits(prob: _Problem, s: Settings, t: uq.Texture, max_leverage) -> np.ndarra
     point: the valid pixels the kernel needs, a leverage within ``max_leverage`` and decisive by themselves."""
     half = np.asarray(t.half)
     min_valid = np.maximum(s.n_params, np.ceil(s.min_valid_fraction * (2 * half + 1) ** 2))
-    reach = np.maximum(s.search_radius + 2, half).astype(np.float64)  # uq.reach, per subset
-    decisive = uq.decisive(t, reach=reach, min_zncc=s.min_zncc, max_residual=s.max_residual,
+    decisive = uq.decisive(t, reach=uq.reach(s.search_radius, half), min_zncc=s.min_zncc, max_residual=s.max_residual,
                            noise_ratio=prob.noise_ratio)
     return (t.valid >= min_valid) & (t.leverage <= max_leverage) & decisive
 

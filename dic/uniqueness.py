@@ -540,7 +540,8 @@ def residual_ratio(t: Texture, residual: np.ndarray) -> np.ndarray:
     return np.where((used > 0) & np.isfinite(chi), chi, np.inf)
 
 
-def reach(search_radius: int, half: int) -> float:
-    """How far (px) a refinement may move from its start before the kernel calls it diverged."""
-    return float(max(search_radius + 2, half))
+def reach(search_radius: int, half):
+    """How far (px) a refinement may move from its start before the kernel calls it diverged (``half`` one
+    subset's, or an array of them)."""
+    return float(max(search_radius + 2, half)) if np.ndim(half) == 0 else np.maximum(float(search_radius + 2), half)
 
