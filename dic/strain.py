@@ -54,6 +54,10 @@ def von_mises(C: np.ndarray) -> np.ndarray:
     return np.sqrt(c11 * c11 + c22 * c22 - c11 * c22 + 3.0 * c12 * c12)
 
 
+#: fewest valid points (the point included) in a strain window for a plane fit, by default
+MIN_POINTS = 6
+
+
 def least_squares_gradient(
     points: np.ndarray,
     displacement: np.ndarray,
@@ -61,7 +65,7 @@ def least_squares_gradient(
     window: float,
     valid: np.ndarray | None = None,
     labels: np.ndarray | None = None,
-    min_points: int = 6,
+    min_points: int = MIN_POINTS,
 ) -> np.ndarray:
     """Displacement gradient by a local plane fit over a strain window (pointwise least squares).
 

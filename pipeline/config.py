@@ -18,7 +18,10 @@ import typing
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+import numpy as np
+
 from dic.settings import Settings
+from dic.strain import MIN_POINTS
 from metrics.config import MetricsSettings
 from tracking.track import TrackSettings
 
@@ -70,7 +73,8 @@ class GridConfig(_Checked):
     rim : float
         Band along the particle edge left out of the DIC mask, px.
     strain_window : float
-        Radius of the least-squares strain window, px.
+        Radius of the least-squares strain window, px; at least ``step * sqrt(2)``, so that it holds the
+        6 grid points a plane fit needs.
     roi_margin : int
         Margin around a particle's box when its ROI is cut, px.
     """
@@ -197,6 +201,12 @@ class RunConfig:
         if b is not None and not (b[0] < b[1] and b[2] < b[3]):
             raise ValueError(f"metrics.box={list(b)}: must be [x_min, x_max, y_min, y_max] with x_min < x_max "
                              "and y_min < y_max")
+        g = self.grid
+        held = _lattice_points(g.step, g.strain_window)
+        if held < MIN_POINTS:
+            raise ValueError(f"grid.strain_window={g.strain_window:g} px holds {held} DIC point(s) of the grid.step="
+                             f"{g.step} px grid, fewer than the {MIN_POINTS} a strain fit needs (no grain would "
+                             f"have a strain): make it at least {math.ceil(g.step * 2 ** 0.5 * 10) / 10:g} px, or grid.step smaller")
         sc = self.segmentation
         if sc.min_radius is not None and sc.max_radius is not None and sc.min_radius > sc.max_radius:
             raise ValueError(f"segmentation.min_radius={sc.min_radius!r} is above segmentation.max_radius="
@@ -204,6 +214,13 @@ class RunConfig:
 
     def to_dict(self) -> dict:
         return {name: asdict(getattr(self, name)) for name in SECTIONS}
+
+
+def _lattice_points(step: float, radius: float) -> int:
+    """Points of a square grid of spacing ``step`` within ``radius`` (inclusive) of one of them."""
+    k = int(radius // step)
+    i = np.arange(-k, k + 1)
+    return int(np.sum((i[:, None] ** 2 + i[None, :] ** 2) * float(step) ** 2 <= float(radius) ** 2))
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ def _digest(path) -> str:
         ("grid.rim=abc", "grid.rim='abc'"),
         ("grid.step=7.5", "grid.step=7.5: expected an integer"),
         ("grid.step=0", "grid.step=0: must be >= 1"),
+        ("grid.step=24", "grid.strain_window=30 px holds 5 DIC point(s)"),
         ("metrics.box=5", "metrics.box=5"),
         ("metrics.box=[1, 2, 3]", "expected 4 values"),
         ("metrics.box=[10, 5, 0, 100]", "x_min < x_max"),
