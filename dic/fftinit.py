@@ -176,7 +176,6 @@ def integer_search(
     # every gather below indexes with broadcast offsets
     oy, ox = np.mgrid[0:side, 0:side]
     wy, wx = np.mgrid[0:nwin_r, 0:nwin_c]
-    valid_f = ref_valid.astype(np.float64)
     for b0 in range(0, n, batch):
         b1 = min(n, b0 + batch)
         nb = b1 - b0
@@ -187,7 +186,7 @@ def integer_search(
         inside = (ty >= 0) & (ty < rows) & (tx >= 0) & (tx < cols)
         tyc = np.clip(ty, 0, rows - 1)
         txc = np.clip(tx, 0, cols - 1)
-        m = valid_f[tyc, txc] * inside
+        m = (ref_valid[tyc, txc] & inside).astype(np.float64)  # gathered, not the whole mask converted
         t = reference[tyc, txc] * m
         cnt = m.sum((1, 2))
         tm = t.sum((1, 2)) / np.maximum(cnt, 1)
