@@ -660,7 +660,7 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
 
 
 # ------------------------------------------------------------------------------------------------ one point
-@scalar
+@scalar(inline=False)
 def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwork, wxy):
     """IC-GN of the subset centred on pixel ``(cx, cy)`` from the warp ``vec[V_P]`` (= ``vec[V_P0]``).
 

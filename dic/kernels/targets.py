@@ -36,12 +36,17 @@ _REGISTRY: dict[int, tuple[object, types.FunctionType]] = {}
 _CUDA: dict[int, object] = {}
 
 
-def scalar(fn: types.FunctionType):
-    """Decorator: compile ``fn`` for the CPU (inlined into its callers) and register it for CUDA.
+def scalar(fn: types.FunctionType | None = None, *, inline: bool = True):
+    """Decorator: compile ``fn`` for the CPU (inlined into its callers unless ``inline=False``) and register
+    it for CUDA. ``@scalar`` or ``@scalar(inline=False)``.
 
-    Returns the CPU dispatcher, so that CPU kernels call the function by its name as usual.
+    Returns the CPU dispatcher, so that CPU kernels call the function by its name as usual. A function
+    called once per point or per iteration need not be inlined (LLVM calls it; the same bits): keeping
+    it out of a ``parallel=True`` kernel's IR keeps that kernel's compilation short.
     """
-    cpu = njit(inline="always", cache=True)(fn)
+    if fn is None:
+        return lambda f: scalar(f, inline=inline)
+    cpu = njit(inline="always", cache=True)(fn) if inline else njit(cache=True)(fn)
     _REGISTRY[id(cpu)] = (cpu, fn)
     return cpu
 
