@@ -23,6 +23,33 @@ def _simulation_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def demo_experiment(tmp_path_factory):
+    """test_pipeline.py's small scene (``SCENE``: 11 particles, 4 piston steps, 432 x 312 px frames), its
+    frames and force log, written once for the session: ``(scene, frames, force, folder)``. test_pipeline.py,
+    test_cli_inputs.py and test_resume.py read them; a test that changes a file puts it back."""
+    from pipeline.demo import demo_scene, write_demo_inputs
+    from tests.test_pipeline import SCENE
+
+    d = tmp_path_factory.mktemp("experiment")
+    scene = demo_scene(**SCENE)
+    frames, force = write_demo_inputs(scene, d)
+    return scene, frames, force, d
+
+
+@pytest.fixture(scope="session")
+def demo_full_run(demo_experiment) -> Path:
+    """The uninterrupted run of :func:`demo_experiment` with the demo's configuration (``full/run.h5`` in its
+    folder): the output the resumed and the distributed runs must equal."""
+    from pipeline.demo import demo_config
+    from pipeline.run import run_particles
+
+    scene, frames, force, d = demo_experiment
+    out = d / "full" / "run.h5"
+    run_particles(frames, out, config=demo_config(scene), force=force, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
 def data_dir() -> Path:
     if not DATA.is_dir():
         pytest.skip(f"shared data folder not found at {DATA}")

@@ -17,16 +17,15 @@ import tifffile
 
 from pipeline import config as config_mod
 from pipeline.cli import main
-from pipeline.demo import SceneConfig, demo_config, demo_scene, write_demo_inputs
+from pipeline.demo import SceneConfig, demo_config
 from pipeline.run import run_particles
-from tests.test_pipeline import SCENE
 
 
-@pytest.fixture(scope="module")
-def experiment(tmp_path_factory):
-    """test_pipeline.py's small scene: 11 particles, 4 piston steps, 432 x 312 px frames."""
-    d = tmp_path_factory.mktemp("inputs")
-    frames, force = write_demo_inputs(scene := demo_scene(**SCENE), d)
+@pytest.fixture
+def experiment(demo_experiment):
+    """test_pipeline.py's small scene (conftest.py, written once): 11 particles, 4 piston steps, 432 x 312 px
+    frames."""
+    scene, frames, force, d = demo_experiment
     return scene, [str(p) for p in frames], str(force), d
 
 

@@ -13,27 +13,23 @@ import tifffile
 
 from pipeline import config as config_mod
 from pipeline.cli import main
-from pipeline.demo import compare_with_truth, demo_config, demo_scene, write_demo_inputs
-from pipeline.run import STOP_AFTER_ENV, run_particles
+from pipeline.demo import compare_with_truth, demo_config
+from pipeline.run import STOP_AFTER_ENV
 
 # small enough for CI: 11 particles (3 rigid) of 40 and 60 px, 4 piston steps, 432 x 312 px frames
 SCENE = {"px_per_mm": 4.0, "n_steps": 4, "box_mm": (100.0, 70.0), "seed": 3}
 
 
-@pytest.fixture(scope="module")
-def experiment(tmp_path_factory):
-    d = tmp_path_factory.mktemp("experiment")
-    scene = demo_scene(**SCENE)
-    frames, force = write_demo_inputs(scene, d)
-    return scene, frames, force, d
+@pytest.fixture
+def experiment(demo_experiment):
+    """The session's small experiment (conftest.py: ``SCENE``, written once)."""
+    return demo_experiment
 
 
-@pytest.fixture(scope="module")
-def full_run(experiment):
-    scene, frames, force, d = experiment
-    out = d / "full" / "run.h5"
-    run_particles(frames, out, config=demo_config(scene), force=force, progress=False)
-    return out
+@pytest.fixture
+def full_run(demo_full_run):
+    """Its uninterrupted run (conftest.py, run once)."""
+    return demo_full_run
 
 
 def test_small_demo_meets_error_bounds(experiment, full_run):

@@ -17,22 +17,18 @@ import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.demo import demo_config, demo_scene, write_demo_inputs
-from pipeline.run import run_particles
+from pipeline.demo import demo_config
 from pipeline.store import KILL_AT_ENV
 from tests.test_pipeline import SCENE, _cli_sets, _same, _walk
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def experiment(tmp_path_factory):
-    d = tmp_path_factory.mktemp("resume")
-    scene = demo_scene(**SCENE)
-    frames, force = write_demo_inputs(scene, d)
-    ref = d / "ref" / "run.h5"
-    run_particles(frames, ref, config=demo_config(scene), force=force, progress=False)
-    return scene, [str(p) for p in frames], str(force), ref
+@pytest.fixture
+def experiment(demo_experiment, demo_full_run):
+    """The session's small experiment and its uninterrupted run (conftest.py, made once)."""
+    scene, frames, force, _ = demo_experiment
+    return scene, [str(p) for p in frames], str(force), demo_full_run
 
 
 def _run(argv, kill_at: str | None = None, kill_after: float | None = None) -> int:
@@ -71,11 +67,13 @@ def test_killed_again_and_again_then_resumed_equals_an_uninterrupted_run(experim
     saved = tmp_path / "saved.tif"
     shutil.copy(frames[2], saved)
     shutil.copy(frames[3], frames[2])
-    assert main([*argv, "--resume"]) == 2
+    try:
+        assert main([*argv, "--resume"]) == 2
+    finally:  # the frames are the session's (conftest.py): put it back whatever happened
+        shutil.copy(saved, frames[2])
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and frames[2] in err[0] and "changed" in err[0] and "same size" in err[0], err
     assert _digest(out) == before
-    shutil.copy(saved, frames[2])
     # a force log with other bytes is refused too, unless --redo-changed (its values are the same here)
     other_log = tmp_path / "force.csv"
     other_log.write_text("# the same samples, another file\n" + Path(force).read_text())
