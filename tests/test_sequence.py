@@ -75,6 +75,11 @@ def decorrelating_frames():
     return _frames(_soft, decorrelation=0.03)
 
 
+@pytest.fixture(scope="module")
+def rigid_frames():
+    return _frames(_rigid, seed=8)
+
+
 def _vm_error(res, field, pts, window=20.0):
     g = least_squares_gradient(pts, res.displacement, window=window, valid=res.converged)
     vm = von_mises(right_cauchy_green(g))
@@ -140,8 +145,8 @@ def test_soft_disk_incremental_reference(soft_frames):
     assert np.sqrt(np.mean(e**2)) <= 0.05
 
 
-def test_rigid_disk_has_no_strain():
-    frames = _frames(_rigid, decorrelation=0.0, seed=8)
+def test_rigid_disk_has_no_strain(rigid_frames):
+    frames = rigid_frames
     mask, pts = _setup()
     last = list(correlate_sequence(frames, pts, mask=mask, reference="fixed"))[-1]
     assert last.converged.mean() >= 0.95
@@ -246,9 +251,9 @@ def test_state_restore_continues_exactly(soft_frames):
         np.testing.assert_array_equal(r.reference, full[k].reference)
 
 
-def test_prediction_replaces_the_search():
+def test_prediction_replaces_the_search(rigid_frames):
     """A start from outside (the tracker's rigid motion) lets a tiny search follow big steps."""
-    frames = _frames(_rigid, seed=8)
+    frames = rigid_frames
     mask, pts = _setup()
     s = dic.Settings(search_radius=2, feature_start="never")
     seq = SequenceCorrelator(frames[0], pts, mask=mask, reference="fixed", settings=s)
