@@ -5,7 +5,7 @@ largest penetration, residual against its tolerance) and the truth's observables
 letter's phenomena on the truth (jamming point at 1 kPa, Z - Z_J = k (phi - phi_J)^alpha, <a> against P,
 <l> against phi - phi_J, <vm>) and the rendering rate of one 4 px/mm frame; and the machine.
 
-    PYTHONPATH=. python bench/bench_compaction.py            # 40 grains, 30 steps, kappa = 0, 0.5, 1
+    PYTHONPATH=. python bench/bench_compaction.py            # 40 grains, 60 steps, kappa = 0, 0.5, 1
     PYTHONPATH=. python bench/bench_compaction.py --quick    # 12 grains, 10 steps
     PYTHONPATH=. python bench/bench_compaction.py --grains 100 --steps 60 --box 270 202 --kappa 1
 """
@@ -20,6 +20,7 @@ import numpy as np
 
 import metrics
 from bench._common import machine, table
+from pipeline.mechanical import DEMO_JAMMING_PA
 from synthetic.compaction import ExperimentSpec, simulate
 
 
@@ -27,25 +28,43 @@ def _yes(ok: bool) -> str:
     return "yes" if ok else "NO"
 
 
-def _fits(s: dict) -> dict:
-    """The letter's phenomena on a run's truth (issue 10), each with its verdict."""
+#: jamming thresholds (Pa) of the sensitivity line: the power law's alpha with phi_J at each
+THRESHOLDS_PA = (50.0, 100.0, 200.0, 500.0, 1000.0)
+
+
+def _alpha(s: dict, threshold: float) -> str:
+    try:
+        jam = metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=threshold)
+        past = slice(jam.index + 1, None)  # the frames after the jamming point (metrics.kappa.fit_run)
+        f = metrics.fit_power_law(s["phi"][past] - jam.phi_J, s["Z"][past] - jam.Z_J)
+    except ValueError:
+        return f"{threshold:g} Pa: -"
+    return f"{threshold:g} Pa: {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}"
+
+
+def _fits(s: dict, threshold: float) -> dict:
+    """The letter's phenomena on a run's truth (issue 10), each with its verdict, the jamming point at
+    ``threshold`` Pa."""
     out = {}
     try:
-        jam = metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=1e3)
+        jam = metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=threshold)
     except ValueError as err:
         return {"jamming": f"not fitted: {err}"}
-    out["jamming"] = f"phi_J = {jam.phi_J:.4f}, Z_J = {jam.Z_J:.2f} (step {jam.index}, P > 1 kPa)"
-    past = slice(jam.index, None)
+    out["jamming"] = f"phi_J = {jam.phi_J:.4f}, Z_J = {jam.Z_J:.2f} (step {jam.index}, P > {threshold:g} Pa)"
+    past = slice(jam.index + 1, None)  # the frames after the jamming point (metrics.kappa.fit_run)
     dphi = s["phi"][past] - jam.phi_J
     out["phi rises monotonically"] = _yes(bool(np.all(np.diff(s["phi"]) > 0)))
+    dP = np.diff(s["P"][jam.index :])
     out["P rises from ~0 at phi_J"] = (f"P before phi_J <= {np.max(s['P'][: jam.index], initial=0.0):.4g} Pa, "
-                                       f"rising after: {_yes(bool(np.all(np.diff(s['P'][past]) > 0)))}")
+                                       f"then rising in {int(np.sum(dP > 0))} of {len(dP)} steps (the others: "
+                                       "rearrangements)")
     try:
         f = metrics.fit_power_law(dphi, s["Z"][past] - jam.Z_J)
         out["coordination"] = (f"alpha = {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}, k = {f['k']:.2f}; alpha in "
                                f"[0.4, 1.2]: {_yes(0.4 <= f['alpha'] <= 1.2)}")
     except ValueError as err:
         out["coordination"] = f"not fitted: {err}"
+    out["alpha against the jamming threshold"] = "; ".join(_alpha(s, t) for t in THRESHOLDS_PA)
     for name, x, y in (("<a> against P", s["P"][past], s["asphericity_soft"][past]),
                        ("<l> against phi - phi_J", dphi, s["rel_contact_length"][past])):
         try:
@@ -59,7 +78,7 @@ def _fits(s: dict) -> dict:
 
 def run(kappa: float, args) -> None:
     spec = ExperimentSpec(kappa=kappa, n_particles=args.grains, box_mm=tuple(args.box), n_steps=args.steps,
-                          seed=args.seed, max_iterations=args.max_iterations)
+                          seed=args.seed, max_iterations=args.max_iterations, max_substep_depth=args.max_substep_depth)
     t = time.perf_counter()
     exp = simulate(spec, cache_dir=args.cache)
     wall = time.perf_counter() - t
@@ -71,11 +90,11 @@ def run(kappa: float, args) -> None:
                      "phi": s["phi"][k], "Z": s["Z"][k], "Z_nr": s["Z_no_rattlers"][k],
                      "n_c": int(s["n_contacts"][k]), "l": s["rel_contact_length"][k], "vm": s["vm_mean_soft"][k],
                      "vm_std": s["vm_std_soft"][k], "a": s["asphericity_soft"][k], "its": st.iterations,
-                     "fact": st.factorizations, "res_N": st.residual_N, "tol_N": st.tolerance_N,
+                     "fact": st.factorizations, "sub": st.substeps, "res_N": st.residual_N, "tol_N": st.tolerance_N,
                      "pen_um": 1e3 * st.max_penetration_mm, "s": st.seconds, "ok": "yes" if st.converged else "NO"})
     cols = [("step", "d"), ("piston_mm", ".2f"), ("force_N", ".4g"), ("P_Pa", ".4g"), ("phi", ".4f"), ("Z", ".2f"),
             ("Z_nr", ".2f"), ("n_c", "d"), ("l", ".4f"), ("vm", ".5f"), ("vm_std", ".2e"), ("a", ".5f"),
-            ("its", "d"), ("fact", "d"), ("res_N", ".2g"), ("tol_N", ".2g"), ("pen_um", ".3f"), ("s", ".2f"),
+            ("its", "d"), ("fact", "d"), ("sub", "d"), ("res_N", ".2g"), ("tol_N", ".2g"), ("pen_um", ".3f"), ("s", ".2f"),
             ("ok", "s")]
     secs = np.array([st.seconds for st in exp.solver])
     print(f"\n## kappa = {kappa}: {exp.n_particles} grains ({exp.kinds.count('soft')} soft), "
@@ -86,7 +105,7 @@ def run(kappa: float, args) -> None:
           f"unconverged steps {sum(r['ok'] == 'NO' for r in rows)}; largest penetration "
           f"{max(r['pen_um'] for r in rows):.3f} um")
     print(table(rows, cols))
-    for name, text in _fits(s).items():
+    for name, text in _fits(s, args.jamming_pressure).items():
         print(f"- {name}: {text}")
     layout = exp.layout(px_per_mm=4.0)
     exp.render(exp.n_steps, layout)  # compile
@@ -101,13 +120,21 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="12 grains, 10 steps")
     p.add_argument("--grains", type=int, default=40)
-    p.add_argument("--steps", type=int, default=30)
-    p.add_argument("--box", type=float, nargs=2, default=(230.0, 150.0))
+    p.add_argument("--steps", type=int, default=60)
+    p.add_argument("--box", type=float, nargs=2, default=(220.0, 150.0))
     p.add_argument("--kappa", type=float, nargs="*", default=[0.0, 0.5, 1.0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iterations", type=int, default=ExperimentSpec().max_iterations)
-    p.add_argument("--cache", default=None, help="cache folder of simulated experiments")
+    p.add_argument("--max-substep-depth", type=int, default=ExperimentSpec().max_substep_depth)
+    p.add_argument("--jamming-pressure", type=float, default=DEMO_JAMMING_PA,
+                   help="threshold of the jamming point, Pa (default: the demo's, pipeline.mechanical)")
+    p.add_argument("--cache", default=None, help="cache folder of simulated experiments (default: the demo's, "
+                   "pipeline.mechanical.cache_dir(), shared with bench_compaction_pipeline.py)")
     args = p.parse_args()
+    if args.cache is None:
+        from pipeline.mechanical import cache_dir
+
+        args.cache = cache_dir()
     if args.quick:
         args.grains, args.steps, args.box = 12, 10, (110.0, 80.0)
     logging.basicConfig(level=logging.WARNING, format="%(message)s")

@@ -11,6 +11,7 @@ from synthetic.compaction import ExperimentSpec, simulate
 from synthetic.compaction.material import element_energy, element_forces_tangent, scatter_vector
 from synthetic.compaction.mesh import disk_mesh
 from synthetic.compaction.solver import Packing, System
+from synthetic.compaction.truth import force_log
 
 E0 = 0.45
 MU = E0 / 3.0
@@ -123,6 +124,12 @@ def test_hertz_contact_width_and_diametral_compression_centre_stress():
     b = 0.5 * (x.max() - x.min()) + 0.5 * 0.1  # active nodes' extent plus half a node spacing
     b_hertz = np.sqrt(4 * f * R / (np.pi * E0))
     assert b == pytest.approx(b_hertz, rel=0.06)
+    # the truth's contact lengths are measured so (synthetic.compaction.truth.active_length)
+    from synthetic.compaction.truth import contact_report
+
+    rep = contact_report(s, pos, walls, min_force=0.0, E_rigid=1200.0)
+    (l_top,) = rep["wall_length_mm"][rep["wall_index"] == 3]
+    assert l_top == pytest.approx(2 * b, rel=2e-3) and l_top == pytest.approx(2 * b_hertz, rel=0.06)
     _, sig = element_stress(pos, m.elements, m.shape_gradients(), MU)
     cen = pos[m.elements].mean(axis=1)
     near = np.hypot(cen[:, 0] - 50.0, cen[:, 1] - R) < 1.5
@@ -345,6 +352,21 @@ def test_truth_file_has_the_run_summary_names_with_units(row, tmp_path):
                 assert {"units", "description"} <= set(ds.attrs)
 
 
+def test_an_unconverged_step_is_solved_again_in_smaller_piston_increments(row):
+    """Newton capped at 6 iterations (fewer than some of the row's loaded steps take): those are solved again in
+    half and quarter increments of the piston and converge to the uncapped run's state; without sub-steps
+    (depth 0) they stay flagged unconverged."""
+    exp, _ = row
+    capped = simulate(ExperimentSpec(**{**ROW, "n_steps": 4, "max_iterations": 6}))
+    assert all(s.converged for s in capped.solver), [(s.iterations, s.substeps) for s in capped.solver]
+    slow = [s.iterations > 6 for s in exp.solver[:5]]  # the steps the cap stops
+    assert any(slow) and [s.substeps > 1 for s in capped.solver] == slow
+    assert capped.summary()["P"][3:] == pytest.approx(exp.summary()["P"][3:5], rel=0.03)
+    k = slow.index(True)
+    flat = simulate(ExperimentSpec(**{**ROW, "n_steps": k, "max_iterations": 6, "max_substep_depth": 0}))
+    assert not flat.solver[k].converged and flat.solver[k].substeps == 1
+
+
 def test_force_log_averages_to_the_simulated_forces(row, tmp_path):
     exp, _ = row
     path = tmp_path / "force.csv"
@@ -355,6 +377,12 @@ def test_force_log_averages_to_the_simulated_forces(row, tmp_path):
     ff = metrics.frame_forces(log, metrics.windows_before_frames(times, duration=30.0))
     F = np.array([exp.piston_force_N(k) for k in range(exp.n_frames)])
     assert np.allclose(ff.mean, F, atol=5e-3, rtol=1e-3)
+    # every other step scanned: the same log, a frame time at those steps only
+    t, sensors, frames = force_log(exp, noise_N=0.01, steps=range(0, exp.n_frames, 2))
+    assert np.allclose(t, log.time, atol=1e-4) and np.allclose(sensors, log.forces, atol=1e-4)
+    assert np.array_equal(frames, times[::2])
+    with pytest.raises(ValueError, match="steps"):
+        force_log(exp, steps=[2, 1])
 
 
 def test_halving_the_mesh_changes_the_grain_averaged_von_mises_measure_by_less_than_1e_3():

@@ -25,8 +25,9 @@ The model, and why
       their jamming point; step 0 has the piston ``steps_before_contact`` steps before it.
 Convergence
     A frictionless packing past jamming rearranges at every step (chains buckle, grains slide); a step
-    whose damped Newton iterations reach ``max_iterations`` is kept, logged and flagged
-    (``solver[k].converged``, ``residual_N``); `bench/bench_compaction.py` prints the figures. The steps
+    whose damped Newton iterations reach ``max_iterations`` is solved again in smaller piston increments
+    (``max_substep_depth``); one that still fails is kept, logged and flagged (``solver[k].converged``,
+    ``residual_N``); `bench/bench_compaction.py` prints the figures. The steps
     just past jamming are the costly ones (the packing is fragile there: a chain that buckles can unload
     the piston for a step); deeper in, a step takes 5-40 Newton iterations.
 
@@ -53,6 +54,7 @@ from synthetic.compaction.mesh import DiskMesh, disk_mesh
 from synthetic.compaction.packing import grain_kinds_and_radii, jammed_packing
 from synthetic.compaction.solver import (
     Packing,
+    StepStats,
     System,
 )
 
@@ -61,7 +63,7 @@ __all__ = ["ExperimentSpec", "Experiment", "simulate", "MAX_FILL", "CODE_VERSION
 logger = logging.getLogger(__name__)
 
 #: bumped whenever the simulation's numbers change: part of the cache key
-CODE_VERSION = 3
+CODE_VERSION = 5
 #: largest area fraction of the (uncompressed) box the grains may take: frictionless bidisperse disks between
 #: walls jam near 0.75-0.80, so more grains than this cannot be placed loosely before the first step
 MAX_FILL = 0.74
@@ -114,7 +116,11 @@ class ExperimentSpec:
     point_penalty_N_mm2 : float
         Stiffness of rigid-rigid and rigid-wall point contacts per mm of thickness: a contact force per
         thickness ``f`` overlaps by ``f / k`` (a chain at P = `max_pressure_Pa` through a 30 mm grain:
-        ``f = P D`` = 6 N/mm, 0.3 um).
+        ``f = P D`` = 6 N/mm, 3 um, a third of a 2400 dpi pixel as for the soft grains' penalty; at the
+        letter's loads, tens of kPa, a tenth of a micrometre). 2e4 (0.3 um) made the rigid grains' terms
+        ten times stiffer than needed and the Newton paths of a mixed packing's rearrangements longer:
+        steps 4, 7 and 11 of a 40-grain kappa = 0.5 run did not converge in 200 iterations, which at 2e3
+        converge in 110-210.
     tolerance : float
         Largest residual force on any node relative to the piston force (`synthetic.compaction.solver`).
         The frames are rendered from the solved FE state, so the DIC truth is exact whatever the residual;
@@ -136,10 +142,21 @@ class ExperimentSpec:
         interaction range that shifts P near jamming. Contacts and their lengths count the nodes that carry
         pressure (gap below ``eps``).
     max_iterations : int
-        Newton iterations per step before the step is reported unconverged. Most loaded steps of a random
-        40-grain packing converge in 5-40; the steps just past jamming, where force chains buckle and the
-        grains rearrange, took up to 200 (40 grains, kappa = 0.5: 100, 200 (unconverged, residual 0.3 N),
-        170, 50, 200, 155 in the first loaded steps; 80 left two steps of a kappa = 1 run unconverged).
+        Newton iterations of one solve before it is redone in sub-steps (``max_substep_depth``) or, at the
+        deepest, reported unconverged. Most loaded steps of a random 40-grain packing converge in 5-40; the
+        steps just past jamming, where force chains buckle and the grains rearrange, take hundreds: a
+        kappa = 0.5 packing of 40 grains collapses there several times (the piston force falls from 0.3 N
+        to 0.01 N in one step while the grains slide into the voids), a long Newton path of small steps
+        as contacts open and close (up to 572 iterations at step 19, where P falls from 1.7 kPa to 0.3 kPa;
+        200 left steps 4, 7, 11, 20 and 21 unconverged, residual up to 1 N, and halving the increment did
+        not shorten that path).
+    max_substep_depth : int
+        A step not converged within ``max_iterations`` is solved again from the previous state in two half
+        piston increments, each split again the same way when it fails, down to ``2^-max_substep_depth`` of
+        ``piston_step_mm`` (`_advance`); only the whole steps are frames. A safeguard: a step that is only
+        too far for the predictor converges in sub-steps (`tests/test_compaction.py` caps the iterations
+        to show it), but a collapse of the packing (above) is as long a path from half as far; the 40-grain
+        runs of `bench/bench_compaction.py` converge every step without one.
     max_pressure_Pa : float
         The experiment ends at the last step whose pressure ``P`` is at most this (the frames past it are
         not simulated: fewer than ``n_steps + 1`` frames). A packing whose rigid grains form a chain across
@@ -166,11 +183,12 @@ class ExperimentSpec:
     mesh_grading: float = 0.5
     rigid_boundary_spacing_mm: float = 0.1
     penalty_N_mm3: float = 30.0
-    point_penalty_N_mm2: float = 2.0e4
+    point_penalty_N_mm2: float = 2.0e3
     tolerance: float = 1e-3
     force_floor_N: float = 2.0
     contact_smoothing_mm: float = 2e-5
-    max_iterations: int = 200
+    max_iterations: int = 600
+    max_substep_depth: int = 2
     max_pressure_Pa: float = 2.0e5
 
     def __post_init__(self) -> None:
@@ -187,7 +205,7 @@ class ExperimentSpec:
                 bad(name, "must be two positive numbers")
         if not 0.0 <= self.kappa <= 1.0:
             bad("kappa", "must be in [0, 1]")
-        for name in ("n_particles", "n_steps", "seed", "steps_before_contact", "max_iterations"):
+        for name in ("n_particles", "n_steps", "seed", "steps_before_contact", "max_iterations", "max_substep_depth"):
             if not isinstance(getattr(self, name), (int, np.integer)) or isinstance(getattr(self, name), bool):
                 bad(name, "must be an integer")
         if self.n_particles < 1:
@@ -198,6 +216,8 @@ class ExperimentSpec:
             bad("steps_before_contact", "must be >= 0")
         if self.max_iterations < 1:
             bad("max_iterations", "must be >= 1")
+        if self.max_substep_depth < 0:
+            bad("max_substep_depth", "must be >= 0")
         if self.piston_wall not in WALLS:
             bad("piston_wall", f"must be one of {WALLS}")
         for name in ("piston_step_mm", "E0_MPa", "E_rigid_MPa", "grain_height_mm", "boundary_spacing_mm",
@@ -576,6 +596,34 @@ def _predict(system: System, pos: np.ndarray, prev: np.ndarray | None, walls_pre
     return candidates[best]
 
 
+def _advance(system: System, spec: ExperimentSpec, pos: np.ndarray, prev: np.ndarray | None, walls_from: np.ndarray,
+             walls_to: np.ndarray, depth: int) -> tuple[np.ndarray, StepStats]:
+    """Equilibrium with the walls at ``walls_to`` from the equilibrium ``pos`` at ``walls_from`` (``prev``: the
+    state one such increment before, for the predictor). A solve that does not converge within
+    ``spec.max_iterations`` is redone from ``pos`` in two half increments of the piston, each split again
+    the same way, down to ``2^-spec.max_substep_depth`` of the step. Returns the state and the step's
+    stats: iterations, factorisations and seconds summed over every solve (the failed ones too), residual,
+    tolerance and convergence of the last (the state kept: a frictionless equilibrium does not depend on
+    the path to it, so a sub-step left unconverged on the way costs nothing once the next one converges),
+    ``substeps`` the solves whose states were kept."""
+    start = _predict(system, pos, prev, walls_from, walls_to, spec.piston)
+    new, st = system.solve(start, walls_to, piston=spec.piston, tolerance=spec.tolerance,
+                           force_floor=spec.force_floor_N, max_iterations=spec.max_iterations)
+    if st.converged or depth >= spec.max_substep_depth:
+        return new, st
+    logger.info("compaction: piston at %.4f mm not converged after %d iterations (residual %.3g N): two half "
+                "increments", walls_to[spec.piston], st.iterations, st.residual_N)
+    mid = 0.5 * (walls_from + walls_to)
+    half_prev = None if prev is None else pos - 0.5 * (pos - prev)  # a half increment before pos
+    a, sa = _advance(system, spec, pos, half_prev, walls_from, mid, depth + 1)
+    b, sb = _advance(system, spec, a, pos, mid, walls_to, depth + 1)
+    return b, StepStats(iterations=st.iterations + sa.iterations + sb.iterations,
+                        factorizations=st.factorizations + sa.factorizations + sb.factorizations,
+                        residual_N=sb.residual_N, tolerance_N=sb.tolerance_N,
+                        seconds=st.seconds + sa.seconds + sb.seconds, converged=sb.converged,
+                        substeps=sa.substeps + sb.substeps)
+
+
 def _report(system: System, pos: np.ndarray, walls: np.ndarray, min_force: float, e_rigid: float) -> dict:
     from synthetic.compaction.truth import contact_report
 
@@ -642,12 +690,10 @@ def simulate(
     span = float(walls[0, 3] - walls[0, 2]) if p < 2 else float(walls[0, 1] - walls[0, 0])  # piston length
     positions, forces, reports, stats = [], [], [], []
     for k in range(spec.n_steps + 1):
-        start = _predict(system, pos, prev, walls[k - 1] if k else walls[k], walls[k], spec.piston)
-        new, st = system.solve(start, walls[k], piston=p, tolerance=spec.tolerance,
-                               force_floor=spec.force_floor_N, max_iterations=spec.max_iterations)
+        new, st = _advance(system, spec, pos, prev, walls[k - 1] if k else walls[k], walls[k], 0)
         if not st.converged:
-            logger.warning("compaction: step %d not converged after %d iterations (residual %.3g N > %.3g N)",
-                           k, st.iterations, st.residual_N, st.tolerance_N)
+            logger.warning("compaction: step %d not converged after %d iterations in %d sub-steps (residual %.3g N "
+                           "> %.3g N)", k, st.iterations, st.substeps, st.residual_N, st.tolerance_N)
         rep = _report(system, new, walls[k], st.tolerance_N, spec.E_rigid_MPa)
         pressure = rep["wall_forces_N"][p] / (span * spec.grain_height_mm) * 1e6
         if k > 0 and pressure > spec.max_pressure_Pa:

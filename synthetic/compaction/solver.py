@@ -124,6 +124,8 @@ class StepStats:
     seconds: float
     converged: bool
     max_penetration_mm: float = 0.0
+    #: solves the step took: 1, or more when an unconverged solve was redone in smaller piston increments
+    substeps: int = 1
 
 
 @njit(cache=True)

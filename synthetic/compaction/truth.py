@@ -3,10 +3,13 @@
 Contacts (`contact_report`)
     Two grains are in contact when the solver's contact terms between them carry more than ``min_force``
     (the step's residual tolerance: the force the solution resolves). Contact length ``l``: the length of
-    each side's boundary whose nodes carry contact pressure (gap below the penalty's smoothing ``eps``, a
-    micrometre: `synthetic.compaction.contact.penalty`), the ends located by linear interpolation of the gap
-    along the boundary edges (`metrics.contact_length_along` with tolerance ``eps``), averaged over the two
-    sides of a soft-soft contact. A soft grain against a rigid one (or a
+    each side's boundary whose nodes carry contact pressure (gap below the penalty's smoothing ``eps``:
+    `synthetic.compaction.contact.penalty`), each end of a run of such nodes halfway along the edge to the
+    first node without pressure (`active_length`), averaged over the two sides of a soft-soft contact. The
+    pressure falls to zero somewhere on that edge; its middle is the unbiased guess (the 2-D Hertz test
+    holds with it to 6 %), while the ends located by interpolating the gap, which grows from zero only as
+    the power 3/2 of the distance past the edge, sit on the last loaded node: every contact one node
+    spacing short, 0.5 mm, 10-25 % of the contacts of the letter's loads. A soft grain against a rigid one (or a
     wall) lies on the circle (line) over the contact, so both sides have the soft side's length (to the
     chord-arc difference, ``h^2 / (24 R^2)`` relative). Rigid grains touch at a point in the model; their
     contact length is the 2-D Hertz width of the PVC contact they stand for, ``l = 2 b``,
@@ -79,6 +82,15 @@ def _hertz_length(f: np.ndarray, r_eff: np.ndarray, e_eff: float) -> np.ndarray:
     return 2.0 * np.sqrt(4.0 * np.maximum(f, 0.0) * r_eff / (np.pi * e_eff))
 
 
+def active_length(polygon: np.ndarray, active: np.ndarray) -> float:
+    """Length of a closed polygon's boundary under contact pressure: every edge between two ``active``
+    vertices, and half of every edge from an active vertex to an inactive one (module docstring)."""
+    a0 = np.asarray(active, dtype=bool)
+    a1 = np.roll(a0, -1)
+    seg = np.hypot(*(np.roll(polygon, -1, axis=0) - polygon).T)
+    return float(np.sum(seg[a0 & a1]) + 0.5 * np.sum(seg[a0 != a1]))
+
+
 def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_force: float,
                    E_rigid: float) -> dict:
     """The solver's contact status at a converged state (module docstring).
@@ -126,9 +138,8 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
         gaps = np.full(int(system.bcount[s]), _CAP)
         np.minimum.at(gaps, c.node[sel], np.where(np.isfinite(c.gap[sel]), c.gap[sel], _CAP))
         p = poly(g)
-        length = metrics.contact_length_along(p, gaps, c.eps)
         act = gaps < c.eps
-        return length, (p[act].mean(axis=0) if act.any() else np.full(2, np.nan))
+        return active_length(p, act), (p[act].mean(axis=0) if act.any() else np.full(2, np.nan))
 
     gg = np.isin(c.kind, (SOFT_SOFT, SOFT_RIGID, RIGID_RIGID))
     lo, hi = np.minimum(c.slave, c.master), np.maximum(c.slave, c.master)
@@ -323,7 +334,7 @@ def save_experiment(exp, path: str | Path) -> Path:
         "times": np.array([exp.packing_seconds, exp.seconds]),
     }
     for f in ("iterations", "factorizations", "residual_N", "tolerance_N", "seconds", "converged",
-              "max_penetration_mm"):
+              "max_penetration_mm", "substeps"):
         arrays["solver_" + f] = np.array([getattr(s, f) for s in exp.solver])
     for k in _REPORT_KEYS:
         parts = [r[k] for r in exp.contacts_raw]
@@ -349,7 +360,9 @@ def load_experiment(path: str | Path, spec=None):
         solver = [StepStats(int(z["solver_iterations"][k]), int(z["solver_factorizations"][k]),
                              float(z["solver_residual_N"][k]), float(z["solver_tolerance_N"][k]),
                              float(z["solver_seconds"][k]), bool(z["solver_converged"][k]),
-                             float(z["solver_max_penetration_mm"][k])) for k in range(n_frames)]
+                             float(z["solver_max_penetration_mm"][k]),
+                             int(z["solver_substeps"][k]) if "solver_substeps" in z else 1)
+                  for k in range(n_frames)]
         reports = [dict() for _ in range(n_frames)]
         for key in _REPORT_KEYS:
             counts = z["n_" + key]
@@ -375,20 +388,27 @@ def load_experiment(path: str | Path, spec=None):
 # ------------------------------------------------------------------------------------------------ force log
 def force_log(exp, *, rate_hz: float = 100.0, speed_mm_per_min: float = 2.0, relax_s: float = 60.0,
               scan_s: float = 0.0, overshoot: float = 0.05, relax_time_s: float = 5.0, noise_N: float = 0.02,
-              split: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              split: float = 0.5, seed: int = 0, steps=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The force log of the experiment: time (T,), the two sensors (T, 2) in N, and the frame times (K,).
+
+    ``steps`` (increasing step indices, default every step): the steps scanned, one frame time each; the
+    piston still moves and the packing relaxes at every step, so the log is the same.
 
     Before frame 0 the packing rests ``relax_s``. Each step then moves the piston ``piston_step_mm`` at
     ``speed_mm_per_min`` (the letter: 0.5 mm at 2 mm/min, 15 s) while the force ramps from the previous
     equilibrium to ``(1 + overshoot)`` times the new one, relaxes for ``relax_s`` (the letter: 1 min) back to
     the simulated equilibrium force with time constant ``relax_time_s``, and the frame is scanned (its time:
-    the end of the relaxation; the piston then holds ``scan_s``). Each sensor carries ``split`` (and
+    the end of the relaxation; the piston then holds ``scan_s``); the log ends a second after the last
+    frame. Each sensor carries ``split`` (and
     ``1 - split``) of the force plus Gaussian noise ``noise_N``. A run's relaxed window (the last 30 s before
     a frame) averages to the simulated force within ``overshoot * exp(-30 / relax_time_s)`` relative plus the
     noise of the mean.
     """
     if rate_hz <= 0 or speed_mm_per_min <= 0 or relax_s <= 0 or relax_time_s <= 0 or scan_s < 0:
         raise ValueError("force_log: rate, speed, relaxation times must be positive and scan_s >= 0")
+    scanned = set(range(exp.n_frames) if steps is None else (int(k) for k in steps))
+    if not scanned <= set(range(exp.n_frames)) or (steps is not None and list(steps) != sorted(scanned)):
+        raise ValueError(f"force_log: steps={steps} must be increasing steps in [0, {exp.n_steps}]")
     rng = np.random.default_rng([seed, 31337])
     F = np.array([exp.piston_force_N(k) for k in range(exp.n_frames)])
     dt = 1.0 / rate_hz
@@ -404,17 +424,21 @@ def force_log(exp, *, rate_hz: float = 100.0, speed_mm_per_min: float = 2.0, rel
         t += duration
 
     seg(relax_s, lambda s: np.full_like(s, F[0]))
-    frames.append(t)
-    if scan_s:
-        seg(scan_s, lambda s: np.full_like(s, F[0]))
+    if 0 in scanned:
+        frames.append(t)
+        if scan_s:
+            seg(scan_s, lambda s: np.full_like(s, F[0]))
     for k in range(1, exp.n_frames):
         f0, f1 = F[k - 1], F[k]
         peak = f1 * (1.0 + overshoot)
         seg(move, lambda s, f0=f0, peak=peak: f0 + (peak - f0) * s / move)
         seg(relax_s, lambda s, f1=f1, peak=peak: f1 + (peak - f1) * np.exp(-s / relax_time_s))
+        if k not in scanned:
+            continue
         frames.append(t)
         if scan_s:
             seg(scan_s, lambda s, f1=f1: np.full_like(s, f1))
+    seg(1.0, lambda s: np.full_like(s, F[-1]))  # the log runs on a second past the last frame
     time = np.concatenate(times)
     total = np.concatenate(values)
     sensors = np.column_stack([split * total, (1.0 - split) * total]) + rng.normal(0.0, noise_N, (len(time), 2))
@@ -500,7 +524,8 @@ def write_truth(exp, path: str | Path, layout) -> Path:
             for key, v in obs.items():
                 fr.attrs[key] = v
             st = exp.solver[k]
-            for key in ("iterations", "residual_N", "tolerance_N", "converged", "max_penetration_mm", "seconds"):
+            for key in ("iterations", "residual_N", "tolerance_N", "converged", "max_penetration_mm", "seconds",
+                        "substeps"):
                 fr.attrs["solver_" + key] = getattr(st, key)
             x0, x1, y0, y1 = exp.box_mm(k)
             lo, hi = layout.to_px(np.array([x0, y0])), layout.to_px(np.array([x1, y1]))
