@@ -21,7 +21,14 @@ Lengths are in px unless a function says otherwise; forces in N, stresses in Pa.
 
 from metrics import config, kappa
 from metrics.config import MetricsSettings
-from metrics.contacts import Contacts, Coordination, contact_length_along, coordination, find_contacts
+from metrics.contacts import (
+    Contacts,
+    Coordination,
+    contact_length_along,
+    coordination,
+    find_contacts,
+    no_contacts,
+)
 from metrics.fields import (
     StrainStats,
     deformed_boundary,
@@ -86,6 +93,7 @@ __all__ = [
     "contact_length_along",
     "coordination",
     "find_contacts",
+    "no_contacts",
     "StrainStats",
     "deformed_boundary",
     "rigid_boundary",

@@ -70,6 +70,13 @@ class MetricsSettings:
         motion fitted to all its DIC points (`metrics.rigid_boundary`: the boundary error is the reference
         contour's); False: extrapolated from the nearest points like a soft grain's
         (`metrics.deformed_boundary`, which adds their noise: 0.05-0.1 px at the demo's contacts).
+    unloaded_force : float
+        N; with a force log, the frames up to the first whose piston force exceeds this count no contact
+        (Z = 0, no contact lengths): frictionless grains with no in-plane body force store exactly the work
+        of the piston (quasi-static, conservative: ``E = integral of f dx``), so while the piston has pushed
+        on nothing no contact carries force, whatever two boundaries show within their error (grains
+        resting against each other). Give the sensors' noise on a frame's mean; once a frame exceeds it
+        the gate is off for the rest of the run. 0 (default): off.
     """
 
     pixel_size_mm: float = PIXEL_SIZE_MM
@@ -81,6 +88,7 @@ class MetricsSettings:
     piston_length_mm: float | None = None
     jamming_pressure: float = JAMMING_PRESSURE_PA
     rigid_boundary: bool = True
+    unloaded_force: float = 0.0
 
     def __post_init__(self) -> None:
         if self.piston_wall not in WALLS:
@@ -91,3 +99,5 @@ class MetricsSettings:
             raise ValueError("metrics.pixel_size_mm and metrics.grain_height_mm must be > 0")
         if not self.contact_tolerance >= 0:
             raise ValueError(f"metrics.contact_tolerance={self.contact_tolerance!r}: must be >= 0")
+        if not self.unloaded_force >= 0:
+            raise ValueError(f"metrics.unloaded_force={self.unloaded_force!r}: must be >= 0")

@@ -59,7 +59,7 @@ from metrics.geometry import Box, as_polygon, equivalent_diameter, polygon_area,
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Contacts", "find_contacts", "Coordination", "coordination", "contact_length_along"]
+__all__ = ["Contacts", "find_contacts", "no_contacts", "Coordination", "coordination", "contact_length_along"]
 
 
 @dataclass(frozen=True)
@@ -274,6 +274,15 @@ def find_contacts(
         tolerance=float(tolerance),
         n_particles=n,
     )
+
+
+def no_contacts(contacts: Contacts) -> Contacts:
+    """``contacts`` with every contact (particle pairs and walls) removed: a frame that carries no force."""
+    z = np.zeros(0, dtype=np.float64)
+    return Contacts(pairs=np.zeros((0, 2), dtype=np.int64), lengths=z, relative_lengths=z.copy(),
+                    locations=np.zeros((0, 2)), wall_particles=np.zeros(0, dtype=np.int64), walls=(),
+                    wall_lengths=z.copy(), wall_relative_lengths=z.copy(), wall_locations=np.zeros((0, 2)),
+                    arcs=(), tolerance=contacts.tolerance, n_particles=contacts.n_particles)
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import numpy as np
 from dic.status import Status
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from metrics.config import MetricsSettings
-from metrics.contacts import Contacts, coordination, find_contacts
+from metrics.contacts import Contacts, coordination, find_contacts, no_contacts
 from metrics.fields import StrainStats, deformed_boundary, frame_strain, particle_strain, rigid_boundary
 from metrics.geometry import Box, packing_fraction, shape_descriptors
 
@@ -197,6 +197,7 @@ def frame_observables(
     strain_window: float,
     settings: MetricsSettings | None = None,
     frame: int = 0,
+    unloaded: bool = False,
 ) -> FrameObservables:
     """Strain fields of every grain and the observables of one frame (module docstring).
 
@@ -215,6 +216,8 @@ def frame_observables(
         Box, piston, contact tolerance (default ``MetricsSettings()``).
     frame : int
         Index of the frame (moves the piston by ``frame * settings.piston_step``).
+    unloaded : bool
+        The packing carries no force (`metrics.MetricsSettings.unloaded_force`): no contact is counted.
 
     Returns
     -------
@@ -240,6 +243,8 @@ def frame_observables(
         phi = packing_fraction([p.area for p in per], box)
         contacts = find_contacts(boundaries, box=box, tolerance=settings.contact_tolerance,
                                  diameters=np.array([g.diameter for g in grains], dtype=np.float64))
+        if unloaded:
+            contacts = no_contacts(contacts)
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0

@@ -41,8 +41,17 @@ DEMO_SUBSET_MAX_PX = 21
 #: grains per box area when ``scene.n_particles`` is not given: loose enough to place, dense enough to jam
 #: a few piston steps in (the packing is compressed to contact before step 0)
 DEMO_FILL = 0.62
-#: the letter's jamming threshold scaled to the demo: P at 1 kPa on the letter's box
-DEMO_JAMMING_PA = 1000.0
+#: the jamming threshold of the demo's runs, Pa. A frictionless 40-grain packing jams at P -> 0+ (its first
+#: loaded step carries tens of Pa); it passes the letter's 1 kPa (100 grains, sensors of its own) 5-10 steps
+#: later, phi - phi_J = 0.01-0.02 past that onset, where Z has made most of its rise, so that a power law of
+#: Z - Z_J from there is convex (the truth's alpha 2.2 at kappa = 1, 1.9 at 0.5: bench/bench_compaction.py,
+#: 40 grains, 60 steps); from 200 Pa, a step or two past the onset, alpha is 0.85 +- 0.06 and 0.98 +- 0.07
+#: (0.6-1.1 from 50 to 200 Pa). The kinematic scene's is the same (pipeline.demo)
+DEMO_JAMMING_PA = 200.0
+#: `metrics.MetricsSettings.unloaded_force` of the demo's runs, N: above the force log's noise on a frame's
+#: mean (0.02 N per sample over 3000 samples: 0.4 mN) and the simulation's resolution of a contact force (the
+#: solver's tolerance, 2 mN before jamming): 10 mN, 4 Pa on a 150 mm piston
+DEMO_UNLOADED_N = 0.01
 
 
 def cache_dir() -> Path:
@@ -77,7 +86,7 @@ def run_sections(exp, layout) -> dict:
         "dic": {"subset": _odd(min(DEMO_SUBSET_MM * ppm, DEMO_SUBSET_MAX_PX))},
         "grid": {"step": max(int(round(DEMO_STEP_MM * ppm)), 2), "strain_window": DEMO_WINDOW_MM * ppm,
                  "rim": DEMO_RIM_MM * ppm},
-        "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA},
+        "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA, "unloaded_force": DEMO_UNLOADED_N},
     }
 
 
@@ -94,11 +103,10 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
     ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`.
 
     ``steps``: the piston steps framed, evenly spaced from 0 (``[0, 5, 10]``: every fifth; default every
-    step). With fewer frames than steps there is no force log (its frames are the steps): no pressure."""
-    from pipeline.demo import Experiment, with_sections, write_kinds_table
+    step); the force log still holds every step, with a frame time at the framed ones."""
+    from pipeline.demo import Experiment
     from synthetic.compaction import simulate
 
-    stride = 1
     if steps is not None:
         steps = [int(k) for k in steps]
         stride = steps[1] - steps[0] if len(steps) > 1 else 0
@@ -115,28 +123,42 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
         log.warning("demo: %d of %d simulated steps did not converge to the solver's tolerance", len(bad),
                     len(exp.solver))
     layout = exp.layout(px_per_mm=scene.px_per_mm)
-    out_dir = Path(out_dir)
     t = time.perf_counter()
-    paths = exp.write_frames(out_dir / "frames", layout, steps=steps)
-    force = None
-    if steps is None:
-        force = out_dir / "force.csv"
-        exp.write_force_log(force)
-    exp.write_truth(out_dir / "truth.h5", layout)
-    user = {sec: dict(v) for sec, v in (sections or {}).items()}
-    base = run_sections(exp, layout)
-    base["metrics"]["piston_step"] *= stride  # px per frame
-    cfg = with_sections(base, user)
-    if cfg.segmentation.kinds is None:
-        table = write_kinds_table(paths[0], cfg, layout.to_px(exp.reference_centers_mm), exp.kinds,
-                                  out_dir / "kinds.csv")
-        cfg = with_sections(base, dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
+    paths, force, cfg = write_inputs(exp, layout, out_dir, sections, steps=steps)
     n_rigid = exp.kinds.count("rigid")
     line = (f"mechanical compaction, {exp.n_particles} grains ({n_rigid} rigid, kappa {kappa:g}), {exp.n_steps} "
             f"steps, frames {layout.shape[1]} x {layout.shape[0]} px; simulated in {t_sim:.1f} s "
             f"({'cached' if exp.seconds > t_sim + 1 else 'computed'}), rendered in {time.perf_counter() - t:.1f} s")
     return Experiment(paths, force, cfg, line, lambda run: compare_with_compaction_truth(run, exp, layout,
                                                                                           steps=steps))
+
+
+def write_inputs(exp, layout, out_dir: Path, sections: dict | None = None, *, steps: Sequence[int] | None = None):
+    """A run's inputs for the simulated ``exp`` rendered with ``layout``, under ``out_dir``: the frames of
+    ``steps`` (default every step) in ``frames/``, the force log ``force.csv`` (every step, a frame time at
+    the framed ones), ``truth.h5`` and the kinds table ``kinds.csv`` (unless ``sections`` give one).
+    Returns the frame paths, the force log and the run's configuration (`run_sections` with the piston
+    step per frame and the frame times, then ``sections``)."""
+    from pipeline.demo import with_sections, write_kinds_table
+
+    stride = 1 if steps is None or len(steps) < 2 else int(steps[1]) - int(steps[0])
+    out_dir = Path(out_dir)
+    paths = exp.write_frames(out_dir / "frames", layout, steps=steps)
+    force = out_dir / "force.csv"
+    times = exp.write_force_log(force, steps=steps)
+    exp.write_truth(out_dir / "truth.h5", layout)
+    user = {sec: dict(v) for sec, v in (sections or {}).items()}
+    base = run_sections(exp, layout)
+    base["metrics"]["piston_step"] *= stride  # px per frame
+    # the scan times: the log's default (a frame at the end of each equal part of it) would put each window
+    # up to the 15 s piston move past the frame (the log starts with a 60 s rest, each step moves 15 s)
+    base["force"] = {"frame_times": [float(t) for t in times]}
+    cfg = with_sections(base, user)
+    if cfg.segmentation.kinds is None:
+        table = write_kinds_table(paths[0], cfg, layout.to_px(exp.reference_centers_mm), exp.kinds,
+                                  out_dir / "kinds.csv")
+        cfg = with_sections(base, dict(user, segmentation=dict(user.get("segmentation", {}), kinds=str(table))))
+    return paths, force, cfg
 
 
 # ------------------------------------------------------------------------------------------ against truth
@@ -153,8 +175,10 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
     dict
         ``"frames"``: one row per frame: ``converged`` (fraction of DIC points), ``disp_rms``, ``disp_max``
         (px), ``vm_rms`` (per point, soft grains), then ``X`` and ``X_true`` for every observable ``X`` of
-        :data:`OBSERVABLE_NAMES`, ``contacts_missed``, ``contacts_extra``, ``contact_length_rel_err`` (median
-        over the pairs found by both). ``"fits"``: :class:`metrics.kappa.Agreement` rows.
+        :data:`OBSERVABLE_NAMES`, ``P_true`` (Pa), ``contacts_missed``, ``contacts_extra``,
+        ``contact_length_rel_err`` (median over the pairs found by both), and against the geometric truth
+        (`_contact_errors`) ``contacts_missed_geometric``, ``contacts_extra_geometric``, ``Z_geometric``.
+        ``"fits"``: :class:`metrics.kappa.Agreement` rows.
     """
     from dic.strain import right_cauchy_green, von_mises
     from metrics.kappa import compare_summaries
@@ -192,6 +216,7 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
             for name in OBSERVABLE_NAMES:
                 row[name] = float(obs[name])
                 row[f"{name}_true"] = float(tru[name])
+            row["P_true"] = float(tru["P"])
             row.update(_contact_errors(store, k, match, exp, step, layout))
             rows.append(row)
         measured = store.summary()
@@ -212,7 +237,18 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
 OBSERVABLE_NAMES = ("phi", "Z", "n_contacts", "asphericity_soft", "vm_mean_soft", "vm_std_soft")
 
 
+#: the geometric truth's tolerance, px: pairs whose exact boundaries come within the measured boundaries'
+#: error near contacts (-0.02 to -0.11 px on the demo's frames at 4 and 10 px/mm: `metrics.contacts`)
+GEOMETRIC_CONTACT_PX = 0.1
+
+
 def _contact_errors(store: Store, k: int, match: np.ndarray, exp, step: int, layout) -> dict:
+    """Contacts found against the solver's (``contacts_missed``, ``contacts_extra``, the median relative
+    length error over the pairs of both), and against the geometric truth (``*_geometric``): the pairs whose
+    exact boundaries come within `GEOMETRIC_CONTACT_PX`, what an image can tell when a contact's force is
+    too light to indent the grains by the boundary error."""
+    import metrics
+
     got = store.contacts(k)
     ct = exp.contacts(step, layout)
     true = {_pair_key(int(a), int(b)): float(l) for (a, b), l in zip(ct.pairs, ct.lengths, strict=True)}
@@ -221,5 +257,10 @@ def _contact_errors(store: Store, k: int, match: np.ndarray, exp, step: int, lay
         mine[_pair_key(int(match[a]), int(match[b]))] = float(l)
     both = sorted(set(true) & set(mine))
     rel = [abs(mine[p] - true[p]) / true[p] for p in both if true[p] > 0]
+    geo = metrics.find_contacts([exp.boundary_px(g, step, layout) for g in range(exp.n_particles)],
+                                tolerance=GEOMETRIC_CONTACT_PX)
+    near = {_pair_key(int(a), int(b)) for a, b in geo.pairs}
     return {"contacts_missed": len(set(true) - set(mine)), "contacts_extra": len(set(mine) - set(true)),
-            "contact_length_rel_err": float(np.median(rel)) if rel else float("nan")}
+            "contact_length_rel_err": float(np.median(rel)) if rel else float("nan"),
+            "contacts_missed_geometric": len(near - set(mine)), "contacts_extra_geometric": len(set(mine) - near),
+            "Z_geometric": 2.0 * len(near) / exp.n_particles}

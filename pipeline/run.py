@@ -404,7 +404,7 @@ def _run(store: Store, paths, cfg: RunConfig, forces, particles, t_seg, progress
             if k in done:
                 continue
             t0 = time.perf_counter()
-            obs = _frame_metrics(store, parts, cfg, k)
+            obs = _frame_metrics(store, parts, cfg, k, unloaded=_unloaded(forces, cfg, k))
             store.write_frame(k, obs, [p.pid for p in parts], seconds_metrics=time.perf_counter() - t0)
             bar.update(f"frame {k}: phi={obs.phi:.4f} Z={obs.Z:.2f} <vm> soft={obs.vm_mean_soft:.4f}")
     finally:
@@ -414,7 +414,18 @@ def _run(store: Store, paths, cfg: RunConfig, forces, particles, t_seg, progress
     finish(store, parts, cfg, forces, time.perf_counter() - t_start)
 
 
-def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int) -> metrics.FrameObservables:
+def _unloaded(forces, cfg: RunConfig, k: int) -> bool:
+    """Whether frame k and every frame before it have a piston force at most ``metrics.unloaded_force``
+    (with a force log and the gate on: `metrics.MetricsSettings.unloaded_force`)."""
+    floor = cfg.metrics.unloaded_force
+    if forces is None or not floor > 0:
+        return False
+    f = np.asarray(forces.mean[: k + 1], dtype=np.float64)
+    return bool(np.all(np.isfinite(f)) and np.all(f <= floor))
+
+
+def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int, *,
+                   unloaded: bool = False) -> metrics.FrameObservables:
     """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
     fields = [store.fields(k, p.pid) for p in parts]
     return metrics.frame_observables(
@@ -424,4 +435,5 @@ def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int)
         strain_window=cfg.grid.strain_window,
         settings=cfg.metrics,
         frame=k,
+        unloaded=unloaded,
     )

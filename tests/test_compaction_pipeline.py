@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.demo import nearest, with_sections, write_kinds_table
-from pipeline.mechanical import compare_with_compaction_truth, run_sections
+from pipeline.demo import nearest
+from pipeline.mechanical import compare_with_compaction_truth, write_inputs
 from pipeline.run import run_particles
 from pipeline.store import Store
 from synthetic.compaction import ExperimentSpec, simulate
@@ -27,17 +27,7 @@ PX_PER_MM = 4.0
 def _run(d, exp, px_per_mm, steps=None):
     """The demo's pipeline on ``exp`` rendered at ``px_per_mm`` (the piston ``steps`` framed, default all)."""
     layout = exp.layout(px_per_mm=px_per_mm)
-    paths = exp.write_frames(d / "frames", layout, steps=steps)
-    force = None
-    base = run_sections(exp, layout)
-    if steps is None:
-        force = d / "force.csv"
-        exp.write_force_log(force)
-    else:
-        base["metrics"]["piston_step"] *= steps[1] - steps[0]
-    table = write_kinds_table(paths[0], with_sections(base, {}), layout.to_px(exp.reference_centers_mm),
-                              exp.kinds, d / "kinds.csv")
-    cfg = with_sections(base, {"segmentation": {"kinds": str(table)}})
+    paths, force, cfg = write_inputs(exp, layout, d, steps=steps)
     out = d / "run.h5"
     run_particles(paths, out, config=cfg, force=force, progress=False)
     return out, layout

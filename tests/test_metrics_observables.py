@@ -92,6 +92,11 @@ def test_every_observable_of_an_affine_frame():
     assert obs.asphericity_soft / obs.grains[2].asphericity == pytest.approx(ellipse, rel=1e-6)
     assert ellipse - 1 > 1e-5  # ... which differs from a circle's at this tolerance
     assert set(obs.scalars()) == set(obs.SCALARS)
+    # the same frame carrying no force (metrics.MetricsSettings.unloaded_force): the same geometry, no contact
+    idle = frame_observables(grains, disp, status, strain_window=8.0, settings=SETTINGS, frame=4, unloaded=True)
+    assert idle.phi == obs.phi and idle.vm_mean_soft == obs.vm_mean_soft
+    assert idle.n_contacts == 0 and idle.Z == 0.0 and idle.rel_contact_length == 0.0
+    assert len(idle.contacts.pairs) == len(idle.contacts.wall_particles) == 0
 
 
 def test_a_grain_without_boundary_makes_the_frame_figures_nan():
