@@ -231,6 +231,12 @@ def _seed_indices(points: np.ndarray, spacing: int) -> np.ndarray:
     return np.sort(order[first])
 
 
+def min_valid_pixels(s: Settings, side):
+    """Fewest valid pixels a subset of ``side`` px (one, or an array of sides) needs: ``min_valid_fraction``
+    of its square, and never fewer than the warp's parameters."""
+    return np.maximum(s.n_params, np.ceil(s.min_valid_fraction * np.square(side)))
+
+
 def kernel_options(s: Settings) -> IcgnOptions:
     """The scalar options of the IC-GN kernels (CPU and CUDA), from the settings: half-width, order,
     iterations, tolerance and divergence limit in units of the half-width, fewest valid pixels, largest
@@ -240,7 +246,7 @@ def kernel_options(s: Settings) -> IcgnOptions:
         order=s.order,
         max_iterations=s.max_iterations,
         tolerance=s.tolerance / s.half,
-        min_valid=max(s.n_params, int(np.ceil(s.min_valid_fraction * s.subset**2))),
+        min_valid=int(min_valid_pixels(s, s.subset)),
         max_condition=s.max_condition,
         max_shift=max(1.0, (s.search_radius + 2.0) / s.half),
         min_zncc=s.min_zncc,
@@ -711,7 +717,7 @@ def _fits(prob: _Problem, s: Settings, t: uq.Texture, max_leverage) -> np.ndarra
     """Whether subsets of texture ``t`` (sides ``2 t.half + 1``, one for all or one per subset) can verify a
     point: the valid pixels the kernel needs, a leverage within ``max_leverage`` and decisive by themselves."""
     half = np.asarray(t.half)
-    min_valid = np.maximum(s.n_params, np.ceil(s.min_valid_fraction * (2 * half + 1) ** 2))
+    min_valid = min_valid_pixels(s, 2 * half + 1)
     decisive = uq.decisive(t, reach=uq.reach(s.search_radius, half), min_zncc=s.min_zncc, max_residual=s.max_residual,
                            noise_ratio=prob.noise_ratio)
     return (t.valid >= min_valid) & (t.leverage <= max_leverage) & decisive
