@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dic.rotation import polar_angle, rotation_matrix
+from dic.rotation import polar_rotation
 from dic.status import Status
 from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
 from metrics.config import BOUNDARY_NEIGHBOURS
@@ -263,7 +263,7 @@ def rigid_motion(
     c, c_def = P.mean(axis=0), Q.mean(axis=0)
     a, b = P - c, Q - c_def
     # the least-squares rotation of a onto b: the polar angle of sum b a^T
-    return rotation_matrix(polar_angle(b.T @ a)), c, c_def
+    return polar_rotation(b.T @ a), c, c_def
 
 
 def rigid_boundary(
