@@ -80,8 +80,13 @@ class Prepared:
 def _normalised(f: np.ndarray) -> np.ndarray:
     """``f`` times the power of two that brings its largest absolute value into [128, 256) (unchanged when
     it is already there or when ``f`` is all zero)."""
+    shift = _normalising_shift(f)
+    return f if shift == 0 else np.ldexp(f, shift)
+
+
+def _normalising_shift(f: np.ndarray) -> int:
+    """The exponent of :func:`_normalised`'s power of two (0 when ``f`` is all zero)."""
     top = float(np.max(np.abs(f))) if f.size else 0.0
     if top == 0.0:
-        return f
-    e = int(np.frexp(top)[1])  # top = m 2^e, 0.5 <= m < 1
-    return f if e == 8 else np.ldexp(f, 8 - e)
+        return 0
+    return 8 - int(np.frexp(top)[1])  # top = m 2^e, 0.5 <= m < 1
