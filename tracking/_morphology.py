@@ -131,7 +131,6 @@ def h_maxima(image: np.ndarray, h: float) -> np.ndarray:
 @numba.njit(cache=True, nogil=True)
 def _deeper_than(m: np.ndarray, r: int) -> np.ndarray:  # pragma: no cover - compiled
     h, w = m.shape
-    big = h + w + 2
     # vertical distance of each pixel to the nearest pixel outside m in its column (rows -1 and h: outside)
     vd = np.empty((h, w), dtype=np.int32)
     for j in range(w):
@@ -163,7 +162,7 @@ def _deeper_than(m: np.ndarray, r: int) -> np.ndarray:  # pragma: no cover - com
         cover[:] = 0
         for col in range(-1, w + 1):
             v = 0 if col < 0 or col >= w else vd[i, col]
-            if v > r or v >= big:
+            if v > r:
                 continue
             s = span[v]
             a = max(col - s, 0)
