@@ -110,8 +110,9 @@ class WindowReference:
         whole run): the gradients are kept in float32 (rounded to float32's 6e-8 relative resolution, far
         below any image's noise; handed to the kernel in float64) and the node values are not kept (an
         interpolating spline's node values are the pixels: they are taken from ``reference``, which is kept
-        by reference, not copied, and must not change), 8 bytes a pixel instead of 24. False keeps the
-        float64 values exactly.
+        by reference, not copied, and must not change), 8 bytes a pixel instead of 24 (plus, for each
+        ``max_pixels`` that :meth:`subset` is asked for, a uint8 thinned mask and its pixels' int32
+        coordinates). False keeps the float64 values exactly.
     """
 
     def __init__(self, reference: np.ndarray, mask: np.ndarray, center, *, order: int = 3, compact: bool = False):
