@@ -707,15 +707,16 @@ def _power_split(labels: np.ndarray, *, band: int = 3, iterations: int = 2) -> n
     cut = np.zeros(big + 1, dtype=bool)
     cut[np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))] = True
     cut[0] = False
-    rows = np.arange(labels.shape[0], dtype=np.float64)[:, None]
-    cols = np.arange(labels.shape[1], dtype=np.float64)[None, :]
+    h, w = labels.shape
+    rows = np.repeat(np.arange(h, dtype=np.float64), w)  # each pixel's row and column, made once
+    cols = np.tile(np.arange(w, dtype=np.float64), h)
     for _ in range(iterations):
         # ndi.sum_labels and ndi.center_of_mass of ones: sums of integers, exact in float64 in any order
         flat = labels.ravel()
         area = np.bincount(flat, minlength=n + 1)[1 : n + 1].astype(np.float64)
         with np.errstate(invalid="ignore", divide="ignore"):  # labels emptied by a merge give NaN: never chosen
-            cy = np.bincount(flat, weights=np.broadcast_to(rows, labels.shape).ravel(), minlength=n + 1)[1:] / area
-            cx = np.bincount(flat, weights=np.broadcast_to(cols, labels.shape).ravel(), minlength=n + 1)[1:] / area
+            cy = np.bincount(flat, weights=rows, minlength=n + 1)[1:] / area
+            cx = np.bincount(flat, weights=cols, minlength=n + 1)[1:] / area
         r2 = area / np.pi
         filled = np.where(labels == 0, big, labels)
         hi3, lo3 = _label_filter(cv2.dilate, labels, 3), _label_filter(cv2.erode, filled, 3)
