@@ -314,3 +314,29 @@ def test_contours_lie_on_the_edges_of_bright_and_dark_grains_and_meet_at_their_c
     gap = min(signed_distance(a, b).min(), signed_distance(b, a).min())
     assert abs(gap) < 0.25, gap
 
+
+
+def test_particles_beyond_the_searches_are_recovered_by_their_features():
+    """A jump of a whole radius between two frames (the view moves 50 px at once, as grains do in an avalanche)
+    is beyond the prediction's searches (``search_margin``, ``max_jump``): the particles are found again by
+    their features within ``recover_reach`` radii, to the same accuracy, and the next frame goes on from there.
+    Without the recovery they are all flagged."""
+    scene, frames = _scene(), _frames()
+    width = 600
+    starts = [60, 68, 76, 126, 134]
+    seq = [frames[k][:, s : s + width] for k, s in enumerate(starts)]
+    table = segment(seq[0])
+    j = _match(table.centroids + [starts[0], 0], scene.centers)
+    # the particles that stay inside the view (it moves 74 px to the right over the sequence)
+    inside = np.array([p.contour[:, 0].min() > starts[-1] - starts[0] + 20 and not p.on_border for p in table])
+    assert inside.sum() >= 8
+    tracks = track(seq, table)
+    for k in (3, 4):
+        assert np.all(tracks.status[k, inside] == TrackStatus.OK), (k, tracks.status[k])
+        truth = scene.pose(k).centroid[j] - [starts[k], 0]
+        err = np.hypot(*(tracks.centroid[k] - truth).T)[inside]
+        assert err.max() <= 0.1, (k, err.max())
+        a_err = np.abs(tracks.angle[k] - scene.pose(k).angle[j])[inside]
+        assert a_err.max() <= 0.05, (k, a_err.max())
+    off = track(seq[:4], table, settings=TrackSettings(recover_reach=0.0))
+    assert not np.any(off.status[3, inside] == TrackStatus.OK)

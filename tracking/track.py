@@ -33,9 +33,21 @@ Method (per particle, per frame):
    pixel; the B-spline IC-GN does not.
 6. **Checks**: an ECC level that fails is skipped (the next level goes on from the current map); IC-GN
    failure -> ``DIVERGED``; final correlation below ``min_zncc`` -> ``LOW_CORRELATION``;
-   a result further than ``max_jump`` radii from the prediction -> ``JUMPED``. Flagged particles get NaN
+   a result further than ``max_jump`` radii from the prediction -> ``JUMPED``. A soft particle that fails
+   them is tried once more: the final IC-GN from the prediction on its core only (the mask eroded by
+   ``core_erode`` of the radius: a grain squeezed between its neighbours deforms most at its contacts, and
+   its whole mask no longer fits one affine map; its core still does). Flagged particles get NaN
    for that frame; the others go on, and a flagged particle is tried again in the next frame from its last
    good motion.
+7. **Recovery**: a particle that steps 1-6 lose (not one that leaves the frame) moved further than their
+   searches reach: in an avalanche grains jump by a radius or more between two piston steps. Its template's
+   SIFT keypoints (Lowe 2004, as :mod:`dic.features`) are matched to a region of ``recover_reach`` radii
+   around its last pose (block-averaged to ``recover_max_side``), a rotation-translation-scale map is fitted
+   by RANSAC, and steps 4-5 run from it (with the last pose's stretch). The result counts when it correlates
+   to ``recover_zncc``, lies within a quarter radius of the features' estimate and within the reach, and
+   does not sit on another tracked particle (two grains cannot overlap by half their radii); the particle's
+   next prediction then starts from there (a jump is not a velocity). Each particle carries its own speckle,
+   so a match of its whole template is unambiguous where the correlation is that high.
 
 ECC maximises the zero-normalised correlation under a parametric warp; it is insensitive to brightness and
 contrast changes and converges from further away than the IC-GN, which is why it approaches. Reference: G. D. Evangelidis and E. Z. Psarakis, "Parametric image alignment using enhanced
@@ -130,6 +142,18 @@ class TrackSettings:
         The IC-GN from the prediction alone uses at most this many mask pixels (a regular subsample): it
         starts within a fraction of a pixel, and a particle's pose from 50 000 pixels is good to ~1e-3 px and
         ~1e-4 deg (``bench/bench_tracking_memory.py``); its cost is a tenth of a frame's searches.
+    core_erode : float
+        A soft particle that the searches lose is tried once more from its prediction on its core, the mask
+        eroded by this fraction of the radius more (step 6); 0 disables it.
+    recover_reach : float
+        A particle that neither the prediction nor its last pose finds (a jump in a rearrangement, beyond
+        the searches' ``search_margin`` and ``max_jump``) is looked for within this many radii of its last
+        pose by feature matching (step 7 of the module's method); 0 disables it.
+    recover_zncc : float
+        Lowest final correlation of a particle found by that search (the ordinary ``min_zncc`` is for a
+        result near its prediction; a far one must correlate better).
+    recover_max_side : int
+        The search region is block-averaged to at most this many px per side.
     """
 
     coarse_max_side: int = 2048
@@ -149,19 +173,28 @@ class TrackSettings:
     gauss_size: int = 5
     predicted_zncc: float = 0.9
     predicted_points: int = 50_000
+    core_erode: float = 0.35
+    recover_reach: float = 3.0
+    recover_zncc: float = 0.8
+    recover_max_side: int = 2048
     threads: int | None = None
 
     def __post_init__(self) -> None:
         if self.threads is not None and int(self.threads) < 1:
             raise ValueError(f"TrackSettings.threads={self.threads!r}: must be >= 1 or None")
         for name in ("coarse_max_side", "max_window", "min_level_side", "max_iterations", "gauss_size",
-                     "predicted_points"):
+                     "predicted_points", "recover_max_side"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrackSettings.{name}={getattr(self, name)!r}: must be >= 1")
         if self.gauss_size % 2 == 0:
             raise ValueError(f"TrackSettings.gauss_size={self.gauss_size!r}: must be odd")
         if not 0 <= self.predicted_zncc <= 1:
             raise ValueError(f"TrackSettings.predicted_zncc={self.predicted_zncc!r}: must be in [0, 1]")
+        if not 0 <= self.core_erode < 1:
+            raise ValueError(f"TrackSettings.core_erode={self.core_erode!r}: must be in [0, 1)")
+        if not self.recover_reach >= 0 or not 0 <= self.recover_zncc <= 1:
+            raise ValueError(f"TrackSettings: recover_reach={self.recover_reach!r} must be >= 0 and "
+                             f"recover_zncc={self.recover_zncc!r} in [0, 1]")
         if self.search_margin < 0 or self.rotation_search_deg < 0 or not 0 < self.min_inside <= 1:
             raise ValueError("TrackSettings: search_margin, rotation_search_deg >= 0 and 0 < min_inside <= 1")
 
@@ -304,6 +337,8 @@ class _Template:
     coarse_mask: np.ndarray | None = None
     coarse_origin: tuple[int, int] | None = None  # coarse pixel (col, row) of [0, 0]
     registration: WindowReference | None = None  # the final IC-GN's reference side, made on first use
+    core_registration: WindowReference | None = None  # the same on the core mask (`core_reference`)
+    features: dict = field(default_factory=dict)  # reduction factor -> (points, descriptors) for _recover
 
     def reference(self) -> WindowReference:
         """The final IC-GN's reference (B-spline nodes and gradients of ``image`` on ``mask``), made once: each
@@ -312,6 +347,19 @@ class _Template:
             centre = self.center - np.array(self.origin, dtype=np.float64)
             self.registration = WindowReference(self.image, self.mask > 0, centre, compact=True)
         return self.registration
+
+    def core_reference(self, erode: float) -> WindowReference | None:
+        """The final IC-GN's reference on the particle's core: its mask eroded by ``erode`` of the radius more
+        (None when too few pixels remain). A soft grain pressed by its neighbours deforms most near its
+        contacts, at the rim; its core still moves nearly affinely when the whole grain no longer does."""
+        if self.core_registration is None:
+            e = max(2, int(round(erode * self.radius)))
+            core = cv2.erode(self.mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1)))
+            if int(np.count_nonzero(core)) < 64:
+                return None
+            centre = self.center - np.array(self.origin, dtype=np.float64)
+            self.core_registration = WindowReference(self.image, core > 0, centre, compact=True)
+        return self.core_registration
 
 
 def _prepare(particle, reader: FrameReader, coarse: np.ndarray | None, f: int, s: TrackSettings) -> _Template:
@@ -520,7 +568,7 @@ def _register(
 
 
 def _finish(tm: _Template, cur: np.ndarray, at: tuple[int, int], H: np.ndarray, rigid: bool, s: TrackSettings,
-            points: int | None = None):
+            points: int | None = None, reference: WindowReference | None = None):
     """The engine's IC-GN (ZNSSD, cubic B-spline) at full resolution from the frame map ``H``, the particle as
     one subset of at most ``points`` pixels (default ``max_points``), on ``cur`` (the current frame's window at
     ``at``); a rigid particle keeps the rotation of the fitted affine map (its polar rotation), about the
@@ -531,7 +579,7 @@ def _finish(tm: _Template, cur: np.ndarray, at: tuple[int, int], H: np.ndarray, 
     W0 = _warp_from(H, T_in, T_tm).astype(np.float64)
     centre = tm.center - np.array([ox, oy], dtype=np.float64)
     reg = register_prepared(
-        tm.reference(),
+        tm.reference() if reference is None else reference,
         cur,
         W0,
         max_iterations=s.max_iterations,
@@ -726,20 +774,33 @@ def track(
                         # try again (with the searches) from where it was in the last frame
                         back = _predict(histories[i][-1:], k, tm.center)
                         out = _track_one(tm, cur_i, coarse_cur, back, f, s)
-                    return out
+                    if out[0] not in (TrackStatus.OK, TrackStatus.OUT_OF_FRAME) and not tm.rigid and s.core_erode > 0:
+                        core = _track_core(tm, cur_i, _predict(histories[i], k, tm.center), s)
+                        if core[0] == TrackStatus.OK:
+                            out = core
+                    if out[0] not in (TrackStatus.OK, TrackStatus.OUT_OF_FRAME) and s.recover_reach > 0:
+                        # lost beyond the searches: look for it by its features around its last pose
+                        rec = _recover(tm, cur_i, _predict(histories[i][-1:], k, tm.center), s)
+                        if rec[0] == TrackStatus.OK:
+                            return (*rec, True)
+                    return (*out, False)
 
                 # particles are independent: a thread each (the kernels and OpenCV release the GIL), results
                 # kept in particle order, so the tracks do not depend on the number of threads
                 with ThreadPoolExecutor(max(1, min(n, _threads(s)))) as pool:
                     outcomes = list(pool.map(one, range(n)))
+                outcomes = _unclaimed(outcomes, templates)
+                n_recovered = sum(1 for o in outcomes if o[3])
                 for i, tm in enumerate(templates):
-                    st, H, rho = outcomes[i]
+                    st, H, rho, recovered = outcomes[i]
                     status[k, i] = st
                     if st == TrackStatus.OK:
                         mo = ParticleMotion.from_homogeneous(H, tm.center)
                         translation[k, i] = mo.translation
                         matrix[k, i] = mo.matrix
                         zncc[k, i] = rho
+                        if recovered:  # a jump is not a velocity: the next frame starts from here
+                            histories[i] = []
                         histories[i].append((k, mo.translation, mo.matrix))
                         del histories[i][:-2]
                     elif np.isfinite(rho):
@@ -751,12 +812,13 @@ def track(
             n_searched = coarse_cur.calls
             bad = int(np.sum(status[k] != TrackStatus.OK))
             logger.info(
-                "frame %d/%d: %d particles tracked, %d flagged, %d searched (%.2f s)",
+                "frame %d/%d: %d particles tracked, %d flagged, %d searched, %d recovered (%.2f s)",
                 k + 1,
                 T,
                 n - bad,
                 bad,
                 n_searched,
+                n_recovered,
                 time.perf_counter() - t0,
             )
     finally:
@@ -774,14 +836,151 @@ def track(
     )
 
 
-def _from_prediction(tm: _Template, cur: FrameReader, H: np.ndarray, s: TrackSettings):
-    """The final IC-GN alone, from the predicted map ``H`` (no search); ``(H, zncc, status)``."""
+def _unclaimed(outcomes: list, templates: list[_Template]) -> list:
+    """Outcomes with every recovered particle (``outcomes[i][3]``) whose centroid lies within half the sum of
+    the radii of another tracked particle's flagged ``JUMPED``: two grains cannot overlap that much, and the
+    one found far from its last pose is the likelier mistake."""
+    rec = [i for i, o in enumerate(outcomes) if o[3]]
+    if not rec:
+        return outcomes
+    pos = np.full((len(outcomes), 2), np.nan)
+    for i, o in enumerate(outcomes):
+        if o[0] == TrackStatus.OK:
+            pos[i] = ParticleMotion.from_homogeneous(o[1], templates[i].center).centroid
+    radius = np.array([tm.radius for tm in templates])
+    out = list(outcomes)
+    for i in rec:
+        d = np.hypot(*(pos - pos[i]).T)
+        d[i] = np.inf
+        if np.any(d < 0.5 * (radius + radius[i])):
+            logger.debug("particle %d: recovered onto another particle; flagged", templates[i].index)
+            out[i] = (TrackStatus.JUMPED, None, outcomes[i][2], False)
+    return out
+
+
+def _from_prediction(tm: _Template, cur: FrameReader, H: np.ndarray, s: TrackSettings,
+                     reference: WindowReference | None = None):
+    """The final IC-GN alone, from the predicted map ``H`` (no search), on ``reference`` (default the whole
+    particle's); ``(H, zncc, status)``."""
     hgt, wid = tm.image.shape
     ox, oy = tm.origin
     mid = np.array([ox + (wid - 1) / 2.0, oy + (hgt - 1) / 2.0, 1.0])
     d = (H @ mid)[:2] - mid[:2]
     win, at = _read_input(cur, (ox + int(round(d[0])), oy + int(round(d[1]))), (hgt, wid))
-    return _finish(tm, win, at, H, tm.rigid or not s.affine_soft, s, points=s.predicted_points)
+    return _finish(tm, win, at, H, tm.rigid or not s.affine_soft, s, points=s.predicted_points,
+                   reference=reference)
+
+
+def _track_core(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackSettings):
+    """A soft particle that the searches lose while it barely moves (its whole mask no longer deforms
+    affinely: a grain squeezed between its neighbours): the final IC-GN from the prediction ``pred`` on its
+    core (:meth:`_Template.core_reference`), with the ordinary checks. ``(status, H, zncc)``."""
+    ref = tm.core_reference(s.core_erode)
+    if ref is None:
+        return TrackStatus.DIVERGED, None, float("nan")
+    H, rho, st = _from_prediction(tm, cur, pred.homogeneous(), s, reference=ref)
+    if st != TrackStatus.OK:
+        return st, None, rho
+    if not np.isfinite(rho) or rho < s.min_zncc:
+        return TrackStatus.LOW_CORRELATION, None, rho
+    got = ParticleMotion.from_homogeneous(H, tm.center)
+    if np.hypot(*(got.translation - pred.translation)) > s.max_jump * tm.radius:
+        return TrackStatus.JUMPED, None, rho
+    if _inside_fraction(got.apply(tm.contour), cur.shape) < s.min_inside:
+        return TrackStatus.OUT_OF_FRAME, None, rho
+    logger.debug("particle %d: tracked on its core (zncc %.3f)", tm.index, rho)
+    return TrackStatus.OK, H, rho
+
+
+def _read_reduced(reader: FrameReader, y0: int, y1: int, x0: int, x1: int, g: int) -> np.ndarray:
+    """The window ``[y0:y1, x0:x1]`` block-averaged by ``g`` (read in bands of whole blocks), float32."""
+    if g == 1:
+        return reader.read(y0, y1, x0, x1).astype(np.float32)
+    rows, cols = (y1 - y0) // g, (x1 - x0) // g
+    out = np.empty((rows, cols), dtype=np.float32)
+    band = max(1, 1024 // g)
+    for r in range(0, rows, band):
+        r1 = min(r + band, rows)
+        block = reader.read(y0 + r * g, y0 + r1 * g, x0, x0 + cols * g).astype(np.float32)
+        out[r:r1] = block.reshape(r1 - r, g, cols, g).mean(axis=(1, 3))
+    return out
+
+
+def _sift(image: np.ndarray, mask: np.ndarray | None):
+    from dic.features import _to_uint8
+
+    sift = cv2.SIFT_create()
+    kp, desc = sift.detectAndCompute(_to_uint8(image), mask)
+    pts = np.array([k.pt for k in kp], dtype=np.float64).reshape(-1, 2)
+    return pts, desc
+
+
+def _recover(tm: _Template, cur: FrameReader, last: ParticleMotion, s: TrackSettings):
+    """Find a particle lost by the searches (step 7): SIFT keypoints of its template matched to a region of
+    ``recover_reach`` radii around its last pose ``last`` (Lowe's ratio test), a rotation-translation-scale map
+    fitted robustly (RANSAC), then the ordinary registration (:func:`_register`) from that map, with the
+    stretch of the last pose. ``(status, H, zncc)``; the result must correlate to ``recover_zncc``, agree with
+    the feature map to a quarter radius and lie within the reach."""
+    nan = float("nan")
+    reach = s.recover_reach * tm.radius
+    c_last = last.centroid
+    half = reach + 1.2 * tm.radius
+    Hf, Wf = cur.shape
+    x0, y0 = max(int(c_last[0] - half), 0), max(int(c_last[1] - half), 0)
+    x1, y1 = min(int(np.ceil(c_last[0] + half)) + 1, Wf), min(int(np.ceil(c_last[1] + half)) + 1, Hf)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return TrackStatus.OUT_OF_FRAME, None, nan
+    g = max(1, int(np.ceil(max(x1 - x0, y1 - y0) / float(s.recover_max_side))))
+    if g not in tm.features:
+        img, m = tm.image.astype(np.float32), tm.mask
+        if g > 1:
+            hh, ww = img.shape[0] // g * g, img.shape[1] // g * g
+            img = img[:hh, :ww].reshape(hh // g, g, ww // g, g).mean(axis=(1, 3))
+            m = (m[:hh, :ww].reshape(hh // g, g, ww // g, g).min(axis=(1, 3)) > 0).astype(np.uint8)
+        pts, desc = _sift(img, (m > 0).astype(np.uint8) * 255)
+        tm.features[g] = (pts * g + (g - 1) / 2.0 + np.array(tm.origin, dtype=np.float64), desc)
+    src_all, d1 = tm.features[g]
+    region = _read_reduced(cur, y0, y1, x0, x1, g)
+    dst_all, d2 = _sift(region, None)
+    if d1 is None or d2 is None or len(src_all) < 3 or len(dst_all) < 3:
+        logger.debug("particle %d: recovery found too few keypoints", tm.index)
+        return TrackStatus.DIVERGED, None, nan
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < 0.8 * p[1].distance]
+    if len(good) < 6:
+        logger.debug("particle %d: recovery matched %d keypoints", tm.index, len(good))
+        return TrackStatus.DIVERGED, None, nan
+    src = src_all[[m.queryIdx for m in good]]
+    dst = dst_all[[m.trainIdx for m in good]] * g + (g - 1) / 2.0 + np.array([x0, y0], dtype=np.float64)
+    A, inl = cv2.estimateAffinePartial2D(src.astype(np.float32), dst.astype(np.float32),
+                                         ransacReprojThreshold=2.0 * g, maxIters=2000)
+    n_in = 0 if inl is None else int(inl.sum())
+    if A is None or n_in < 6:
+        logger.debug("particle %d: recovery has %d consistent matches", tm.index, n_in)
+        return TrackStatus.DIVERGED, None, nan
+    A = np.asarray(A, dtype=np.float64)
+    c = tm.center
+    found = A[:, :2] @ c + A[:, 2]
+    R_last = polar_rotation(last.matrix)
+    M = polar_rotation(A[:, :2]) @ (R_last.T @ last.matrix)
+    start = ParticleMotion(c, found - c, M)
+    H, rho, st = _register(tm, cur, start.homogeneous(), s)
+    got = ParticleMotion.from_homogeneous(H, c)
+    if st == TrackStatus.OK and (not np.isfinite(rho) or rho < max(s.min_zncc, s.recover_zncc)):
+        st = TrackStatus.LOW_CORRELATION
+    elif st == TrackStatus.OK and (np.hypot(*(got.centroid - found)) > 0.25 * tm.radius
+                                   or np.hypot(*(got.centroid - c_last)) > reach + 0.5 * tm.radius):
+        st = TrackStatus.JUMPED
+    elif st == TrackStatus.OK and _inside_fraction(got.apply(tm.contour), cur.shape) < s.min_inside:
+        st = TrackStatus.OUT_OF_FRAME
+    if st != TrackStatus.OK:
+        logger.debug("particle %d: features place it %.1f px from its last pose (%d of %d matches); the "
+                     "registration from there: %s, zncc %.3f", tm.index, np.hypot(*(found - c_last)), n_in,
+                     len(good), st.name, rho)
+        return st, None, rho
+    logger.debug("particle %d: recovered %.1f px from its last pose (%d of %d matches, zncc %.3f)", tm.index,
+                 np.hypot(*(got.centroid - c_last)), n_in, len(good), rho)
+    return TrackStatus.OK, H, rho
 
 
 class _Lazy:
