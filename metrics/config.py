@@ -18,6 +18,13 @@ GRAIN_HEIGHT_MM: float = 15.0
 #: two deformed boundaries touch where they come closer than this, in px; 0: where they overlap (the measured
 #: shapes interpenetrate by the indentation the DIC cannot resolve), whatever the resolution (metrics.contacts)
 CONTACT_TOLERANCE_PX: float = 0.0
+#: two deformed boundaries closer than this are in contact, px, even where they do not overlap: the measured
+#: boundaries' error at a contact. Two grains that touch show a gap of up to ~0.2 px between their measured
+#: boundaries at 4 and 10 px/mm (the segmentation places a contour 0.04-0.05 px inside the true boundary
+#: along a bridged contact, 0.015-0.02 px on a free edge, and each boundary is good to ~0.05 px): without it
+#: a light contact (an indentation below that error) is missed. A measurement error in px, the same at any
+#: resolution in px; in mm it shrinks as the resolution grows, as the boundaries' error does (metrics.contacts)
+CONTACT_GAP_PX: float = 0.2
 #: particles with fewer contacts than this are rattlers (removed iteratively)
 RATTLER_MIN_CONTACTS: int = 2
 #: stress threshold of the jamming point, in Pa (the letter: 1 kPa)
@@ -32,6 +39,7 @@ __all__ = [
     "PIXEL_SIZE_MM",
     "GRAIN_HEIGHT_MM",
     "CONTACT_TOLERANCE_PX",
+    "CONTACT_GAP_PX",
     "RATTLER_MIN_CONTACTS",
     "JAMMING_PRESSURE_PA",
     "BOUNDARY_NEIGHBOURS",
@@ -55,6 +63,10 @@ class MetricsSettings:
         boundary within it. 0 (default): two grains touch where their measured boundaries overlap, over the
         length of the overlap, at any resolution (a positive tolerance lengthens every contact by about
         2 sqrt(2 t R) and, in px, means a different distance at each resolution).
+    contact_gap : float
+        Two deformed boundaries (a boundary and a wall) closer than this are in contact, px, even where
+        they do not overlap (their contact length, within ``contact_tolerance``, may then be 0): the
+        boundaries' error at a contact (`metrics.config.CONTACT_GAP_PX`). 0: only where they overlap.
     box : tuple or None
         (x_min, x_max, y_min, y_max) of the box in frame 0, px; None: the particles' extent in each frame.
     piston_wall : str
@@ -71,17 +83,19 @@ class MetricsSettings:
         contour's); False: extrapolated from the nearest points like a soft grain's
         (`metrics.deformed_boundary`, which adds their noise: 0.05-0.1 px at the demo's contacts).
     unloaded_force : float
-        N; with a force log, the frames up to the first whose piston force exceeds this count no contact
-        (Z = 0, no contact lengths): frictionless grains with no in-plane body force store exactly the work
-        of the piston (quasi-static, conservative: ``E = integral of f dx``), so while the piston has pushed
-        on nothing no contact carries force, whatever two boundaries show within their error (grains
-        resting against each other). Give the sensors' noise on a frame's mean; once a frame exceeds it
-        the gate is off for the rest of the run. 0 (default): off.
+        N; with a force log, a frame whose piston force is at most this counts no contact (Z = 0, no
+        contact lengths): frictionless grains with no in-plane body force, quasi-static, store no more than
+        the work of the piston, so before the piston first pushes no contact carries force, whatever two
+        boundaries show within their error (grains resting against each other); and after an avalanche
+        that unloads the piston (the force falls to the sensors' noise: the packing has unjammed) the
+        contacts that remain carry no more than that noise. Give the sensors' noise on a frame's mean.
+        0 (default): off (with friction or gravity a packing can hold forces the piston does not see).
     """
 
     pixel_size_mm: float = PIXEL_SIZE_MM
     grain_height_mm: float = GRAIN_HEIGHT_MM
     contact_tolerance: float = CONTACT_TOLERANCE_PX
+    contact_gap: float = CONTACT_GAP_PX
     box: tuple | None = None
     piston_wall: str = "x_max"
     piston_step: float = 0.0
@@ -99,5 +113,7 @@ class MetricsSettings:
             raise ValueError("metrics.pixel_size_mm and metrics.grain_height_mm must be > 0")
         if not self.contact_tolerance >= 0:
             raise ValueError(f"metrics.contact_tolerance={self.contact_tolerance!r}: must be >= 0")
+        if not self.contact_gap >= 0:
+            raise ValueError(f"metrics.contact_gap={self.contact_gap!r}: must be >= 0")
         if not self.unloaded_force >= 0:
             raise ValueError(f"metrics.unloaded_force={self.unloaded_force!r}: must be >= 0")

@@ -7,7 +7,17 @@ most ``tolerance``; points inside ``j`` (negative distance) touch. Likewise a po
 lies within ``tolerance`` of it or beyond it. The contact length seen from ``i`` is the length of ``i``'s
 boundary that touches, with the ends located by linear interpolation of the distance along each edge; the
 contact length ``l_ij`` is the mean of the lengths seen from ``i`` and from ``j``. Two particles are in
-contact when ``l_ij > min_length``.
+contact when ``l_ij > min_length``, or (``min_length`` 0) when their boundaries come within ``gap``: a
+contact that the boundaries' error hides (they do not overlap) is counted, with the length they show.
+
+The pipeline's gap, `metrics.config.CONTACT_GAP_PX` = 0.2 px, is the measured boundaries' error at a
+contact. On the mechanical demo's frames (``synthetic.compaction``, exact contact status from the solver),
+two grains in contact show between their measured boundaries a gap of up to ~0.2 px at 4 and 10 px/mm:
+the segmentation places a contour 0.04-0.05 px inside the true boundary along a bridged contact (0.015-0.03
+px on a free edge), and each boundary is good to ~0.05 px. With gap 0 a light contact is missed (mean ΔZ
+-0.67 over the loaded frames of a 40-grain κ = 0.5 run at 4 px/mm, -0.29 on 24 grains at 10 px/mm); with
+0.2 px -0.08 and +0.05. It is a distance in px because the boundaries' error is: at 2400 dpi it is 2 µm
+(at 4 px/mm 50 µm), as the boundaries are that much better.
 
 The default tolerance, `metrics.config.CONTACT_TOLERANCE_PX` = 0, counts a contact where the measured
 boundaries *overlap*, over the length of the overlap. The deformed boundaries are the reference contours
@@ -159,6 +169,14 @@ def _arc(p: np.ndarray, touching: np.ndarray) -> np.ndarray:
     return np.roll(p, -start, axis=0)[np.roll(touching, -start)]
 
 
+def _location(touching: np.ndarray, p_i: np.ndarray, d_ij: np.ndarray, p_j: np.ndarray, d_ji: np.ndarray):
+    """Where a contact is: the mean of its touching vertices, or (a contact within the gap between two
+    edges, no vertex close enough) midway between the two closest vertices."""
+    if len(touching):
+        return touching.mean(axis=0)
+    return 0.5 * (p_i[int(np.argmin(d_ij))] + p_j[int(np.argmin(d_ji))])
+
+
 def _bbox(p: np.ndarray) -> np.ndarray:
     return np.concatenate([p.min(axis=0), p.max(axis=0)])
 
@@ -177,6 +195,7 @@ def find_contacts(
     *,
     box: Box | None = None,
     tolerance: float = CONTACT_TOLERANCE_PX,
+    gap: float | None = None,
     diameters: np.ndarray | None = None,
     min_length: float = 0.0,
 ) -> Contacts:
@@ -190,7 +209,11 @@ def find_contacts(
     box : Box, optional
         Walls to test; no wall contacts when omitted.
     tolerance : float, default `metrics.config.CONTACT_TOLERANCE_PX`
-        Proximity tolerance, px (module docstring).
+        Proximity tolerance of the contact length, px (module docstring).
+    gap : float or None
+        Two boundaries (a boundary and a wall) that come within this are in contact, px, even where they
+        do not overlap (their length within ``tolerance`` may then be 0); None: ``tolerance`` (module
+        docstring, and `metrics.config.CONTACT_GAP_PX`).
     diameters : ndarray of shape (N,), optional
         Normalisation of the relative contact length, px; default the equivalent diameters of ``boundaries``.
     min_length : float, default 0
@@ -204,6 +227,10 @@ def find_contacts(
     n = len(polys)
     if tolerance < 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    gap = float(tolerance) if gap is None else float(gap)
+    if not gap >= 0:
+        raise ValueError(f"gap must be >= 0, got {gap}")
+    reach = max(float(tolerance), gap)  # the touching arcs: within the gap or the tolerance
     if diameters is None:
         diam = equivalent_diameter(np.array([polygon_area(p) for p in polys]))
     else:
@@ -214,13 +241,13 @@ def find_contacts(
     bboxes = np.array([_bbox(p) for p in polys]).reshape(n, 4)
     spacing = np.array([np.max(np.hypot(*(np.roll(p, -1, axis=0) - p).T)) for p in polys])
     # a vertex within tolerance + one edge of another boundary lies within this margin of its bounding box
-    cap = tolerance + 2.0 * (float(spacing.max()) if n else 0.0)
+    cap = reach + 2.0 * (float(spacing.max()) if n else 0.0)
 
     pairs, lengths, rel, locs, arcs = [], [], [], [], []
     if n > 1:
         lo, hi = bboxes[:, :2], bboxes[:, 2:]
         overlap = np.all(
-            (lo[:, None, :] <= hi[None, :, :] + tolerance) & (lo[None, :, :] <= hi[:, None, :] + tolerance),
+            (lo[:, None, :] <= hi[None, :, :] + reach) & (lo[None, :, :] <= hi[:, None, :] + reach),
             axis=2,
         )
         cand_i, cand_j = np.nonzero(np.triu(overlap, k=1))
@@ -231,14 +258,14 @@ def find_contacts(
                 contact_length_along(polys[i], d_ij, tolerance)
                 + contact_length_along(polys[j], d_ji, tolerance)
             )
-            if l_ij <= min_length:
+            if l_ij <= min_length and not (min_length == 0 and min(d_ij.min(), d_ji.min()) <= gap):
                 continue
-            touch_i, touch_j = _arc(polys[i], d_ij <= tolerance), polys[j][d_ji <= tolerance]
+            touch_i, touch_j = _arc(polys[i], d_ij <= reach), polys[j][d_ji <= reach]
             pairs.append((i, j))
             lengths.append(l_ij)
             rel.append(l_ij / (0.5 * (diam[i] + diam[j])))
             touching = np.concatenate([touch_i, touch_j])
-            locs.append(touching.mean(axis=0))  # not empty: l_ij > 0 needs a touching vertex
+            locs.append(_location(touching, polys[i], d_ij, polys[j], d_ji))
             arcs.append(touch_i)
 
     w_part, w_name, w_len, w_rel, w_loc = [], [], [], [], []
@@ -246,17 +273,17 @@ def find_contacts(
         for i, p in enumerate(polys):
             for wall in Box.wall_names:
                 d = box.inward_distance(p, wall)
-                if d.min() > tolerance:
+                if d.min() > reach:
                     continue
                 length = contact_length_along(p, d, tolerance)
-                if length <= min_length:
+                if length <= min_length and not (min_length == 0 and d.min() <= gap):
                     continue
-                touch = _arc(p, d <= tolerance)
+                touch = _arc(p, d <= reach)
                 w_part.append(i)
                 w_name.append(wall)
                 w_len.append(length)
                 w_rel.append(length / diam[i])
-                w_loc.append(touch.mean(axis=0))
+                w_loc.append(touch.mean(axis=0) if len(touch) else p[int(np.argmin(d))])
                 arcs.append(touch)
 
     logger.debug("find_contacts: %d particles, %d contacts, %d wall contacts", n, len(pairs), len(w_part))

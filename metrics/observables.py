@@ -241,7 +241,7 @@ def frame_observables(
     phi, z, z_nr, n_contacts, rel, contacts = nan, nan, nan, -1, nan, None
     if n_lost == 0:
         phi = packing_fraction([p.area for p in per], box)
-        contacts = find_contacts(boundaries, box=box, tolerance=settings.contact_tolerance,
+        contacts = find_contacts(boundaries, box=box, tolerance=settings.contact_tolerance, gap=settings.contact_gap,
                                  diameters=np.array([g.diameter for g in grains], dtype=np.float64))
         if unloaded:
             contacts = no_contacts(contacts)

@@ -106,6 +106,7 @@ def draw_field_map(
             box=box,
             diameters=ff.diameters[ok],
             tolerance=cfg.get("contact_tolerance", metrics.config.CONTACT_TOLERANCE_PX),
+            gap=cfg.get("contact_gap", metrics.config.CONTACT_GAP_PX),
         )
     parts = [
         {"boundary": b, "rigid": k == "rigid", "points": x, "vm": vm}

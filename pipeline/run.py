@@ -415,13 +415,13 @@ def _run(store: Store, paths, cfg: RunConfig, forces, particles, t_seg, progress
 
 
 def _unloaded(forces, cfg: RunConfig, k: int) -> bool:
-    """Whether frame k and every frame before it have a piston force at most ``metrics.unloaded_force``
-    (with a force log and the gate on: `metrics.MetricsSettings.unloaded_force`)."""
+    """Whether frame k has a piston force at most ``metrics.unloaded_force`` (with a force log and the gate
+    on: `metrics.MetricsSettings.unloaded_force`)."""
     floor = cfg.metrics.unloaded_force
-    if forces is None or not floor > 0:
+    if forces is None or not floor > 0 or k >= len(forces.mean):
         return False
-    f = np.asarray(forces.mean[: k + 1], dtype=np.float64)
-    return bool(np.all(np.isfinite(f)) and np.all(f <= floor))
+    f = float(forces.mean[k])
+    return bool(np.isfinite(f) and f <= floor)
 
 
 def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int, *,

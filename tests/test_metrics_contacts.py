@@ -75,6 +75,30 @@ def test_overlapping_boundaries_count_as_contact():
     assert c.lengths[0] == pytest.approx(2.0 * R * np.arcsin(h / R), rel=1e-3)
 
 
+def test_a_gap_within_the_boundaries_error_is_a_contact_of_the_length_they_show():
+    """``gap``: two boundaries that come within it are in contact even where they do not overlap (their
+    length, within ``tolerance`` 0, is then 0); overlapping ones keep their overlap's length; a wider gap, or
+    gap 0, is no contact. Likewise at a wall."""
+    R = 400.0
+    a = circle(R)
+    near = [a, circle(R, (2 * R + 0.1, 0.0))]
+    assert find_contacts(near, tolerance=0.0).n_contacts == 0
+    c = find_contacts(near, tolerance=0.0, gap=0.2)
+    assert c.n_contacts == 1 and c.lengths[0] == 0.0
+    assert c.locations[0] == pytest.approx([R + 0.05, 0.0], abs=0.05)
+    assert find_contacts(near, tolerance=0.0, gap=0.05).n_contacts == 0
+    D = 2 * R - 20.0
+    over = [a, circle(R, (D, 0.0))]
+    assert find_contacts(over, tolerance=0.0, gap=0.2).lengths == pytest.approx(
+        find_contacts(over, tolerance=0.0).lengths, rel=1e-12)
+    box = Box(-R - 0.1, 10 * R, -5 * R, 5 * R)  # the x_min wall 0.1 from the disk
+    assert find_contacts([a], box=box, tolerance=0.0).walls == ()
+    w = find_contacts([a], box=box, tolerance=0.0, gap=0.2)
+    assert w.walls == ("x_min",) and w.wall_lengths[0] == 0.0
+    with pytest.raises(ValueError, match="gap"):
+        find_contacts(near, gap=-1.0)
+
+
 def test_wall_contact_of_a_disk_flattened_against_the_piston():
     R, cut = 900.0, 880.0
     p = flattened_disk(R, cut, centre=(1000.0, 1200.0))  # flat face at x = 1880
