@@ -340,3 +340,41 @@ def test_particles_beyond_the_searches_are_recovered_by_their_features():
         assert a_err.max() <= 0.05, (k, a_err.max())
     off = track(seq[:4], table, settings=TrackSettings(recover_reach=0.0))
     assert not np.any(off.status[3, inside] == TrackStatus.OK)
+
+
+def test_a_squeezed_soft_grain_is_tracked_on_its_core():
+    """A soft grain pressed at two opposite sides (a non-affine squeeze of its rim, up to 40 px, as between
+    two neighbours under load) no longer fits one affine map over its whole mask: the searches flag it
+    (correlation ~0.59). Its core (``core_erode``) still moves with the grain's translation, and tracks it to
+    0.01 px; without the fallback the same frames are flagged."""
+    from dataclasses import dataclass
+
+    from synthetic.speckle import Field, make_speckle, render
+
+    @dataclass(frozen=True)
+    class Squeeze(Field):
+        c: tuple
+        R: float
+        A: float
+        t: tuple
+
+        def displacement(self, X):
+            d = X - np.asarray(self.c)
+            w = 0.2 * self.R
+            bump = np.exp(-(((self.R - np.abs(d[:, 0])) / w) ** 2)) * np.exp(-((d[:, 1] / (0.5 * self.R)) ** 2))
+            return np.column_stack([-self.A * np.sign(d[:, 0]) * bump + self.t[0],
+                                    0.5 * self.A * np.sign(d[:, 0]) * bump + self.t[1]])
+
+    R, c = 60.0, (100.0, 100.0)
+    sp = make_speckle((30, 170, 30, 170), seed=3, background=120)
+    t = [(0.4 * k, 0.2 * k) for k in range(6)]
+    region = lambda X: np.hypot(X[:, 0] - c[0], X[:, 1] - c[1]) <= R  # noqa: E731
+    frames = [render(sp, (200, 200), Squeeze(c, R, A, t[k]), region=region, noise=2.0, seed=k)
+              for k, A in enumerate([0, 8, 16, 24, 32, 40])]
+    table = segment(frames[0], kinds=["soft"])
+    off = track(frames, table, settings=TrackSettings(core_erode=0.0))
+    assert np.all(off.status[4:, 0] != TrackStatus.OK)
+    on = track(frames, table)
+    assert np.all(on.status[:, 0] == TrackStatus.OK)
+    assert np.abs(on.translation[4:, 0] - np.array(t[4:])).max() <= 0.01
+    assert np.all(on.zncc[4:, 0] > 0.99)
