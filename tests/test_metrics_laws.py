@@ -245,3 +245,16 @@ def test_compaction_fit_validates_parameter_names():
         fit_compaction(phi, phi, params={k: v for k, v in LETTER.items() if k != "Gamma"})
     with pytest.raises(ValueError, match="unknown"):
         fit_compaction(phi, phi, params=LETTER, free=("phimax",))
+
+
+def test_power_law_refuses_points_that_do_not_determine_it():
+    """Z - Z_J that only scatters (the truth of a 24-grain, 10-step demo: 0, 1/12, 1/12, 0, -1/6, 1/6, 1/3
+    over a decade of φ - φ_J) or jumps at the last point is no power law: not fitted, with the reason,
+    rather than α = 8 and k = 4e13 with a covariance of 1e-16; a clean law still fits."""
+    dphi = np.array([0.0025, 0.005, 0.0074, 0.0098, 0.0124, 0.0161, 0.0186])
+    with pytest.raises(ValueError, match="not determined|a step"):
+        fit_power_law(dphi, np.array([0.0, 1, 1, 0, -2, 2, 4]) / 12.0)
+    with pytest.raises(ValueError, match="not determined|a step"):
+        fit_power_law(dphi, np.array([0, 0, 0, 0, 0, 0, 0.5]) + 1e-3 * np.arange(7))
+    fit = fit_power_law(dphi, 4.8 * dphi**0.7)
+    assert fit["alpha"] == pytest.approx(0.7, rel=1e-6)
