@@ -26,6 +26,7 @@ Contacts are compared twice: with the solver's (a pair is in contact when it car
 solver resolves) and with the geometric truth, the pairs whose exact boundaries come within 0.1 px (the
 measured boundaries' error near contacts: `pipeline.mechanical.GEOMETRIC_CONTACT_PX`): ``ΔZ geo``, ``missed
 geo``, ``extra geo``. The fits table gives each fit's value, measured and true, with their standard errors.
+Every frame's comparison is written beside each run as ``frames.csv`` (kept with ``--out``).
 """
 
 from __future__ import annotations
@@ -80,6 +81,18 @@ def worst(rows: list[dict]) -> dict:
         "missed_geo": int(sum(r["contacts_missed_geometric"] for r in past)),
         "extra_geo": int(sum(r["contacts_extra_geometric"] for r in past)),
     }
+
+
+def _write_rows(path: Path, rows: list[dict]) -> None:
+    """The per-frame comparison as CSV (one row per frame, the keys of the first row as columns)."""
+    import csv
+
+    if not rows:
+        return
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
 
 
 def main() -> None:
@@ -139,6 +152,7 @@ def main() -> None:
             run_particles(exp.frames, out, config=exp.config, force=exp.force, progress=False)
             t_run = time.perf_counter() - t
             res = exp.truth(out)
+            _write_rows(d / "frames.csv", res["frames"])  # every frame, measured and true, beside the run
             w = worst(res["frames"])
             rows.append((kappa, ppm, len(exp.frames), t_make, t_run, w))
             fit_rows.append((kappa, ppm, list(res["fits"])))
