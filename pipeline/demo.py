@@ -309,7 +309,13 @@ def compare_with_truth(out: Path, scene, steps=None) -> dict:
             areas_true = [metrics.polygon_area(b) for b in true_bounds]
             phi_true = metrics.packing_fraction(areas_true, box)
             diam = 2 * scene.radii[match]
-            z_true = metrics.coordination(metrics.find_contacts(true_bounds, box=box, diameters=diam)).z
+            # the kinematic scene has no mechanics: its contacts are the run's contact rule applied to the
+            # exact boundaries (the segmented contours carried by the true field)
+            m = store.config.get("metrics", {})
+            z_true = metrics.coordination(metrics.find_contacts(
+                true_bounds, box=box, diameters=diam,
+                tolerance=float(m.get("contact_tolerance", metrics.config.CONTACT_TOLERANCE_PX)),
+                gap=float(m.get("contact_gap", metrics.config.CONTACT_GAP_PX)))).z
             obs = store.observables(k)
             rows.append({
                 "frame": k, "converged": float(np.mean(conv)),
