@@ -879,6 +879,16 @@ def _track_core(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackS
     if ref is None:
         return TrackStatus.DIVERGED, None, float("nan")
     H, rho, st = _from_prediction(tm, cur, pred.homogeneous(), s, reference=ref)
+    out = _checked(tm, cur, pred, s, H, rho, st)
+    if out[0] == TrackStatus.OK:
+        logger.debug("particle %d: tracked on its core (zncc %.3f)", tm.index, rho)
+    return out
+
+
+def _checked(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackSettings, H, rho: float,
+             st: TrackStatus):
+    """Step 6's checks of a registration ``(H, rho, st)`` from the prediction ``pred``: ``(status, H, zncc)``
+    with ``H`` None unless OK."""
     if st != TrackStatus.OK:
         return st, None, rho
     if not np.isfinite(rho) or rho < s.min_zncc:
@@ -888,7 +898,6 @@ def _track_core(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackS
         return TrackStatus.JUMPED, None, rho
     if _inside_fraction(got.apply(tm.contour), cur.shape) < s.min_inside:
         return TrackStatus.OUT_OF_FRAME, None, rho
-    logger.debug("particle %d: tracked on its core (zncc %.3f)", tm.index, rho)
     return TrackStatus.OK, H, rho
 
 
@@ -1029,13 +1038,4 @@ def _track_one(tm: _Template, cur: FrameReader, coarse_cur, pred: ParticleMotion
         if coarse is not None:
             H = _coarse_step(tm, coarse, H, f, s)
         H, rho, st = _register(tm, cur, H, s)
-    if st != TrackStatus.OK:
-        return st, None, rho
-    if not np.isfinite(rho) or rho < s.min_zncc:
-        return TrackStatus.LOW_CORRELATION, None, rho
-    got = ParticleMotion.from_homogeneous(H, tm.center)
-    if np.hypot(*(got.translation - pred.translation)) > s.max_jump * tm.radius:
-        return TrackStatus.JUMPED, None, rho
-    if _inside_fraction(got.apply(tm.contour), cur.shape) < s.min_inside:
-        return TrackStatus.OUT_OF_FRAME, None, rho
-    return TrackStatus.OK, H, rho
+    return _checked(tm, cur, pred, s, H, rho, st)
