@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["FrameResult", "SequenceCorrelator", "Window", "correlate_sequence", "read_frame"]
 
-MODES = ("fixed", "incremental", "auto")
+MODES = ("fixed", "incremental", "auto", "mixed")
 
 
 @dataclass(frozen=True)
@@ -219,6 +219,7 @@ class SequenceCorrelator:
         self.frame = 0
         self.last_inc: tuple[np.ndarray, np.ndarray] | None = None  # (disp, grad) of the last increment
         self.prev: tuple | None = None  # (index, window, u, F, ok) of the previous frame, for "auto"
+        self.alt: _Reference | None = None  # "mixed": the reference of the points the main one has lost
 
     # ---------------------------------------------------------------------------------------- results
     def first_result(self) -> FrameResult:
@@ -248,6 +249,8 @@ class SequenceCorrelator:
         s = self.settings
         cur = Prepared(w.image, s.order)
         pred = None if predicted is None else np.asarray(predicted, dtype=np.float64)
+        if self.mode == "mixed":
+            return self._step_mixed(k, w, cur, pred)
         inc = self._increment(cur, w.origin, pred)
         if self.mode == "auto" and self.prev is not None and self.ref.index != self.prev[0]:
             lost = self.prev[4] & (inc[0] != Status.CONVERGED)
@@ -312,6 +315,65 @@ class SequenceCorrelator:
         return FrameResult(k, self.points, nan.copy(), nan.copy(), np.full((n, 2, 2), np.nan), nan.copy(),
                            np.full(n, int(Status.NOT_COMPUTED), np.int8), np.zeros(n, np.int32), np.full(n, -1))
 
+    def _step_mixed(self, k: int, w: Window, cur: Prepared, pred) -> FrameResult:
+        """``"mixed"``: each point keeps the oldest reference it still correlates with (module docstring)."""
+        s = self.settings
+        n = len(self.points)
+        status, zncc, iters, disp, grad = self._increment(cur, w.origin, pred)
+        ok = status == Status.CONVERGED
+        u = np.where(ok[:, None], self.ref.u + disp, np.nan)
+        F = np.where(ok[:, None, None], (grad + np.eye(2)) @ self.ref.F, np.nan)
+        refidx = np.where(ok, self.ref.index, -1)
+        with np.errstate(invalid="ignore"):
+            good = ok & (zncc >= self.update_zncc)
+        self.last_inc = (np.where(ok[:, None], disp, np.nan), np.where(ok[:, None, None], grad, np.nan))
+
+        def take(ref: _Reference, want: np.ndarray) -> np.ndarray:
+            """Correlate the points ``want`` (all converged in the previous frame) against ``ref``, each starting
+            from its own best estimate (this frame's value where it converged, else the previous frame's); keep
+            each result that converges and correlates better than what the point has; returns the points whose
+            result correlates to update_zncc."""
+            uj, Fj = self.prev[2], self.prev[3]
+            guess = np.column_stack([np.where(ok[:, None], u, uj), (np.where(ok[:, None, None], F, Fj)
+                                                                    - np.eye(2)).reshape(-1, 4)])
+            guess[~want] = 0.0
+            st2, z2, it2, d2, g2 = self._increment(cur, w.origin, guess, ref=ref, only=want)
+            ok2 = st2 == Status.CONVERGED
+            with np.errstate(invalid="ignore"):
+                better = want & ok2 & (~ok | (z2 > zncc))
+            status[better], zncc[better], iters[better] = st2[better], z2[better], it2[better]
+            u[better] = ref.u[better] + d2[better]
+            F[better] = (g2[better] + np.eye(2)) @ ref.F[better]
+            refidx[better] = ref.index
+            ok[better] = True
+            with np.errstate(invalid="ignore"):
+                return want & ok2 & (z2 >= self.update_zncc)
+
+        weak = ~good & (self.prev[4] if self.prev is not None else np.zeros(n, bool))
+        moved_alt = False
+        if weak.any() and self.alt is not None and self.alt.index != self.ref.index:
+            weak &= ~take(self.alt, weak & self.alt.alive)
+        if weak.any() and self.prev is not None and self.prev[0] not in (
+            self.ref.index, self.alt.index if self.alt is not None else -1
+        ):
+            j, wj, uj, Fj, okj = self.prev
+            take(self._new_reference(j, wj, Prepared(wj.image, s.order), uj, Fj, okj), weak & okj)
+            moved_alt = True
+        on_main = refidx == self.ref.index
+        result = FrameResult(k, self.points, u[:, 0].copy(), u[:, 1].copy(), F - np.eye(2), zncc.copy(),
+                             status.copy(), iters.copy(), refidx.copy())
+        if ok.any() and on_main[ok].mean() < 0.5:
+            # most points have left the main reference: this frame becomes the reference of all
+            log.info("frame %d: reference moves from frame %d (%d of %d points still on it)", k, self.ref.index,
+                     int(on_main[ok].sum()), int(ok.sum()))
+            self.ref, self.alt, self.last_inc = self._new_reference(k, w, cur, u, F, ok), None, None
+        elif moved_alt:
+            # the points that needed the previous frame go on from this one
+            self.alt = self._new_reference(k, w, cur, u, F, ok)
+        self.prev = (k, w, u, F, ok)
+        self.frame = k
+        return result
+
     # ----------------------------------------------------------------------------------------- internals
     def _new_reference(self, index, window: Window, prepared: Prepared, u, F, ok) -> _Reference:
         u0 = np.where(ok[:, None], u, 0.0)
@@ -331,9 +393,11 @@ class SequenceCorrelator:
             )
         return _Reference(index, window, prepared, moved, u0, F0, ok.copy())
 
-    def _increment(self, cur: Prepared, origin, predicted, use_last=True):
-        """Correlate the reference with ``cur`` at the points' positions in the reference frame."""
-        ref = self.ref
+    def _increment(self, cur: Prepared, origin, predicted, use_last=True, ref: _Reference | None = None,
+                   only: np.ndarray | None = None):
+        """Correlate the reference (``ref``, default the current one) with ``cur`` at the points' positions in
+        the reference frame (only the points ``only``, when given)."""
+        ref = self.ref if ref is None else ref
         n = len(self.points)
         o_ref = np.asarray(ref.window.origin, dtype=np.float64)
         x_ref = self.points + ref.u  # frame coordinates in the reference frame
@@ -342,7 +406,7 @@ class SequenceCorrelator:
         inside = (
             (local[:, 0] >= 0) & (local[:, 0] <= cols - 1) & (local[:, 1] >= 0) & (local[:, 1] <= rows - 1)
         )
-        todo = np.flatnonzero(ref.alive & inside)
+        todo = np.flatnonzero(ref.alive & inside & (True if only is None else only))
         status = np.full(n, int(Status.NOT_COMPUTED), np.int8)
         status[ref.alive & ~inside] = int(Status.OUT_OF_BOUNDS)
         zncc = np.full(n, np.nan)
@@ -390,7 +454,11 @@ class SequenceCorrelator:
             "ref_alive": self.ref.alive,
             "has_last": self.last_inc is not None,
             "has_prev": self.prev is not None,
+            "has_alt": self.alt is not None,
         }
+        if self.alt is not None:
+            st["alt_index"] = self.alt.index
+            st["alt_u"], st["alt_F"], st["alt_alive"] = self.alt.u, self.alt.F, self.alt.alive
         if self.last_inc is not None:
             st["last_disp"], st["last_grad"] = self.last_inc
         if self.prev is not None:
@@ -428,6 +496,12 @@ class SequenceCorrelator:
             )
         else:
             self.prev = None
+        self.alt = None
+        if state.get("has_alt", False):
+            j = int(state["alt_index"])
+            wj = read_frame(window_of(j), name=f"frames[{j}]")
+            self.alt = self._new_reference(j, wj, Prepared(wj.image, s.order), np.asarray(state["alt_u"]),
+                                           np.asarray(state["alt_F"]), np.asarray(state["alt_alive"]).astype(bool))
 
 
 def _eye(n: int) -> np.ndarray:
@@ -455,7 +529,7 @@ def correlate_sequence(
     settings : Settings, optional
     mask : ndarray of frame 0's shape, bool, optional
         Material in frame 0; it moves with the material to every later reference frame.
-    reference : {"auto", "fixed", "incremental"}
+    reference : {"auto", "fixed", "incremental", "mixed"}
         ``"fixed"``: every frame against frame 0 (no drift; rigid grains, small strain).
         ``"incremental"``: frame k against frame k-1.
         ``"auto"``: keep the reference until the ZNCC of the converged points (their 5th percentile)
@@ -464,6 +538,14 @@ def correlate_sequence(
         where that happens becomes the next reference. Percentiles keep a few noisy edge points from
         moving the reference of all. If points that converged in frame k-1 fail against an older
         reference in frame k, frame k is redone against frame k-1.
+        ``"mixed"``: each point keeps the oldest reference it still correlates with. Every frame is
+        correlated against the main reference (frame 0 at first); the points that fail there or correlate
+        below ``update_zncc`` (near a contact, where the strain varies within a subset) are correlated
+        against a second reference, the frame from which they went on last, and the ones that fail there
+        too against the previous frame, which becomes their second reference. The main reference moves
+        only when fewer than half of the points are still on it. A reference change adds a link to a
+        point's chain of increments, and each link its error: "auto" moves every point each time its worst
+        5 % degrade; "mixed" moves only those.
     update_zncc, update_strain : float
         Thresholds of ``"auto"``.
 

@@ -46,7 +46,7 @@ class SequenceConfig(_Checked):
     Parameters
     ----------
     soft_reference : str
-        Reference strategy of soft grains: auto, incremental or fixed.
+        Reference strategy of soft grains: auto, incremental, fixed or mixed (`dic.sequence`).
     rigid_reference : str
         Reference strategy of rigid grains (fixed: no drift).
     update_zncc : float
@@ -265,8 +265,8 @@ LIMITS: dict[str, Limit] = {
     "dic.threads": Limit(lo=1, hi=4096),
     "dic.feature_start": Limit(choices=("auto", "always", "never")),
     "dic.backend": Limit(choices=("cpu", "cuda", "auto")),
-    "sequence.soft_reference": Limit(choices=("auto", "incremental", "fixed")),
-    "sequence.rigid_reference": Limit(choices=("auto", "incremental", "fixed")),
+    "sequence.soft_reference": Limit(choices=("auto", "incremental", "fixed", "mixed")),
+    "sequence.rigid_reference": Limit(choices=("auto", "incremental", "fixed", "mixed")),
     "sequence.update_zncc": Limit(lo=-1, hi=1),
     "sequence.update_strain": Limit(lo=0, lo_open=True, hi=10),
     "grid.step": Limit(lo=1, hi=_PX),

@@ -265,3 +265,62 @@ def test_prediction_replaces_the_search(rigid_frames):
         assert r.converged.mean() > 0.95
         e = np.hypot(*(r.displacement - f.displacement(pts))[r.converged].T)
         assert e.max() < 0.05
+
+
+def _pressed_frames(n=30, seed=4):
+    """A disk pressed at its left and right poles (a local Gaussian indentation growing to 12 px, 0.12 R wide,
+    as between two neighbours), drifting: affine subsets cannot follow the indentation, the rest is a drift."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Press(sy.Field):
+        A: float
+        t: tuple
+
+        def displacement(self, X):
+            d = X - np.asarray(C)
+            w = 0.12 * R
+            bump = np.exp(-(((R - np.abs(d[:, 0])) / w) ** 2)) * np.exp(-((d[:, 1] / w) ** 2))
+            return np.column_stack([-self.A * np.sign(d[:, 0]) * bump + self.t[0], np.full(len(X), self.t[1])])
+
+    rng = np.random.default_rng(seed)
+    sp = sy.make_speckle((0, SHAPE[1], 0, SHAPE[0]), seed=seed)
+    fields = [Press(0.4 * k, (0.3 * k, -0.2 * k)) for k in range(n + 1)]
+    frames = [sy.render(sp, SHAPE, None if k == 0 else fields[k], noise=1.5, seed=rng, region=sy.disk(C, R),
+                        quadrature=3) for k in range(n + 1)]
+    return frames, fields
+
+
+def test_mixed_reference_keeps_each_point_on_the_oldest_reference_it_correlates_with():
+    """``"mixed"``: where a grain is pressed, its points go on from later frames; the rest of it stays on
+    frame 0 (no chain of increments), where "auto" moves every point with the worst few. The result is as
+    good or better everywhere, nothing is lost, and a run restored halfway (with a second reference in use)
+    continues exactly."""
+    frames, fields = _pressed_frames()
+    mask, pts = _setup()
+    n = len(frames) - 1
+    true = fields[n].displacement(pts)
+    far = np.abs(pts[:, 0] - C[0]) < 0.7 * R  # beyond the indentations
+    res = {}
+    for mode in ("auto", "mixed"):
+        last = list(correlate_sequence(frames, pts, mask=mask, reference=mode))[-1]
+        assert last.converged.all(), mode
+        e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])
+        res[mode] = (last, np.sqrt(np.mean(e**2)), np.sqrt(np.mean(e[far] ** 2)))
+    auto, mixed = res["auto"][0], res["mixed"][0]
+    assert np.all(auto.reference > 0)  # auto: every point on a late frame
+    assert np.all(mixed.reference[far] == 0) and np.any(mixed.reference[~far] > 0)
+    assert res["mixed"][2] <= res["auto"][2] and res["mixed"][1] <= res["auto"][1] * 1.01
+    assert res["mixed"][2] <= 0.012
+    full = list(correlate_sequence(frames, pts, mask=mask, reference="mixed"))
+    seq = SequenceCorrelator(frames[0], pts, mask=mask, reference="mixed")
+    for k in range(1, 21):
+        seq.step(frames[k])
+    state = seq.state()
+    assert state["has_alt"]
+    again = SequenceCorrelator(frames[0], pts, mask=mask, reference="mixed")
+    again.restore(state, window_of=lambda k: frames[k])
+    for k in range(21, n + 1):
+        r = again.step(frames[k])
+        np.testing.assert_array_equal(r.u, full[k].u)
+        np.testing.assert_array_equal(r.reference, full[k].reference)
