@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,12 @@ log = logging.getLogger(__name__)
 __all__ = ["FrameResult", "SequenceCorrelator", "Window", "correlate_sequence", "read_frame"]
 
 MODES = ("fixed", "incremental", "auto", "mixed")
+#: ``adaptive_shape``: the F statistic above which a point's quadratic subset replaces its affine one (the 99.9th
+#: percentile of F(6, ~430) is 3.8: an affine subset that fits the field leaves it there 1 time in 1000)
+ADAPTIVE_F = 4.0
+#: ``adaptive_shape``: an affine subset whose centre the field's curvature would bias by more than this (px) is
+#: correlated with the quadratic shape (`SequenceCorrelator._curved`)
+ADAPTIVE_BIAS_PX = 0.01
 
 
 @dataclass(frozen=True)
@@ -193,6 +199,7 @@ class SequenceCorrelator:
         reference: str = "auto",
         update_zncc: float = 0.95,
         update_strain: float = 0.05,
+        adaptive_shape: bool = False,
     ):
         s = settings if settings is not None else Settings()
         if not isinstance(s, Settings):
@@ -209,6 +216,7 @@ class SequenceCorrelator:
         self.mode = reference
         self.update_zncc = float(update_zncc)
         self.update_strain = float(update_strain)
+        self.adaptive_shape = bool(adaptive_shape)
         self.points = pts
         self.mask0 = mask
         self.origin0 = w0.origin
@@ -440,7 +448,67 @@ class SequenceCorrelator:
         iters[todo] = r.iterations
         disp[todo] = r.displacement
         grad[todo] = r.grad
+        if self.adaptive_shape and self.settings.shape == "affine":
+            self._second_order(ref, cur, local, todo, offset, status, zncc, iters, disp, grad)
         return status, zncc, iters, disp, grad
+
+    def _second_order(self, ref: _Reference, cur: Prepared, local, todo, offset, status, zncc, iters, disp, grad):
+        """``adaptive_shape``: the points whose affine subset leaves more residual than the noise (ZNSSD
+        ``2 (1 - zncc)`` above twice the frame's median) are correlated again with the quadratic shape from the
+        affine result, which is kept where it reduces the residual significantly: the F statistic of the 6
+        extra parameters on the subset's pixels, ``(z_q - z_a) (n - 12) / (6 (1 - z_q))``, above
+        `ADAPTIVE_F`. Where the strain varies within a subset (near a contact) an affine subset cannot follow
+        the field; elsewhere its 6 parameters are less noisy than 12."""
+        ok = status[todo] == Status.CONVERGED
+        if ok.sum() < 8:
+            return
+        resid = 1.0 - zncc[todo]
+        floor = float(np.median(resid[ok]))
+        curved = self._curved()
+        bent = ok & curved[todo]
+        cand = todo[ok & ((resid > 2.0 * floor) | bent)]
+        if len(cand) == 0:
+            return
+        sq = replace(self.settings, shape="quadratic")
+        init = np.column_stack([disp[cand], grad[cand].reshape(-1, 4)])
+        q = correlate_prepared(ref.prepared, cur, local[cand], settings=sq, mask=ref.mask, init=init, offset=offset)
+        n_px = float(self.settings.subset) ** 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = (q.zncc - zncc[cand]) * (n_px - 12.0) / (6.0 * np.maximum(1.0 - q.zncc, 1e-12))
+        use = (q.status == Status.CONVERGED) & ((f > ADAPTIVE_F) | curved[cand])
+        c = cand[use]
+        status[c], zncc[c], iters[c] = q.status[use], q.zncc[use], q.iterations[use]
+        disp[c], grad[c] = q.displacement[use], q.grad[use]
+
+    def _curved(self) -> np.ndarray:
+        """Points where the cumulative field bends enough within a subset that an affine subset's centre is
+        biased by more than `ADAPTIVE_BIAS_PX`: the bias of an affine fit to ``u = u0 + F x + x H x / 2`` over
+        a square of half-side ``h`` is ``h^2 / 6`` times the Laplacian of ``u``, which the residual does not
+        show (it is a shift of the centre, not a misfit) and which a chain of increments accumulates. The
+        Laplacian from a local quadratic fit to the previous frame's field at the 12 nearest points."""
+        n = len(self.points)
+        out = np.zeros(n, bool)
+        if self.prev is None:
+            return out
+        u, ok = self.prev[2], self.prev[4]
+        idx = np.flatnonzero(ok)
+        if len(idx) < 13:
+            return out
+        X = self.points[idx]
+        _, nb = cKDTree(X).query(X, k=13)
+        d = X[nb] - X[:, None, :]  # (m, 13, 2)
+        A = np.stack([np.ones(d.shape[:2]), d[..., 0], d[..., 1], 0.5 * d[..., 0] ** 2, d[..., 0] * d[..., 1],
+                      0.5 * d[..., 1] ** 2], axis=-1)
+        AtA = np.einsum("mki,mkj->mij", A, A)
+        good = np.linalg.cond(AtA) < 1e12
+        lap = np.zeros((len(idx), 2))
+        if good.any():
+            Atb = np.einsum("mki,mkc->mic", A[good], u[idx][nb[good]])
+            c = np.linalg.solve(AtA[good], Atb)  # (g, 6, 2)
+            lap[good] = c[:, 3] + c[:, 5]
+        h = 0.5 * (self.settings.subset - 1)
+        out[idx] = (h * h / 6.0) * np.hypot(lap[:, 0], lap[:, 1]) > ADAPTIVE_BIAS_PX
+        return out
 
     # ------------------------------------------------------------------------------------ save / restore
     def state(self) -> dict:
@@ -517,6 +585,7 @@ def correlate_sequence(
     reference: str = "auto",
     update_zncc: float = 0.95,
     update_strain: float = 0.05,
+    adaptive_shape: bool = False,
 ) -> Iterator[FrameResult]:
     """Follow ``points`` through a sequence of images; yield one :class:`FrameResult` per frame.
 
@@ -547,7 +616,10 @@ def correlate_sequence(
         point's chain of increments, and each link its error: "auto" moves every point each time its worst
         5 % degrade; "mixed" moves only those.
     update_zncc, update_strain : float
-        Thresholds of ``"auto"``.
+        Thresholds of ``"auto"`` (``update_zncc`` also of ``"mixed"``).
+    adaptive_shape : bool
+        With ``settings.shape`` affine: points whose affine subset leaves a significant residual get the
+        quadratic shape (:meth:`SequenceCorrelator._second_order`).
 
     Yields
     ------
@@ -566,6 +638,7 @@ def correlate_sequence(
         reference=reference,
         update_zncc=update_zncc,
         update_strain=update_strain,
+        adaptive_shape=adaptive_shape,
     )
     yield seq.first_result()
     for frame in it:

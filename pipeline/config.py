@@ -53,6 +53,13 @@ class SequenceConfig(_Checked):
         auto: move the reference when the 5th-percentile ZNCC falls below this.
     update_strain : float
         auto: ... or when the 95th-percentile principal strain increment exceeds this.
+    adaptive_shape : bool
+        Soft grains, with dic.shape affine: the points whose affine subset leaves a significant residual,
+        or whose field bends enough within a subset to bias an affine centre by 0.01 px (near contacts),
+        are correlated with the quadratic shape (`dic.sequence.SequenceCorrelator`). Off by default: on the
+        mechanical benchmark (κ 0.5, 4 px/mm, 21 px subsets) it lowers the displacement error of the most
+        loaded frame from 0.116 to 0.091 px rms and the ⟨𝒞⟩ bias from -0.013 to -0.008, but raises the
+        light-load error from 0.033 to 0.043 px and the ⟨a⟩ error (12 parameters are noisier than 6).
     """
 
     _section = "sequence"
@@ -60,6 +67,7 @@ class SequenceConfig(_Checked):
     rigid_reference: str = "fixed"
     update_zncc: float = 0.95
     update_strain: float = 0.05
+    adaptive_shape: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -122,7 +122,8 @@ def correlate_particle(task: ParticleTask) -> ParticleResult:
     t = time.perf_counter()
     corr = SequenceCorrelator(Window(roi.image, (float(origin[0]), float(origin[1]))), points, settings=cfg.dic,
                               mask=inner, reference=mode, update_zncc=cfg.sequence.update_zncc,
-                              update_strain=cfg.sequence.update_strain)
+                              update_strain=cfg.sequence.update_strain,
+                              adaptive_shape=cfg.sequence.adaptive_shape and task.particle.kind == "soft")
     del roi
     _store(res, 0, corr.first_result())
     res.seconds_dic[0] = time.perf_counter() - t

@@ -324,3 +324,29 @@ def test_mixed_reference_keeps_each_point_on_the_oldest_reference_it_correlates_
         r = again.step(frames[k])
         np.testing.assert_array_equal(r.u, full[k].u)
         np.testing.assert_array_equal(r.reference, full[k].reference)
+
+
+def test_adaptive_shape_follows_a_pressed_grain_where_an_affine_subset_cannot(soft_frames):
+    """``adaptive_shape``: near the indentations (the strain varies within a subset) the points whose affine
+    subset leaves a significant residual, or whose field bends enough to bias an affine centre, take the
+    quadratic shape: the error there halves (measured 0.55 -> 0.29 px rms), the rest is no worse; on a
+    homogeneous squeeze (nothing to remove) the error is no worse."""
+    frames, fields = _pressed_frames()
+    mask, pts = _setup()
+    n = len(frames) - 1
+    true = fields[n].displacement(pts)
+    near = np.abs(pts[:, 0] - C[0]) >= 0.7 * R
+    err = {}
+    for ad in (False, True):
+        last = list(correlate_sequence(frames, pts, mask=mask, reference="auto", adaptive_shape=ad))[-1]
+        assert last.converged.all()
+        e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])
+        err[ad] = (np.sqrt(np.mean(e[near] ** 2)), np.sqrt(np.mean(e[~near] ** 2)))
+    assert err[True][0] <= 0.65 * err[False][0], err
+    assert err[True][1] <= err[False][1] * 1.05, err
+    plain = list(correlate_sequence(soft_frames, pts, mask=mask, reference="auto"))[-1]
+    adapt = list(correlate_sequence(soft_frames, pts, mask=mask, reference="auto", adaptive_shape=True))[-1]
+    tr = _soft(N).displacement(pts)
+    e0 = np.hypot(plain.u - tr[:, 0], plain.v - tr[:, 1])
+    e1 = np.hypot(adapt.u - tr[:, 0], adapt.v - tr[:, 1])
+    assert np.sqrt(np.mean(e1**2)) <= 1.05 * np.sqrt(np.mean(e0**2))
