@@ -324,7 +324,7 @@ class SequenceCorrelator:
                            np.full(n, int(Status.NOT_COMPUTED), np.int8), np.zeros(n, np.int32), np.full(n, -1))
 
     def _step_mixed(self, k: int, w: Window, cur: Prepared, pred) -> FrameResult:
-        """``"mixed"``: each point keeps the oldest reference it still correlates with (module docstring)."""
+        """``"mixed"``: each point keeps the oldest reference it still correlates with (:func:`correlate_sequence`)."""
         s = self.settings
         n = len(self.points)
         status, zncc, iters, disp, grad = self._increment(cur, w.origin, pred)
@@ -457,8 +457,9 @@ class SequenceCorrelator:
         ``2 (1 - zncc)`` above twice the frame's median) are correlated again with the quadratic shape from the
         affine result, which is kept where it reduces the residual significantly: the F statistic of the 6
         extra parameters on the subset's pixels, ``(z_q - z_a) (n - 12) / (6 (1 - z_q))``, above
-        `ADAPTIVE_F`. Where the strain varies within a subset (near a contact) an affine subset cannot follow
-        the field; elsewhere its 6 parameters are less noisy than 12."""
+        `ADAPTIVE_F`; and the points where the field bends enough to bias an affine centre (:meth:`_curved`),
+        which keep the quadratic result wherever it converges. Where the strain varies within a subset (near a
+        contact) an affine subset cannot follow the field; elsewhere its 6 parameters are less noisy than 12."""
         ok = status[todo] == Status.CONVERGED
         if ok.sum() < 8:
             return
