@@ -34,16 +34,18 @@ Method (per particle, per frame):
 6. **Checks**: an ECC level that fails is skipped (the next level goes on from the current map); IC-GN
    failure -> ``DIVERGED``; final correlation below ``min_zncc`` -> ``LOW_CORRELATION``;
    a result further than ``max_jump`` radii from the prediction -> ``JUMPED``. A soft particle that fails
-   them is tried once more: the final IC-GN from the prediction on its core only (the mask eroded by
-   ``core_erode`` of the radius: a grain squeezed between its neighbours deforms most at its contacts, and
-   its whole mask no longer fits one affine map; its core still does). Flagged particles get NaN
+   them is tried once more: the final IC-GN from the prediction on its core only (the mask within
+   ``1 - core_erode`` of its radius of its centroid, or of the template's half side for a grain wider than
+   ``max_window``: a grain squeezed between its neighbours deforms most at its contacts, and its whole mask
+   no longer fits one affine map; its core still does). Flagged particles get NaN
    for that frame; the others go on, and a flagged particle is tried again in the next frame from its last
    good motion.
 7. **Recovery**: a particle that steps 1-6 lose (not one that leaves the frame) moved further than their
    searches reach: in an avalanche grains jump by a radius or more between two piston steps. Its template's
    SIFT keypoints (Lowe 2004, as :mod:`dic.features`) are matched to a region of ``recover_reach`` radii
    around its last pose (block-averaged to ``recover_max_side``), a rotation-translation-scale map is fitted
-   by RANSAC, and steps 4-5 run from it (with the last pose's stretch). The result counts when it correlates
+   by RANSAC, and steps 4-5 run from it (with the last pose's stretch; a soft grain that fails them, from its
+   core as in step 6). The result counts when it correlates
    to ``recover_zncc``, lies within a quarter radius of the features' estimate and within the reach, and
    does not sit on another tracked particle (two grains cannot overlap by half their radii); the particle's
    next prediction then starts from there (a jump is not a velocity). Each particle carries its own speckle,
@@ -144,7 +146,7 @@ class TrackSettings:
         ~1e-4 deg (``bench/bench_tracking_memory.py``); its cost is a tenth of a frame's searches.
     core_erode : float
         A soft particle that the searches lose is tried once more from its prediction on its core, the mask
-        eroded by this fraction of the radius more (step 6); 0 disables it.
+        within ``1 - core_erode`` of its radius of its centroid (step 6); 0 disables it.
     recover_reach : float
         A particle that neither the prediction nor its last pose finds (a jump in a rearrangement, beyond
         the searches' ``search_margin`` and ``max_jump``) is looked for within this many radii of its last
@@ -349,16 +351,20 @@ class _Template:
         return self.registration
 
     def core_reference(self, erode: float) -> WindowReference | None:
-        """The final IC-GN's reference on the particle's core: its mask eroded by ``erode`` of the radius more
-        (None when too few pixels remain). A soft grain pressed by its neighbours deforms most near its
+        """The final IC-GN's reference on the particle's core: its mask within ``1 - erode`` of its radius of
+        its centroid (None when too few pixels remain). A soft grain pressed by its neighbours deforms most near its
         contacts, at the rim; its core still moves nearly affinely when the whole grain no longer does."""
         if self.core_registration is None:
-            e = max(2, int(round(erode * self.radius)))
-            core = cv2.erode(self.mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1)))
+            # the mask within (1 - erode) of the radius of the centroid; the radius is the window's half side
+            # where that is smaller (a grain wider than max_window: its template is its middle)
+            centre = self.center - np.array(self.origin, dtype=np.float64)
+            hgt, wid = self.mask.shape
+            reach = min(self.radius, centre[0], wid - 1 - centre[0], centre[1], hgt - 1 - centre[1])
+            yy, xx = np.ogrid[:hgt, :wid]
+            core = (self.mask > 0) & ((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= ((1 - erode) * reach) ** 2)
             if int(np.count_nonzero(core)) < 64:
                 return None
-            centre = self.center - np.array(self.origin, dtype=np.float64)
-            self.core_registration = WindowReference(self.image, core > 0, centre, compact=True)
+            self.core_registration = WindowReference(self.image, core, centre, compact=True)
         return self.core_registration
 
 
@@ -974,6 +980,11 @@ def _recover(tm: _Template, cur: FrameReader, last: ParticleMotion, s: TrackSett
     M = polar_rotation(A[:, :2]) @ (R_last.T @ last.matrix)
     start = ParticleMotion(c, found - c, M)
     H, rho, st = _register(tm, cur, start.homogeneous(), s)
+    if st != TrackStatus.OK and not tm.rigid and s.core_erode > 0:
+        # a squeezed soft grain that also jumped: its core, from the features' map (step 6)
+        st_c, H_c, rho_c = _track_core(tm, cur, start, s)
+        if st_c == TrackStatus.OK:
+            H, rho, st = H_c, rho_c, st_c
     got = ParticleMotion.from_homogeneous(H, c)
     if st == TrackStatus.OK and (not np.isfinite(rho) or rho < max(s.min_zncc, s.recover_zncc)):
         st = TrackStatus.LOW_CORRELATION
