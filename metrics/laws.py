@@ -374,8 +374,9 @@ def fit_power_law(dphi: np.ndarray, dz: np.ndarray, *, sigma: np.ndarray | None 
     ------
     ValueError
         All-NaN data or fewer than 3 usable points above jamming; or points that do not determine a power
-        law: ``k`` or ``alpha`` within two of its standard errors of 0 (Z - Z_J does not grow beyond its
-        scatter), a standard error that is not finite, or ``alpha`` at 5 or more (a step, not a
+        law: ``k`` or ``alpha`` smaller than its standard error (Z - Z_J does not grow beyond its scatter;
+        ``k`` and ``alpha`` are correlated, so ``k`` is often known to only tens of %), a standard error that
+        is not finite, or ``alpha`` at 5 or more (a step, not a
         power: the fit then puts ``k`` at 1e13 with a meaningless covariance).
 
     Notes
@@ -398,9 +399,9 @@ def fit_power_law(dphi: np.ndarray, dz: np.ndarray, *, sigma: np.ndarray | None 
     fit = _result("power_law", ("k", "alpha"), popt, pcov, x, y, nd, n_excluded=n_ex)
     for name, v in fit.params.items():
         e = fit.stderr[name]
-        if not np.isfinite(e) or v < 2.0 * e:
+        if not np.isfinite(e) or v < e:
             raise ValueError(f"fit_power_law: {name} = {v:.3g} +- {e:.2g} is not determined by these {x.size} "
-                             "points (within two standard errors of 0, or no finite error)")
+                             "points (its standard error exceeds it, or is not finite)")
     if fit.params["alpha"] >= 5.0:
         raise ValueError(f"fit_power_law: alpha = {fit.params['alpha']:.3g} >= 5: a step, not a power law, "
                          f"over these {x.size} points")
