@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 log = logging.getLogger(__name__)
 
-__all__ = ["match_features", "affine_starts"]
+__all__ = ["match_features", "affine_starts", "sift_keypoints", "ratio_matches"]
 
 
 def _to_uint8(img: np.ndarray) -> np.ndarray:
@@ -32,6 +32,26 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
     lo, hi = np.percentile(a[finite], [0.5, 99.5])
     scale = 255.0 / max(hi - lo, 1e-12)
     return np.clip((np.where(finite, a, lo) - lo) * scale, 0, 255).astype(np.uint8)
+
+
+def sift_keypoints(image: np.ndarray, mask: np.ndarray | None = None, *, max_features: int = 0):
+    """SIFT keypoints of ``image`` (inside ``mask`` when given): ``(points (K, 2) x, y, descriptors (K, 128)
+    or None)``; ``max_features`` 0 keeps them all."""
+    sift = cv2.SIFT_create(nfeatures=int(max_features))
+    m8 = None if mask is None else np.asarray(mask).astype(np.uint8) * 255
+    kp, desc = sift.detectAndCompute(_to_uint8(image), m8)
+    return np.array([k.pt for k in kp], dtype=np.float64).reshape(-1, 2), desc
+
+
+def ratio_matches(d1, d2, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(i, j)`` of the descriptors ``d1[i]`` whose nearest ``d2[j]`` passes Lowe's ratio test
+    (brute force, L2); empty when either side has fewer than 3."""
+    if d1 is None or d2 is None or len(d1) < 3 or len(d2) < 3:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
+    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < ratio * p[1].distance]
+    return (np.array([m.queryIdx for m in good], dtype=np.int64),
+            np.array([m.trainIdx for m in good], dtype=np.int64))
 
 
 def match_features(
@@ -49,18 +69,11 @@ def match_features(
     src, dst : ndarray of shape (M, 2)
         Matched ``(x, y)`` positions in the reference and the deformed image.
     """
-    sift = cv2.SIFT_create(nfeatures=max_features)
-    m8 = None if mask is None else mask.astype(np.uint8) * 255
-    k1, d1 = sift.detectAndCompute(_to_uint8(reference), m8)
-    k2, d2 = sift.detectAndCompute(_to_uint8(deformed), None)
-    if d1 is None or d2 is None or len(k1) < 3 or len(k2) < 3:
-        return np.empty((0, 2)), np.empty((0, 2))
-    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
-    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < ratio * p[1].distance]
-    src = np.array([k1[m.queryIdx].pt for m in good], dtype=np.float64).reshape(-1, 2)
-    dst = np.array([k2[m.trainIdx].pt for m in good], dtype=np.float64).reshape(-1, 2)
-    log.debug("features: %d and %d keypoints, %d matches", len(k1), len(k2), len(good))
-    return src, dst
+    p1, d1 = sift_keypoints(reference, mask, max_features=max_features)
+    p2, d2 = sift_keypoints(deformed, None, max_features=max_features)
+    i, j = ratio_matches(d1, d2, ratio)
+    log.debug("features: %d and %d keypoints, %d matches", len(p1), len(p2), len(i))
+    return p1[i], p2[j]
 
 
 def _lstsq_affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:

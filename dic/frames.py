@@ -324,12 +324,14 @@ class FrameReader:
         for r0 in range(0, self.shape[0], int(rows)):
             yield r0, self.read(r0, min(r0 + int(rows), self.shape[0]), 0, self.shape[1])
 
-    def downsample(self, factor: int, *, band_rows: int = 4096) -> np.ndarray:
-        """Block mean over ``factor`` x ``factor`` pixels, read band by band (``cv2.INTER_AREA``).
+    def downsample(self, factor: int, *, band_rows: int = 4096, window: tuple[int, int, int, int] | None = None
+                   ) -> np.ndarray:
+        """Block mean over ``factor`` x ``factor`` pixels, read band by band (``cv2.INTER_AREA``), of the
+        whole frame or of ``window = (r0, r1, c0, c1)``.
 
-        Coarse pixel ``[i, j]`` covers rows ``i*factor ... i*factor + factor - 1`` of the frame, so its centre
-        is at full-resolution ``x = factor * j + (factor - 1) / 2`` (same for ``y``). Incomplete blocks at the
-        right and bottom edges are dropped.
+        Coarse pixel ``[i, j]`` covers rows ``r0 + i*factor ... r0 + i*factor + factor - 1``, so its centre
+        is at full-resolution ``x = c0 + factor * j + (factor - 1) / 2`` (same for ``y``; ``r0 = c0 = 0`` for
+        the whole frame). Incomplete blocks at the right and bottom edges are dropped.
 
         Returns
         -------
@@ -338,14 +340,15 @@ class FrameReader:
         f = int(factor)
         if f < 1:
             raise ValueError(f"factor={factor!r}: must be >= 1")
-        h, w = downsampled_shape(self.shape, f)
+        r0w, r1w, c0, c1 = (0, self.shape[0], 0, self.shape[1]) if window is None else (int(v) for v in window)
+        h, w = downsampled_shape((r1w - r0w, c1 - c0), f)
         if f == 1:
-            return self.read_full()
+            return self.read_full() if window is None else self.read(r0w, r1w, c0, c1)
         out = np.empty((h, w), dtype=self.dtype)
         step = max(f, (int(band_rows) // f) * f)
         for r0 in range(0, h * f, step):
             r1 = min(r0 + step, h * f)
-            band = self.read(r0, r1, 0, w * f)
+            band = self.read(r0w + r0, r0w + r1, c0, c0 + w * f)
             out[r0 // f : r1 // f] = cv2.resize(band, (w, (r1 - r0) // f), interpolation=cv2.INTER_AREA)
         return out
 

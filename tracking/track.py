@@ -73,6 +73,7 @@ from enum import IntEnum
 import cv2
 import numpy as np
 
+from dic.features import ratio_matches, sift_keypoints
 from dic.frames import FrameReader, ThreadReaders, open_frame
 from dic.register import WindowReference, register_prepared
 from dic.rotation import polar_angle, polar_rotation, rotation_matrix
@@ -892,42 +893,19 @@ def _track_core(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackS
 
 
 def _checked(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackSettings, H, rho: float,
-             st: TrackStatus):
+             st: TrackStatus, *, min_zncc: float | None = None, max_jump: float | None = None):
     """Step 6's checks of a registration ``(H, rho, st)`` from the prediction ``pred``: ``(status, H, zncc)``
-    with ``H`` None unless OK."""
+    with ``H`` None unless OK. ``min_zncc`` and ``max_jump`` (radii) default to the settings'."""
     if st != TrackStatus.OK:
         return st, None, rho
-    if not np.isfinite(rho) or rho < s.min_zncc:
+    if not np.isfinite(rho) or rho < (s.min_zncc if min_zncc is None else min_zncc):
         return TrackStatus.LOW_CORRELATION, None, rho
     got = ParticleMotion.from_homogeneous(H, tm.center)
-    if np.hypot(*(got.translation - pred.translation)) > s.max_jump * tm.radius:
+    if np.hypot(*(got.translation - pred.translation)) > (s.max_jump if max_jump is None else max_jump) * tm.radius:
         return TrackStatus.JUMPED, None, rho
     if _inside_fraction(got.apply(tm.contour), cur.shape) < s.min_inside:
         return TrackStatus.OUT_OF_FRAME, None, rho
     return TrackStatus.OK, H, rho
-
-
-def _read_reduced(reader: FrameReader, y0: int, y1: int, x0: int, x1: int, g: int) -> np.ndarray:
-    """The window ``[y0:y1, x0:x1]`` block-averaged by ``g`` (read in bands of whole blocks), float32."""
-    if g == 1:
-        return reader.read(y0, y1, x0, x1).astype(np.float32)
-    rows, cols = (y1 - y0) // g, (x1 - x0) // g
-    out = np.empty((rows, cols), dtype=np.float32)
-    band = max(1, 1024 // g)
-    for r in range(0, rows, band):
-        r1 = min(r + band, rows)
-        block = reader.read(y0 + r * g, y0 + r1 * g, x0, x0 + cols * g).astype(np.float32)
-        out[r:r1] = block.reshape(r1 - r, g, cols, g).mean(axis=(1, 3))
-    return out
-
-
-def _sift(image: np.ndarray, mask: np.ndarray | None):
-    from dic.features import _to_uint8
-
-    sift = cv2.SIFT_create()
-    kp, desc = sift.detectAndCompute(_to_uint8(image), mask)
-    pts = np.array([k.pt for k in kp], dtype=np.float64).reshape(-1, 2)
-    return pts, desc
 
 
 def _recover(tm: _Template, cur: FrameReader, last: ParticleMotion, s: TrackSettings):
@@ -947,26 +925,21 @@ def _recover(tm: _Template, cur: FrameReader, last: ParticleMotion, s: TrackSett
         return TrackStatus.OUT_OF_FRAME, None, nan
     g = max(1, int(np.ceil(max(x1 - x0, y1 - y0) / float(s.recover_max_side))))
     if g not in tm.features:
-        img, m = tm.image.astype(np.float32), tm.mask
-        if g > 1:
+        img, m = tm.image, tm.mask
+        if g > 1:  # the region's block mean (as FrameReader.downsample), the mask's blocks wholly inside it
             hh, ww = img.shape[0] // g * g, img.shape[1] // g * g
-            img = img[:hh, :ww].reshape(hh // g, g, ww // g, g).mean(axis=(1, 3))
-            m = (m[:hh, :ww].reshape(hh // g, g, ww // g, g).min(axis=(1, 3)) > 0).astype(np.uint8)
-        pts, desc = _sift(img, (m > 0).astype(np.uint8) * 255)
+            img = cv2.resize(img[:hh, :ww], (ww // g, hh // g), interpolation=cv2.INTER_AREA)
+            m = m[:hh, :ww].reshape(hh // g, g, ww // g, g).min(axis=(1, 3))
+        pts, desc = sift_keypoints(img, m > 0)
         tm.features[g] = (pts * g + (g - 1) / 2.0 + np.array(tm.origin, dtype=np.float64), desc)
     src_all, d1 = tm.features[g]
-    region = _read_reduced(cur, y0, y1, x0, x1, g)
-    dst_all, d2 = _sift(region, None)
-    if d1 is None or d2 is None or len(src_all) < 3 or len(dst_all) < 3:
-        logger.debug("particle %d: recovery found too few keypoints", tm.index)
+    dst_all, d2 = sift_keypoints(cur.downsample(g, band_rows=1024, window=(y0, y1, x0, x1)))
+    qi, ti = ratio_matches(d1, d2, 0.8)
+    if len(qi) < 6:
+        logger.debug("particle %d: recovery matched %d keypoints", tm.index, len(qi))
         return TrackStatus.DIVERGED, None, nan
-    pairs = cv2.BFMatcher(cv2.NORM_L2).knnMatch(d1, d2, k=2)
-    good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < 0.8 * p[1].distance]
-    if len(good) < 6:
-        logger.debug("particle %d: recovery matched %d keypoints", tm.index, len(good))
-        return TrackStatus.DIVERGED, None, nan
-    src = src_all[[m.queryIdx for m in good]]
-    dst = dst_all[[m.trainIdx for m in good]] * g + (g - 1) / 2.0 + np.array([x0, y0], dtype=np.float64)
+    src = src_all[qi]
+    dst = dst_all[ti] * g + (g - 1) / 2.0 + np.array([x0, y0], dtype=np.float64)
     A, inl = cv2.estimateAffinePartial2D(src.astype(np.float32), dst.astype(np.float32),
                                          ransacReprojThreshold=2.0 * g, maxIters=2000)
     n_in = 0 if inl is None else int(inl.sum())
@@ -985,21 +958,19 @@ def _recover(tm: _Template, cur: FrameReader, last: ParticleMotion, s: TrackSett
         st_c, H_c, rho_c = _track_core(tm, cur, start, s)
         if st_c == TrackStatus.OK:
             H, rho, st = H_c, rho_c, st_c
+    # step 6's checks, with the recovery's correlation and a quarter radius from the features' estimate
+    st, _, rho = _checked(tm, cur, start, s, H, rho, st, min_zncc=max(s.min_zncc, s.recover_zncc),
+                          max_jump=0.25)
     got = ParticleMotion.from_homogeneous(H, c)
-    if st == TrackStatus.OK and (not np.isfinite(rho) or rho < max(s.min_zncc, s.recover_zncc)):
-        st = TrackStatus.LOW_CORRELATION
-    elif st == TrackStatus.OK and (np.hypot(*(got.centroid - found)) > 0.25 * tm.radius
-                                   or np.hypot(*(got.centroid - c_last)) > reach + 0.5 * tm.radius):
+    if st == TrackStatus.OK and np.hypot(*(got.centroid - c_last)) > reach + 0.5 * tm.radius:
         st = TrackStatus.JUMPED
-    elif st == TrackStatus.OK and _inside_fraction(got.apply(tm.contour), cur.shape) < s.min_inside:
-        st = TrackStatus.OUT_OF_FRAME
     if st != TrackStatus.OK:
         logger.debug("particle %d: features place it %.1f px from its last pose (%d of %d matches); the "
                      "registration from there: %s, zncc %.3f", tm.index, np.hypot(*(found - c_last)), n_in,
-                     len(good), st.name, rho)
+                     len(qi), st.name, rho)
         return st, None, rho
     logger.debug("particle %d: recovered %.1f px from its last pose (%d of %d matches, zncc %.3f)", tm.index,
-                 np.hypot(*(got.centroid - c_last)), n_in, len(good), rho)
+                 np.hypot(*(got.centroid - c_last)), n_in, len(qi), rho)
     return TrackStatus.OK, H, rho
 
 
