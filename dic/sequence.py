@@ -228,6 +228,7 @@ class SequenceCorrelator:
         self.last_inc: tuple[np.ndarray, np.ndarray] | None = None  # (disp, grad) of the last increment
         self.prev: tuple | None = None  # (index, window, u, F, ok) of the previous frame, for "auto"
         self.alt: _Reference | None = None  # "mixed": the reference of the points the main one has lost
+        self._curved_memo: tuple | None = None  # (frame, prev) -> _curved() of that frame
 
     # ---------------------------------------------------------------------------------------- results
     def first_result(self) -> FrameResult:
@@ -487,8 +488,12 @@ class SequenceCorrelator:
         a square of half-side ``h`` is ``h^2 / 6`` times the Laplacian of ``u``, which the residual does not
         show (it is a shift of the centre, not a misfit) and which a chain of increments accumulates. The
         Laplacian from a local quadratic fit to the previous frame's field at the 12 nearest points."""
+        key = (self.frame, id(self.prev))
+        if self._curved_memo is not None and self._curved_memo[0] == key:  # one estimate per frame ("mixed"
+            return self._curved_memo[1]  # correlates against up to three references)
         n = len(self.points)
         out = np.zeros(n, bool)
+        self._curved_memo = (key, out)
         if self.prev is None:
             return out
         u, ok = self.prev[2], self.prev[4]
