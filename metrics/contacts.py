@@ -169,14 +169,6 @@ def _arc(p: np.ndarray, touching: np.ndarray) -> np.ndarray:
     return np.roll(p, -start, axis=0)[np.roll(touching, -start)]
 
 
-def _location(touching: np.ndarray, p_i: np.ndarray, d_ij: np.ndarray, p_j: np.ndarray, d_ji: np.ndarray):
-    """Where a contact is: the mean of its touching vertices, or (a contact within the gap between two
-    edges, no vertex close enough) midway between the two closest vertices."""
-    if len(touching):
-        return touching.mean(axis=0)
-    return 0.5 * (p_i[int(np.argmin(d_ij))] + p_j[int(np.argmin(d_ji))])
-
-
 def _bbox(p: np.ndarray) -> np.ndarray:
     return np.concatenate([p.min(axis=0), p.max(axis=0)])
 
@@ -265,7 +257,7 @@ def find_contacts(
             lengths.append(l_ij)
             rel.append(l_ij / (0.5 * (diam[i] + diam[j])))
             touching = np.concatenate([touch_i, touch_j])
-            locs.append(_location(touching, polys[i], d_ij, polys[j], d_ji))
+            locs.append(touching.mean(axis=0))  # not empty: l_ij > 0 or a vertex within the gap (<= reach)
             arcs.append(touch_i)
 
     w_part, w_name, w_len, w_rel, w_loc = [], [], [], [], []
@@ -283,7 +275,7 @@ def find_contacts(
                 w_name.append(wall)
                 w_len.append(length)
                 w_rel.append(length / diam[i])
-                w_loc.append(touch.mean(axis=0) if len(touch) else p[int(np.argmin(d))])
+                w_loc.append(touch.mean(axis=0))  # not empty, as for a pair
                 arcs.append(touch)
 
     logger.debug("find_contacts: %d particles, %d contacts, %d wall contacts", n, len(pairs), len(w_part))
@@ -303,13 +295,13 @@ def find_contacts(
     )
 
 
-def no_contacts(contacts: Contacts) -> Contacts:
-    """``contacts`` with every contact (particle pairs and walls) removed: a frame that carries no force."""
+def no_contacts(n_particles: int, tolerance: float = CONTACT_TOLERANCE_PX) -> Contacts:
+    """No contact among ``n_particles`` (particle pairs and walls): a frame that carries no force."""
     z = np.zeros(0, dtype=np.float64)
     return Contacts(pairs=np.zeros((0, 2), dtype=np.int64), lengths=z, relative_lengths=z.copy(),
                     locations=np.zeros((0, 2)), wall_particles=np.zeros(0, dtype=np.int64), walls=(),
                     wall_lengths=z.copy(), wall_relative_lengths=z.copy(), wall_locations=np.zeros((0, 2)),
-                    arcs=(), tolerance=contacts.tolerance, n_particles=contacts.n_particles)
+                    arcs=(), tolerance=float(tolerance), n_particles=int(n_particles))
 
 
 @dataclass(frozen=True)

@@ -241,10 +241,10 @@ def frame_observables(
     phi, z, z_nr, n_contacts, rel, contacts = nan, nan, nan, -1, nan, None
     if n_lost == 0:
         phi = packing_fraction([p.area for p in per], box)
-        contacts = find_contacts(boundaries, box=box, tolerance=settings.contact_tolerance, gap=settings.contact_gap,
-                                 diameters=np.array([g.diameter for g in grains], dtype=np.float64))
-        if unloaded:
-            contacts = no_contacts(contacts)
+        # a frame that carries no force: no contact to look for
+        contacts = no_contacts(len(boundaries), settings.contact_tolerance) if unloaded else find_contacts(
+            boundaries, box=box, tolerance=settings.contact_tolerance, gap=settings.contact_gap,
+            diameters=np.array([g.diameter for g in grains], dtype=np.float64))
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
