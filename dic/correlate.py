@@ -294,8 +294,9 @@ class _Problem:
         """Texture measures of the reference subsets at ``centers`` grown side by side."""
         return uq.TextureGrowth(self.images, self.maps[0], centers, self.grad_gain)
 
-    def decisive(self, t: uq.Texture, half: int) -> np.ndarray:
-        """Whether the subsets of :class:`Texture` ``t`` tell a correct match from a false one by themselves."""
+    def decisive(self, t: uq.Texture, half) -> np.ndarray:
+        """Whether the subsets of :class:`Texture` ``t`` (half sides ``half``: one for all, or one per subset)
+        tell a correct match from a false one by themselves."""
         s = self.s
         return uq.decisive(
             t,
@@ -718,9 +719,7 @@ def _fits(prob: _Problem, s: Settings, t: uq.Texture, max_leverage) -> np.ndarra
     point: the valid pixels the kernel needs, a leverage within ``max_leverage`` and decisive by themselves."""
     half = np.asarray(t.half)
     min_valid = min_valid_pixels(s, 2 * half + 1)
-    decisive = uq.decisive(t, reach=uq.reach(s.search_radius, half), min_zncc=s.min_zncc, max_residual=s.max_residual,
-                           noise_ratio=prob.noise_ratio)
-    return (t.valid >= min_valid) & (t.leverage <= max_leverage) & decisive
+    return (t.valid >= min_valid) & (t.leverage <= max_leverage) & prob.decisive(t, half)
 
 
 #: verification sides tried for all pending points one by one (most points are decided by the first); the
