@@ -46,8 +46,10 @@ Why each threshold is what it is (details and references in :mod:`dic.uniqueness
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
+import weakref
 from dataclasses import dataclass, field, replace
 
 import numba
@@ -253,6 +255,26 @@ def kernel_options(s: Settings) -> IcgnOptions:
     )
 
 
+#: what depends on the reference image alone (its subsets' texture, their self-similarity), kept with the
+#: :class:`Prepared` reference as long as it lives: a sequence correlates one reference with many frames, and
+#: these cost as much as a frame's own work (the self-similarity is an FFT search per probe). Each entry is
+#: keyed by the call's mask (by identity: a mask must not be changed in place while its reference is reused)
+#: and a digest of its arguments; at most ``_MEMO_ENTRIES`` per reference (the oldest dropped).
+_REFERENCE_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_MEMO_ENTRIES = 32
+
+
+def _digest(*parts) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for x in parts:
+        if isinstance(x, np.ndarray):
+            h.update(repr((x.dtype.str, x.shape)).encode())
+            h.update(np.ascontiguousarray(x).tobytes())
+        else:
+            h.update(repr(x).encode())
+    return h.digest()
+
+
 class _Problem:
     """What the kernel needs for one image pair, prepared once."""
 
@@ -260,6 +282,7 @@ class _Problem:
         self.s = s
         self.backend = backend
         self._prepared = (ref, deformed)
+        self._mask = mask
         self._device = None  # gpu.device_images, uploaded on the first GPU refinement
         valid = ref.finite if mask is None else (ref.finite & mask)
         self.ref = ref.data
@@ -286,9 +309,28 @@ class _Problem:
         nu_ref, nu_def = (m.noise / m.contrast if m.contrast > 0 else 0.0 for m in self.maps)
         return 1.0 + (nu_def / nu_ref) ** 2 if nu_ref > 0 else 2.0
 
+    def _memo(self, name: str, compute, *key):
+        """``compute()``, or its value from an earlier call with the same reference, mask and ``key``
+        (:data:`_REFERENCE_MEMO`)."""
+        memo = _REFERENCE_MEMO.setdefault(self._prepared[0], {})
+        k = (name, _digest(*key))
+        hit = memo.get(k)
+        if hit is not None and hit[0] is self._mask:
+            return hit[1]
+        value = compute()
+        for a in [value, *getattr(value, "__dict__", {}).values()]:  # shared from now on: read-only
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
+        if len(memo) >= _MEMO_ENTRIES:
+            del memo[next(iter(memo))]
+        memo[k] = (self._mask, value)
+        return value
+
     def texture(self, centers: np.ndarray, half: int) -> uq.Texture:
-        """Texture measures of the reference subsets of half-width ``half`` at ``centers``."""
-        return uq.texture(self.images, self.maps[0], centers, half, self.grad_gain)
+        """Texture measures of the reference subsets of half-width ``half`` at ``centers`` (memoised with the
+        reference: they depend on it alone)."""
+        return self._memo("texture", lambda: uq.texture(self.images, self.maps[0], centers, half, self.grad_gain),
+                          np.asarray(centers, dtype=np.int64), int(half))
 
     def texture_growth(self, centers: np.ndarray) -> uq.TextureGrowth:
         """Texture measures of the reference subsets at ``centers`` grown side by side."""
@@ -338,20 +380,17 @@ class _Problem:
 
     def self_similarity(self, centers: np.ndarray, half: int, exclude: np.ndarray) -> np.ndarray:
         """ZNCC of each reference subset at the best other place of the reference within the search radius
-        (at least 4 px), outside ``exclude`` px of its own place (NaN where there is none)."""
+        (at least 4 px), outside ``exclude`` px of its own place (NaN where there is none); memoised with the
+        reference."""
         s = self.s
-        _, peak = integer_search(
-            self.ref,
-            self.ref,
-            centers,
-            np.zeros((len(centers), 2)),
-            half=half,
-            radius=max(s.search_radius, 4),
-            ref_valid=self.ref_valid_bool,
-            threads=s.threads,
-            exclude=exclude,
-        )
-        return peak
+        radius = max(s.search_radius, 4)
+
+        def compute():
+            return integer_search(self.ref, self.ref, centers, np.zeros((len(centers), 2)), half=half, radius=radius,
+                                  ref_valid=self.ref_valid_bool, threads=s.threads, exclude=exclude)[1]
+
+        return self._memo("self_similarity", compute, np.asarray(centers, dtype=np.int64), int(half), radius,
+                          np.asarray(exclude, dtype=np.float64))
 
     def refine_unclipped(self, centers: np.ndarray, p_px: np.ndarray):
         """IC-GN from converged warps ``p_px`` with the reference pixels that these warps carry onto clipped

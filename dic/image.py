@@ -46,11 +46,21 @@ class Prepared:
     """
 
     def __init__(self, image: np.ndarray, order: int):
-        f = np.asarray(image, dtype=np.float64)
-        finite = np.isfinite(f)
-        self.all_finite = bool(finite.all())
-        f = f if self.all_finite else np.where(finite, f, 0.0)
-        self.data = _normalised(f)
+        image = np.asarray(image)
+        if np.issubdtype(image.dtype, np.integer):  # every pixel finite; the scale from the integers' range
+            top = max(abs(int(image.max())), abs(int(image.min()))) if image.size else 0
+            shift = 8 - int(np.frexp(float(top))[1]) if top else 0
+            f = image.astype(np.float64)
+            if shift:
+                f *= 2.0 ** shift  # exact: a power of two (np.ldexp is ~50x slower)
+            finite = np.ones(image.shape, bool)
+            self.all_finite = True
+        else:
+            f = np.asarray(image, dtype=np.float64)
+            finite = np.isfinite(f)
+            self.all_finite = bool(finite.all())
+            f = _normalised(f if self.all_finite else np.where(finite, f, 0.0))
+        self.data = f
         self.finite = finite
         self.order = int(order)
         self.shape = f.shape
@@ -81,7 +91,11 @@ def _normalised(f: np.ndarray) -> np.ndarray:
     """``f`` times the power of two that brings its largest absolute value into [128, 256) (unchanged when
     it is already there or when ``f`` is all zero)."""
     shift = _normalising_shift(f)
-    return f if shift == 0 else np.ldexp(f, shift)
+    if shift == 0:
+        return f
+    # a power of two is exact either way; np.ldexp is ~50x slower than a product, which is kept to the
+    # scales that 2.0 ** shift itself represents (a subnormal image needs 2^1074)
+    return f * 2.0 ** shift if abs(shift) < 1000 else np.ldexp(f, shift)
 
 
 def _normalising_shift(f: np.ndarray) -> int:

@@ -221,11 +221,8 @@ class ImageMaps:
         """Summed-area tables of :attr:`residual` away from clipped pixels' reach and of :attr:`clipped_reach`
         (None when nothing is clipped), zero-padded: ``S[i, j]`` sums rows ``< i`` and columns ``< j``."""
         if self._tables is None:
-            if self.clipped_reach.size > 1:
-                away = np.where(self.clipped_reach == 0, self.residual, 0.0)
-                self._tables = (_summed(away), _summed(self.clipped_reach))
-            else:
-                self._tables = (_summed(self.residual), None)
+            reach = self.clipped_reach
+            self._tables = (tk.summed_area(self.residual, reach), tk.count_table(reach) if reach.size > 1 else None)
         return self._tables
 
 
@@ -241,10 +238,6 @@ class ImageMaps:
         res_table, clip_table = self.tables
         near = _box(clip_table, r0, r1, c0, c1) > 0 if clip_table is not None else np.zeros(len(r0), bool)
         return _box(res_table, r0, r1, c0, c1), near
-
-
-def _summed(a: np.ndarray) -> np.ndarray:
-    return tk.summed_area(np.ascontiguousarray(a, dtype=np.float64))
 
 
 def _box(table: np.ndarray, r0, r1, c0, c1) -> np.ndarray:

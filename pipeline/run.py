@@ -38,7 +38,7 @@ import metrics
 from dic.frames import check_pixels, chunked_copy, open_frame, striped_compressed
 from pipeline.config import RunConfig
 from pipeline.store import Store, check_run_file, fingerprint
-from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle
+from pipeline.tasks import ParticleResult, ParticleTask, correlate_particle, small_pages
 from tracking import Tracks, segment, track
 
 log = logging.getLogger("pipeline")
@@ -178,6 +178,12 @@ def run_particles(
     them as tasks on its cluster (same results). ``resume`` continues an interrupted run over the same inputs
     (:meth:`pipeline.store.Store.reopen` compares their fingerprints; ``redo_changed`` takes a changed force log).
     """
+    with small_pages():
+        return _run_particles(frames, out, config=config, force=force, resume=resume, redo_changed=redo_changed,
+                              progress=progress, executor=executor)
+
+
+def _run_particles(frames, out, *, config, force, resume, redo_changed, progress, executor) -> Path:
     cfg = config if config is not None else RunConfig()
     t_start = time.perf_counter()
     out = Path(out)

@@ -15,6 +15,7 @@ are never correlated: the DIC points lie inside the particle's mask, ``grid.rim`
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass
@@ -64,6 +65,27 @@ class ParticleResult:
     seconds_dic: np.ndarray  # (T,) correlating it
 
 
+@contextlib.contextmanager
+def small_pages():
+    """numpy's large arrays without transparent huge pages while the block runs (restored after).
+
+    A run allocates and frees arrays of tens of MB per particle and frame (a 2400-dpi grain's window in
+    float64); numpy asks the kernel for huge pages for each, and where memory is fragmented the kernel
+    compacts it on the spot: stalls of 0.2-0.6 s on one allocation in ten on the 2-core test machine
+    (~30 % of the time of preparing a 2895 x 2895 px window, none with ordinary pages). A process-wide numpy
+    switch, so it is thrown by the run (and by each task, for dask workers), not by the library."""
+    core = getattr(np, "_core", None) or np.core
+    switch = getattr(core.multiarray, "_set_madvise_hugepage", None)
+    if switch is None:
+        yield
+        return
+    before = switch(False)
+    try:
+        yield
+    finally:
+        switch(before)
+
+
 def _motion(task: ParticleTask, k: int) -> ParticleMotion | None:
     if k == 0:
         return None
@@ -96,6 +118,11 @@ def predicted(task: ParticleTask, k: int, points: np.ndarray) -> np.ndarray | No
 
 def correlate_particle(task: ParticleTask) -> ParticleResult:
     """Correlate one particle in every frame (see the module docstring)."""
+    with small_pages():
+        return _correlate_particle(task)
+
+
+def _correlate_particle(task: ParticleTask) -> ParticleResult:
     _maybe_die(task.index)
     cfg = task.config
     n = len(task.frames)

@@ -405,7 +405,20 @@ def test_highpass_and_filters_equal_scipy():
         f = ndimage.binary_dilation if grow else ndimage.binary_erosion
         want = f(m, np.ones((5, 5), bool), border_value=0)
         np.testing.assert_array_equal(tk.square_filter(m.astype(np.uint8), 2, grow).astype(bool), want)
-    np.testing.assert_allclose(tk.summed_area(a)[1:, 1:], a.cumsum(0).cumsum(1), atol=1e-12)
+    none = np.zeros((1, 1), np.uint8)
+    np.testing.assert_allclose(tk.summed_area(a, none)[1:, 1:], a.cumsum(0).cumsum(1), atol=1e-12)
+    # in place on float32 and integer images, and away from excluded pixels; the counts of a mask
+    a32 = a.astype(np.float32)
+    np.testing.assert_allclose(tk.summed_area(a32, none)[1:, 1:], a32.astype(np.float64).cumsum(0).cumsum(1),
+                               atol=1e-9)
+    u8 = rng.integers(0, 256, a.shape).astype(np.uint8)
+    np.testing.assert_array_equal(tk.summed_area(u8, none)[1:, 1:], u8.astype(np.float64).cumsum(0).cumsum(1))
+    reach = (rng.random(a.shape) > 0.9).astype(np.uint8)
+    np.testing.assert_allclose(tk.summed_area(a, reach)[1:, 1:], np.where(reach, 0.0, a).cumsum(0).cumsum(1),
+                               atol=1e-12)
+    counts = tk.count_table(reach)
+    assert counts.dtype == np.int32 and counts[0].max() == 0 and counts[:, 0].max() == 0
+    np.testing.assert_array_equal(counts[1:, 1:], reach.astype(np.int64).cumsum(0).cumsum(1))
     # the squared high-pass with pixels zeroed; the strided sample where the support is finite and clear; a
     # float32 magnitude is the square root of its rounded square (the noise median is taken on squares)
     full = tk.highpass(a, uq.HP)

@@ -524,24 +524,53 @@ def square_filter(mask, radius, grow):
 
 
 @njit(parallel=True, cache=True)
-def summed_area(a):
-    """Zero-padded summed-area table: ``S[i, j] = sum(a[:i, :j])``, float64 (running sums along each row,
-    then down each column, in blocks of columns so that the second pass reads along rows)."""
+def summed_area(a, reach):
+    """Zero-padded summed-area table of ``a`` (any real dtype) away from the pixels where ``reach`` (uint8, of
+    ``a``'s shape, or (1, 1): none) is nonzero: ``S[i, j] = sum(a[:i, :j])`` over those pixels, float64
+    (running sums along each row, then down each column, in blocks of columns so that the second pass reads
+    along rows); read in place, whatever ``a``'s dtype (no float64 copy of the image)."""
     rows, cols = a.shape
-    s = np.zeros((rows + 1, cols + 1))
+    has_reach = reach.shape[0] == rows and reach.shape[1] == cols
+    s = np.empty((rows + 1, cols + 1))
+    s[0, :] = 0.0
     for i in prange(rows):
         acc = 0.0
+        s[i + 1, 0] = 0.0
         for j in range(cols):
-            acc += a[i, j]
+            if not has_reach or reach[i, j] == 0:
+                acc += a[i, j]
             s[i + 1, j + 1] = acc
+    _sum_down(s)
+    return s
+
+
+@njit(parallel=True, cache=True)
+def count_table(mask):
+    """Zero-padded summed-area table of the nonzero pixels of a uint8 ``mask``, int32."""
+    rows, cols = mask.shape
+    s = np.empty((rows + 1, cols + 1), np.int32)
+    s[0, :] = 0
+    for i in prange(rows):
+        acc = 0
+        s[i + 1, 0] = 0
+        for j in range(cols):
+            acc += mask[i, j] != 0
+            s[i + 1, j + 1] = acc
+    _sum_down(s)
+    return s
+
+
+@njit(parallel=True, cache=True)
+def _sum_down(s):
+    """Running sums down each column of ``s`` in place (blocks of 64 columns per task)."""
+    rows, cols = s.shape
     block = 64
     for b in prange((cols + block - 1) // block):
-        j0 = 1 + b * block
-        j1 = min(cols + 1, j0 + block)
-        for i in range(2, rows + 1):
+        j0 = b * block
+        j1 = min(cols, j0 + block)
+        for i in range(1, rows):
             for j in range(j0, j1):
                 s[i, j] += s[i - 1, j]
-    return s
 
 
 @njit(cache=True)
