@@ -202,6 +202,7 @@ class ImageMaps:
         self._order = order
         self._reach = None
         self._tables = None
+        self._direct = 0  # pixels summed directly so far (:meth:`box_sums`)
         self.clipped = ext if clipped else np.zeros((1, 1), np.uint8)
         self.contrast = std
 
@@ -228,16 +229,25 @@ class ImageMaps:
 
     def box_sums(self, r0, r1, c0, c1) -> tuple[np.ndarray, np.ndarray]:
         """Sum of :attr:`residual` away from clipped pixels' reach over each box ``[r0, r1) x [c0, c1)``,
-        and whether the box touches that reach: from the summed-area :attr:`tables` once the boxes of one
-        call cover the image (made on first such use), else summed directly (a call with few points
-        does not pay two passes over the image)."""
-        if self._tables is None and int(np.sum((r1 - r0) * (c1 - c0))) < self.residual.size:
+        and whether the box touches that reach: summed directly (in parallel over the boxes) until this
+        image's calls have summed `DIRECT_BOX_PIXELS` times its pixels so, then from the summed-area
+        :attr:`tables` (made then, once). Making the tables costs about five direct sums of the image's
+        area (two passes writing float64 and int32 tables, 60 ms against 11 ms on a 2895 x 2895 px window);
+        a deformed image sees one or two calls, a reference one call per frame it is correlated with, so
+        this never pays more than about twice the cheaper of the two."""
+        area = int(np.sum((np.asarray(r1) - r0) * (np.asarray(c1) - c0)))
+        if self._tables is None and self._direct + area <= DIRECT_BOX_PIXELS * self.residual.size:
+            self._direct += area
             total, near = tk.box_sums(self.residual, self.clipped_reach, *(np.ascontiguousarray(x, dtype=np.int64)
                                                                            for x in (r0, r1, c0, c1)))
             return total, near.astype(bool)
         res_table, clip_table = self.tables
         near = _box(clip_table, r0, r1, c0, c1) > 0 if clip_table is not None else np.zeros(len(r0), bool)
         return _box(res_table, r0, r1, c0, c1), near
+
+
+#: :meth:`ImageMaps.box_sums` sums boxes directly up to this many times the image's pixels, then makes tables
+DIRECT_BOX_PIXELS = 5
 
 
 def _box(table: np.ndarray, r0, r1, c0, c1) -> np.ndarray:

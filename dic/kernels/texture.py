@@ -573,7 +573,7 @@ def _sum_down(s):
                 s[i, j] += s[i - 1, j]
 
 
-@njit(cache=True)
+@njit(parallel=True, cache=True)
 def box_sums(a, reach, r0, r1, c0, c1):
     """Sum of ``a`` over each box ``[r0, r1) x [c0, c1)`` away from the pixels where ``reach`` is nonzero,
     and whether the box holds such a pixel (``reach`` of shape (1, 1): none is): what
@@ -582,7 +582,7 @@ def box_sums(a, reach, r0, r1, c0, c1):
     total = np.zeros(n)
     near = np.zeros(n, np.uint8)
     has_reach = reach.shape[0] == a.shape[0] and reach.shape[1] == a.shape[1]
-    for k in range(n):
+    for k in prange(n):
         acc = 0.0
         hit = 0
         for i in range(r0[k], r1[k]):
