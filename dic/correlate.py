@@ -285,8 +285,6 @@ class _Problem:
         self._mask = mask
         self._device = None  # gpu.device_images, uploaded on the first GPU refinement
         valid = ref.finite if mask is None else (ref.finite & mask)
-        self.ref = ref.data
-        self.deformed = deformed.data
         self.ref_valid_bool = valid
         f, gx, gy = ref.gradients
         self.images = Images(f, gx, gy, valid.astype(np.uint8), deformed.coef, deformed.bad)
@@ -294,6 +292,16 @@ class _Problem:
         # what the uniqueness checks need (dic.uniqueness): noise gain; noise levels and maps on first use
         self.grad_gain = uq.gradient_noise_gain(s.order)
         self._maps = None
+
+    @property
+    def ref(self) -> np.ndarray:
+        """The reference image's values (:attr:`dic.image.Prepared.values`: the integers of an 8-bit scan)."""
+        return self._prepared[0].values
+
+    @property
+    def deformed(self) -> np.ndarray:
+        """The deformed image's values (:attr:`dic.image.Prepared.values`)."""
+        return self._prepared[1].values
 
     @property
     def maps(self) -> tuple[uq.ImageMaps, uq.ImageMaps]:
@@ -423,7 +431,7 @@ class _Problem:
 
     def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._matches is None:
-            self._matches = match_features(self.ref, self.deformed, mask=self.ref_valid_bool)
+            self._matches = match_features(self._prepared[0].data, self._prepared[1].data, mask=self.ref_valid_bool)
         src, dst = self._matches
         init, ok = affine_starts(centers.astype(np.float64), src, dst, radius=max(4.0 * self.s.subset, 100.0))
         return _init_params(init, len(centers), self.s.n_params), ok
@@ -919,7 +927,7 @@ def _clearance(prob: _Problem, s: Settings, centers, p_px, half, d) -> np.ndarra
     half-width ``half`` (one, or per point) centred at ``centers + d``, under the warps ``p_px`` (about
     ``centers``), the interpolation's reach kept clear: negative where that image leaves the deformed one."""
     vi = 3 if s.n_params == 6 else 6
-    rows, cols = prob.deformed.shape
+    rows, cols = prob._prepared[1].shape
     reach = s.order // 2 + 1  # interpolation support beyond a sample
     ux, uy, vx, vy = p_px[:, 1], p_px[:, 2], p_px[:, vi + 1], p_px[:, vi + 2]
     hx = half * (np.abs(1.0 + ux) + np.abs(uy)) + reach
@@ -994,7 +1002,7 @@ def _shift_inward(prob: _Problem, s: Settings, centers, p_px):
     reference image (of the directions at that shift, the one leaving most room), and whether there is
     one."""
     n = len(centers)
-    rrows, rcols = prob.ref.shape
+    rrows, rcols = prob._prepared[0].shape
     h = s.half
     best = np.full(n, -np.inf)
     offset = np.zeros((n, 2), dtype=np.int64)

@@ -133,8 +133,9 @@ def integer_search(
 
     Parameters
     ----------
-    reference, deformed : ndarray of shape (rows, cols) and (drows, dcols), float64
-        Sharing pixel coordinates (the deformed image may be larger or smaller).
+    reference, deformed : ndarray of shape (rows, cols) and (drows, dcols), any real dtype
+        Sharing pixel coordinates (the deformed image may be larger or smaller); only the subsets and windows
+        searched are gathered (and converted to float64).
     centers : ndarray of shape (N, 2), int
         Subset centres ``(x, y)``.
     starts : ndarray of shape (N, 2), float
@@ -196,7 +197,7 @@ def integer_search(
         d0 = np.rint(starts[b0:b1]).astype(np.int64)
         y0 = np.clip(c[:, 1] + d0[:, 1] - half - radius, 0, drows - nwin_r)
         x0 = np.clip(c[:, 0] + d0[:, 0] - half - radius, 0, dcols - nwin_c)
-        win = deformed[y0[:, None, None] + wy, x0[:, None, None] + wx]
+        win = deformed[y0[:, None, None] + wy, x0[:, None, None] + wx].astype(np.float64)  # any real dtype
         W = np.zeros((batch, size, size))
         W[:nb, :nwin_r, :nwin_c] = win
         A = np.zeros((batch, size, size))

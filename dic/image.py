@@ -47,12 +47,20 @@ class Prepared:
 
     def __init__(self, image: np.ndarray, order: int):
         image = np.asarray(image)
+        self._source = None
         if np.issubdtype(image.dtype, np.integer):  # every pixel finite; the scale from the integers' range
             top = max(abs(int(image.max())), abs(int(image.min()))) if image.size else 0
             shift = 8 - int(np.frexp(float(top))[1]) if top else 0
-            f = image.astype(np.float64)
-            if shift:
-                f *= 2.0 ** shift  # exact: a power of two (np.ldexp is ~50x slower)
+            if shift == 0 and image.dtype in _SOURCE_DTYPES:
+                # the integers are the data's values already (an 8-bit scan): kept as they are, and the float64
+                # copy made only if something asks for it (a deformed window seldom does: the spline and the
+                # noise maps read the integers; 67 MB less to allocate and fill per 2400-dpi grain and frame)
+                self._source = np.ascontiguousarray(image)
+                f = None
+            else:
+                f = image.astype(np.float64)
+                if shift:
+                    f *= 2.0 ** shift  # exact: a power of two (np.ldexp is ~50x slower)
             finite = np.ones(image.shape, bool)
             self.all_finite = True
         else:
@@ -60,13 +68,26 @@ class Prepared:
             finite = np.isfinite(f)
             self.all_finite = bool(finite.all())
             f = _normalised(f if self.all_finite else np.where(finite, f, 0.0))
-        self.data = f
+        self._data = f
         self.finite = finite
         self.order = int(order)
-        self.shape = f.shape
-        self.coef = bspline.coefficients(self.data, self.order)
+        self.shape = image.shape
+        self.coef = bspline.coefficients(self.values, self.order)
         self._gradients = None
         self._bad = None
+
+    @property
+    def data(self) -> np.ndarray:
+        """The image as float64, scaled by a power of two into [128, 256), missing pixels 0."""
+        if self._data is None:
+            self._data = self._source.astype(np.float64)
+        return self._data
+
+    @property
+    def values(self) -> np.ndarray:
+        """:attr:`data`'s values in the cheapest array that holds them: the integer image itself where it
+        needs no scaling (uint8 or uint16), else :attr:`data`. Read-only use."""
+        return self._source if self._source is not None else self.data
 
     @property
     def gradients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -85,6 +106,10 @@ class Prepared:
                 reach = self.order // 2 + 1
                 self._bad = ndimage.binary_dilation(~self.finite, iterations=reach).astype(np.uint8)
         return self._bad
+
+
+#: integer images kept as they are when they need no scaling (the kernels that read them are compiled for these)
+_SOURCE_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16))
 
 
 def _normalised(f: np.ndarray) -> np.ndarray:

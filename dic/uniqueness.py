@@ -137,15 +137,23 @@ def _noise(squared: np.ndarray, finite: np.ndarray, all_finite: bool, exclude: n
     return float(np.median(np.sqrt(middle.view(np.float32))) / _MAD)
 
 
+def _readable(data: np.ndarray) -> np.ndarray:
+    """``data`` as the map kernels read it: uint8, uint16 and float64 as they are (C-contiguous), others as
+    float64."""
+    data = np.asarray(data)
+    keep = data.dtype in (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float64))
+    return np.ascontiguousarray(data if keep else data.astype(np.float64))
+
+
 def _squared_highpass(data: np.ndarray, zero: np.ndarray | None) -> np.ndarray:
     """The unit-gain high-pass squared, float32, 0 where ``zero`` is nonzero."""
-    return tk.highpass(np.ascontiguousarray(data, dtype=np.float64), HP / np.sqrt(HP_GAIN), square=True, zero=zero)
+    return tk.highpass(_readable(data), HP / np.sqrt(HP_GAIN), square=True, zero=zero)
 
 
 def _stats(data: np.ndarray, finite: np.ndarray) -> tuple:
     """:func:`dic.kernels.texture.value_stats` of an image and its finite-pixel map."""
     all_finite = bool(finite.all())
-    return (all_finite, *tk.value_stats(np.ascontiguousarray(data, dtype=np.float64),
+    return (all_finite, *tk.value_stats(_readable(data),
                                         np.ascontiguousarray(finite, dtype=np.uint8), all_finite))
 
 
@@ -261,7 +269,7 @@ def maps(image) -> ImageMaps:
     """:class:`ImageMaps` of a :class:`dic.image.Prepared` image, made on first use and kept as long as it."""
     m = _MAPS.get(image)
     if m is None:
-        m = _MAPS[image] = ImageMaps(image.data, image.finite, image.order)
+        m = _MAPS[image] = ImageMaps(image.values, image.finite, image.order)
     return m
 
 
