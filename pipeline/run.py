@@ -388,9 +388,10 @@ def _correlate_all(store: Store, tasks: list[ParticleTask], progress, executor) 
             try:
                 for fut in as_completed(futures):
                     done(fut.result())
-            finally:
+            finally:  # what is left when a task failed or the run was stopped (a finished one logs a cancel)
                 for fut in futures:
-                    fut.cancel()
+                    if not fut.done():
+                        fut.cancel()
     finally:
         bar.close()
 

@@ -78,6 +78,7 @@ from dic.frames import FrameReader, ThreadReaders, open_frame
 from dic.register import WindowReference, register_prepared
 from dic.rotation import polar_angle, polar_rotation, rotation_matrix
 from tracking.motion import ParticleMotion
+from tracking._morphology import deeper_than
 from tracking.segment import ParticleTable, coarse_factor_for
 
 __all__ = ["TrackStatus", "TrackSettings", "Tracks", "track"]
@@ -386,7 +387,11 @@ def _prepare(particle, reader: FrameReader, coarse: np.ndarray | None, f: int, s
     b0, b1 = max(x0, wx0), min(x1, wx1)
     m[a0 - wy0 : a1 - wy0, b0 - wx0 : b1 - wx0] = mask[a0 - y0 : a1 - y0, b0 - x0 : b1 - x0]
     e = max(2, int(round(s.erode * particle.radius)))
-    m = cv2.erode(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * e + 1, 2 * e + 1)))
+    # the erosion by a disk of e px as a distance threshold (O(pixels) whatever e: cv2.erode with the 171 px
+    # ellipse of a 2400-dpi grain took 0.15 s a particle, 11 s of a 73-grain run's first tracked frame); the
+    # window's own edge does not erode (cv2.erode's default border): the mask is padded with particle there
+    padded = np.pad(m, e + 1, constant_values=1)
+    m = deeper_than(padded.view(bool), e)[e + 1 : -(e + 1), e + 1 : -(e + 1)].view(np.uint8)
     if m.sum() < 16:
         m = np.zeros_like(m)
         m[a0 - wy0 : a1 - wy0, b0 - wx0 : b1 - wx0] = mask[a0 - y0 : a1 - y0, b0 - x0 : b1 - x0]
