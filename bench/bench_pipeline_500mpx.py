@@ -268,6 +268,14 @@ def _measure(args) -> dict:
                                                                                              "| frame (s) |"))
     print(f"steady frame time {mean['total']:.1f} s at grid step {args.grid_step} "
           f"(floor: <= 40 s at step 24 on 2 cores, 500 Mpx)")
+    if args.workers:  # the table sums the workers' task seconds: the wall time of the correlation phase instead
+        wall_corr = float(a.get("seconds_correlation_wall", float("nan")))
+        tasks = sum(r["io"] + r["dic"] for r in rows[:T])
+        share = wall_corr / tasks if tasks > 0 else float("nan")
+        steady_wall = mean["track"] + (mean["io"] + mean["dic"]) * share + mean["metrics"]
+        print(f"{args.workers} workers: the ROI and DIC columns are the sum of the workers' task seconds; the "
+              f"correlation phase took {wall_corr:.1f} s of wall time for {tasks:.1f} s of tasks (x{share:.2f}), "
+              f"so the steady frame's wall time is about {steady_wall:.1f} s")
     print(f"90-frame experiment: {proj / 3600:.2f} h at grid step {args.grid_step} (measured), "
           f"{proj_other / 3600:.2f} h at grid step {other} (DIC scaled by the points, x{scale:.2f})")
     rest = dic_total - kernel - sp.get("integer_search", 0.0) - sp.get("coefficients", 0.0) - sp.get(
@@ -289,7 +297,9 @@ def _measure(args) -> dict:
     peak = res["rss"]
     if args.workers:
         peak = peak + args.workers * res["rss_workers"]
-        print(f"peak RSS: pipeline process {res['rss']:.2f} GB, largest worker {res['rss_workers']:.2f} GB")
+        print(f"peak RSS: pipeline process {res['rss']:.2f} GB, largest worker {res['rss_workers']:.2f} GB (their sum "
+              "is an upper bound: the pipeline process peaks while it segments and tracks, before the workers "
+              "correlate)")
     print(f"peak RSS of the pipeline{' and its workers' if args.workers else ' process'} {peak:.2f} GB -> "
           f"{'PASS' if peak < 4.0 else 'FAIL'} (< 4 GB)")
     return {"px_per_mm": args.px_per_mm, "mpx": n_mpx, "n_points": n_points, "mean": mean, "peak": peak}
