@@ -58,16 +58,18 @@ class Prepared:
                 self._source = np.ascontiguousarray(image)
                 f = None
             else:
-                f = image.astype(np.float64)
-                if shift:
-                    f *= 2.0 ** shift  # exact: a power of two (np.ldexp is ~50x slower)
+                f = scaled(image.astype(np.float64), shift, inplace=True)
             finite = np.ones(image.shape, bool)
             self.all_finite = True
         else:
             f = np.asarray(image, dtype=np.float64)
             finite = np.isfinite(f)
             self.all_finite = bool(finite.all())
-            f = _normalised(f if self.all_finite else np.where(finite, f, 0.0))
+            f = f if self.all_finite else np.where(finite, f, 0.0)
+            shift = _normalising_shift(f)
+            f = scaled(f, shift)
+        #: the power of two the image was multiplied by: ``data = image * 2**shift`` (missing pixels 0)
+        self.shift = shift
         self._data = f
         self.finite = finite
         self.order = int(order)
@@ -112,19 +114,20 @@ class Prepared:
 _SOURCE_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16))
 
 
-def _normalised(f: np.ndarray) -> np.ndarray:
-    """``f`` times the power of two that brings its largest absolute value into [128, 256) (unchanged when
-    it is already there or when ``f`` is all zero)."""
-    shift = _normalising_shift(f)
+def scaled(f: np.ndarray, shift: int, *, inplace: bool = False) -> np.ndarray:
+    """``f * 2**shift`` (exact: a power of two; ``inplace``: into ``f``, a float64 array of the caller's own);
+    ``f`` itself for ``shift == 0``. np.ldexp is ~50x slower than a product, which is kept to the scales that
+    ``2.0 ** shift`` itself represents (a subnormal image needs 2^1074)."""
     if shift == 0:
         return f
-    # a power of two is exact either way; np.ldexp is ~50x slower than a product, which is kept to the
-    # scales that 2.0 ** shift itself represents (a subnormal image needs 2^1074)
-    return f * 2.0 ** shift if abs(shift) < 1000 else np.ldexp(f, shift)
+    if abs(shift) >= 1000:
+        return np.ldexp(f, shift, out=f if inplace else None)
+    return np.multiply(f, 2.0 ** shift, out=f if inplace else None)
 
 
 def _normalising_shift(f: np.ndarray) -> int:
-    """The exponent of :func:`_normalised`'s power of two (0 when ``f`` is all zero)."""
+    """The exponent of the power of two that brings ``f``'s largest absolute value into [128, 256) (0 when
+    ``f`` is all zero)."""
     top = float(np.max(np.abs(f))) if f.size else 0.0
     if top == 0.0:
         return 0

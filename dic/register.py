@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dic.correlate import _scale
-from dic.image import Prepared, _normalising_shift, check_image
+from dic.image import Prepared, check_image, scaled
 from dic.kernels.icgn import IcgnOptions, Images, icgn
 from dic.status import Status
 
@@ -131,7 +131,7 @@ class WindowReference:
             fx, fy = (np.ascontiguousarray(a, dtype=np.float32) for a in (fx, fy))
             if prepared.all_finite:  # the node values of an interpolating spline are the (scaled) pixels
                 self._image, f = reference, None
-                self._shift = _normalising_shift(np.asarray(reference, dtype=np.float64))  # the scale, found once
+                self._shift = prepared.shift  # data = reference * 2**shift
             else:
                 f = np.ascontiguousarray(f, dtype=np.float32)
         self._nodes = (f, fx, fy)
@@ -150,7 +150,7 @@ class WindowReference:
         f, fx, fy = self._nodes
         if f is None:
             f = np.asarray(self._image, dtype=np.float64)
-            f = f if self._shift == 0 else np.ldexp(f, self._shift)  # _normalised's power of two (exact)
+            f = scaled(f, self._shift)
         return tuple(a if a.dtype == np.float64 else a.astype(np.float64) for a in (f, fx, fy))
 
     def subset(self, warp0: np.ndarray, shape, edge: float, max_pixels: int | None):
