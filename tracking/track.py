@@ -341,7 +341,7 @@ class _Template:
     coarse_mask: np.ndarray | None = None
     coarse_origin: tuple[int, int] | None = None  # coarse pixel (col, row) of [0, 0]
     registration: WindowReference | None = None  # the final IC-GN's reference side, made on first use
-    core_registration: WindowReference | None = None  # the same on the core mask (`core_reference`)
+    core_registrations: dict = field(default_factory=dict)  # erosion -> the same on the core (`core_reference`)
     features: dict = field(default_factory=dict)  # reduction factor -> (points, descriptors) for _recover
 
     def reference(self) -> WindowReference:
@@ -356,7 +356,7 @@ class _Template:
         """The final IC-GN's reference on the particle's core: its mask within ``1 - erode`` of its radius of
         its centroid (None when too few pixels remain). A soft grain pressed by its neighbours deforms most near its
         contacts, at the rim; its core still moves nearly affinely when the whole grain no longer does."""
-        if self.core_registration is None:
+        if erode not in self.core_registrations:  # made once per erosion (None: too few pixels, also kept)
             # the mask within (1 - erode) of the radius of the centroid; the radius is the window's half side
             # where that is smaller (a grain wider than max_window: its template is its middle)
             centre = self.center - np.array(self.origin, dtype=np.float64)
@@ -364,10 +364,9 @@ class _Template:
             reach = min(self.radius, centre[0], wid - 1 - centre[0], centre[1], hgt - 1 - centre[1])
             yy, xx = np.ogrid[:hgt, :wid]
             core = (self.mask > 0) & ((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2 <= ((1 - erode) * reach) ** 2)
-            if int(np.count_nonzero(core)) < 64:
-                return None
-            self.core_registration = WindowReference(self.image, core, centre, compact=True)
-        return self.core_registration
+            self.core_registrations[erode] = (WindowReference(self.image, core, centre, compact=True)
+                                              if int(np.count_nonzero(core)) >= 64 else None)
+        return self.core_registrations[erode]
 
 
 def _prepare(particle, reader: FrameReader, coarse: np.ndarray | None, f: int, s: TrackSettings) -> _Template:
