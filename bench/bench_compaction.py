@@ -32,11 +32,16 @@ def _yes(ok: bool) -> str:
 THRESHOLDS_PA = (50.0, 100.0, 200.0, 500.0, 1000.0)
 
 
+def _power_law(s: dict, jam) -> dict:
+    """Z - Z_J = k (phi - phi_J)^alpha over the frames after the jamming point ``jam`` (as
+    metrics.kappa.fit_run takes them); ValueError where it cannot be fitted."""
+    past = slice(jam.index + 1, None)
+    return metrics.fit_power_law(s["phi"][past] - jam.phi_J, s["Z"][past] - jam.Z_J)
+
+
 def _alpha(s: dict, threshold: float) -> str:
     try:
-        jam = metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=threshold)
-        past = slice(jam.index + 1, None)  # the frames after the jamming point (metrics.kappa.fit_run)
-        f = metrics.fit_power_law(s["phi"][past] - jam.phi_J, s["Z"][past] - jam.Z_J)
+        f = _power_law(s, metrics.jamming_point(s["phi"], s["P"], s["Z"], threshold=threshold))
     except ValueError:
         return f"{threshold:g} Pa: -"
     return f"{threshold:g} Pa: {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}"
@@ -59,7 +64,7 @@ def _fits(s: dict, threshold: float) -> dict:
                                        f"then rising in {int(np.sum(dP > 0))} of {len(dP)} steps (the others: "
                                        "rearrangements)")
     try:
-        f = metrics.fit_power_law(dphi, s["Z"][past] - jam.Z_J)
+        f = _power_law(s, jam)
         out["coordination"] = (f"alpha = {f['alpha']:.2f} +- {f.stderr['alpha']:.2f}, k = {f['k']:.2f}; alpha in "
                                f"[0.4, 1.2]: {_yes(0.4 <= f['alpha'] <= 1.2)}")
     except ValueError as err:

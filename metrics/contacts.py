@@ -131,6 +131,12 @@ class Contacts:
         return deg
 
 
+def _kept(length: float, closest: float, min_length: float, gap: float) -> bool:
+    """The contact rule of :func:`find_contacts`: a length above ``min_length``, or, when no length is
+    asked for (``min_length`` 0), boundaries that come within ``gap`` px (``closest``) of each other."""
+    return length > min_length or (min_length == 0 and closest <= gap)
+
+
 def contact_length_along(polygon: np.ndarray, distance: np.ndarray, tolerance: float) -> float:
     """Length of a closed polygon's boundary where ``distance <= tolerance``.
 
@@ -250,7 +256,7 @@ def find_contacts(
                 contact_length_along(polys[i], d_ij, tolerance)
                 + contact_length_along(polys[j], d_ji, tolerance)
             )
-            if l_ij <= min_length and not (min_length == 0 and min(d_ij.min(), d_ji.min()) <= gap):
+            if not _kept(l_ij, min(d_ij.min(), d_ji.min()), min_length, gap):
                 continue
             touch_i, touch_j = _arc(polys[i], d_ij <= reach), polys[j][d_ji <= reach]
             pairs.append((i, j))
@@ -268,7 +274,7 @@ def find_contacts(
                 if d.min() > reach:
                     continue
                 length = contact_length_along(p, d, tolerance)
-                if length <= min_length and not (min_length == 0 and d.min() <= gap):
+                if not _kept(length, d.min(), min_length, gap):
                     continue
                 touch = _arc(p, d <= reach)
                 w_part.append(i)

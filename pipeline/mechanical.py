@@ -109,7 +109,7 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
 
     if steps is not None:
         steps = [int(k) for k in steps]
-        stride = steps[1] - steps[0] if len(steps) > 1 else 0
+        stride = frame_stride(steps)
         if len(steps) < 2 or steps[0] != 0 or stride < 1 or steps != list(range(0, stride * len(steps), stride)) \
                 or steps[-1] > int(scene.n_steps):
             raise ValueError(f"steps={steps}: must be two or more piston steps evenly spaced from 0 to at most "
@@ -133,6 +133,11 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
                                                                                           steps=steps))
 
 
+def frame_stride(steps: Sequence[int]) -> int:
+    """Piston steps between two frames of the framed ``steps`` (0 for fewer than two)."""
+    return int(steps[1]) - int(steps[0]) if len(steps) > 1 else 0
+
+
 def write_inputs(exp, layout, out_dir: Path, sections: dict | None = None, *, steps: Sequence[int] | None = None):
     """A run's inputs for the simulated ``exp`` rendered with ``layout``, under ``out_dir``: the frames of
     ``steps`` (default every step) in ``frames/``, the force log ``force.csv`` (every step, a frame time at
@@ -141,7 +146,7 @@ def write_inputs(exp, layout, out_dir: Path, sections: dict | None = None, *, st
     step per frame and the frame times, then ``sections``)."""
     from pipeline.demo import with_sections, write_kinds_table
 
-    stride = 1 if steps is None or len(steps) < 2 else int(steps[1]) - int(steps[0])
+    stride = 1 if steps is None or len(steps) < 2 else frame_stride(steps)
     out_dir = Path(out_dir)
     paths = exp.write_frames(out_dir / "frames", layout, steps=steps)
     force = out_dir / "force.csv"
