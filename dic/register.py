@@ -67,14 +67,32 @@ class Registration:
         return self.status == Status.CONVERGED
 
 
+#: :func:`_subsample` keeps whole rows when at least this many remain
+MIN_ROWS = 32
+
+
 def _subsample(mask: np.ndarray, max_pixels: int | None) -> np.ndarray:
-    """``mask`` thinned to every k-th True pixel in raster order, at most ``max_pixels`` of them."""
+    """``mask`` thinned to every k-th row that holds a True pixel (the rows whole), at most ``max_pixels``
+    pixels: the IC-GN kernel skips a row without a valid pixel (:func:`dic.kernels.icgn._row_any`), so the
+    cost of an iteration follows the pixels kept (a thinning within the rows still interpolated every pixel
+    of the subset's square: 20x the work on a 2400-dpi grain's 1024 px window). Where fewer than
+    :data:`MIN_ROWS` rows would remain, every k-th True pixel in raster order instead."""
     if not max_pixels or int(mask.sum()) <= max_pixels:
         return mask
+    counts = mask.sum(axis=1)
+    rows = np.flatnonzero(counts)
+    k = max(1, int(counts.sum()) // int(max_pixels))
+    while k < len(rows) and int(counts[rows[::k]].sum()) > max_pixels:
+        k += 1
+    out = np.zeros(mask.shape, bool)
+    keep = rows[::k]
+    if int(counts[keep].sum()) <= max_pixels and len(keep) >= MIN_ROWS:
+        out[keep] = mask[keep]
+        return out
+    # too few rows would be left to pin the warp across them: every k-th pixel in raster order
     flat = np.flatnonzero(mask)
-    out = np.zeros(mask.size, bool)
-    out[flat[:: int(np.ceil(len(flat) / max_pixels))]] = True
-    return out.reshape(mask.shape)
+    out.ravel()[flat[:: int(np.ceil(len(flat) / max_pixels))]] = True
+    return out
 
 
 def _inside(warp: np.ndarray, xx: np.ndarray, yy: np.ndarray, shape, edge: float) -> np.ndarray:

@@ -377,6 +377,8 @@ def subset_mean(images, cx, cy, half):
     sf = 0.0
     for dy in range(dy0, dy1 + 1):
         yy = cy + dy
+        if not _row_any(images.ref_valid, yy, cx + dx0, cx + dx1):
+            continue
         for dx in range(dx0, dx1 + 1):
             xx = uint64(cx + dx)  # >= 0: unsigned, no negative-index correction (the loop vectorises)
             valid = images.ref_valid[yy, xx] != 0
@@ -470,6 +472,8 @@ def _affine_reference_sums(images, cx, cy, half, fm, vec, H):
     sfc = 0.0
     for dy in range(dy0, dy1 + 1):
         yy = cy + dy
+        if not _row_any(images.ref_valid, yy, cx + dx0, cx + dx1):
+            continue  # adds nothing (invalid pixels enter as zeros)
         eta = dy * inv_h
         # along the row: sums of gx gx, gx gy, gy gy times 1, xi, xi^2; of gx, gy and gx fc, gy fc times 1, xi
         a0 = a1 = a2 = b0 = b1 = b2 = c0 = c1 = c2 = 0.0
@@ -613,6 +617,17 @@ def _add_row_jg(Jg, nparam, eta, half, ga0, ga1, ga2, gb0, gb1, gb2):
 
 
 @scalar
+def _row_any(valid, yy, x0, x1):
+    """Whether row ``yy`` of the reference's valid map has a nonzero pixel in columns ``x0 .. x1``: a dense
+    subset's row answers at its first pixel; the tracker's whole-particle subsets, thinned to every k-th row
+    (:func:`dic.register._subsample`), skip the other rows' interpolation (95 % of their pixels)."""
+    for x in range(x0, x1 + 1):
+        if valid[yy, x] != 0:
+            return True
+    return False
+
+
+@scalar
 def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     """One pass over the deformed subset at the warp ``vec[V_P]``: ``sum J (g - fm)`` into ``vec``.
 
@@ -638,6 +653,8 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
     sfg = 0.0
     for dy in range(dy0, dy1 + 1):
         yy = cy + dy
+        if not _row_any(images.ref_valid, yy, cx + dx0, cx + dx1):
+            continue  # a row without a valid pixel adds nothing and flags nothing: its spline reads skipped
         eta = dy * inv_h
         warp_row(p, nparam, dy, half, row)
         x0, x1, x2 = cx + row[0], row[1], row[2]
