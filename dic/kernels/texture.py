@@ -523,41 +523,37 @@ def square_filter(mask, radius, grow):
     return out
 
 
-@njit(parallel=True, cache=True)
 def summed_area(a, reach):
     """Zero-padded summed-area table of ``a`` (any real dtype) away from the pixels where ``reach`` (uint8, of
     ``a``'s shape, or (1, 1): none) is nonzero: ``S[i, j] = sum(a[:i, :j])`` over those pixels, float64
     (running sums along each row, then down each column, in blocks of columns so that the second pass reads
     along rows); read in place, whatever ``a``'s dtype (no float64 copy of the image)."""
+    s = np.empty((a.shape[0] + 1, a.shape[1] + 1))
+    _summed_into(a, reach, s)
+    return s
+
+
+def count_table(mask):
+    """Zero-padded summed-area table of a 0/1 uint8 ``mask``: the count of its ones, int32."""
+    s = np.empty((mask.shape[0] + 1, mask.shape[1] + 1), np.int32)
+    _summed_into(mask, np.zeros((1, 1), np.uint8), s)
+    return s
+
+
+@njit(parallel=True, cache=True)
+def _summed_into(a, reach, s):
+    """:func:`summed_area` into ``s`` (float64, or int32 for counts), of shape ``a.shape + 1``."""
     rows, cols = a.shape
     has_reach = reach.shape[0] == rows and reach.shape[1] == cols
-    s = np.empty((rows + 1, cols + 1))
-    s[0, :] = 0.0
+    s[0, :] = 0
     for i in prange(rows):
-        acc = 0.0
-        s[i + 1, 0] = 0.0
+        acc = s[0, 0]  # 0 in the table's type
+        s[i + 1, 0] = 0
         for j in range(cols):
             if not has_reach or reach[i, j] == 0:
                 acc += a[i, j]
             s[i + 1, j + 1] = acc
     _sum_down(s)
-    return s
-
-
-@njit(parallel=True, cache=True)
-def count_table(mask):
-    """Zero-padded summed-area table of the nonzero pixels of a uint8 ``mask``, int32."""
-    rows, cols = mask.shape
-    s = np.empty((rows + 1, cols + 1), np.int32)
-    s[0, :] = 0
-    for i in prange(rows):
-        acc = 0
-        s[i + 1, 0] = 0
-        for j in range(cols):
-            acc += mask[i, j] != 0
-            s[i + 1, j + 1] = acc
-    _sum_down(s)
-    return s
 
 
 @njit(parallel=True, cache=True)
