@@ -523,16 +523,20 @@ def square_filter(mask, radius, grow):
     return out
 
 
+@njit(cache=True)
 def summed_area(a, reach):
     """Zero-padded summed-area table of ``a`` (any real dtype) away from the pixels where ``reach`` (uint8, of
     ``a``'s shape, or (1, 1): none) is nonzero: ``S[i, j] = sum(a[:i, :j])`` over those pixels, float64
     (running sums along each row, then down each column, in blocks of columns so that the second pass reads
-    along rows); read in place, whatever ``a``'s dtype (no float64 copy of the image)."""
+    along rows); read in place, whatever ``a``'s dtype (no float64 copy of the image). The table is allocated
+    here, by numba (numpy's own large allocations may stall on huge-page compaction: see
+    :func:`pipeline.tasks.small_pages`)."""
     s = np.empty((a.shape[0] + 1, a.shape[1] + 1))
     _summed_into(a, reach, s)
     return s
 
 
+@njit(cache=True)
 def count_table(mask):
     """Zero-padded summed-area table of a 0/1 uint8 ``mask``: the count of its ones, int32."""
     s = np.empty((mask.shape[0] + 1, mask.shape[1] + 1), np.int32)
