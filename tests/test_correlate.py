@@ -310,3 +310,32 @@ def test_settings_are_frozen_and_keyword_only():
     assert dic.Settings.from_dict(s.to_dict()) == s
     with pytest.raises(ValueError, match="unknown"):
         dic.Settings.from_dict({"subsets": 31})
+
+
+def test_integer_images_prepare_like_their_float_copies(translation_pair):
+    """An unscaled 8- or 16-bit image is kept as it is (the float64 data made only on demand) and a scaled one is
+    multiplied by its power of two: either way the data, spline coefficients, noise maps and correlation equal
+    those of the same values given as float64 (whose scale is found by scanning them)."""
+    from dic import uniqueness as uq
+    from dic.image import Prepared
+
+    ref, de, _ = translation_pair
+    ref, de = np.asarray(ref, np.float64), np.asarray(de, np.float64)
+    pts = _points(step=40)
+    for dtype, top in ((np.uint8, 255), (np.uint16, 200), (np.uint16, 4000), (np.int16, 3000)):
+        r = np.round(ref / ref.max() * top).astype(dtype)
+        d = np.round(de / ref.max() * top).astype(dtype)
+        as_int, as_float = Prepared(r, 3), Prepared(r.astype(np.float64), 3)
+        kept = dtype in (np.uint8, np.uint16) and top >= 128 and top < 256
+        assert (as_int._data is None) == kept  # no float64 copy until asked for
+        assert as_int.shift == as_float.shift
+        np.testing.assert_array_equal(as_int.coef, as_float.coef)
+        np.testing.assert_array_equal(as_int.data, as_float.data)
+        mi, mf = uq.maps(as_int), uq.maps(as_float)
+        assert mi.noise == mf.noise and mi.contrast == mf.contrast
+        np.testing.assert_array_equal(mi.residual, mf.residual)
+        a = dic.correlate(r, d, pts)
+        b = dic.correlate(r.astype(np.float64), d.astype(np.float64), pts)
+        np.testing.assert_array_equal(a.status, b.status)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-12)
+        np.testing.assert_allclose(a.v, b.v, atol=1e-12)
