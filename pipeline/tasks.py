@@ -73,7 +73,7 @@ def small_pages():
     float64); numpy asks the kernel for huge pages for each, and where memory is fragmented the kernel
     compacts it on the spot: stalls of 0.2-0.6 s on one allocation in ten on the 2-core test machine
     (~30 % of the time of preparing a 2895 x 2895 px window, none with ordinary pages). A process-wide numpy
-    switch, so it is thrown by the run (and by each task, for dask workers), not by the library."""
+    switch, so the run turns it (and each task, for dask workers), not the library."""
     core = getattr(np, "_core", None) or np.core
     switch = getattr(core.multiarray, "_set_madvise_hugepage", None)
     if switch is None:
