@@ -275,6 +275,12 @@ def _digest(*parts) -> bytes:
     return h.digest()
 
 
+def _valid_maps(ref: Prepared, mask) -> tuple[np.ndarray, np.ndarray]:
+    """The reference pixels that may enter a subset, as bool and as uint8."""
+    valid = ref.finite if mask is None else (ref.finite & mask)
+    return valid, valid.astype(np.uint8)
+
+
 class _Problem:
     """What the kernel needs for one image pair, prepared once."""
 
@@ -284,10 +290,11 @@ class _Problem:
         self._prepared = (ref, deformed)
         self._mask = mask
         self._device = None  # gpu.device_images, uploaded on the first GPU refinement
-        valid = ref.finite if mask is None else (ref.finite & mask)
-        self.ref_valid_bool = valid
+        # the reference's valid pixels (bool, and uint8 for the kernels): one reference and mask serve many
+        # frames, and the two full-window passes cost 11 ms on a 2400-dpi grain's window
+        self.ref_valid_bool, valid_u8 = self._memo("valid", lambda: _valid_maps(ref, mask))
         f, gx, gy = ref.gradients
-        self.images = Images(f, gx, gy, valid.astype(np.uint8), deformed.coef, deformed.bad)
+        self.images = Images(f, gx, gy, valid_u8, deformed.coef, deformed.bad)
         self._matches = None
         # what the uniqueness checks need (dic.uniqueness): noise gain; noise levels and maps on first use
         self.grad_gain = uq.gradient_noise_gain(s.order)
@@ -326,7 +333,8 @@ class _Problem:
         if hit is not None and hit[0] is self._mask:
             return hit[1]
         value = compute()
-        for a in [value, *getattr(value, "__dict__", {}).values()]:  # shared from now on: read-only
+        parts = value if isinstance(value, tuple) else (value, *getattr(value, "__dict__", {}).values())
+        for a in parts:  # shared from now on: read-only
             if isinstance(a, np.ndarray):
                 a.flags.writeable = False
         if len(memo) >= _MEMO_ENTRIES:
