@@ -127,6 +127,14 @@ def _measurable(mask: np.ndarray | None, shape, local: np.ndarray, s: Settings) 
     return out
 
 
+def _composed(ref: "_Reference", disp, grad, ok):
+    """The cumulative state ``(u, F)`` of the points after an increment ``(disp, grad)`` from ``ref``'s
+    state, NaN where not ``ok``."""
+    u = np.where(ok[:, None], ref.u + disp, np.nan)
+    F = np.where(ok[:, None, None], (grad + np.eye(2)) @ ref.F, np.nan)
+    return u, F
+
+
 def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.ndarray:
     """Frame-0 mask carried to a window (``shape``, ``origin``) of a later frame by the cumulative field.
 
@@ -147,7 +155,8 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     dist, j = cKDTree(xn).query(pix, distance_upper_bound=reach)
     near = np.isfinite(dist)
     j = j[near]
-    back = Xn[j] + np.einsum("nij,nj->ni", np.linalg.inv(Fn[j]), pix[near] - xn[j])
+    # each point's inverse once (not once per pixel it serves: the same bits, 30x faster on a large window)
+    back = Xn[j] + np.einsum("nij,nj->ni", np.linalg.inv(Fn)[j], pix[near] - xn[j])
     bi = np.rint(back - np.asarray(origin0, dtype=np.float64)).astype(int)
     rows0, cols0 = mask0.shape
     inside = (bi[:, 0] >= 0) & (bi[:, 0] < cols0) & (bi[:, 1] >= 0) & (bi[:, 1] < rows0)
@@ -276,9 +285,7 @@ class SequenceCorrelator:
                 inc = self._increment(cur, w.origin, pred, use_last=False)
         status, zncc, iters, disp, grad = inc
         ok = status == Status.CONVERGED
-        F_inc = grad + np.eye(2)
-        u = np.where(ok[:, None], self.ref.u + disp, np.nan)
-        F = np.where(ok[:, None, None], F_inc @ self.ref.F, np.nan)
+        u, F = _composed(self.ref, disp, grad, ok)
         result = FrameResult(
             k,
             self.points,
@@ -292,7 +299,7 @@ class SequenceCorrelator:
         )
         move = self.mode == "incremental"
         if self.mode == "auto" and ok.any():
-            worst_zncc, worst_strain = _update_measures(zncc[ok], F_inc[ok])
+            worst_zncc, worst_strain = _update_measures(zncc[ok], grad[ok] + np.eye(2))
             move = worst_zncc < self.update_zncc or worst_strain > self.update_strain
             if move:
                 log.info(
@@ -330,8 +337,7 @@ class SequenceCorrelator:
         n = len(self.points)
         status, zncc, iters, disp, grad = self._increment(cur, w.origin, pred)
         ok = status == Status.CONVERGED
-        u = np.where(ok[:, None], self.ref.u + disp, np.nan)
-        F = np.where(ok[:, None, None], (grad + np.eye(2)) @ self.ref.F, np.nan)
+        u, F = _composed(self.ref, disp, grad, ok)
         refidx = np.where(ok, self.ref.index, -1)
         with np.errstate(invalid="ignore"):
             good = ok & (zncc >= self.update_zncc)
@@ -351,8 +357,7 @@ class SequenceCorrelator:
             with np.errstate(invalid="ignore"):
                 better = want & ok2 & (~ok | (z2 > zncc))
             status[better], zncc[better], iters[better] = st2[better], z2[better], it2[better]
-            u[better] = ref.u[better] + d2[better]
-            F[better] = (g2[better] + np.eye(2)) @ ref.F[better]
+            u[better], F[better] = (a[better] for a in _composed(ref, d2, g2, better))
             refidx[better] = ref.index
             ok[better] = True
             with np.errstate(invalid="ignore"):

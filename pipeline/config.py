@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dic.sequence import MODES as SEQUENCE_MODES
 from dic.settings import Settings
 from dic.strain import MIN_POINTS
 from metrics.config import MetricsSettings
@@ -273,8 +274,8 @@ LIMITS: dict[str, Limit] = {
     "dic.threads": Limit(lo=1, hi=4096),
     "dic.feature_start": Limit(choices=("auto", "always", "never")),
     "dic.backend": Limit(choices=("cpu", "cuda", "auto")),
-    "sequence.soft_reference": Limit(choices=("auto", "incremental", "fixed", "mixed")),
-    "sequence.rigid_reference": Limit(choices=("auto", "incremental", "fixed", "mixed")),
+    "sequence.soft_reference": Limit(choices=SEQUENCE_MODES),
+    "sequence.rigid_reference": Limit(choices=SEQUENCE_MODES),
     "sequence.update_zncc": Limit(lo=-1, hi=1),
     "sequence.update_strain": Limit(lo=0, lo_open=True, hi=10),
     "grid.step": Limit(lo=1, hi=_PX),
