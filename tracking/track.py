@@ -882,15 +882,16 @@ def _from_prediction(tm: _Template, cur: FrameReader, H: np.ndarray, s: TrackSet
                    reference=reference)
 
 
-def _track_core(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackSettings):
+def _track_core(tm: _Template, cur: FrameReader, pred: ParticleMotion, s: TrackSettings, **checks):
     """A soft particle that the searches lose while it barely moves (its whole mask no longer deforms
     affinely: a grain squeezed between its neighbours): the final IC-GN from the prediction ``pred`` on its
-    core (:meth:`_Template.core_reference`), with the ordinary checks. ``(status, H, zncc)``."""
+    core (:meth:`_Template.core_reference`), with the ordinary checks (``checks``: :func:`_checked`'s
+    stricter limits, for a recovery). ``(status, H, zncc)``."""
     ref = tm.core_reference(s.core_erode)
     if ref is None:
         return TrackStatus.DIVERGED, None, float("nan")
     H, rho, st = _from_prediction(tm, cur, pred.homogeneous(), s, reference=ref)
-    out = _checked(tm, cur, pred, s, H, rho, st)
+    out = _checked(tm, cur, pred, s, H, rho, st, **checks)
     if out[0] == TrackStatus.OK:
         logger.debug("particle %d: tracked on its core (zncc %.3f)", tm.index, rho)
     return out
@@ -956,16 +957,15 @@ def _recover(tm: _Template, cur: FrameReader, last: ParticleMotion, s: TrackSett
     R_last = polar_rotation(last.matrix)
     M = polar_rotation(A[:, :2]) @ (R_last.T @ last.matrix)
     start = ParticleMotion(c, found - c, M)
-    H, rho, st = _register(tm, cur, start.homogeneous(), s)
+    # step 6's checks, with the recovery's correlation and a quarter radius from the features' estimate; a
+    # squeezed soft grain that also jumped and fails them is tried on its core from the features' map, as in step 6
+    checks = {"min_zncc": max(s.min_zncc, s.recover_zncc), "max_jump": 0.25}
+    st, H, rho = _checked(tm, cur, start, s, *_register(tm, cur, start.homogeneous(), s), **checks)
     if st != TrackStatus.OK and not tm.rigid and s.core_erode > 0:
-        # a squeezed soft grain that also jumped: its core, from the features' map (step 6)
-        st_c, H_c, rho_c = _track_core(tm, cur, start, s)
+        st_c, H_c, rho_c = _track_core(tm, cur, start, s, **checks)
         if st_c == TrackStatus.OK:
-            H, rho, st = H_c, rho_c, st_c
-    # step 6's checks, with the recovery's correlation and a quarter radius from the features' estimate
-    st, _, rho = _checked(tm, cur, start, s, H, rho, st, min_zncc=max(s.min_zncc, s.recover_zncc),
-                          max_jump=0.25)
-    got = ParticleMotion.from_homogeneous(H, c)
+            st, H, rho = st_c, H_c, rho_c
+    got = ParticleMotion.from_homogeneous(H, c) if st == TrackStatus.OK else None
     if st == TrackStatus.OK and np.hypot(*(got.centroid - c_last)) > reach + 0.5 * tm.radius:
         st = TrackStatus.JUMPED
     if st != TrackStatus.OK:
