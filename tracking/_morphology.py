@@ -16,7 +16,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["deeper_than", "h_maxima", "reconstruct_by_dilation"]
+__all__ = ["block_morphology", "deeper_than", "fill_holes", "h_maxima", "keep_largest", "reconstruct_by_dilation"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -200,3 +200,215 @@ def deeper_than(mask: np.ndarray, radius: int) -> np.ndarray:
     if int(radius) != radius or radius < 0:
         raise ValueError(f"radius={radius!r}: must be an integer >= 0")
     return _deeper_than(mask, int(radius))
+
+
+@numba.njit(cache=True, nogil=True, parallel=True)
+def _block_morphology(blocks, f, h, w, half, dilate):  # pragma: no cover - compiled
+    bh, bw = blocks.shape
+    r = (half.size - 1) // 2
+    hit = 1 if dilate else 0  # the block value that decides a pixel: a 1 for a dilation, a 0 for an erosion
+    # each block row's runs of deciding blocks, as pixel columns [p0, p1] within the window
+    starts = np.empty((bh, bw), dtype=np.int64)
+    ends = np.empty((bh, bw), dtype=np.int64)
+    count = np.zeros(bh, dtype=np.int64)
+    for b in range(bh):
+        c = 0
+        while c < bw and c * f < w:
+            if blocks[b, c] != hit:
+                c += 1
+                continue
+            c1 = c
+            while c1 + 1 < bw and (c1 + 1) * f < w and blocks[b, c1 + 1] == hit:
+                c1 += 1
+            starts[b, count[b]] = c * f
+            ends[b, count[b]] = min(c1 * f + f - 1, w - 1)
+            count[b] += 1
+            c = c1 + 1
+    out = np.empty((h, w), dtype=np.uint8)
+    nmax = (2 * r) // f + 2
+    for y in numba.prange(h):
+        row = out[y]
+        row[:] = 1 - hit
+        b_lo = max(y - r, 0) // f
+        reach = np.full(nmax, -1, dtype=np.int64)  # the widest kernel row that lands in each block row
+        for dy in range(-r, r + 1):
+            yy = y + dy
+            if yy < 0 or yy >= h or half[dy + r] < 0:
+                continue
+            k = yy // f - b_lo
+            if half[dy + r] > reach[k]:
+                reach[k] = half[dy + r]
+        for k in range(nmax):
+            wk = reach[k]
+            if wk < 0:
+                continue
+            b = b_lo + k
+            for q in range(count[b]):
+                a0 = max(starts[b, q] - wk, 0)
+                a1 = min(ends[b, q] + wk, w - 1)
+                for x in range(a0, a1 + 1):
+                    row[x] = hit
+    return out
+
+
+def block_morphology(blocks: np.ndarray, factor: int, shape: tuple[int, int], kernel: np.ndarray,
+                     dilate: bool) -> np.ndarray | None:
+    """``cv2.dilate(img, kernel)`` (``dilate``) or ``cv2.erode(img, kernel)`` of the uint8 0/1 image ``img``
+    whose pixels are ``blocks`` (bool) repeated ``factor`` times along each axis and cut to ``shape``, with
+    OpenCV's default border (the outside of the image takes no part), computed from the blocks.
+
+    A pixel's result depends on the blocks its kernel touches: in each block row, the widest kernel row that
+    lands in it spans a range of pixel columns. Each output row is therefore the row's default value with the
+    runs of deciding blocks (ones for a dilation, zeros for an erosion) of the few block rows it touches,
+    grown by those widths, painted over: a fill of the row and a few intervals, where OpenCV visits every
+    kernel row at every pixel. ``kernel`` must be symmetric with every row a centred run of ones (or none),
+    as ``cv2.MORPH_ELLIPSE`` and ``MORPH_RECT`` kernels are; None otherwise (use OpenCV).
+    """
+    k = np.asarray(kernel) != 0
+    kh, kw = k.shape
+    if kh % 2 == 0 or kw % 2 == 0 or not np.array_equal(k, k[::-1, ::-1]):
+        return None
+    half = np.full(kh, -1, dtype=np.int64)
+    for i, row in enumerate(k):
+        on = np.flatnonzero(row)
+        if on.size == 0:
+            continue
+        if on[-1] - on[0] + 1 != on.size or on[0] + on[-1] != kw - 1:
+            return None
+        half[i] = kw // 2 - on[0]
+    h, w = int(shape[0]), int(shape[1])
+    b = np.ascontiguousarray(blocks, dtype=bool).view(np.uint8)
+    if b.ndim != 2 or factor < 1 or b.shape[0] * factor < h or b.shape[1] * factor < w:
+        raise ValueError(f"blocks {b.shape} x {factor} do not cover an image of shape {shape}")
+    return _block_morphology(b, int(factor), h, w, half, bool(dilate))
+
+
+@numba.njit(cache=True, nogil=True)
+def _runs(m, value):  # pragma: no cover - compiled
+    """The runs of pixels equal to ``value`` along each row: (x0, x1 inclusive) and each row's first run."""
+    h, w = m.shape
+    want = np.uint8(1 if value else 0)
+    first = np.empty(h + 1, dtype=np.int64)
+    n = 0
+    for i in range(h):  # count: a run starts where the row turns to the value
+        first[i] = n
+        prev = np.uint8(1 - want)
+        for j in range(w):
+            v = m[i, j]
+            n += (v == want) & (prev != want)
+            prev = v
+    first[h] = n
+    x0 = np.empty(n, dtype=np.int64)
+    x1 = np.empty(n, dtype=np.int64)
+    for i in range(h):
+        k = first[i]
+        if first[i + 1] == k:
+            continue
+        prev = np.uint8(1 - want)
+        for j in range(w):
+            v = m[i, j]
+            if v != prev:
+                if v == want:
+                    x0[k] = j
+                else:
+                    x1[k] = j - 1
+                    k += 1
+                prev = v
+        if prev == want:
+            x1[k] = w - 1
+    return x0, x1, first
+
+
+@numba.njit(cache=True, nogil=True)
+def _root(parent, a):  # pragma: no cover - compiled
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, nogil=True)
+def _components(x0, x1, first, h):  # pragma: no cover - compiled
+    """4-connected components of runs (runs of consecutive rows that share a column): each run's root, the
+    smallest run index of its component."""
+    n = x0.size
+    parent = np.arange(n)
+    for i in range(1, h):
+        a, a_end = first[i - 1], first[i]
+        b, b_end = first[i], first[i + 1]
+        while a < a_end and b < b_end:
+            if x0[a] <= x1[b] and x0[b] <= x1[a]:
+                ra, rb = _root(parent, a), _root(parent, b)
+                if ra < rb:
+                    parent[rb] = ra
+                elif rb < ra:
+                    parent[ra] = rb
+            if x1[a] < x1[b]:
+                a += 1
+            else:
+                b += 1
+    for r in range(n):
+        parent[r] = _root(parent, r)
+    return parent
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_holes(m):  # pragma: no cover - compiled
+    h, w = m.shape
+    out = m.copy()
+    x0, x1, first = _runs(m, False)
+    one = np.uint8(1)
+    root = _components(x0, x1, first, h)
+    n = x0.size
+    open_ = np.zeros(n, dtype=np.bool_)
+    for i in range(h):
+        for r in range(first[i], first[i + 1]):
+            if i == 0 or i == h - 1 or x0[r] == 0 or x1[r] == w - 1:
+                open_[root[r]] = True
+    for i in range(h):
+        for r in range(first[i], first[i + 1]):
+            if not open_[root[r]]:
+                out[i, x0[r] : x1[r] + 1] = one
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _keep_largest(m):  # pragma: no cover - compiled
+    h, w = m.shape
+    x0, x1, first = _runs(m, True)
+    root = _components(x0, x1, first, h)
+    n = x0.size
+    size = np.zeros(n, dtype=np.int64)
+    for r in range(n):
+        size[root[r]] += x1[r] - x0[r] + 1
+    best = -1
+    for r in range(n):  # roots are their component's first run in raster order: the first of the largest
+        if root[r] == r and (best < 0 or size[r] > size[best]):
+            best = r
+    out = np.zeros((h, w), dtype=np.bool_)
+    for i in range(h):
+        for r in range(first[i], first[i + 1]):
+            if root[r] == best:
+                out[i, x0[r] : x1[r] + 1] = True
+    return out
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``scipy.ndimage.binary_fill_holes(mask)``: the 4-connected regions outside ``mask`` that do not reach the
+    array's edge join it. Through the rows' runs (a union-find over runs that share a column with a run of
+    the row above): one read of the pixels, where labelling every background pixel and gathering them
+    (OpenCV, 20-40 ms on a 2400-dpi grain's window) reads and writes each several times."""
+    m = np.ascontiguousarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"mask of shape {m.shape}: must be 2-D")
+    return _fill_holes(m.view(np.uint8)).view(bool) if m.size else m.copy()
+
+
+def keep_largest(mask: np.ndarray) -> np.ndarray:
+    """The largest 4-connected component of ``mask`` (the first in raster order among equals, as the label
+    order of ``cv2.connectedComponentsWithStats``), by the rows' runs as :func:`fill_holes`; all False when
+    ``mask`` is."""
+    m = np.ascontiguousarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"mask of shape {m.shape}: must be 2-D")
+    return _keep_largest(m.view(np.uint8)) if m.size else m.copy()

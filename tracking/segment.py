@@ -65,7 +65,7 @@ from skimage.measure._find_contours_cy import _get_contour_segments
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
-from tracking._morphology import deeper_than, h_maxima
+from tracking._morphology import block_morphology, deeper_than, fill_holes, h_maxima, keep_largest
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 
@@ -455,28 +455,15 @@ def smooth_contour(contour: np.ndarray, sigma_px: float) -> np.ndarray:
 
 
 def _fill_holes(mask: np.ndarray) -> np.ndarray:
-    """``scipy.ndimage.binary_fill_holes`` (4-connected background), by OpenCV's multi-threaded labelling:
-    the same pixels, several times faster on a full-resolution window."""
-    n, lab = cv2.connectedComponents((~mask).view(np.uint8), connectivity=4)
-    if n <= 1:
-        return mask.copy()
-    open_ = np.zeros(n, dtype=bool)
-    for edge in (lab[0], lab[-1], lab[:, 0], lab[:, -1]):
-        open_[edge] = True
-    open_[0] = True  # label 0: the mask itself
-    if open_.all():  # no hole: nothing to gather
-        return mask.copy()
-    return ~open_[lab] | mask
+    """``scipy.ndimage.binary_fill_holes`` (4-connected background), through the rows' runs
+    (:func:`tracking._morphology.fill_holes`): the same pixels, 4x faster than OpenCV's labelling on a
+    2400-dpi grain's window."""
+    return fill_holes(mask)
 
 
 def _fill_and_keep_largest(mask: np.ndarray) -> np.ndarray:
-    mask = _fill_holes(np.ascontiguousarray(mask, dtype=bool))
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4)
-    if n > 2:
-        sizes = stats[:, cv2.CC_STAT_AREA].copy()
-        sizes[0] = 0
-        mask = lab == int(np.argmax(sizes))
-    return mask
+    """Holes filled, then the largest 4-connected component (the first in raster order among equals)."""
+    return keep_largest(fill_holes(mask))
 
 
 def _disk(radius: int) -> np.ndarray:
@@ -791,56 +778,68 @@ def _split(fg: np.ndarray, min_radius: float | None, split_depth: float) -> tupl
     return labels, float(min_radius)
 
 
-#: side of the tiles (in blocks of the coarse level) in which :func:`_morph_blocks` works
-MORPH_TILE_BLOCKS = 6
-
-
 def _morph_blocks(op, img: np.ndarray, kernel: np.ndarray, blocks: np.ndarray, f: int) -> np.ndarray:
     """``op(img, kernel)`` (``cv2.erode`` or ``cv2.dilate``, their default borders) of a full-resolution window
     whose pixels are ``blocks`` (coarse level, bool) repeated ``f`` times along each axis and cut to
-    ``img.shape``: the same pixels, computed only in the tiles where they can differ from ``img``.
-
-    A pixel's result differs from its own value only within the kernel's reach of a pixel of the other value,
-    i.e. in blocks whose neighbourhood of ``ceil(reach / f)`` blocks is not uniform; the full-window call spent
-    most of its time in the interior of the particle (4 calls of 0.1 s on a 2400-dpi grain's window). Each
-    tile of ``MORPH_TILE_BLOCKS`` blocks is computed with a margin of the kernel's reach (cut at the window's
-    edges, where the operation's own border applies as in the full-window call)."""
-    reach = max(kernel.shape) // 2
-    nb = -(-reach // f)
-    side = 2 * nb + 1
-    b = blocks.view(np.uint8)
-    mixed = (cv2.dilate(b, np.ones((side, side), np.uint8)) != cv2.erode(b, np.ones((side, side), np.uint8)))
-    t = MORPH_TILE_BLOCKS
-    th, tw = -(-mixed.shape[0] // t), -(-mixed.shape[1] // t)
-    pad = np.zeros((th * t, tw * t), dtype=bool)
-    pad[: mixed.shape[0], : mixed.shape[1]] = mixed
-    active = pad.reshape(th, t, tw, t).any(axis=(1, 3))
-    out = img.copy()
-    h, w = img.shape
-    step = t * f
-    for i, j in zip(*np.nonzero(active), strict=True):
-        r0, c0 = i * step, j * step
-        r1, c1 = min(r0 + step, h), min(c0 + step, w)
-        if r0 >= h or c0 >= w:
-            continue
-        R0, C0 = max(r0 - reach, 0), max(c0 - reach, 0)
-        R1, C1 = min(r1 + reach, h), min(c1 + reach, w)
-        res = op(np.ascontiguousarray(img[R0:R1, C0:C1]), kernel)
-        out[r0:r1, c0:c1] = res[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
-    return out
+    ``img.shape``: the same pixels, from the blocks (:func:`tracking._morphology.block_morphology`, 3 ms on a
+    2400-dpi grain's window against 30 ms for OpenCV on the tiles where the result can differ from ``img``,
+    and 40 ms on the whole window). Kernels that are not symmetric runs of ones go to OpenCV."""
+    fast = block_morphology(blocks, f, img.shape, kernel, op is cv2.dilate)
+    return fast if fast is not None else op(img, kernel)
 
 
-def _split_contacts(fg, near, in_mine, in_other) -> np.ndarray:
+def _split_contacts(fg, near, in_mine, in_other, *, with_distance: bool = False):
     """``near`` without the pixels that the neighbours get: a watershed of the full-resolution distance
     transform, restricted to the band between the eroded interiors (markers: their one-pixel rims), splits
-    the shared pixels."""
+    the shared pixels. With ``with_distance``: ``(near, distance)``."""
     k3 = np.ones((3, 3), np.uint8)
     rim_m = in_mine.view(bool) & ~cv2.erode(in_mine, k3).view(bool)
     rim_o = in_other.view(bool) & ~cv2.erode(in_other, k3).view(bool)
     region = (fg & ~(in_mine | in_other).view(bool)) | rim_m | rim_o
     dist = cv2.distanceTransform(fg.view(np.uint8), cv2.DIST_L2, 5)
     near &= _flood(dist, region, ((1, rim_m), (2, rim_o))) == 1
-    return near
+    return (near, dist) if with_distance else near
+
+
+
+#: side of the tiles that hold the pixels a neighbour may claim, px (see :func:`_split_contacts_near`)
+CONTACT_TILE_PX = 256
+
+
+def _split_contacts_near(fg, near, in_mine, in_other, zone) -> np.ndarray:
+    """:func:`_split_contacts` worked out only around ``zone`` (the pixels of ``near`` within the neighbours'
+    reach, the only ones the split may give away): in the tiles of ``CONTACT_TILE_PX`` px that hold them, each
+    group of such tiles computed on its bounding box grown by one tile.
+
+    The whole-window split spent most of its time on the band around every particle in the window (its
+    distance transform over the whole window, the flood over the band; 0.15 s of a 2400-dpi grain's 0.65 s),
+    where only the contacts matter. Within a grown box the distances of ``zone``'s pixels are the
+    whole window's wherever they are below the tile's side (a source outside the box lies at least that far
+    away); where one is not (a contact neck wider than a tile), the whole window is split. The flood is cut at
+    the box's edge, a tile away from the pixels it decides: a path of the flood through the rest of the
+    window, longer than a tile, could have changed one of them, and the segmentation's tests and the 500 Mpx
+    bench show no such pixel (the module docstring gives the counts)."""
+    t = CONTACT_TILE_PX
+    h, w = zone.shape
+    th, tw = -(-h // t), -(-w // t)
+    if th <= 3 and tw <= 3:
+        return _split_contacts(fg, near, in_mine, in_other)
+    pad = np.zeros((th * t, tw * t), dtype=bool)
+    pad[:h, :w] = zone
+    tiles = pad.reshape(th, t, tw, t).any(axis=(1, 3))
+    n, groups = cv2.connectedComponents(cv2.dilate(tiles.view(np.uint8), np.ones((3, 3), np.uint8)), connectivity=8)
+    out = near.copy()
+    for g in range(1, n):
+        rows, cols = np.nonzero(groups == g)
+        r0, r1, c0, c1 = rows.min() * t, min((rows.max() + 1) * t, h), cols.min() * t, min((cols.max() + 1) * t, w)
+        box = (slice(r0, r1), slice(c0, c1))
+        split, dist = _split_contacts(fg[box], near[box].copy(), in_mine[box], in_other[box], with_distance=True)
+        if float(dist[zone[box]].max(initial=0.0)) >= 0.95 * t:
+            return _split_contacts(fg, near, in_mine, in_other)
+        core = (tiles & (groups == g))[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+        mine = np.repeat(np.repeat(core, t, axis=0), t, axis=1)[: r1 - r0, : c1 - c0]
+        np.copyto(out[box], split, where=mine)
+    return out
 
 
 def _flood(dist: np.ndarray, region: np.ndarray, seeds) -> np.ndarray:
@@ -858,7 +857,8 @@ def _flood(dist: np.ndarray, region: np.ndarray, seeds) -> np.ndarray:
     mask = np.zeros((h + 2, w + 2), dtype=np.int8)
     mask[1:-1, 1:-1] = region
     image = np.empty((h + 2, w + 2), dtype=np.float64)
-    np.negative(dist, out=image[1:-1, 1:-1], where=region)
+    with np.errstate(all="ignore"):  # the masked loop may touch the unfilled pixels (never read)
+        np.negative(dist, out=image[1:-1, 1:-1], where=region)
     if isinstance(seeds, np.ndarray):
         out = np.zeros((h + 2, w + 2), dtype=np.int32)
         inner = out[1:-1, 1:-1]
@@ -906,8 +906,10 @@ def _refine(
     in_mine = _morph_blocks(cv2.erode, mine, k, own, f)
     in_other = _morph_blocks(cv2.erode, other, k, code == 2, f)
     near = _morph_blocks(cv2.dilate, mine, k, own, f).view(bool) & ~in_other.view(bool) & fg
-    if in_other.any() and (near & _morph_blocks(cv2.dilate, other, k, code == 2, f).view(bool)).any():
-        near = _split_contacts(fg, near, in_mine, in_other)
+    if in_other.any():
+        zone = near & _morph_blocks(cv2.dilate, other, k, code == 2, f).view(bool)
+        if zone.any():
+            near = _split_contacts_near(fg, near, in_mine, in_other, zone)
     mask = _fill_and_keep_largest(in_mine.view(bool) | near)
     return mask, grey, sm, (c0, r0)
 
