@@ -20,7 +20,17 @@ from skimage.segmentation import watershed
 
 import tracking.segment  # noqa: F401  (the module, not the function the package exports)
 from synthetic.scene import make_scene
-from tracking._morphology import deeper_than, h_maxima, reconstruct_by_dilation
+from skimage.measure._find_contours_cy import _get_contour_segments
+
+from tracking._morphology import (
+    block_morphology,
+    deeper_than,
+    edge_segments,
+    fill_holes,
+    h_maxima,
+    keep_largest,
+    reconstruct_by_dilation,
+)
 
 seg = sys.modules["tracking.segment"]
 
@@ -104,12 +114,114 @@ def test_label_filters_are_ndimages(seed):
         assert np.array_equal(seg._label_filter(cv2.erode, labels, size), ndi.minimum_filter(labels, size))
 
 
+def _clamped_segments(mask, grey, level, eps):
+    """The segments _subpixel_contour once drew: marching squares (skimage) over the padded window with the
+    level +- eps inside / outside and the float32 grey clamped to its side on the mask's edge pixels."""
+    m = np.ascontiguousarray(mask, dtype=bool)
+    mp = np.pad(m, 1)
+    g = np.where(mp, level + eps, level - eps)
+    inner = g[1:-1, 1:-1]
+    k3 = np.ones((3, 3), np.uint8)
+    edge = (cv2.dilate(mp.view(np.uint8), k3) != cv2.erode(mp.view(np.uint8), k3))[1:-1, 1:-1].nonzero()
+    v = np.asarray(grey[edge], dtype=np.float32)
+    inner[edge] = np.where(m[edge], np.maximum(v, level + eps), np.minimum(v, level - eps))
+    return _get_contour_segments(g, float(level), False, None)
+
+
+def _largest_by_cv2(mask):
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=4)
+    if n <= 2:
+        return mask.copy()
+    sizes = stats[:, cv2.CC_STAT_AREA].copy()
+    sizes[0] = 0
+    return lab == int(np.argmax(sizes))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_edge_segments_are_marching_squares_on_the_clamped_window(seed):
+    """Every dtype the contour is drawn on, with NaN, ties at the level, 16-bit levels where level + eps
+    rounds to the level in float32, masks touching the window's edge, thin and 1-pixel windows."""
+    rng = np.random.default_rng(seed)
+    for trial in range(30):
+        shape = (int(rng.integers(1, 120)), int(rng.integers(1, 120)))
+        smooth = ndi.gaussian_filter(rng.random(shape), 1 + 2 * rng.random()) > 0.45 + 0.1 * rng.random()
+        mask = smooth if trial % 3 else rng.random(shape) > 0.5
+        kind = (seed + trial) % 4
+        if kind == 0:
+            grey, level = rng.integers(0, 256, shape).astype(np.uint8), 127.5
+        elif kind == 1:
+            grey, level = rng.integers(34990, 35010, shape).astype(np.uint16), 35000.5
+        else:
+            grey, level = (rng.random(shape) * 2).astype(np.float32 if kind == 2 else np.float64), 1.0
+            grey[rng.random(shape) < 0.03] = np.nan
+            grey[rng.random(shape) < 0.03] = 1.0
+        assert edge_segments(mask, grey, level, 1e-3) == _clamped_segments(mask, grey, level, 1e-3)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_row_run_hole_filling_and_largest_component_are_scipy_and_opencv(seed):
+    rng = np.random.default_rng(seed)
+    for trial in range(40):
+        shape = (int(rng.integers(1, 90)), int(rng.integers(1, 90)))
+        m = (ndi.gaussian_filter(rng.random(shape), 3 * rng.random()) > 0.3 + 0.4 * rng.random()) if trial % 2 \
+            else rng.random(shape) > rng.random()
+        filled = fill_holes(m)
+        assert np.array_equal(filled, ndi.binary_fill_holes(m))
+        assert np.array_equal(keep_largest(filled), _largest_by_cv2(filled))
+    assert fill_holes(np.ones((4, 5), bool)).all() and not keep_largest(np.zeros((4, 5), bool)).any()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_block_morphology_with_rectangles_and_flat_ellipses(seed):
+    rng = np.random.default_rng(seed)
+    for trial in range(25):
+        f, r = int(rng.integers(1, 15)), int(rng.integers(0, 20))
+        blocks = rng.random((int(rng.integers(1, 30)), int(rng.integers(1, 30)))) > 0.5
+        img = np.repeat(np.repeat(blocks, f, axis=0), f, axis=1)
+        img = np.ascontiguousarray(img[: img.shape[0] - int(rng.integers(0, f)),
+                                       : img.shape[1] - int(rng.integers(0, f))]).view(np.uint8)
+        shape = (2 * r + 1, 2 * int(rng.integers(0, 10)) + 1) if trial % 2 else (2 * r + 1, 2 * r + 1)
+        k = cv2.getStructuringElement(cv2.MORPH_RECT if trial % 3 == 0 else cv2.MORPH_ELLIPSE, shape[::-1])
+        for op in (cv2.erode, cv2.dilate):
+            assert np.array_equal(block_morphology(blocks, f, img.shape, k, op is cv2.dilate), op(img, k))
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (5, 5))
+    assert block_morphology(np.ones((2, 2), bool), 3, (6, 6), cross, True) is not None  # rows centred: fine
+    assert block_morphology(np.ones((2, 2), bool), 3, (6, 6), np.tri(5, dtype=np.uint8), True) is None
+
+
+def test_contact_split_near_the_contacts_is_the_whole_windows():
+    """A disk pressed by four neighbours in a window of several contact tiles: the split worked out in the
+    tiles around the contacts gives the whole window's mask (joined with the particle's interior, as
+    _refine joins them)."""
+    rng = np.random.default_rng(2)
+    h, w = 1400, 1300
+    yy, xx = np.mgrid[:h, :w]
+    lab = np.zeros((h, w), np.int32)
+    lab[(yy - 700) ** 2 + (xx - 650) ** 2 <= 420**2] = 1
+    # neighbours whose disks reach 4-16 px into the big one (drawn under it: the overlap stays its pixels)
+    for i, (cy, cx, r) in enumerate([(700, 1075, 9), (130, 650, 160), (1240, 420, 175), (700, 190, 45)], start=2):
+        reach = 420 + r - np.hypot(cy - 700, cx - 650)
+        assert 4 <= reach <= 16
+        lab[((yy - cy) ** 2 + (xx - cx) ** 2 <= r * r) & (lab == 0)] = i
+    fg = (lab > 0) & (rng.random((h, w)) > 0.002)
+    k = seg._disk(9)
+    mine, other = (lab == 1).view(np.uint8), (lab > 1).astype(np.uint8)
+    in_mine, in_other = cv2.erode(mine, k), cv2.erode(other, k)
+    near = cv2.dilate(mine, k).view(bool) & ~in_other.view(bool) & fg
+    zone = near & cv2.dilate(other, k).view(bool)
+    whole = seg._split_contacts(fg, near.copy(), in_mine, in_other)
+    tiled = seg._split_contacts_near(fg, near.copy(), in_mine, in_other, zone)
+    inside = in_mine.view(bool)
+    assert zone.any() and not np.array_equal(whole | inside, near | inside)  # the split gave pixels away
+    assert np.array_equal(tiled | inside, whole | inside)  # the mask _refine makes of them
+
+
 def test_contour_segments_assembled_are_find_contours():
     rng = np.random.default_rng(5)
     g = ndi.gaussian_filter(rng.random((120, 170)), 4)
     level = float(np.median(g))
     ref = find_contours(g, level)
-    got = seg._assemble_contours(seg._get_contour_segments(g, level, False, None))
+    got = seg._assemble_contours(_get_contour_segments(g, level, False, None))
     assert len(got) == len(ref) > 1 and all(np.array_equal(a, b) for a, b in zip(got, ref, strict=True))
 
 
@@ -132,7 +244,13 @@ def test_segmentation_through_the_fast_primitives_is_the_public_functions_one(mo
     monkeypatch.setattr(seg, "h_maxima", skm.h_maxima)
     monkeypatch.setattr(seg, "_label_filter",
                         lambda op, lab, size: (ndi.maximum_filter if op is cv2.dilate else ndi.minimum_filter)(lab, size))
-    monkeypatch.setattr(seg, "_chamfer_at", lambda img, r, c, limit: cv2.distanceTransform(img, cv2.DIST_L2, 3)[r, c])
+    monkeypatch.setattr(seg, "_chamfer_at", lambda img, r, c, limit: cv2.distanceTransform(
+        np.ascontiguousarray(img[0 : img.shape[0], 0 : img.shape[1]]), cv2.DIST_L2, 3)[r, c])
+    monkeypatch.setattr(seg, "edge_segments", _clamped_segments)
+    monkeypatch.setattr(seg, "fill_holes", ndi.binary_fill_holes)
+    monkeypatch.setattr(seg, "keep_largest", _largest_by_cv2)
+    monkeypatch.setattr(seg, "block_morphology", lambda *a: None)
+    monkeypatch.setattr(seg, "CONTACT_TILE_PX", 10**9)  # the whole window's split
     monkeypatch.setattr(seg, "deeper_than", lambda m, r: cv2.distanceTransform(
         np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > r)
     slow = seg.segment(frame, coarse_factor=3, threads=1)

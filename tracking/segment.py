@@ -61,11 +61,10 @@ from skimage.measure import regionprops
 from skimage.measure._find_contours import (
     _assemble_contours,  # find_contours in two steps, see _subpixel_contour
 )
-from skimage.measure._find_contours_cy import _get_contour_segments
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
-from tracking._morphology import block_morphology, deeper_than, fill_holes, h_maxima, keep_largest
+from tracking._morphology import block_morphology, deeper_than, edge_segments, fill_holes, h_maxima, keep_largest
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 
@@ -329,28 +328,23 @@ def _subpixel_contour(
     see there) are bridged by :func:`_bridge_contacts`.
 
     Marching squares reads the grey level only where a 2 x 2 square holds pixels of the mask and of the
-    outside (elsewhere every corner is clamped to one side of ``level``): only those pixels are converted."""
+    outside (elsewhere every corner is clamped to one side of ``level``): :func:`edge_segments` visits only
+    the tiles where the mask has an edge, and the other particles' pixels are worked out only where the
+    bridge looks at them."""
     eps = 1e-3
     m = np.ascontiguousarray(mask, dtype=bool)
-    mp = np.pad(m, 1)
-    g = np.where(mp, level + eps, level - eps)  # float64; the padding: outside
-    inner = g[1:-1, 1:-1]
-    k3 = np.ones((3, 3), np.uint8)
-    edge = (cv2.dilate(mp.view(np.uint8), k3) != cv2.erode(mp.view(np.uint8), k3))[1:-1, 1:-1].nonzero()
-    v = np.asarray(grey[edge], dtype=np.float32)  # the float32 grey the contour has always been drawn on
-    inner[edge] = np.where(m[edge], np.maximum(v, level + eps), np.minimum(v, level - eps))
-    # skimage.measure.find_contours(g, level) without its float64 copy of the window
-    contours = _assemble_contours(_get_contour_segments(g, float(level), False, None))
+    # skimage.measure.find_contours(g, level) on the clamped window g, without making g
+    contours = _assemble_contours(edge_segments(m, grey, float(level), eps))
     if not contours:
         return np.empty((0, 2))
     c = max(contours, key=len)
     if bridge:
-        other = np.pad(~mask & (grey > level), 1)
+        other = _Others(m, grey, level)
         r0, c0 = np.floor(c[:, 0]).astype(int), np.floor(c[:, 1]).astype(int)
         r1, c1 = np.ceil(c[:, 0]).astype(int), np.ceil(c[:, 1]).astype(int)
-        hidden = other[r0, c0] | other[r1, c1]
+        hidden = other.at(r0, c0) | other.at(r1, c1)
         # visible vertices this close to another particle's pixels are brightened by its anti-aliased edge
-        near = _chamfer_at((~other).view(np.uint8), np.concatenate([r0, r1]), np.concatenate([c0, c1]),
+        near = _chamfer_at(other, np.concatenate([r0, r1]), np.concatenate([c0, c1]),
                            BRIDGE_CLEARANCE_PX).reshape(2, -1)
         close = (near[0] < BRIDGE_CLEARANCE_PX) | (near[1] < BRIDGE_CLEARANCE_PX)
         if np.allclose(c[0], c[-1]):
@@ -358,6 +352,37 @@ def _subpixel_contour(
         c = _bridge_contacts(c, hidden | close)
     c = np.column_stack([c[:, 1] - 1 + origin[0], c[:, 0] - 1 + origin[1]])
     return smooth_contour(c, CONTOUR_SMOOTHING_PX)
+
+
+class _Others:
+    """The pixels of other particles next to a mask (outside it, brighter than the level), padded by one
+    pixel of none, as the uint8 image ``_chamfer_at`` reads (0: such a pixel), made only on the slices it
+    asks for: the whole window took 10 ms a 2400-dpi grain, for the few tiles along the contour."""
+
+    def __init__(self, mask: np.ndarray, grey: np.ndarray, level: float):
+        self.mask, self.grey, self.level = mask, grey, level
+        self.shape = (mask.shape[0] + 2, mask.shape[1] + 2)
+
+    def at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Whether padded pixels ``(rows, cols)`` are another particle's."""
+        h, w = self.mask.shape
+        inside = (rows >= 1) & (cols >= 1) & (rows <= h) & (cols <= w)
+        out = np.zeros(rows.shape, dtype=bool)
+        i, j = rows[inside] - 1, cols[inside] - 1
+        out[inside] = ~self.mask[i, j] & (self.grey[i, j] > self.level)
+        return out
+
+    def __getitem__(self, key) -> np.ndarray:
+        rs, cs = key
+        R0, R1, C0, C1 = rs.start, rs.stop, cs.start, cs.stop
+        h, w = self.mask.shape
+        tile = np.ones((R1 - R0, C1 - C0), dtype=np.uint8)
+        a0, a1, b0, b1 = max(R0, 1), min(R1, h + 1), max(C0, 1), min(C1, w + 1)
+        if a0 < a1 and b0 < b1:
+            own = self.mask[a0 - 1 : a1 - 1, b0 - 1 : b1 - 1]
+            bright = self.grey[a0 - 1 : a1 - 1, b0 - 1 : b1 - 1] > self.level
+            tile[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0] = ~(~own & bright)
+        return tile
 
 
 def _circle_fit(p: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -809,7 +834,9 @@ CONTACT_TILE_PX = 256
 def _split_contacts_near(fg, near, in_mine, in_other, zone) -> np.ndarray:
     """:func:`_split_contacts` worked out only around ``zone`` (the pixels of ``near`` within the neighbours'
     reach, the only ones the split may give away): in the tiles of ``CONTACT_TILE_PX`` px that hold them, each
-    group of such tiles computed on its bounding box grown by one tile.
+    group of such tiles computed on its bounding box grown by one tile. Elsewhere ``near`` is kept as it is,
+    where the whole window's split also drops the pixels of ``in_mine`` (outside its flood's region): the
+    same once joined with ``in_mine``, as :func:`_refine` joins them.
 
     The whole-window split spent most of its time on the band around every particle in the window (its
     distance transform over the whole window, the flood over the band; 0.15 s of a 2400-dpi grain's 0.65 s),
@@ -817,8 +844,8 @@ def _split_contacts_near(fg, near, in_mine, in_other, zone) -> np.ndarray:
     whole window's wherever they are below the tile's side (a source outside the box lies at least that far
     away); where one is not (a contact neck wider than a tile), the whole window is split. The flood is cut at
     the box's edge, a tile away from the pixels it decides: a path of the flood through the rest of the
-    window, longer than a tile, could have changed one of them, and the segmentation's tests and the 500 Mpx
-    bench show no such pixel (the module docstring gives the counts)."""
+    window, longer than a tile, could have changed one of them; on the 500 Mpx bench frame (73 grains) and
+    in the tests no pixel changed."""
     t = CONTACT_TILE_PX
     h, w = zone.shape
     th, tw = -(-h // t), -(-w // t)
