@@ -114,9 +114,12 @@ def test_label_filters_are_ndimages(seed):
         assert np.array_equal(seg._label_filter(cv2.erode, labels, size), ndi.minimum_filter(labels, size))
 
 
-def _clamped_segments(mask, grey, level, eps):
+def _clamped_segments(mask, grey, level, eps, sign=1.0):
     """The segments _subpixel_contour once drew: marching squares (skimage) over the padded window with the
-    level +- eps inside / outside and the float32 grey clamped to its side on the mask's edge pixels."""
+    level +- eps inside / outside and the float32 grey (negated for dark particles) clamped to its side on
+    the mask's edge pixels."""
+    if sign < 0:
+        grey = -np.asarray(grey, dtype=np.float32)
     m = np.ascontiguousarray(mask, dtype=bool)
     mp = np.pad(m, 1)
     g = np.where(mp, level + eps, level - eps)
@@ -156,6 +159,8 @@ def test_edge_segments_are_marching_squares_on_the_clamped_window(seed):
             grey[rng.random(shape) < 0.03] = np.nan
             grey[rng.random(shape) < 0.03] = 1.0
         assert edge_segments(mask, grey, level, 1e-3) == _clamped_segments(mask, grey, level, 1e-3)
+        negated = -np.asarray(grey, dtype=np.float32)  # dark particles: the negated float32 window
+        assert edge_segments(mask, grey, -level, 1e-3, -1.0) == _clamped_segments(mask, negated, -level, 1e-3)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -216,6 +221,64 @@ def test_contact_split_near_the_contacts_is_the_whole_windows():
     assert np.array_equal(tiled | inside, whole | inside)  # the mask _refine makes of them
 
 
+def _old_half_level(grey, own, sign, threshold, background):
+    """The whole-window half level (before tracking._band): a float32 copy, a distance transform, masks."""
+    g = grey.astype(np.float32)
+    if sign < 0:
+        np.negative(g, out=g)
+    depth = cv2.distanceTransform(np.pad(own.view(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+    near, far = (depth > 1.0) & (depth <= 2.0), (depth > 2.0) & (depth <= 3.0)
+    if near.any() and far.any():
+        inside = float(1.75 * np.mean(g[near].astype(np.float64)) - 0.75 * np.mean(g[far].astype(np.float64)))
+    else:
+        inside = float(np.mean(g[own].astype(np.float64)))
+    dilated = cv2.dilate(own.view(np.uint8), seg._disk(2)).view(bool)
+    bg = g[~dilated & (g < threshold)]
+    local = float(np.median(bg.astype(np.float64))) if bg.size >= 16 else background
+    return 0.5 * (inside + local), g, depth
+
+
+def _old_mask_at_level(g, own, level, threshold, depth):
+    band = own & ~(depth > 2)
+    m = own & ~(band & (g <= level))
+    if level < threshold:
+        ring = cv2.dilate(own.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool) & ~own
+        m |= ring & (g > level) & (g < threshold)
+    return _fill_holes_and_keep_largest_by_scipy(m)
+
+
+def _fill_holes_and_keep_largest_by_scipy(m):
+    return _largest_by_cv2(ndi.binary_fill_holes(m))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_edge_band_half_level_and_mask_are_the_whole_window_ones(seed):
+    """Bright and dark particles, uint8 / uint16 / float32 / float64 windows, masks reaching the window's
+    edge, with and without background pixels; the level's mask with the level above and below the
+    threshold."""
+    rng = np.random.default_rng(seed)
+    for trial in range(12):
+        shape = (int(rng.integers(5, 140)), int(rng.integers(5, 140)))
+        own = seg._fill_and_keep_largest(ndi.gaussian_filter(rng.random(shape), 2 + 3 * rng.random()) > 0.5)
+        if trial % 5 == 4:
+            own[:] = True  # no background at all: the frame's
+        kind = (seed + trial) % 4
+        dtype = (np.uint8, np.uint16, np.float32, np.float64)[kind]
+        top = 255 if kind == 0 else 60000
+        grey = np.where(own, 0.7 * top, 0.3 * top) + rng.normal(0, 0.1 * top, shape)
+        grey = np.clip(grey, 0, top).astype(dtype) if kind < 2 else (grey / top).astype(dtype)
+        sign = -1.0 if trial % 2 else 1.0
+        if sign < 0:
+            grey = (top if kind < 2 else 1.0) - grey  # dark particles
+        scale = top if kind < 2 else 1.0
+        threshold, background = sign * 0.5 * scale, sign * 0.3 * scale
+        want, g, depth = _old_half_level(grey, own, sign, threshold, background)
+        assert seg._half_level(grey, own, sign, threshold, background) == want
+        for level in (want, threshold + 0.05 * scale * sign, threshold - 0.05 * scale * sign):
+            assert np.array_equal(seg._mask_at_level(grey, own, level, sign, threshold),
+                                  _old_mask_at_level(g, own, level, threshold, depth))
+
+
 def test_contour_segments_assembled_are_find_contours():
     rng = np.random.default_rng(5)
     g = ndi.gaussian_filter(rng.random((120, 170)), 4)
@@ -251,6 +314,14 @@ def test_segmentation_through_the_fast_primitives_is_the_public_functions_one(mo
     monkeypatch.setattr(seg, "keep_largest", _largest_by_cv2)
     monkeypatch.setattr(seg, "block_morphology", lambda *a: None)
     monkeypatch.setattr(seg, "CONTACT_TILE_PX", 10**9)  # the whole window's split
+    monkeypatch.setattr(seg, "_half_level", lambda grey, band, sign, thr, bg: _old_half_level(grey, band.own, sign,
+                                                                                             thr, bg)[0])
+
+    def mask_at_level(grey, band, level, sign, threshold):
+        _, g, depth = _old_half_level(grey, band.own, sign, threshold, 0.0)
+        return _old_mask_at_level(g, band.own, level, threshold, depth)
+
+    monkeypatch.setattr(seg, "_mask_at_level", mask_at_level)
     monkeypatch.setattr(seg, "deeper_than", lambda m, r: cv2.distanceTransform(
         np.pad(m.astype(np.uint8), 1), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > r)
     slow = seg.segment(frame, coarse_factor=3, threads=1)

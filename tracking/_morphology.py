@@ -417,7 +417,7 @@ def keep_largest(mask: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _clamped(mp, grey, a, b, hi, lo, hi32, lo32):  # pragma: no cover - compiled
+def _clamped(mp, grey, a, b, hi, lo, hi32, lo32, negate):  # pragma: no cover - compiled
     """The value at padded pixel (a, b) of the array _subpixel_contour hands to marching squares: the grey
     (as float32) clamped to its side of the level on the mask's edge pixels (3 x 3 neighbourhood not
     uniform), the level +- eps elsewhere, the level - eps on the padding (``mp``: the padded mask)."""
@@ -430,6 +430,8 @@ def _clamped(mp, grey, a, b, hi, lo, hi32, lo32):  # pragma: no cover - compiled
             and mp[a + 1, b] == inside and mp[a + 1, b + 1] == inside):
         return hi if inside else lo
     v = np.float32(grey[a - 1, b - 1])
+    if negate:
+        v = -v
     if inside:
         return np.float64(v if (v > hi32 or v != v) else hi32)
     return np.float64(v if (v < lo32 or v != v) else lo32)
@@ -443,7 +445,7 @@ def _fraction(a, b, level):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _edge_segments(m, grey, level, eps, tile):  # pragma: no cover - compiled
+def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - compiled
     h, w = m.shape
     H, W = h + 2, w + 2  # the padded array; squares' top-left corners 0..H-2, 0..W-2
     mp = np.zeros((H, W), dtype=np.uint8)
@@ -485,11 +487,11 @@ def _edge_segments(m, grey, level, eps, tile):  # pragma: no cover - compiled
             for tc in range(nc):
                 if active[tr, tc]:
                     for c in range(tc * tile, min(tc * tile + tile, W - 1) + 1):
-                        top_row[c] = _clamped(mp, grey, r0, c, hi, lo, hi32, lo32)
+                        top_row[c] = _clamped(mp, grey, r0, c, hi, lo, hi32, lo32, negate)
         for tc in range(nc):
             if active[tr, tc]:
                 for c in range(tc * tile, min(tc * tile + tile, W - 1) + 1):
-                    bottom_row[c] = _clamped(mp, grey, r0 + 1, c, hi, lo, hi32, lo32)
+                    bottom_row[c] = _clamped(mp, grey, r0 + 1, c, hi, lo, hi32, lo32, negate)
         for tc in range(nc):
             if not active[tr, tc]:
                 continue
@@ -553,7 +555,7 @@ def _edge_segments(m, grey, level, eps, tile):  # pragma: no cover - compiled
 EDGE_SEGMENT_TILE = 16
 
 
-def edge_segments(mask: np.ndarray, grey: np.ndarray, level: float, eps: float) -> list:
+def edge_segments(mask: np.ndarray, grey: np.ndarray, level: float, eps: float, sign: float = 1.0) -> list:
     """``skimage.measure._find_contours_cy._get_contour_segments(g, level, False, None)`` (marching squares,
     low values fully connected) of the padded array ``g`` that ``tracking.segment._subpixel_contour`` draws
     its contour on, without making ``g``: ``mask`` padded by one pixel of outside, the level + ``eps`` inside
@@ -563,10 +565,13 @@ def edge_segments(mask: np.ndarray, grey: np.ndarray, level: float, eps: float) 
     uniform are visited (elsewhere every corner has the same value and no segment is drawn): 10 ms on a
     2400-dpi grain's window, where making ``g`` and marching over it took 90 ms.
 
-    Returns a list of ``((r, c), (r, c))`` segments in padded coordinates, as ``_assemble_contours`` takes."""
+    With ``sign`` < 0 the grey is negated after its float32 conversion (dark particles, as a negated float32
+    copy of the window). Returns a list of ``((r, c), (r, c))`` segments in padded coordinates, as
+    ``_assemble_contours`` takes."""
     m = np.ascontiguousarray(mask, dtype=bool)
     if m.ndim != 2 or np.shape(grey) != m.shape:
         raise ValueError(f"mask {m.shape} and grey {np.shape(grey)}: one 2-D shape")
-    seg = _edge_segments(m.view(np.uint8), np.asarray(grey), float(level), float(eps), EDGE_SEGMENT_TILE)
+    seg = _edge_segments(m.view(np.uint8), np.asarray(grey), float(level), float(eps), EDGE_SEGMENT_TILE,
+                         bool(sign < 0))
     a, b, c, d = seg.T.tolist()
     return list(zip(zip(a, b), zip(c, d)))

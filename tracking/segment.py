@@ -64,6 +64,7 @@ from skimage.measure._find_contours import (
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
+from tracking._band import EdgeBand, half_level_data, mask_at_level
 from tracking._morphology import block_morphology, deeper_than, edge_segments, fill_holes, h_maxima, keep_largest
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
@@ -320,9 +321,11 @@ def classify(values: np.ndarray, rule: KindRule = KindRule()) -> tuple[list[str]
 
 
 def _subpixel_contour(
-    grey: np.ndarray, mask: np.ndarray, level: float, origin: tuple[float, float], *, bridge: bool = False
+    grey: np.ndarray, mask: np.ndarray, level: float, origin: tuple[float, float], *, bridge: bool = False,
+    sign: float = 1.0,
 ) -> np.ndarray:
-    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the grey edge at ``level``.
+    """Closed contour ``(x, y)`` of ``mask`` at sub-pixel precision along the edge of ``sign * float32(grey)``
+    at ``level``.
 
     With ``bridge``, the stretches along other particles (pixels outside ``mask`` above ``level``: no edge to
     see there) are bridged by :func:`_bridge_contacts`.
@@ -334,12 +337,12 @@ def _subpixel_contour(
     eps = 1e-3
     m = np.ascontiguousarray(mask, dtype=bool)
     # skimage.measure.find_contours(g, level) on the clamped window g, without making g
-    contours = _assemble_contours(edge_segments(m, grey, float(level), eps))
+    contours = _assemble_contours(edge_segments(m, grey, float(level), eps, sign))
     if not contours:
         return np.empty((0, 2))
     c = max(contours, key=len)
     if bridge:
-        other = _Others(m, grey, level)
+        other = _Others(m, grey, level, sign)
         r0, c0 = np.floor(c[:, 0]).astype(int), np.floor(c[:, 1]).astype(int)
         r1, c1 = np.ceil(c[:, 0]).astype(int), np.ceil(c[:, 1]).astype(int)
         hidden = other.at(r0, c0) | other.at(r1, c1)
@@ -359,9 +362,13 @@ class _Others:
     pixel of none, as the uint8 image ``_chamfer_at`` reads (0: such a pixel), made only on the slices it
     asks for: the whole window took 10 ms a 2400-dpi grain, for the few tiles along the contour."""
 
-    def __init__(self, mask: np.ndarray, grey: np.ndarray, level: float):
-        self.mask, self.grey, self.level = mask, grey, level
+    def __init__(self, mask: np.ndarray, grey: np.ndarray, level: float, sign: float = 1.0):
+        self.mask, self.grey, self.level, self.sign = mask, grey, level, sign
         self.shape = (mask.shape[0] + 2, mask.shape[1] + 2)
+
+    def _bright(self, grey: np.ndarray) -> np.ndarray:
+        g = np.asarray(grey, dtype=np.float32)
+        return (-g if self.sign < 0 else g) > self.level  # float32, as the window's float32 copy compared
 
     def at(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """Whether padded pixels ``(rows, cols)`` are another particle's."""
@@ -369,7 +376,7 @@ class _Others:
         inside = (rows >= 1) & (cols >= 1) & (rows <= h) & (cols <= w)
         out = np.zeros(rows.shape, dtype=bool)
         i, j = rows[inside] - 1, cols[inside] - 1
-        out[inside] = ~self.mask[i, j] & (self.grey[i, j] > self.level)
+        out[inside] = ~self.mask[i, j] & self._bright(self.grey[i, j])
         return out
 
     def __getitem__(self, key) -> np.ndarray:
@@ -380,7 +387,7 @@ class _Others:
         a0, a1, b0, b1 = max(R0, 1), min(R1, h + 1), max(C0, 1), min(C1, w + 1)
         if a0 < a1 and b0 < b1:
             own = self.mask[a0 - 1 : a1 - 1, b0 - 1 : b1 - 1]
-            bright = self.grey[a0 - 1 : a1 - 1, b0 - 1 : b1 - 1] > self.level
+            bright = self._bright(self.grey[a0 - 1 : a1 - 1, b0 - 1 : b1 - 1])
             tile[a0 - R0 : a1 - R0, b0 - C0 : b1 - C0] = ~(~own & bright)
         return tile
 
@@ -547,16 +554,13 @@ def _make_particle(
         # below the threshold moves the edge outwards
         p0, p1 = max(a0 - CONTOUR_MARGIN, 0), min(a1 + CONTOUR_MARGIN, mask.shape[0])
         q0, q1 = max(b0 - CONTOUR_MARGIN, 0), min(b1 + CONTOUR_MARGIN, mask.shape[1])
-        # float32 holds the grey (uint8/uint16 or the float32 smoothed window) exactly, and half the bytes of
-        # float64: the means and the median below are taken over float64 copies of the pixels they gather
-        g = smooth_grey[p0:p1, q0:q1].astype(np.float32)
-        if sign < 0:
-            np.negative(g, out=g)
-        own = mask[p0:p1, q0:q1]
-        depth = _depth(own)
-        level = _half_level(g, own, sign * threshold, sign * background, depth)
-        contour = _subpixel_contour(g, _mask_at_level(g, own, level, sign * threshold, depth), level,
-                                    (origin[0] + q0, origin[1] + p0), bridge=True)
+        # the bright-particle grey g = sign * float32(grey) (float32 holds uint8/uint16 and the float32 smoothed
+        # window exactly) is read pixel by pixel in the edge band (tracking._band), never made for the window
+        g = smooth_grey[p0:p1, q0:q1]
+        own = EdgeBand(mask[p0:p1, q0:q1])
+        level = _half_level(g, own, sign, sign * threshold, sign * background)
+        contour = _subpixel_contour(g, _mask_at_level(g, own, level, sign, sign * threshold), level,
+                                    (origin[0] + q0, origin[1] + p0), bridge=True, sign=sign)
     on_border = x0 == 0 or y0 == 0 or x0 + m.shape[1] == frame_shape[1] or y0 + m.shape[0] == frame_shape[0]
     return Particle(
         id=pid,
@@ -609,47 +613,50 @@ def _chamfer_at(img: np.ndarray, rows: np.ndarray, cols: np.ndarray, limit: floa
     return out
 
 
-def _depth(own: np.ndarray) -> np.ndarray:
-    """Each pixel's (3x3-chamfer) distance from outside ``own``, as :func:`_half_level` and
-    :func:`_mask_at_level` measure their rims and band."""
-    return cv2.distanceTransform(np.pad(own.view(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
-
-
-def _half_level(g: np.ndarray, own: np.ndarray, threshold: float, background: float, depth: np.ndarray) -> float:
-    """The particle's half level: midway between its grey just inside its edge and the background next to it.
+def _half_level(grey: np.ndarray, own, sign: float, threshold: float, background: float) -> float:
+    """The particle's half level: midway between its grey just inside its edge and the background next to it
+    (``own``: its mask, or the mask's :class:`tracking._band.EdgeBand`).
 
     Inside: the grey at the edge, extrapolated linearly from the mean over the mask's pixels 1-2 px and
-    2-3 px from its edge (the interior's mean would be wrong where the speckle thins out towards the edge,
-    as the demo's does: blobs centred inside the grain; -0.03 px on its contours, -0.012 px left). Background: the median of the
-    window's pixels below ``threshold`` more than 2 px from the mask (``background``, the frame's, when fewer
-    than 16 such pixels). All in the bright-particle convention (``g`` and the levels multiplied by the
-    sign). An edge rendered by an integrating pixel crosses the half level where it lies (to the ±0.06 px of
-    the linear interpolation between pixel centres, zero on average), whereas the frame's global threshold
-    sits at a different fraction of each particle's contrast (+0.16 px on the demo's bright soft grains,
-    -0.08 px on the darker rigid ones).
+    2-3 px from its edge (3x3-chamfer depth; the interior's mean would be wrong where the speckle thins out
+    towards the edge, as the demo's does: blobs centred inside the grain; -0.03 px on its contours, -0.012 px
+    left). Background: the median of the window's pixels below ``threshold`` more than 2 px from the mask
+    (outside its dilation by a 5 px disk; ``background``, the frame's, when fewer than 16 such pixels). All in
+    the bright-particle convention (the grey ``g = sign * float32(grey)`` and the levels multiplied by the
+    sign; :func:`tracking._band.half_level_data` gathers them). An edge rendered by an integrating pixel
+    crosses the half level where it lies (to the ±0.06 px of the linear interpolation between pixel centres,
+    zero on average), whereas the frame's global threshold sits at a different fraction of each particle's
+    contrast (+0.16 px on the demo's bright soft grains, -0.08 px on the darker rigid ones).
     """
-    near, far = (depth > 1.0) & (depth <= 2.0), (depth > 2.0) & (depth <= 3.0)
-    if near.any() and far.any():
+    near, far, hist, values = half_level_data(own, grey, sign, threshold)
+    if near.size and far.size:
         # the grey at the edge, extrapolated from the two rims 1-2 and 2-3 px deep (mean depths ~1.5 and ~2.5)
-        inside = float(1.75 * np.mean(g[near].astype(np.float64)) - 0.75 * np.mean(g[far].astype(np.float64)))
+        inside = float(1.75 * np.mean(near) - 0.75 * np.mean(far))
     else:
-        inside = float(np.mean(g[own].astype(np.float64)))
-    far = cv2.dilate(own.view(np.uint8), _disk(2)).view(bool)
-    bg = g[~far & (g < threshold)]
-    local = float(np.median(bg.astype(np.float64))) if bg.size >= 16 else background
-    return 0.5 * (inside + local)
+        pixels = own.own if isinstance(own, EdgeBand) else own
+        inside = float(np.mean(sign * grey[pixels].astype(np.float32).astype(np.float64)))
+    n = int(hist.sum()) if hist is not None else values.size
+    if n < 16:
+        return 0.5 * (inside + background)
+    if hist is None:
+        return 0.5 * (inside + float(np.median(values)))
+    # the median of sign * grey from the histogram of grey: exact, as numpy's of the gathered values
+    grey_values = np.flatnonzero(hist)
+    counts = hist[grey_values]
+    if sign < 0:  # ascending g = descending grey
+        grey_values, counts = grey_values[::-1], counts[::-1]
+    ends = np.cumsum(counts)
+    pick = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    middle = [sign * float(grey_values[np.searchsorted(ends, k, side="right")]) for k in pick]
+    return 0.5 * (inside + float(np.mean(middle)))
 
 
-def _mask_at_level(g: np.ndarray, own: np.ndarray, level: float, threshold: float, depth: np.ndarray) -> np.ndarray:
-    """``own`` made consistent with ``level`` at its edge: pixels of its outer 2 px band below ``level`` leave
-    it, pixels next to it between ``level`` and ``threshold`` (below the threshold: not another particle's)
-    join it; holes filled, largest component kept. Bright-particle convention."""
-    band = own & ~(depth > 2)
-    m = own & ~(band & (g <= level))
-    if level < threshold:
-        ring = cv2.dilate(own.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool) & ~own
-        m |= ring & (g > level) & (g < threshold)
-    return _fill_and_keep_largest(m)
+def _mask_at_level(grey: np.ndarray, own, level: float, sign: float, threshold: float) -> np.ndarray:
+    """``own`` made consistent with ``level`` at its edge: pixels of its outer 2 px band (3x3-chamfer depth)
+    whose grey is at most ``level`` leave it, pixels next to it between ``level`` and ``threshold`` (below the
+    threshold: not another particle's) join it (:func:`tracking._band.mask_at_level`); holes filled, largest
+    component kept. Bright-particle convention, as :func:`_half_level`."""
+    return _fill_and_keep_largest(mask_at_level(own, grey, sign, level, threshold))
 
 
 def _merge_split_particles(labels: np.ndarray, min_solidity: float, min_contact: float) -> np.ndarray:
