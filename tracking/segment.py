@@ -64,7 +64,7 @@ from skimage.measure._find_contours import (
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
-from tracking._band import EdgeBand, half_level_data, mask_at_level
+from tracking._band import EdgeBand, half_level_data, mask_at_level, masked_histogram
 from tracking._morphology import block_morphology, deeper_than, edge_segments, fill_holes, h_maxima, keep_largest
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
@@ -506,7 +506,8 @@ def _disk(radius: int) -> np.ndarray:
 def _grey_stats(grey: np.ndarray, where: np.ndarray) -> tuple[float, float]:
     """Mean and standard deviation of ``grey[where]`` (from its histogram for integer grey: exact sums)."""
     if grey.dtype.kind == "u" and grey.dtype.itemsize <= 2:
-        hist = np.bincount(grey[where], minlength=1).astype(np.float64)
+        hist = masked_histogram(grey, where)
+        hist = hist[: int(np.flatnonzero(hist)[-1]) + 1 if hist.any() else 1].astype(np.float64)
         v = np.arange(len(hist), dtype=np.float64)
         n = hist.sum()
         mean = float(hist @ v / n)
