@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.collections import LineCollection
@@ -635,6 +636,34 @@ def _grain_values(points: np.ndarray, vm: np.ndarray, at: np.ndarray, k: int = 4
     return np.sum(w * vm[i], axis=1) / np.sum(w, axis=1)
 
 
+def _centres_inside(b: np.ndarray, centres: np.ndarray, grid_b: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``MplPath(b).contains_points(centres)`` for the centres of a pixel grid of ``shape`` (raster order),
+    ``grid_b`` being ``b`` in that grid's pixel coordinates. The polygon is filled by OpenCV (scan lines) and
+    only the pixels within 2 px of its outline are tested by matplotlib: the whole test cost ~0.8 s a
+    2400-dpi grain (a 9 000-vertex boundary against 200 000 pixels), and away from the outline the fill and
+    the test agree."""
+    shift = 8
+    pts = [np.rint(grid_b * (1 << shift)).astype(np.int32).reshape(-1, 1, 2)]
+    filled = np.zeros(shape, np.uint8)
+    cv2.fillPoly(filled, pts, 1, lineType=cv2.LINE_8, shift=shift)
+    band = np.zeros(shape, np.uint8)
+    cv2.polylines(band, pts, True, 1, thickness=5, lineType=cv2.LINE_8, shift=shift)
+    inside = filled.ravel().astype(bool)
+    near = np.flatnonzero(band.ravel())
+    inside[near] = MplPath(b).contains_points(centres[near])
+    return inside
+
+
+def _thinned(b: np.ndarray, spacing: float) -> np.ndarray:
+    """The vertices of the closed path ``b`` (M, 2), each kept one at least ``spacing`` from the last kept."""
+    if len(b) < 4 or spacing <= 0:
+        return b
+    step = np.hypot(*np.diff(b, axis=0).T)
+    arc = np.concatenate([[0.0], np.cumsum(step)])
+    keep = np.unique(np.searchsorted(arc, np.arange(0.0, arc[-1], spacing)))
+    return b[keep] if len(keep) >= 3 else b
+
+
 def field_raster(
     particles: Sequence[Mapping[str, Any]],
     shape: tuple[int, int],
@@ -693,7 +722,7 @@ def field_raster(
             continue
         jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
         centres = np.column_stack([f * jj.ravel() + half, f * ii.ravel() + half])
-        inside = MplPath(b).contains_points(centres)
+        inside = _centres_inside(b, centres, (b - half) / f - (j0, i0), (i1 - i0, j1 - j0))
         if not inside.any():
             continue
         vals = _grain_values(pts[ok], vm[ok], centres[inside])
@@ -844,8 +873,11 @@ def plot_field_map(
     for p in drawn:
         b = np.asarray(p["boundary"], dtype=np.float64) * s
         if p.get("rigid", False):
+            # a fill's vertices closer than half a drawn pixel do not show (matplotlib walks every vertex of a
+            # patch in Python to find its limits: 0.2 s for a 9 000-vertex 2400-dpi boundary)
+            tb = _thinned(b, 0.5 * f * s)
             for clip, alpha in ((right, 1.0), (left, 0.4)):
-                (patch,) = ax.fill(b[:, 0], b[:, 1], color=_RIGID_COLOUR, alpha=alpha, zorder=2, gid="rigid")
+                (patch,) = ax.fill(tb[:, 0], tb[:, 1], color=_RIGID_COLOUR, alpha=alpha, zorder=2, gid="rigid")
                 patch.set_clip_path(clip)
         bc = np.vstack([b, b[:1]])
         ax.plot(bc[:, 0], bc[:, 1], color=_BOUNDARY_COLOUR, lw=0.6, zorder=3, gid="boundary")

@@ -312,3 +312,24 @@ def test_field_map_of_a_500_mpx_frame_is_legible(tmp_path):
         parts, tmp_path / "big", image=np.zeros((2000 // f, cols), np.uint8), factor=f, formats=("png",)
     )
     assert imread(d[0]).shape[1] >= 0.95 * cols  # the grains' extent: ~97 % of the frame's width
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_field_raster_inside_test_is_matplotlibs(seed):
+    """The fill-then-band test of which coarse pixels a boundary holds gives matplotlib's pixels, for star
+    polygons of 3-400 vertices, self-intersecting ones included, on grids of 1-4 px."""
+    rng = np.random.default_rng(seed)
+    for trial in range(60):
+        n = int(rng.integers(3, 400))
+        ang = rng.random(n) * 2 * np.pi if trial % 4 == 3 else np.sort(rng.random(n)) * 2 * np.pi
+        r = rng.uniform(5, 60) * (1 + 0.3 * rng.random(n))
+        c = rng.uniform(0, 80, 2)
+        b = np.column_stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang)])
+        f = int(rng.integers(1, 5))
+        half = (f - 1) / 2
+        j0, i0 = np.maximum(np.floor((b.min(0) - half) / f).astype(int), 0)
+        j1, i1 = np.ceil((b.max(0) - half) / f).astype(int) + 1
+        jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
+        centres = np.column_stack([f * jj.ravel() + half, f * ii.ravel() + half])
+        got = fg._centres_inside(b, centres, (b - half) / f - (j0, i0), (i1 - i0, j1 - j0))
+        assert np.array_equal(got, MplPath(b).contains_points(centres))
