@@ -5,7 +5,8 @@
 
 A tiled uint8 BigTIFF frame of the letter's box (264 x 198 mm) holding ~90 disks of 20 and 30 mm (every
 fourth one rigid) is written tile by tile and cached under ``bench/cache/``, with a run file whose last
-frame gives every grain a deformed boundary (400 vertices), DIC points every ``--grid-step`` px and a smooth
+frame gives every grain a deformed boundary (one vertex per px of its perimeter, as the segmentation's
+contours have: ~9 000 for a 30 mm grain at 2400 dpi; ``--vertices N`` for N each), DIC points every ``--grid-step`` px and a smooth
 von Mises field. A fresh child process then draws Fig. 1b (`pipeline.fieldmap.draw_field_map`: the frame
 read downsampled by bands, the contacts found again, the field rasterised up to each boundary) and reports
 its time per step and its peak resident memory (``getrusage``): the frame is never held whole.
@@ -52,7 +53,7 @@ def _grains(ppm: float) -> list[tuple[float, float, float, str]]:
 
 
 def _write_frame(path: Path, shape: tuple[int, int], grains, tile: int = 512) -> None:
-    from tracking.io import write_tiled_tiff
+    from dic.frames import write_tiled_tiff
 
     g = np.array([(x, y, r) for x, y, r, _ in grains])
     grey = np.array([170 if k == "soft" else 110 for *_, k in grains], np.uint8)
@@ -75,8 +76,9 @@ def _write_frame(path: Path, shape: tuple[int, int], grains, tile: int = 512) ->
     write_tiled_tiff(path, shape, tiles(), tile=tile)
 
 
-def _write_run(path: Path, frame: Path, grains, ppm: float, grid_step: float) -> int:
-    from pipeline.store import Store, put
+def _write_run(path: Path, frame: Path, grains, ppm: float, grid_step: float, vertices: int | None = None) -> int:
+    from pipeline.store import Store
+    from tests.kappa_runs import _frame_group, put  # hand-made run files, as the figure tests write them
 
     st = Store.create(
         path, config={"metrics": {"pixel_size_mm": 1.0 / ppm, "contact_tolerance": 2.0}}, frames=[str(frame)]
@@ -89,9 +91,9 @@ def _write_run(path: Path, frame: Path, grains, ppm: float, grid_step: float) ->
         put(g, "kind", np.array([k for *_, k in grains]), "1", "soft or rigid")
         put(g, "radius", np.array([r for _, _, r, _ in grains]), "px", "radius")
         pg = g.create_group("points")
-        fg = st.frame_group(0).require_group("particles")
-        t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+        fg = _frame_group(st, 0).require_group("particles")
         for i, (x, y, r, _) in enumerate(grains):
+            t = np.linspace(0, 2 * np.pi, vertices or int(np.ceil(2 * np.pi * r)), endpoint=False)
             a = np.arange(-r, r + 1, grid_step)
             X = np.array([(x + u, y + v) for u in a for v in a if u * u + v * v <= (r - grid_step) ** 2])
             n_pts += len(X)
@@ -108,8 +110,8 @@ def _write_run(path: Path, frame: Path, grains, ppm: float, grid_step: float) ->
             )
             put(q, "boundary", np.column_stack([x + r * np.cos(t), y + r * np.sin(t)]), "px", "boundary")
         box = np.array([MARGIN_MM, MARGIN_MM + BOX_MM[0], MARGIN_MM, MARGIN_MM + BOX_MM[1]]) * ppm
-        st.frame_group(0).create_group("observables").attrs["box"] = box
-        st.frame_group(0).attrs["complete"] = True
+        _frame_group(st, 0).create_group("observables").attrs["box"] = box
+        _frame_group(st, 0).attrs["complete"] = True
     finally:
         st.close()
     return n_pts
@@ -151,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--px-per-mm", type=float, default=94.5, help="scale (94.5 = 2400 dpi: ~500 Mpx frames)")
     ap.add_argument("--grid-step", type=float, default=24.0, help="px between DIC points")
+    ap.add_argument("--vertices", type=int, default=None,
+                    help="vertices of each boundary (default: one per px of its perimeter)")
     args = ap.parse_args(argv)
     ppm = args.px_per_mm
     shape = (int(np.ceil((BOX_MM[1] + 2 * MARGIN_MM) * ppm)), int(np.ceil((BOX_MM[0] + 2 * MARGIN_MM) * ppm)))
@@ -163,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {frame} in {time.perf_counter() - t:.0f} s")
     run = CACHE / f"fieldmap_{ppm:g}ppm.h5"
     run.unlink(missing_ok=True)
-    n_pts = _write_run(run, frame, grains, ppm, args.grid_step)
+    n_pts = _write_run(run, frame, grains, ppm, args.grid_step, args.vertices)
     result = CACHE / "fieldmap_result.json"
     child = mp.get_context("spawn").Process(
         target=_draw, args=(str(run), str(CACHE / "fieldmap_fig1b"), str(result))
