@@ -1,4 +1,9 @@
-"""Grey-level reconstruction and h-maxima for the segmentation's coarse level, in numba.
+"""The segmentation's morphology in numba: grey-level reconstruction and h-maxima for its coarse level; and
+for the full-resolution windows, erosion/dilation of up-sampled blocks (:func:`block_morphology`), hole
+filling and the largest component through the rows' runs (:func:`fill_holes`, :func:`keep_largest`), the
+Euclidean erosion (:func:`deeper_than`) and the marching-squares segments of the clamped window
+(:func:`edge_segments`). Each gives the pixels (or segments) of the public function it replaces; the tests
+compare them (``tests/test_segment_fast.py``).
 
 ``skimage.morphology.h_maxima`` reconstructs by dilation through a sort of every pixel value
 (``skimage.morphology.reconstruction``: 4 s of the 500 Mpx reference's 5 s coarse split, on its 3 Mpx level).
