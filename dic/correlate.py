@@ -277,7 +277,10 @@ def _digest(*parts) -> bytes:
 
 def _valid_maps(ref: Prepared, mask) -> tuple[np.ndarray, np.ndarray]:
     """The reference pixels that may enter a subset, as bool and as uint8."""
-    valid = ref.finite if mask is None else (ref.finite & mask)
+    if mask is None:
+        valid = ref.finite
+    else:
+        valid = mask.astype(bool) if ref.all_finite else ref.finite & mask
     return valid, valid.astype(np.uint8)
 
 

@@ -59,7 +59,7 @@ class Prepared:
                 f = None
             else:
                 f = scaled(image.astype(np.float64), shift, inplace=True)
-            finite = np.ones(image.shape, bool)
+            finite = None  # every pixel: the map is made only if something asks for it (:attr:`finite`)
             self.all_finite = True
         else:
             f = np.asarray(image, dtype=np.float64)
@@ -71,12 +71,20 @@ class Prepared:
         #: the power of two the image was multiplied by: ``data = image * 2**shift`` (missing pixels 0)
         self.shift = shift
         self._data = f
-        self.finite = finite
+        self._finite = finite
         self.order = int(order)
         self.shape = image.shape
         self.coef = bspline.coefficients(self.values, self.order)
         self._gradients = None
         self._bad = None
+
+    @property
+    def finite(self) -> np.ndarray:
+        """bool map of the finite pixels (made on first use for an integer image, where every pixel is: the
+        checks read :attr:`all_finite` instead, and an 8 MB map per 2400-dpi window and frame is not made)."""
+        if self._finite is None:
+            self._finite = np.ones(self.shape, bool)
+        return self._finite
 
     @property
     def data(self) -> np.ndarray:

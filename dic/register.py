@@ -153,7 +153,7 @@ class WindowReference:
             else:
                 f = np.ascontiguousarray(f, dtype=np.float32)
         self._nodes = (f, fx, fy)
-        self.mask = mask & prepared.finite
+        self.mask = mask.astype(bool) if prepared.all_finite else mask & prepared.finite
         self.shape = reference.shape
         self.order = int(order)
         self.center = (cx, cy)

@@ -119,13 +119,21 @@ def _support(ok: np.ndarray) -> np.ndarray:
 NOISE_SAMPLE = 65536
 
 
-def _noise(squared: np.ndarray, finite: np.ndarray, all_finite: bool, exclude: np.ndarray) -> float:
+_NO_MAP = np.ones((1, 1), np.uint8)  # what the kernels get for the finite map when every pixel is finite
+
+
+def _finite_u8(finite: np.ndarray | None, all_finite: bool) -> np.ndarray:
+    """The finite map as the kernels read it (uint8), or a placeholder they do not read when all are."""
+    return _NO_MAP if all_finite else np.ascontiguousarray(finite, dtype=np.uint8)
+
+
+def _noise(squared: np.ndarray, finite: np.ndarray | None, all_finite: bool, exclude: np.ndarray) -> float:
     """Robust spread of the unit-gain high-pass, from its square ``squared`` (float32), over the pixels whose
     filter support is finite and holds no ``exclude``-d (saturated) pixel, on a regular sample of at most
     :data:`NOISE_SAMPLE` of them. The square's order is the magnitude's, and a float's magnitude is the
     square root of its rounded square, exactly: the median of ``|hp|`` to the last bit."""
     step = max(1, int(np.sqrt(squared.size / NOISE_SAMPLE)))
-    vals, ok = tk.support_sample(squared, np.ascontiguousarray(finite, dtype=np.uint8), all_finite,
+    vals, ok = tk.support_sample(squared, _finite_u8(finite, all_finite), all_finite,
                                  np.ascontiguousarray(exclude, dtype=np.uint8), step, len(HP) // 2)
     sample = vals[ok.view(bool)]
     n = sample.size
@@ -150,14 +158,13 @@ def _squared_highpass(data: np.ndarray, zero: np.ndarray | None) -> np.ndarray:
     return tk.highpass(_readable(data), HP / np.sqrt(HP_GAIN), square=True, zero=zero)
 
 
-def _stats(data: np.ndarray, finite: np.ndarray) -> tuple:
-    """:func:`dic.kernels.texture.value_stats` of an image and its finite-pixel map."""
-    all_finite = bool(finite.all())
-    return (all_finite, *tk.value_stats(_readable(data),
-                                        np.ascontiguousarray(finite, dtype=np.uint8), all_finite))
+def _stats(data: np.ndarray, finite: np.ndarray | None) -> tuple:
+    """:func:`dic.kernels.texture.value_stats` of an image and its finite-pixel map (None: every pixel)."""
+    all_finite = finite is None or bool(finite.all())
+    return (all_finite, *tk.value_stats(_readable(data), _finite_u8(finite, all_finite), all_finite))
 
 
-def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
+def noise_sigma(data: np.ndarray, finite: np.ndarray | None) -> float:
     """Standard deviation of the image noise (grey levels, in ``data``'s units).
 
     The median absolute value of the sixth-order binomial high-pass (unit gain on white noise), over the
@@ -169,18 +176,19 @@ def noise_sigma(data: np.ndarray, finite: np.ndarray) -> float:
     return _noise(_squared_highpass(data, None), finite, all_finite, ext) if n else 0.0
 
 
-def residual_variance(data: np.ndarray, finite: np.ndarray, sigma: float) -> np.ndarray:
+def residual_variance(data: np.ndarray, finite: np.ndarray | None, sigma: float) -> np.ndarray:
     """Per-pixel variance a correct match leaves, float32: the squared high-pass (noise plus the texture near
     the Nyquist frequency; saturated edges included), ``sigma^2`` where the filter's support holds a missing
-    pixel."""
+    pixel (``finite`` None: none is missing)."""
     v = _squared_highpass(data, None)
-    if not finite.all():
+    if finite is not None and not finite.all():
         v[~_support(finite)] = sigma * sigma
     return v
 
 
 class ImageMaps:
-    """What the checks need of one prepared image, computed once (:func:`maps`).
+    """What the checks need of one prepared image, computed once (:func:`maps`); ``finite`` is the image's
+    finite-pixel map, or None when every pixel is finite (an integer image).
 
     Attributes
     ----------
@@ -194,7 +202,7 @@ class ImageMaps:
         Standard deviation of the finite pixels.
     """
 
-    def __init__(self, data: np.ndarray, finite: np.ndarray, order: int):
+    def __init__(self, data: np.ndarray, finite: np.ndarray | None, order: int):
         all_finite, lo, hi, n, std, ext, n_ext = _stats(data, finite)
         # the squared high-pass, 0 at clipped pixels (a clipped pixel's residual is left out of every test)
         # unless every pixel is one (a constant image) or none is; sigma^2 where its support holds a missing
@@ -269,7 +277,7 @@ def maps(image) -> ImageMaps:
     """:class:`ImageMaps` of a :class:`dic.image.Prepared` image, made on first use and kept as long as it."""
     m = _MAPS.get(image)
     if m is None:
-        m = _MAPS[image] = ImageMaps(image.values, image.finite, image.order)
+        m = _MAPS[image] = ImageMaps(image.values, None if image.all_finite else image.finite, image.order)
     return m
 
 
