@@ -431,6 +431,16 @@ def check_section(sec: str, cls, values: dict, limits: dict[str, Limit] | None =
         raise ValueError(f"config [{sec}]: {e}") from e
 
 
+def stored_metrics(stored: dict) -> MetricsSettings:
+    """The metrics settings of a finished run from its stored configuration (``Store.config``, a
+    ``RunConfig.to_dict()``): its ``[metrics]`` values over the defaults, keys of another version ignored."""
+    known = {f.name for f in fields(MetricsSettings)}
+    values = {k: v for k, v in dict(stored.get("metrics") or {}).items() if k in known}
+    if values.get("box") is not None:
+        values["box"] = tuple(values["box"])
+    return MetricsSettings(**values)
+
+
 def build(sections: dict) -> RunConfig:
     """A RunConfig from ``{section: {key: value}}``; unknown names, and values outside their declared type or
     range (:func:`checked`), raise ValueError naming them."""

@@ -26,7 +26,7 @@ import tifffile
 import metrics
 from dic.strain import right_cauchy_green, von_mises
 from pipeline.compare import describe_section, numbers, report_runs
-from pipeline.config import Limit, RunConfig, build, check_section
+from pipeline.config import Limit, RunConfig, build, check_section, stored_metrics
 from pipeline.run import run_particles
 from pipeline.store import Store
 from synthetic.scene import SpeckleStyle, make_scene
@@ -311,11 +311,9 @@ def compare_with_truth(out: Path, scene, steps=None) -> dict:
             diam = 2 * scene.radii[match]
             # the kinematic scene has no mechanics: its contacts are the run's contact rule applied to the
             # exact boundaries (the segmented contours carried by the true field)
-            m = store.config.get("metrics", {})
+            m = stored_metrics(store.config)
             z_true = metrics.coordination(metrics.find_contacts(
-                true_bounds, box=box, diameters=diam,
-                tolerance=float(m.get("contact_tolerance", metrics.config.CONTACT_TOLERANCE_PX)),
-                gap=float(m.get("contact_gap", metrics.config.CONTACT_GAP_PX)))).z
+                true_bounds, box=box, diameters=diam, tolerance=m.contact_tolerance, gap=m.contact_gap)).z
             obs = store.observables(k)
             rows.append({
                 "frame": k, "converged": float(np.mean(conv)),

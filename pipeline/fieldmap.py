@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import metrics
+from pipeline.config import stored_metrics
 from pipeline.store import read_frame_fields, read_run
 from tracking import open_frame
 
@@ -84,7 +85,8 @@ def draw_field_map(
 
     run = Path(run)
     ff = read_frame_fields(run, frame)
-    cfg = read_run(run).config.get("metrics", {})
+    stored = read_run(run).config
+    cfg = stored_metrics(stored)
     notes = []
     image, factor, shape = None, 1, None
     src = _frame_file(run, ff.frame_path)
@@ -105,8 +107,8 @@ def draw_field_map(
             [ff.boundaries[i] for i in ok],
             box=box,
             diameters=ff.diameters[ok],
-            tolerance=cfg.get("contact_tolerance", metrics.config.CONTACT_TOLERANCE_PX),
-            gap=cfg.get("contact_gap", metrics.config.CONTACT_GAP_PX),
+            tolerance=cfg.contact_tolerance,
+            gap=cfg.contact_gap,
         )
     parts = [
         {"boundary": b, "rigid": k == "rigid", "points": x, "vm": vm}
@@ -119,7 +121,7 @@ def draw_field_map(
         factor=factor,
         frame_shape=shape,
         contacts=contacts,
-        pixel_size_mm=cfg.get("pixel_size_mm"),
+        pixel_size_mm=(stored.get("metrics") or {}).get("pixel_size_mm"),  # px axes unless the run gives it
         formats=formats,
     )
     drawn.notes[:0] = notes

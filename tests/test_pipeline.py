@@ -263,3 +263,15 @@ def test_dask_cluster_gives_the_local_result(experiment, full_run, tmp_path, mon
     assert set(a) == set(b)
     diff = [k for k in a if not _same(a[k], b[k])]
     assert not diff, diff[:10]
+
+
+def test_stored_metrics_settings_are_the_runs():
+    """A finished run's metrics settings, rebuilt from its stored configuration: the values it ran with, the
+    defaults for keys it lacks, keys of another version ignored."""
+    from pipeline.config import RunConfig, build, stored_metrics
+
+    cfg = build({"metrics": {"contact_gap": 0.35, "box": [1.0, 2.0, 3.0, 4.0], "piston_wall": "y_min"}})
+    assert stored_metrics(cfg.to_dict()) == cfg.metrics
+    stored = {"metrics": {"contact_tolerance": 1.5, "no_such_key": 3}}
+    assert stored_metrics(stored) == RunConfig().metrics.__class__(contact_tolerance=1.5)
+    assert stored_metrics({}) == RunConfig().metrics
