@@ -449,6 +449,16 @@ def _fraction(a, b, level):  # pragma: no cover - compiled
     return (level - a) / (b - a)
 
 
+#: marching squares (skimage's, low values fully connected): for each case (ul > level: 1, ur: 2, ll: 4,
+#: lr: 8) its segments as (from, to) sides, 0 top, 1 right, 2 bottom, 3 left, drawn so that the low values lie
+#: on their left; two segments for the saddles 6 and 9, -1 for none
+_SQUARE_CASES = np.full((16, 2, 2), -1, dtype=np.int64)
+for _case, _segments in {1: [(0, 3)], 2: [(1, 0)], 3: [(1, 3)], 4: [(3, 2)], 5: [(0, 2)], 6: [(1, 0), (3, 2)],
+                         7: [(1, 2)], 8: [(2, 1)], 9: [(0, 3), (2, 1)], 10: [(2, 0)], 11: [(2, 3)],
+                         12: [(3, 1)], 13: [(0, 1)], 14: [(3, 0)]}.items():
+    _SQUARE_CASES[_case, : len(_segments)] = _segments
+
+
 @numba.njit(cache=True, nogil=True)
 def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - compiled
     h, w = m.shape
@@ -484,6 +494,8 @@ def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - com
     n = 0
     top_row = np.empty(W, dtype=np.float64)
     bottom_row = np.empty(W, dtype=np.float64)
+    ends = np.empty((4, 2), dtype=np.float64)
+    cases = _SQUARE_CASES
     for r0 in range(H - 1):
         tr = r0 // tile
         if r0 % tile != 0:  # the row above's bottom values are this row's top ones (the same tiles)
@@ -510,49 +522,22 @@ def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - com
                     8 if lr > level else 0)
                 if case == 0 or case == 15:
                     continue
-                r1, c1 = r0 + 1.0, c0 + 1.0
-                tr_, tc_ = float(r0), c0 + _fraction(ul, ur, level)  # top
-                br_, bc_ = r1, c0 + _fraction(ll, lr, level)  # bottom
-                lr_, lc_ = r0 + _fraction(ul, ll, level), float(c0)  # left
-                rr_, rc_ = r0 + _fraction(ur, lr, level), c1  # right
+                # the crossings on the square's top, right, bottom and left sides, as skimage computes them
+                ends[0, 0], ends[0, 1] = float(r0), c0 + _fraction(ul, ur, level)
+                ends[1, 0], ends[1, 1] = r0 + _fraction(ur, lr, level), c0 + 1.0
+                ends[2, 0], ends[2, 1] = r0 + 1.0, c0 + _fraction(ll, lr, level)
+                ends[3, 0], ends[3, 1] = r0 + _fraction(ul, ll, level), float(c0)
                 if n + 2 > cap:
                     cap *= 2
                     grown = np.empty((cap, 4), dtype=np.float64)
                     grown[:n] = out[:n]
                     out = grown
-                if case == 1:
-                    out[n] = (tr_, tc_, lr_, lc_)
-                elif case == 2:
-                    out[n] = (rr_, rc_, tr_, tc_)
-                elif case == 3:
-                    out[n] = (rr_, rc_, lr_, lc_)
-                elif case == 4:
-                    out[n] = (lr_, lc_, br_, bc_)
-                elif case == 5:
-                    out[n] = (tr_, tc_, br_, bc_)
-                elif case == 6:
-                    out[n] = (rr_, rc_, tr_, tc_)
+                for q in range(2):
+                    a, b = cases[case, q, 0], cases[case, q, 1]
+                    if a < 0:
+                        break
+                    out[n, 0], out[n, 1], out[n, 2], out[n, 3] = ends[a, 0], ends[a, 1], ends[b, 0], ends[b, 1]
                     n += 1
-                    out[n] = (lr_, lc_, br_, bc_)
-                elif case == 7:
-                    out[n] = (rr_, rc_, br_, bc_)
-                elif case == 8:
-                    out[n] = (br_, bc_, rr_, rc_)
-                elif case == 9:
-                    out[n] = (tr_, tc_, lr_, lc_)
-                    n += 1
-                    out[n] = (br_, bc_, rr_, rc_)
-                elif case == 10:
-                    out[n] = (br_, bc_, tr_, tc_)
-                elif case == 11:
-                    out[n] = (br_, bc_, lr_, lc_)
-                elif case == 12:
-                    out[n] = (lr_, lc_, rr_, rc_)
-                elif case == 13:
-                    out[n] = (tr_, tc_, rr_, rc_)
-                else:
-                    out[n] = (lr_, lc_, tr_, tc_)
-                n += 1
     return out[:n]
 
 
