@@ -21,46 +21,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from tracking._morphology import padded, tiles_not_uniform
+
 __all__ = ["BAND_TILE", "EdgeBand", "half_level_data", "mask_at_level", "masked_histogram"]
 
 #: side of the tiles the band is looked for in, px
 BAND_TILE = 16
 _RING = 3  # the padded mask's ring of outside pixels: the widest reach of a depth class
-
-
-@numba.njit(cache=True, nogil=True)
-def _padded(own):  # pragma: no cover - compiled
-    h, w = own.shape
-    mp = np.zeros((h + 2 * _RING, w + 2 * _RING), dtype=np.uint8)
-    mp[_RING : _RING + h, _RING : _RING + w] = own
-    return mp
-
-
-@numba.njit(cache=True, nogil=True)
-def _active(mp, h, w, tile):  # pragma: no cover - compiled
-    """Tiles of the window (``tile`` px) over which, grown by the ring, the padded mask is not one value."""
-    nr, nc = -(-h // tile), -(-w // tile)
-    active = np.zeros((nr, nc), dtype=np.bool_)
-    W = mp.shape[1]
-    all_col = np.empty(W, dtype=np.uint8)
-    any_col = np.empty(W, dtype=np.uint8)
-    for tr in range(nr):
-        a0, a1 = tr * tile, min(tr * tile + tile, h) + 2 * _RING  # padded rows of the grown tile
-        all_col[:] = 1
-        any_col[:] = 0
-        for a in range(a0, a1):
-            row = mp[a]
-            for b in range(W):
-                all_col[b] &= row[b]
-                any_col[b] |= row[b]
-        for tc in range(nc):
-            b0, b1 = tc * tile, min(tc * tile + tile, w) + 2 * _RING
-            all_, any_ = np.uint8(1), np.uint8(0)
-            for b in range(b0, b1):
-                all_ &= all_col[b]
-                any_ |= any_col[b]
-            active[tr, tc] = all_ != any_
-    return active
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -199,18 +166,20 @@ class EdgeBand:
         if own.ndim != 2:
             raise ValueError(f"mask of shape {own.shape}: must be 2-D")
         self.own = own
-        self.mp = _padded(own.view(np.uint8))
-        self.active = _active(self.mp, own.shape[0], own.shape[1], BAND_TILE)
+        self.mp = padded(own.view(np.uint8), _RING)
+        # grown by the ring: the padded rows i0 .. i1 + 2 ring - 1 of the window's rows i0 .. i1 - 1
+        self.active = tiles_not_uniform(self.mp, own.shape[0], own.shape[1], BAND_TILE, 0, 2 * _RING)
+
+    @classmethod
+    def of(cls, own) -> EdgeBand:
+        """``own`` itself if it is an EdgeBand, else the EdgeBand of the mask ``own``."""
+        return own if isinstance(own, cls) else cls(own)
 
     def _grey(self, grey: np.ndarray) -> np.ndarray:
         grey = np.asarray(grey)
         if grey.shape != self.own.shape:
             raise ValueError(f"mask {self.own.shape} and grey {grey.shape}: one 2-D shape")
         return grey
-
-
-def _band(own) -> EdgeBand:
-    return own if isinstance(own, EdgeBand) else EdgeBand(own)
 
 
 def half_level_data(own, grey: np.ndarray, sign: float, threshold: float):
@@ -220,7 +189,7 @@ def half_level_data(own, grey: np.ndarray, sign: float, threshold: float):
     pixels (outside the mask dilated by cv2's 5 x 5 ellipse, ``g < threshold`` in float32) as a histogram of
     ``grey`` for uint8/uint16 windows, else as their ``g`` in raster order: ``(near, far, histogram or None,
     values or None)``."""
-    band = _band(own)
+    band = EdgeBand.of(own)
     grey = band._grey(grey)
     integer = grey.dtype in (np.uint8, np.uint16)
     n_bins = 256 if grey.dtype == np.uint8 else 65536
@@ -241,7 +210,7 @@ def mask_at_level(own, grey: np.ndarray, sign: float, level: float, threshold: f
     ``g = sign * float32(grey)`` is at most ``level``, and, when ``level < threshold``, with the pixels
     outside it next to it (3 x 3) whose ``g`` lies strictly between ``level`` and ``threshold`` (float32
     comparisons): :func:`tracking.segment._mask_at_level` before its holes are filled."""
-    band = _band(own)
+    band = EdgeBand.of(own)
     grey = band._grey(grey)
     out = _mask_at_level(band.mp, band.active, band.own.view(np.uint8), grey, bool(sign < 0), np.float32(level),
                          np.float32(threshold), BAND_TILE)

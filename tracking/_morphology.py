@@ -421,6 +421,45 @@ def keep_largest(mask: np.ndarray) -> np.ndarray:
     return _keep_largest(m.view(np.uint8)) if m.size else m.copy()
 
 
+@numba.njit(cache=True, nogil=True)
+def padded(m, ring):  # pragma: no cover - compiled
+    """The uint8 mask ``m`` with a ring of ``ring`` zero pixels around it."""
+    h, w = m.shape
+    mp = np.zeros((h + 2 * ring, w + 2 * ring), dtype=np.uint8)
+    mp[ring : ring + h, ring : ring + w] = m
+    return mp
+
+
+@numba.njit(cache=True, nogil=True)
+def tiles_not_uniform(mp, n_rows, n_cols, tile, lo, hi):  # pragma: no cover - compiled
+    """Tiles of ``tile`` x ``tile`` items of a grid of ``n_rows`` x ``n_cols`` over which ``mp`` (uint8 0/1) is
+    not one value: the tile of items ``i0 .. i1 - 1`` (and likewise columns) reads the rows
+    ``i0 + lo .. i1 + hi - 1`` of ``mp``, cut to it. The columns' all/any over a tile row's rows, then per tile
+    (a pass over ``mp`` and a little more)."""
+    nr, nc = -(-n_rows // tile), -(-n_cols // tile)
+    active = np.zeros((nr, nc), dtype=np.bool_)
+    H, W = mp.shape
+    all_col = np.empty(W, dtype=np.uint8)
+    any_col = np.empty(W, dtype=np.uint8)
+    for tr in range(nr):
+        a0, a1 = max(tr * tile + lo, 0), min(min(tr * tile + tile, n_rows) + hi, H)
+        all_col[:] = 1
+        any_col[:] = 0
+        for a in range(a0, a1):
+            row = mp[a]
+            for b in range(W):
+                all_col[b] &= row[b]
+                any_col[b] |= row[b]
+        for tc in range(nc):
+            b0, b1 = max(tc * tile + lo, 0), min(min(tc * tile + tile, n_cols) + hi, W)
+            all_, any_ = np.uint8(1), np.uint8(0)
+            for b in range(b0, b1):
+                all_ &= all_col[b]
+                any_ |= any_col[b]
+            active[tr, tc] = all_ != any_
+    return active
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _clamped(mp, grey, a, b, hi, lo, hi32, lo32, negate):  # pragma: no cover - compiled
     """The value at padded pixel (a, b) of the array _subpixel_contour hands to marching squares: the grey
@@ -463,32 +502,13 @@ for _case, _segments in {1: [(0, 3)], 2: [(1, 0)], 3: [(1, 3)], 4: [(3, 2)], 5: 
 def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - compiled
     h, w = m.shape
     H, W = h + 2, w + 2  # the padded array; squares' top-left corners 0..H-2, 0..W-2
-    mp = np.zeros((H, W), dtype=np.uint8)
-    mp[1 : H - 1, 1 : W - 1] = m
+    mp = padded(m, 1)
     hi, lo = level + eps, level - eps
     hi32, lo32 = np.float32(hi), np.float32(lo)
     # tiles of squares (by their top-left corner); a tile is visited unless the padded mask is one value over
     # it grown by 2 px (a square's corners and their neighbourhoods reach that far)
-    nr, nc = -(-(H - 1) // tile), -(-(W - 1) // tile)
-    active = np.zeros((nr, nc), dtype=np.bool_)
-    lo_col = np.empty(W, dtype=np.uint8)
-    hi_col = np.empty(W, dtype=np.uint8)
-    for tr in range(nr):
-        a0, a1 = max(tr * tile - 1, 0), min(tr * tile + tile + 1, H - 1)
-        lo_col[:] = 1
-        hi_col[:] = 0
-        for a in range(a0, a1 + 1):
-            row = mp[a]
-            for b in range(W):
-                lo_col[b] &= row[b]
-                hi_col[b] |= row[b]
-        for tc in range(nc):
-            b0, b1 = max(tc * tile - 1, 0), min(tc * tile + tile + 1, W - 1)
-            all_, any_ = np.uint8(1), np.uint8(0)
-            for b in range(b0, b1 + 1):
-                all_ &= lo_col[b]
-                any_ |= hi_col[b]
-            active[tr, tc] = all_ != any_
+    active = tiles_not_uniform(mp, H - 1, W - 1, tile, -1, 2)
+    nc = active.shape[1]
     cap = 4096
     out = np.empty((cap, 4), dtype=np.float64)
     n = 0

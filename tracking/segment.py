@@ -632,13 +632,13 @@ def _half_level(grey: np.ndarray, own, sign: float, threshold: float, background
     zero on average), whereas the frame's global threshold sits at a different fraction of each particle's
     contrast (+0.16 px on the demo's bright soft grains, -0.08 px on the darker rigid ones).
     """
+    own = EdgeBand.of(own)
     near, far, hist, values = half_level_data(own, grey, sign, threshold)
     if near.size and far.size:
         # the grey at the edge, extrapolated from the two rims 1-2 and 2-3 px deep (mean depths ~1.5 and ~2.5)
         inside = float(1.75 * np.mean(near) - 0.75 * np.mean(far))
     else:
-        pixels = own.own if isinstance(own, EdgeBand) else own
-        inside = float(np.mean(sign * grey[pixels].astype(np.float32).astype(np.float64)))
+        inside = float(np.mean(sign * grey[own.own].astype(np.float32).astype(np.float64)))
     n = int(hist.sum()) if hist is not None else values.size
     if n < 16:
         return 0.5 * (inside + background)
