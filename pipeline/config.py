@@ -435,10 +435,8 @@ def stored_metrics(stored: dict) -> MetricsSettings:
     """The metrics settings of a finished run from its stored configuration (``Store.config``, a
     ``RunConfig.to_dict()``): its ``[metrics]`` values over the defaults, keys of another version ignored."""
     known = {f.name for f in fields(MetricsSettings)}
-    values = {k: v for k, v in dict(stored.get("metrics") or {}).items() if k in known}
-    if values.get("box") is not None:
-        values["box"] = tuple(values["box"])
-    return MetricsSettings(**values)
+    return check_section("metrics", MetricsSettings,
+                         {k: v for k, v in dict(stored.get("metrics") or {}).items() if k in known})
 
 
 def build(sections: dict) -> RunConfig:
