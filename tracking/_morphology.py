@@ -509,8 +509,9 @@ def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - com
     # it grown by 2 px (a square's corners and their neighbourhoods reach that far)
     active = tiles_not_uniform(mp, H - 1, W - 1, tile, -1, 2)
     nc = active.shape[1]
-    cap = 4096
-    out = np.empty((cap, 4), dtype=np.float64)
+    # room for two segments in every visited square, not grown in the loop (a reassigned array costs numba a
+    # reference count on every pass); only the rows written are ever touched
+    out = np.empty((2 * int(active.sum()) * tile * tile, 4), dtype=np.float64)
     n = 0
     top_row = np.empty(W, dtype=np.float64)
     bottom_row = np.empty(W, dtype=np.float64)
@@ -547,11 +548,6 @@ def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - com
                 ends[1, 0], ends[1, 1] = r0 + _fraction(ur, lr, level), c0 + 1.0
                 ends[2, 0], ends[2, 1] = r0 + 1.0, c0 + _fraction(ll, lr, level)
                 ends[3, 0], ends[3, 1] = r0 + _fraction(ul, ll, level), float(c0)
-                if n + 2 > cap:
-                    cap *= 2
-                    grown = np.empty((cap, 4), dtype=np.float64)
-                    grown[:n] = out[:n]
-                    out = grown
                 for q in range(2):
                     a, b = cases[case, q, 0], cases[case, q, 1]
                     if a < 0:
