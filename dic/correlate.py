@@ -295,7 +295,9 @@ class _Problem:
         self._device = None  # gpu.device_images, uploaded on the first GPU refinement
         # the reference's valid pixels (bool, and uint8 for the kernels): one reference and mask serve many
         # frames, and the two full-window passes cost 11 ms on a 2400-dpi grain's window
-        self.ref_valid_bool, valid_u8 = self._memo("valid", lambda: _valid_maps(ref, mask))
+        # (left writeable: numba compiles the IC-GN kernel again for a read-only array, and the tracker's
+        # registrations and refine_unclipped hand it writeable maps; 18 s more on every fresh cache)
+        self.ref_valid_bool, valid_u8 = self._memo("valid", lambda: _valid_maps(ref, mask), freeze=False)
         f, gx, gy = ref.gradients
         self.images = Images(f, gx, gy, valid_u8, deformed.coef, deformed.bad)
         self._matches = None
@@ -327,9 +329,10 @@ class _Problem:
         nu_ref, nu_def = (m.noise / m.contrast if m.contrast > 0 else 0.0 for m in self.maps)
         return 1.0 + (nu_def / nu_ref) ** 2 if nu_ref > 0 else 2.0
 
-    def _memo(self, name: str, compute, *key):
+    def _memo(self, name: str, compute, *key, freeze: bool = True):
         """``compute()``, or its value from an earlier call with the same reference, mask and ``key``
-        (:data:`_REFERENCE_MEMO`)."""
+        (:data:`_REFERENCE_MEMO`); its arrays made read-only unless ``freeze`` is False (then no caller may
+        write them)."""
         memo = _REFERENCE_MEMO.setdefault(self._prepared[0], {})
         k = (name, _digest(*key))
         hit = memo.get(k)
@@ -337,7 +340,7 @@ class _Problem:
             return hit[1]
         value = compute()
         parts = value if isinstance(value, tuple) else (value, *getattr(value, "__dict__", {}).values())
-        for a in parts:  # shared from now on: read-only
+        for a in parts if freeze else ():  # shared from now on: read-only
             if isinstance(a, np.ndarray):
                 a.flags.writeable = False
         if len(memo) >= _MEMO_ENTRIES:
@@ -442,7 +445,10 @@ class _Problem:
 
     def feature_start(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._matches is None:
-            self._matches = match_features(self._prepared[0].data, self._prepared[1].data, mask=self.ref_valid_bool)
+            # .values: the integers of an 8-bit scan as they are (match_features converts what it reads;
+            # .data would make and keep each image's float64 copy)
+            self._matches = match_features(self._prepared[0].values, self._prepared[1].values,
+                                           mask=self.ref_valid_bool)
         src, dst = self._matches
         init, ok = affine_starts(centers.astype(np.float64), src, dst, radius=max(4.0 * self.s.subset, 100.0))
         return _init_params(init, len(centers), self.s.n_params), ok
