@@ -40,7 +40,9 @@ class Prepared:
     Parameters
     ----------
     image : ndarray of shape (rows, cols)
-        Grey values; non-finite pixels are treated as missing (zero-filled for the spline, flagged).
+        Grey values; non-finite pixels are treated as missing (zero-filled for the spline, flagged). An 8-bit
+        (or unscaled 16-bit) or float64 image is kept, not copied: it must not change while the Prepared
+        image is in use (its checks read it after the spline was made).
     order : int
         B-spline order (3 or 5).
     """
@@ -67,7 +69,7 @@ class Prepared:
             self.all_finite = bool(finite.all())
             f = f if self.all_finite else np.where(finite, f, 0.0)
             shift = _normalising_shift(f)
-            f = scaled(f, shift)
+            f = scaled(f, shift, inplace=f is not image)  # into our own copy (a conversion or the NaN fill)
         #: the power of two the image was multiplied by: ``data = image * 2**shift`` (missing pixels 0)
         self.shift = shift
         self._data = f

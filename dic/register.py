@@ -168,7 +168,7 @@ class WindowReference:
         f, fx, fy = self._nodes
         if f is None:
             f = np.asarray(self._image, dtype=np.float64)
-            f = scaled(f, self._shift)
+            f = scaled(f, self._shift, inplace=f is not self._image)  # into the conversion's copy when one was made
         return tuple(a if a.dtype == np.float64 else a.astype(np.float64) for a in (f, fx, fy))
 
     def subset(self, warp0: np.ndarray, shape, edge: float, max_pixels: int | None):
