@@ -155,8 +155,10 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     dist, j = cKDTree(xn).query(pix, distance_upper_bound=reach)
     near = np.isfinite(dist)
     j = j[near]
-    # each point's inverse once (not once per pixel it serves: the same bits, 30x faster on a large window)
-    back = Xn[j] + np.einsum("nij,nj->ni", np.linalg.inv(Fn)[j], pix[near] - xn[j])
+    # the inverse of each point that serves a pixel, once (not once per pixel it serves: the same bits, 30x
+    # faster on a large window; a point that serves none is not inverted, whatever its F)
+    used, which = np.unique(j, return_inverse=True)
+    back = Xn[j] + np.einsum("nij,nj->ni", np.linalg.inv(Fn[used])[which], pix[near] - xn[j])
     bi = np.rint(back - np.asarray(origin0, dtype=np.float64)).astype(int)
     rows0, cols0 = mask0.shape
     inside = (bi[:, 0] >= 0) & (bi[:, 0] < cols0) & (bi[:, 1] >= 0) & (bi[:, 1] < rows0)
