@@ -26,12 +26,12 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from dic.correlate import check_points, correlate_prepared
 from dic.frames import read_image
 from dic.image import Prepared, check_image
+from dic.kernels.texture import box_sums
 from dic.settings import Settings
 from dic.status import Status
 
@@ -116,14 +116,27 @@ def read_frame(frame, *, name: str = "frame") -> Window:
 
 
 # ------------------------------------------------------------------------------------------------ helpers
+_NO_REACH = np.zeros((1, 1), np.uint8)  # box_sums: no excluded pixels
+
+
 def _measurable(mask: np.ndarray | None, shape, local: np.ndarray, s: Settings) -> np.ndarray:
-    """Points whose subset has enough valid pixels in frame 0 (frame 0 needs no correlation)."""
-    valid = np.ones(shape, np.float64) if mask is None else mask.astype(np.float64)
-    frac = ndimage.uniform_filter(valid, s.subset, mode="constant")
-    c = np.rint(local).astype(int)
+    """Points whose subset has enough valid pixels in frame 0 (frame 0 needs no correlation): the subset about
+    the pixel nearest each point, counted directly (pixels outside the image count as invalid). Only the
+    points' subsets are summed: a whole-window box filter of a 2400-dpi grain's mask cost ~0.14 s a grain."""
+    c = np.rint(local).astype(np.int64)
     inside = (c[:, 0] >= 0) & (c[:, 0] < shape[1]) & (c[:, 1] >= 0) & (c[:, 1] < shape[0])
     out = np.zeros(len(c), bool)
-    out[inside] = frac[c[inside, 1], c[inside, 0]] >= s.min_valid_fraction
+    if not inside.any():
+        return out
+    h = s.subset // 2
+    ci = c[inside]
+    r0, r1 = np.clip(ci[:, 1] - h, 0, shape[0]), np.clip(ci[:, 1] + h + 1, 0, shape[0])
+    c0, c1 = np.clip(ci[:, 0] - h, 0, shape[1]), np.clip(ci[:, 0] + h + 1, 0, shape[1])
+    if mask is None:
+        count = ((r1 - r0) * (c1 - c0)).astype(np.float64)
+    else:
+        count, _ = box_sums(np.ascontiguousarray(mask).view(np.uint8), _NO_REACH, r0, r1, c0, c1)
+    out[inside] = count >= s.min_valid_fraction * (s.subset * s.subset)
     return out
 
 

@@ -350,3 +350,26 @@ def test_adaptive_shape_follows_a_pressed_grain_where_an_affine_subset_cannot(so
     e0 = np.hypot(plain.u - tr[:, 0], plain.v - tr[:, 1])
     e1 = np.hypot(adapt.u - tr[:, 0], adapt.v - tr[:, 1])
     assert np.sqrt(np.mean(e1**2)) <= 1.05 * np.sqrt(np.mean(e0**2))
+
+
+def test_measurable_points_count_their_subsets_valid_pixels():
+    """`_measurable` sums each point's subset directly: the same decision as the fraction of valid pixels in
+    the subset about the nearest pixel (pixels outside the image invalid), on random masks, subsets and
+    points inside, on the edge of and outside the image."""
+    from scipy import ndimage
+
+    from dic.sequence import _measurable
+
+    rng = np.random.default_rng(2)
+    for t in range(60):
+        h, w = (int(x) for x in rng.integers(10, 120, 2))
+        mask = ndimage.binary_opening(rng.random((h, w)) < 0.7) if t % 3 else None
+        s = dic.Settings(subset=int(rng.choice([7, 11, 21])), min_valid_fraction=float(rng.choice([0.3, 0.5, 1.0])))
+        local = rng.uniform(-20, max(h, w) + 20, (150, 2))
+        valid = np.ones((h, w)) if mask is None else mask.astype(float)
+        frac = ndimage.uniform_filter(valid, s.subset, mode="constant")
+        c = np.rint(local).astype(int)
+        inside = (c[:, 0] >= 0) & (c[:, 0] < w) & (c[:, 1] >= 0) & (c[:, 1] < h)
+        want = np.zeros(len(c), bool)
+        want[inside] = frac[c[inside, 1], c[inside, 0]] >= s.min_valid_fraction - 1e-12
+        assert np.array_equal(_measurable(mask, (h, w), local, s), want)

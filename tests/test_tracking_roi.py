@@ -134,3 +134,28 @@ def test_extract_rois_iterates_tracked_particles():
         extract_roi(fk, table[0], motions[0])
     with pytest.raises(ValueError):
         extract_roi(fk, table[1], motions[1], correct="affine")
+
+
+def test_dic_points_are_the_grid_nodes_inside_the_eroded_mask():
+    """`dic_points`: every node of the frame's grid (any origin, any step) whose pixel is farther than `rim`
+    from the background and the ROI's border, in row-major order, and that eroded mask."""
+    from tracking import dic_points
+
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        h, w = (int(x) for x in rng.integers(5, 100, 2))
+        mask = rng.random((h, w)) < 0.9
+        origin = (float(rng.integers(-50, 50)), float(rng.integers(-50, 50)))
+        step, rim = int(rng.integers(1, 9)), float(rng.choice([0.0, 1.0, 2.5, 3.0]))
+        pts, inner = dic_points(mask, origin, step, rim)
+        # the eroded mask, by brute force: no background (or outside) pixel within rim
+        pad = np.pad(mask, 4)
+        yy, xx = np.mgrid[-4:5, -4:5]
+        disk = (yy**2 + xx**2) <= rim * rim
+        want = np.ones((h, w), bool)
+        for dy, dx in zip(yy[disk], xx[disk]):
+            want &= pad[4 + dy:4 + dy + h, 4 + dx:4 + dx + w]
+        assert np.array_equal(inner, want)
+        ys, xs = np.nonzero(want & ((np.arange(h)[:, None] + int(origin[1])) % step == 0)
+                            & ((np.arange(w)[None, :] + int(origin[0])) % step == 0))
+        assert np.array_equal(pts, np.column_stack([xs, ys]) + np.asarray(origin))

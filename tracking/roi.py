@@ -295,11 +295,11 @@ def dic_points(mask: np.ndarray, origin, step: int, rim: float) -> tuple[np.ndar
     # a 2400-dpi grain's 9 Mpx ROI); the ROI's border counts as background
     m = np.pad(np.asarray(mask, dtype=np.uint8), 1)
     inner = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1] > rim
-    ys, xs = np.nonzero(inner)
+    # the frame's grid nodes in the ROI, read off the eroded mask (row-major order, as np.nonzero gives)
+    step = int(step)
+    x0, y0 = (-int(origin[0])) % step, (-int(origin[1])) % step
+    ys, xs = np.nonzero(inner[y0::step, x0::step])
     if len(xs) == 0:
         return np.empty((0, 2)), inner
-    gx = (xs + int(origin[0])) % step == 0
-    gy = (ys + int(origin[1])) % step == 0
-    keep = gx & gy
-    pts = np.column_stack([xs[keep], ys[keep]]).astype(np.float64) + origin
+    pts = np.column_stack([xs * step + x0, ys * step + y0]).astype(np.float64) + origin
     return pts, inner
