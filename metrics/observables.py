@@ -5,10 +5,22 @@
 1. per grain: the least-squares displacement gradient over a strain window (:mod:`dic.strain`), the
    right Cauchy-Green tensor C and its von Mises measure at every point, the deformed boundary (the
    reference contour moved by the field; a rigid grain's by the rigid motion of its whole field), its area,
-   perimeter and asphericity, and the mean and standard deviation of the von Mises measure;
+   perimeter and asphericity, and the mean and standard deviation of the von Mises measure (the mean from
+   the subsets' own gradients where they are given: see below);
 2. per frame: the box (with the piston where the frame's step put it), the packing fraction, the contacts
    between deformed boundaries and with the walls, the coordination with and without rattlers, the mean
    relative contact length, and the soft grains' pooled von Mises statistics and mean asphericity.
+
+**Which gradient for which statistic.** The von Mises measure is, to second order,
+``1 + tr E + 3/2 (E11 - E22)^2 + 6 E12^2``: its mean holds the *mean square* of the deviatoric strain, and a
+plane fit over a strain window (a smoothing of the gradient) lowers a mean square. Under heavy load the two
+terms are large and of opposite sign (tr E = -0.050 and +0.044 for the deviatoric part at the 40-grain
+kappa 0.5 bench's last frame), so the window's smoothing alone moved ``<C>`` by -0.013 there. The subset's own
+gradient (the IC-GN's shape function, one subset wide) is smoothed far less and is unbiased under noise to
+~1e-4: given (``subset_gradients``, as ``dic-run`` gives them), the grains' and the frame's ``<C>`` are the
+mean of *its* von Mises measure over the converged points. The field itself (``von_mises``, what Fig. 1b
+draws) and ``sigma_C`` stay the window's: the subsets' noise (~5e-3 in C per point at 4 px/mm) would be
+sigma_C's floor at light load, where the true spread is ~1e-3.
 
 A grain with fewer than 3 converged points has no boundary: its geometry is NaN and so are the frame's
 packing fraction and contact figures (leaving it out would bias them), with a warning in the log.
@@ -73,11 +85,15 @@ class GrainObservables:
     area, perimeter, asphericity : float
         Of the deformed boundary (px², px, ``p² / (4 pi s)``).
     vm_mean, vm_std : float
-        Mean and standard deviation of the von Mises measure over the grain.
+        Mean and standard deviation of the von Mises measure over the grain (the mean from
+        :attr:`mean_strain`, the deviation from :attr:`strain`).
     converged_fraction : float
         Fraction of its points whose correlation converged.
     strain : StrainStats
-        The von Mises statistics (``vm_mean``, ``vm_std`` and the counts behind them).
+        The statistics of the window's von Mises field (``von_mises``; ``vm_std`` and the counts behind it).
+    mean_strain : StrainStats
+        The statistics whose mean is ``vm_mean``: of the subsets' own gradients where they were given (module
+        docstring), else :attr:`strain`.
     """
 
     grad: np.ndarray
@@ -91,6 +107,7 @@ class GrainObservables:
     vm_std: float
     converged_fraction: float
     strain: StrainStats
+    mean_strain: StrainStats
 
 
 @dataclass(frozen=True)
@@ -167,7 +184,7 @@ def frame_box(settings: MetricsSettings, frame: int, boundaries: Sequence[np.nda
 
 
 def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, frame: int,
-           rigid: bool) -> GrainObservables:
+           rigid: bool, grad_subset: np.ndarray | None = None) -> GrainObservables:
     ok = status == Status.CONVERGED
     grad = least_squares_gradient(grain.points, disp, window=window, valid=ok)
     C = right_cauchy_green(grad)
@@ -184,9 +201,16 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
                        len(ok))
         area = perimeter = asph = float("nan")
     st = particle_strain(grad, status=np.where(np.isfinite(vm), Status.CONVERGED, Status.NOT_COMPUTED))
+    mean_st = st
+    if grad_subset is not None:
+        g = np.asarray(grad_subset, dtype=np.float64)
+        if g.shape != (len(ok), 2, 2):
+            raise ValueError(f"frame {frame}: a grain's subset gradients have shape {g.shape}, its points "
+                             f"{(len(ok), 2, 2)}")
+        mean_st = particle_strain(g, status=status) if n_ok else st
     return GrainObservables(grad=grad, C=C, von_mises=vm, boundary=boundary, area=area, perimeter=perimeter,
-                            asphericity=asph, vm_mean=st.mean, vm_std=st.std,
-                            converged_fraction=n_ok / max(len(ok), 1), strain=st)
+                            asphericity=asph, vm_mean=mean_st.mean, vm_std=st.std,
+                            converged_fraction=n_ok / max(len(ok), 1), strain=st, mean_strain=mean_st)
 
 
 def frame_observables(
@@ -198,6 +222,7 @@ def frame_observables(
     settings: MetricsSettings | None = None,
     frame: int = 0,
     unloaded: bool = False,
+    subset_gradients: Sequence[np.ndarray] | None = None,
 ) -> FrameObservables:
     """Strain fields of every grain and the observables of one frame (module docstring).
 
@@ -218,6 +243,9 @@ def frame_observables(
         Index of the frame (moves the piston by ``frame * settings.piston_step``).
     unloaded : bool
         The packing carries no force (`metrics.MetricsSettings.unloaded_force`): no contact is counted.
+    subset_gradients : sequence of ndarray of shape (P_i, 2, 2), optional
+        Each grain's displacement gradients from its subsets' shape functions (``dic``'s ``grad``): the mean
+        von Mises measure (``<C>``) is taken from them (module docstring); without them, from the window's.
 
     Returns
     -------
@@ -228,11 +256,14 @@ def frame_observables(
                          "status arrays: give one of each per grain")
     if len(grains) == 0:
         raise ValueError("frame_observables needs at least one grain")
+    if subset_gradients is not None and len(subset_gradients) != len(grains):
+        raise ValueError(f"{len(grains)} grains and {len(subset_gradients)} subset gradient fields: give one per grain")
     settings = MetricsSettings() if settings is None else settings
+    subs = [None] * len(grains) if subset_gradients is None else subset_gradients
     per = tuple(
         _grain(g, np.asarray(d, dtype=np.float64).reshape(-1, 2), np.asarray(s), strain_window, frame,
-               settings.rigid_boundary)
-        for g, d, s in zip(grains, displacements, statuses, strict=True)
+               settings.rigid_boundary, gs)
+        for g, d, s, gs in zip(grains, displacements, statuses, subs, strict=True)
     )
     boundaries = [p.boundary for p in per]
     n_lost = sum(not np.all(np.isfinite(b)) for b in boundaries)
@@ -250,6 +281,7 @@ def frame_observables(
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
     soft = [p for g, p in zip(grains, per, strict=True) if g.kind == "soft"]
     pooled = frame_strain([p.strain for p in soft]) if soft else None
+    pooled_mean = frame_strain([p.mean_strain for p in soft]) if soft else None
     return FrameObservables(
         frame=int(frame),
         grains=per,
@@ -259,7 +291,7 @@ def frame_observables(
         Z_no_rattlers=z_nr,
         n_contacts=int(n_contacts),
         rel_contact_length=rel,
-        vm_mean_soft=pooled.mean if pooled is not None else nan,
+        vm_mean_soft=pooled_mean.mean if pooled_mean is not None else nan,
         vm_std_soft=pooled.std if pooled is not None else nan,
         asphericity_soft=float(np.nanmean([p.asphericity for p in soft])) if soft else nan,
         n_lost=int(n_lost),

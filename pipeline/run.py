@@ -434,7 +434,7 @@ def _unloaded(forces, cfg: RunConfig, k: int) -> bool:
 def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int, *,
                    unloaded: bool = False) -> metrics.FrameObservables:
     """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
-    fields = [store.fields(k, p.pid) for p in parts]
+    fields = [store.fields(k, p.pid, ("u", "v", "status", "grad_subset")) for p in parts]
     return metrics.frame_observables(
         [p.grain for p in parts],
         [np.column_stack([f["u"], f["v"]]) for f in fields],
@@ -443,4 +443,5 @@ def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int,
         settings=cfg.metrics,
         frame=k,
         unloaded=unloaded,
+        subset_gradients=[f["grad_subset"] for f in fields],
     )

@@ -67,7 +67,7 @@ OBSERVABLE_SCALARS = (
     ("Z_no_rattlers", "1", "coordination without rattlers"),
     ("n_contacts", "1", "particle-particle contacts (-1: not found, a particle has no boundary)"),
     ("rel_contact_length", "1", "mean contact length over the mean diameter of the pair"),
-    ("vm_mean_soft", "1", "mean von Mises measure of C in soft particles"),
+    ("vm_mean_soft", "1", "mean von Mises measure of C in soft particles (from the subsets' own gradients)"),
     ("vm_std_soft", "1", "standard deviation of the von Mises measure in soft particles"),
     ("asphericity_soft", "1", "mean asphericity p^2 / (4 pi s) of soft particles"),
     ("n_lost", "1", "particles without a boundary in this frame"),
@@ -147,7 +147,7 @@ LAYOUT: tuple[Item, ...] = tuple(
         ("area", "px^2", "area of the deformed boundary"),
         ("perimeter", "px", "perimeter of the deformed boundary"),
         ("asphericity", "1", "p^2 / (4 pi s) of the deformed boundary"),
-        ("vm_mean", "1", "mean von Mises measure over the particle"),
+        ("vm_mean", "1", "mean von Mises measure over the particle (from the subsets' own gradients)"),
         ("vm_std", "1", "standard deviation of the von Mises measure over the particle"),
         ("converged_fraction", "1", "fraction of its points that converged"),
     ])

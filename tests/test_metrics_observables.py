@@ -115,3 +115,36 @@ def test_a_grain_without_boundary_makes_the_frame_figures_nan():
         frame_box(MetricsSettings(), 0, [np.full((3, 2), np.nan)])
     with pytest.raises(ValueError, match="one of each"):
         frame_observables(grains, disp[:2], status, strain_window=8.0)
+
+
+def test_mean_von_mises_from_the_subset_gradients_is_not_smoothed():
+    """A soft grain sheared back and forth across itself (``E12`` varies as a sine): the von Mises mean holds
+    the mean square of the shear, which the strain window's plane fit smooths away. Given the points' own
+    gradients (exact here, as a subset's would be without noise), ``<C>`` is their mean, exactly; the window's
+    field, drawn and used for ``sigma_C``, is what it was."""
+    from dic.strain import right_cauchy_green, von_mises
+
+    c = np.array([60.0, 60.0])
+    g = _grain(c, "soft")
+    a, k = 0.8, 2 * np.pi / 24.0  # 0.8 px amplitude, 24 px wavelength: shear up to 0.2
+    rel = g.points - c
+    disp = np.column_stack([a * np.sin(k * rel[:, 1]), a * np.sin(k * rel[:, 0])])
+    grad = np.zeros((len(rel), 2, 2))
+    grad[:, 0, 1] = a * k * np.cos(k * rel[:, 1])
+    grad[:, 1, 0] = a * k * np.cos(k * rel[:, 0])
+    status = np.zeros(len(rel), np.int8)
+    st = MetricsSettings(box=(0.0, 200.0, 0.0, 200.0))
+    window = frame_observables([g], [disp], [status], strain_window=8.0, settings=st)
+    mine = frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[grad])
+    exact = von_mises(right_cauchy_green(grad))
+    assert mine.vm_mean_soft == pytest.approx(exact.mean(), abs=1e-12)
+    assert mine.grains[0].vm_mean == pytest.approx(exact.mean(), abs=1e-12)
+    assert exact.mean() - window.vm_mean_soft > 5e-3  # the window's smoothing lowers the mean
+    assert mine.vm_std_soft == window.vm_std_soft
+    assert np.array_equal(mine.grains[0].von_mises, window.grains[0].von_mises, equal_nan=True)
+    # a point that did not converge is left out of the mean
+    status[0] = Status.DIVERGED
+    part = frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[grad])
+    assert part.vm_mean_soft == pytest.approx(exact[1:].mean(), abs=1e-12)
+    with pytest.raises(ValueError, match="subset gradient"):
+        frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[])
