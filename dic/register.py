@@ -77,9 +77,11 @@ def _subsample(mask: np.ndarray, max_pixels: int | None) -> np.ndarray:
     cost of an iteration follows the pixels kept (a thinning within the rows still interpolated every pixel
     of the subset's square: 20x the work on a 2400-dpi grain's 1024 px window). Where fewer than
     :data:`MIN_ROWS` rows would remain, every k-th True pixel in raster order instead."""
-    if not max_pixels or int(mask.sum()) <= max_pixels:
+    if not max_pixels:
         return mask
     counts = mask.sum(axis=1)
+    if int(counts.sum()) <= max_pixels:
+        return mask
     rows = np.flatnonzero(counts)
     k = max(1, int(counts.sum()) // int(max_pixels))
     while k < len(rows) and int(counts[rows[::k]].sum()) > max_pixels:
