@@ -791,26 +791,32 @@ def _fits(prob: _Problem, s: Settings, t: uq.Texture, max_leverage) -> np.ndarra
 EAGER_SIDES = 2
 
 
-def _verification_sizes(prob: _Problem, s: Settings, centers, max_leverage=None) -> np.ndarray:
-    """The smallest decisive subset side about each centre that is larger than ``s.subset`` and has the
-    valid pixels it needs and a leverage within ``max_leverage`` (per point or one for all;
-    ``s.max_leverage`` by default) (steps of 4 px, up to ``VERIFY_GROWTH`` times the side); 0 where there
+def _verification_sides(s: Settings) -> np.ndarray:
+    """The verification subset sides tried, smallest first: steps of 4 px above ``s.subset``, up to
+    ``VERIFY_GROWTH`` times it."""
+    return np.arange(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4)
+
+
+def _verification_sizes(prob: _Problem, s: Settings, ladder: uq.TextureLadder, idx, max_leverage=None) -> np.ndarray:
+    """The smallest decisive subset side about each centre ``idx`` of ``ladder`` (its textures at the
+    :func:`_verification_sides`) that is larger than ``s.subset`` and has the valid pixels it needs and a
+    leverage within ``max_leverage`` (per point or one for all; ``s.max_leverage`` by default); 0 where there
     is none."""
-    limit = np.broadcast_to(np.asarray(s.max_leverage if max_leverage is None else max_leverage, float), len(centers))
-    size = np.zeros(len(centers), dtype=np.int64)
-    pending = np.arange(len(centers))
-    growth = prob.texture_growth(centers)
-    sides = np.arange(s.subset + 4, uq.VERIFY_GROWTH * s.subset + 1, 4)
-    for side in sides[:EAGER_SIDES]:
+    idx = np.asarray(idx, dtype=np.int64)
+    limit = np.broadcast_to(np.asarray(s.max_leverage if max_leverage is None else max_leverage, float), len(idx))
+    size = np.zeros(len(idx), dtype=np.int64)
+    pending = np.arange(len(idx))
+    sides = _verification_sides(s)
+    for k, side in enumerate(sides[:EAGER_SIDES]):
         if not len(pending):
             return size
-        fit = _fits(prob, s, growth.grow(int(side) // 2), limit[pending])
+        fit = _fits(prob, s, ladder.texture(k, idx[pending]), limit[pending])
         size[pending[fit]] = side
         pending = pending[~fit]
-        growth.keep(~fit)
     rest = sides[EAGER_SIDES:]
     if len(pending) and len(rest):
-        fit = _fits(prob, s, growth.grow_all(rest // 2), np.tile(limit[pending], len(rest)))
+        t = ladder.textures(range(EAGER_SIDES, len(sides)), idx[pending])
+        fit = _fits(prob, s, t, np.tile(limit[pending], len(rest)))
         fit = fit.reshape(len(rest), len(pending))
         found = fit.any(axis=0)
         size[pending[found]] = rest[np.argmax(fit[:, found], axis=0)]
@@ -824,6 +830,19 @@ class _Sizes:
     def __init__(self, prob: _Problem, s: Settings, centers: np.ndarray):
         self._args = (prob, s, centers)
         self._known: dict[float, np.ndarray] = {}  # limit -> size per point, -1 where not yet computed
+        self._ladder = None
+
+    @property
+    def ladder(self) -> uq.TextureLadder:
+        """The reference's textures about these centres at the verification sides, kept with the reference
+        (a steady frame asks for the same points' sides as the last one: their sums are not made again)."""
+        if self._ladder is None:
+            prob, s, centers = self._args
+            sides = _verification_sides(s)
+            self._ladder = prob._memo(
+                "ladder", lambda: uq.TextureLadder(prob.images, prob.maps[0], centers, sides // 2, prob.grad_gain),
+                np.asarray(centers, dtype=np.int64), sides, freeze=False)
+        return self._ladder
 
     def __call__(self, idx: np.ndarray, limit) -> np.ndarray:
         """Sizes of the points ``idx`` for the leverage ``limit`` (one for all, or per point)."""
@@ -836,7 +855,7 @@ class _Sizes:
             known = self._known.setdefault(float(lim), np.full(len(centers), -1, dtype=np.int64))
             todo = np.unique(idx[sel][known[idx[sel]] < 0])
             if len(todo):
-                known[todo] = _verification_sizes(prob, s, centers[todo], float(lim))
+                known[todo] = _verification_sizes(prob, s, self.ladder, todo, float(lim))
             out[sel] = known[idx[sel]]
         return out
 

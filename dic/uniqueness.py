@@ -66,6 +66,7 @@ from dic.kernels import texture as tk
 __all__ = [
     "Texture",
     "TextureGrowth",
+    "TextureLadder",
     "decisive",
     "false_match_zncc",
     "gradient_noise_gain",
@@ -449,6 +450,67 @@ class TextureGrowth:
         """Keep only the centres ``which`` (a boolean mask or indices)."""
         self.centers = self.centers[which]
         self._acc = self._acc[which]
+
+
+class TextureLadder:
+    """:class:`Texture` of subsets about fixed ``centers`` at each half-width of ``halves`` (increasing),
+    computed on demand, for any of the centres, and kept: the same sums, bit for bit, as a
+    :class:`TextureGrowth` that grows those centres through ``halves`` side after side (each side from the
+    last one's sums, or from nothing where the sampling lattice changes). Depends on the reference alone,
+    so one ladder serves every frame correlated against it (the verification sizes of
+    :func:`dic.correlate._verification_sizes`: the same non-decisive points ask for the same sides frame
+    after frame)."""
+
+    def __init__(self, images, m: ImageMaps, centers: np.ndarray, halves, grad_gain: float):
+        # the reference's arrays only: the ladder lives with the reference, and ``images`` also holds the
+        # deformed image's coefficients, which must not be kept alive with it
+        self._ref = (images.ref_f, images.ref_gx, images.ref_gy, images.ref_valid)
+        self._m, self._gain = m, grad_gain
+        self.centers = np.ascontiguousarray(centers, dtype=np.int64)
+        self.halves = [int(h) for h in halves]
+        n = len(self.centers)
+        self._pos = [np.full(n, -1, np.int64) for _ in self.halves]  # row of each centre in _acc[k], -1: none
+        self._acc = [np.zeros((0, tk.N_ACC)) for _ in self.halves]
+
+    def _ensure(self, k: int, idx: np.ndarray) -> None:
+        """Sums of side ``k`` for the centres ``idx`` (unique), from side ``k - 1``'s as TextureGrowth does."""
+        missing = idx[self._pos[k][idx] < 0]
+        if not len(missing):
+            return
+        half = self.halves[k]
+        stride = _stride(half)
+        inner = self.halves[k - 1] if k else -1
+        if inner >= 0 and (_stride(inner) != stride or (half - inner) % stride):
+            inner = -1  # another lattice: summed again from nothing
+        if inner >= 0:
+            self._ensure(k - 1, missing)
+            acc = self._acc[k - 1][self._pos[k - 1][missing]]
+        else:
+            acc = np.zeros((len(missing), tk.N_ACC))
+        grown = tk.grow_texture_sums(*self._ref, self._m.residual, self._m.clipped, self.centers[missing], acc,
+                                     inner, half, stride)
+        self._pos[k][missing] = len(self._acc[k]) + np.arange(len(missing))
+        self._acc[k] = np.concatenate([self._acc[k], grown])
+
+    def sums(self, k: int, idx) -> np.ndarray:
+        """:func:`dic.kernels.texture.texture_from_sums` of the centres ``idx`` at side ``k``."""
+        idx = np.asarray(idx, dtype=np.int64)
+        self._ensure(k, np.unique(idx))
+        half = self.halves[k]
+        return tk.texture_from_sums(np.ascontiguousarray(self._acc[k][self._pos[k][idx]]), half, _stride(half))
+
+    def texture(self, k: int, idx) -> Texture:
+        """The texture of the subsets of side ``k`` about the centres ``idx``."""
+        return Texture(self.sums(k, idx), self.halves[k], self._m.noise, self._gain)
+
+    def textures(self, ks, idx) -> Texture:
+        """The textures of the centres ``idx`` at every side of ``ks``, side after side, in one
+        :class:`Texture` (``len(ks) * len(idx)`` subsets; its ``half`` one per subset), as
+        :meth:`TextureGrowth.grow_all`."""
+        ks = list(ks)
+        sums = np.concatenate([self.sums(k, idx) for k in ks]) if ks else np.zeros((0, 16))
+        halves = np.array([self.halves[k] for k in ks], dtype=np.int64)
+        return Texture(sums, np.repeat(halves, len(idx)), self._m.noise, self._gain)
 
 
 # --------------------------------------------------------------------------------------------- the tests

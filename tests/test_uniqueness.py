@@ -211,7 +211,7 @@ def test_leverage_of_one_sided_texture():
 def test_verification_sizes_side_by_side_and_all_at_once_agree():
     # the sides past the first EAGER_SIDES are tested for all pending points at once: the same sizes as
     # testing each side in turn (a texture that ends, speckle that fades, limits per point)
-    from dic.correlate import _fits, _Problem, _verification_sizes
+    from dic.correlate import _fits, _Problem, _Sizes, _verification_sizes
     from dic.image import Prepared
 
     rows, cols = 160, 220
@@ -231,7 +231,7 @@ def test_verification_sizes_side_by_side_and_all_at_once_agree():
             want[pending[fit]] = side
             pending = pending[~fit]
             growth.keep(~fit)
-        got = _verification_sizes(prob, s, centers, limits)
+        got = _verification_sizes(prob, s, _Sizes(prob, s, centers).ladder, np.arange(len(centers)), limits)
         np.testing.assert_array_equal(got, want)
         sizes = set(got.tolist())
         assert 0 in sizes and len(sizes - {0, subset + 4, subset + 8}) >= 2, sizes  # the batched sides decide some
@@ -509,6 +509,42 @@ def test_grown_texture_equals_the_texture_of_each_side():
             keep = keep[[0, 2, 3, 4]]
     with pytest.raises(ValueError, match="only grow"):
         growth.grow(19)
+
+
+def test_texture_ladder_gives_the_growths_sums_for_any_centres_in_any_order():
+    """TextureLadder computes a side only for the centres asked and keeps it: asked in any order, for any
+    subset of its centres, it gives what a TextureGrowth grown through the same sides gives, bit for bit
+    (strides 1 and 2, so one side is summed again from nothing), and it sums each centre and side once."""
+    from types import SimpleNamespace
+
+    from dic.bspline import coefficients, gradients
+
+    ref, _, _ = sy.image_pair((120, 140), sy.Affine(A=((0.0, 0.0), (0.0, 0.0)), t=(0.0, 0.0)), noise=1.0, seed=5)
+    f = ref.astype(np.float64)
+    _, gx, gy = gradients(coefficients(f, 3), 3)
+    rng = np.random.default_rng(7)
+    valid = (rng.random(f.shape) > 0.3).astype(np.uint8)
+    images = SimpleNamespace(ref_f=f, ref_gx=gx, ref_gy=gy, ref_valid=valid)
+    m = uq.ImageMaps(f, np.ones(f.shape, bool), 3)
+    centers = rng.integers(0, 120, (30, 2)).astype(np.int64)
+    halves = (5, 7, 9, 11, 13, 15)
+    growth = uq.TextureGrowth(images, m, centers, 1.3)
+    want = [growth.sums(h) for h in halves]
+    ladder = uq.TextureLadder(images, m, centers, halves, 1.3)
+    calls = []
+    real = uq.tk.grow_texture_sums
+    try:
+        uq.tk.grow_texture_sums = lambda *a: calls.append(len(a[6])) or real(*a)
+        for _ in range(12):
+            k = int(rng.integers(0, len(halves)))
+            idx = rng.choice(len(centers), int(rng.integers(1, 12)), replace=False)
+            np.testing.assert_array_equal(ladder.sums(k, idx), want[k][idx])
+        everything = ladder.textures(range(len(halves)), np.arange(len(centers)))
+    finally:
+        uq.tk.grow_texture_sums = real
+    assert sum(calls) == len(centers) * len(halves)  # each centre and side summed once
+    np.testing.assert_array_equal(everything.valid, np.concatenate([w[:, uq.tk.T_VALID] for w in want]))
+    assert np.array_equal(everything.half, np.repeat(halves, len(centers)))
 
 
 def test_box_sums_direct_equal_the_summed_area_tables():
