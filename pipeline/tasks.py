@@ -11,6 +11,11 @@ Soft grains go through the large-strain path (``sequence.soft_reference``, autom
 default); rigid grains through a fixed reference (no drift, no large-strain machinery). Background pixels
 are never correlated: the DIC points lie inside the particle's mask, ``grid.rim`` px from its edge
 (:func:`tracking.roi.dic_points`).
+
+A frame where the tracker lost the particle (a soft grain squeezed past what one affine map of its
+reference template follows, at heavy load) is not skipped when the particle's own field converged in the
+frame before: the window is placed by that field's affine fit and the correlation goes on from its last
+increment, with every check of an ordinary frame. The stored track still says the tracker lost it.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import numpy as np
 
 from dic.frames import open_frame
 from dic.sequence import SequenceCorrelator, Window
+from dic.status import Status
 from tracking import dic_points, extract_roi
 from tracking.motion import ParticleMotion
 from tracking.segment import Particle
@@ -95,10 +101,29 @@ def _motion(task: ParticleTask, k: int) -> ParticleMotion | None:
     return mo if mo.is_valid else None
 
 
-def _window(task: ParticleTask, k: int, margin: int) -> Window | None:
-    mo = _motion(task, k)
-    if k > 0 and mo is None:
+#: fewest converged points of the last frame that place a window the tracker could not (:func:`_field_motion`)
+FIELD_MOTION_POINTS = 6
+
+
+def _field_motion(particle: Particle, points: np.ndarray, res: ParticleResult, j: int) -> ParticleMotion | None:
+    """The particle's affine motion in frame ``j`` from its own DIC field there: the least-squares
+    ``u(X) = t + (M - I)(X - c)`` over its converged points (None with fewer than `FIELD_MOTION_POINTS` or
+    a degenerate fit)."""
+    ok = (res.status[j] == Status.CONVERGED) & np.isfinite(res.u[j]) & np.isfinite(res.v[j])
+    if int(ok.sum()) < FIELD_MOTION_POINTS:
         return None
+    c = np.asarray(particle.centroid, dtype=np.float64)
+    d = points[ok] - c
+    A = np.column_stack([np.ones(len(d)), d])
+    sol, _, rank, _ = np.linalg.lstsq(A, np.column_stack([res.u[j][ok], res.v[j][ok]]), rcond=None)
+    if rank < 3:
+        return None
+    mo = ParticleMotion(c, sol[0].copy(), np.eye(2) + sol[1:].T)
+    return mo if mo.is_valid else None
+
+
+def _read_window(task: ParticleTask, k: int, mo: ParticleMotion | None, margin: int) -> Window:
+    """The particle's window in frame ``k``, placed by the motion ``mo`` (None: the reference's)."""
     reader = open_frame(task.frames[k])
     try:
         roi = extract_roi(reader, task.particle, mo, correct="none", margin=margin)
@@ -156,10 +181,17 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
     res.seconds_dic[0] = time.perf_counter() - t
     for k in range(1, n):
         t = time.perf_counter()
-        w = _window(task, k, cfg.grid.roi_margin)
+        mo = _motion(task, k)
+        start = None if mo is None else predicted(task, k, points)
+        if mo is None:
+            # the tracker lost the particle here (a soft grain squeezed past what one affine map of its
+            # template follows, say): the window is placed by the particle's own field in the last frame,
+            # and the correlation goes on from its last increment; its checks decide what converges
+            mo = _field_motion(task.particle, points, res, k - 1)
+        w = None if mo is None else _read_window(task, k, mo, cfg.grid.roi_margin)
         res.seconds_io[k] = time.perf_counter() - t
         t = time.perf_counter()
-        fr = corr.skip() if w is None else corr.step(w, predicted=predicted(task, k, points))
+        fr = corr.skip() if w is None else corr.step(w, predicted=start)
         _store(res, k, fr)
         res.seconds_dic[k] = time.perf_counter() - t
     return res

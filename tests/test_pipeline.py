@@ -275,3 +275,50 @@ def test_stored_metrics_settings_are_the_runs():
     stored = {"metrics": {"contact_tolerance": 1.5, "no_such_key": 3}}
     assert stored_metrics(stored) == RunConfig().metrics.__class__(contact_tolerance=1.5)
     assert stored_metrics({}) == RunConfig().metrics
+
+
+def test_a_frame_the_tracker_lost_is_correlated_from_the_particles_own_field(experiment):
+    """A particle the tracker lost in a frame (its stored track status DIVERGED there) is not skipped when its
+    field converged in the frame before: the window is placed by that field and the correlation goes on from
+    its last increment. The same points converge, to the same displacement as with the track, to 0.01 px;
+    with no converged field to place it (lost in two frames in a row after a failed one), it is skipped."""
+    import dataclasses
+
+    from dic.status import Status
+    from pipeline.run import _tasks, segment_reference
+    from pipeline.tasks import FIELD_MOTION_POINTS, ParticleResult, _field_motion, correlate_particle
+    from tracking import track
+    from tracking.track import TrackStatus
+
+    scene, frames, _, _ = experiment
+    cfg = demo_config(scene)
+    particles = segment_reference(frames[0], cfg, None)
+    tracks = track(frames, particles, settings=cfg.tracking)
+    tasks = _tasks(particles, tracks, frames, cfg)
+    task = next(t for t in tasks if t.particle.kind == "soft" and not t.particle.on_border
+                and np.all(t.track_status == TrackStatus.OK))
+    status = task.track_status.copy()
+    status[2] = TrackStatus.DIVERGED
+    lost = dataclasses.replace(task, track_status=status)
+    a, b = correlate_particle(task), correlate_particle(lost)
+    ok = (a.status[2] == Status.CONVERGED) & (b.status[2] == Status.CONVERGED)
+    assert ok.mean() >= 0.9 * (a.status[2] == Status.CONVERGED).mean() > 0.8
+    assert np.max(np.hypot(a.u[2][ok] - b.u[2][ok], a.v[2][ok] - b.v[2][ok])) < 0.01
+    nxt = (a.status[3] == Status.CONVERGED) & (b.status[3] == Status.CONVERGED)  # and it goes on
+    assert nxt.mean() > 0.8 and np.max(np.hypot(a.u[3][nxt] - b.u[3][nxt], a.v[3][nxt] - b.v[3][nxt])) < 0.01
+    # a field too thin to place a window: none, and the frame is skipped (every point NOT_COMPUTED)
+    thin = ParticleResult(0, a.points, u=a.u.copy(), v=a.v.copy(), grad=a.grad, zncc=a.zncc, status=a.status.copy(),
+                          reference=a.reference, iterations=a.iterations, seconds_io=a.seconds_io,
+                          seconds_dic=a.seconds_dic)
+    thin.status[1, FIELD_MOTION_POINTS - 1:] = Status.DIVERGED
+    assert _field_motion(task.particle, a.points, thin, 1) is None
+    assert _field_motion(task.particle, a.points, a, 1) is not None
+    status[1] = TrackStatus.DIVERGED
+    never = dataclasses.replace(task, track_status=status)
+    real = correlate_particle.__globals__["_field_motion"]
+    try:
+        correlate_particle.__globals__["_field_motion"] = lambda *args: None
+        c = correlate_particle(never)
+    finally:
+        correlate_particle.__globals__["_field_motion"] = real
+    assert np.all(c.status[1] == Status.NOT_COMPUTED) and np.all(c.status[2] == Status.NOT_COMPUTED)
