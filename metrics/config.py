@@ -31,6 +31,11 @@ RATTLER_MIN_CONTACTS: int = 2
 JAMMING_PRESSURE_PA: float = 1.0e3
 #: valid DIC points used to extrapolate the displacement to each boundary point (local affine fit)
 BOUNDARY_NEIGHBOURS: int = 8
+#: a rigid grain whose reference contour lies within this RMS distance of its least-squares circle is carried
+#: as that circle (metrics.fields.rigid_outline), px: a rigid body keeps its shape, and the segmented contour of
+#: a speckled disk wanders +-0.15-0.3 px about it (the speckle at the edge moves the half-level crossing; RMS
+#: 0.065 px at 4 px/mm), which left touching rigid pairs up to 0.29 px apart, beyond the contact gap
+RIGID_CIRCLE_RMS_PX: float = 0.15
 #: the walls of the compression box, by the coordinate they fix
 WALLS = ("x_min", "x_max", "y_min", "y_max")
 
@@ -43,6 +48,7 @@ __all__ = [
     "RATTLER_MIN_CONTACTS",
     "JAMMING_PRESSURE_PA",
     "BOUNDARY_NEIGHBOURS",
+    "RIGID_CIRCLE_RMS_PX",
     "WALLS",
     "MetricsSettings",
 ]
@@ -80,7 +86,8 @@ class MetricsSettings:
     rigid_boundary : bool
         True (default): a rigid grain's deformed boundary is its reference contour carried by the rigid
         motion fitted to all its DIC points (`metrics.rigid_boundary`: the boundary error is the reference
-        contour's); False: extrapolated from the nearest points like a soft grain's
+        contour's; a contour within `RIGID_CIRCLE_RMS_PX` of a circle is carried as that circle,
+        `metrics.fields.rigid_outline`); False: extrapolated from the nearest points like a soft grain's
         (`metrics.deformed_boundary`, which adds their noise: 0.05-0.1 px at the demo's contacts).
     unloaded_force : float
         N; with a force log, a frame whose piston force is at most this counts no contact (Z = 0, no

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from dic.rotation import polar_rotation
 from dic.status import Status
 from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
-from metrics.config import BOUNDARY_NEIGHBOURS
+from metrics.config import BOUNDARY_NEIGHBOURS, RIGID_CIRCLE_RMS_PX
 from metrics.geometry import as_polygon
 
 logger = logging.getLogger(__name__)
@@ -292,6 +292,34 @@ def rigid_motion(
     a, b = P - c, Q - c_def
     # the least-squares rotation of a onto b: the polar angle of sum b a^T
     return polar_rotation(b.T @ a), c, c_def
+
+
+def rigid_outline(contour: np.ndarray, max_rms: float = RIGID_CIRCLE_RMS_PX) -> np.ndarray:
+    """A rigid grain's reference outline: the least-squares circle of its contour (algebraic fit), sampled at
+    the contour's own vertex angles, where the contour lies within ``max_rms`` px RMS of it; else the contour.
+
+    A rigid body keeps its shape, so its outline is best estimated from the whole contour at once. The segmented
+    contour of a speckled disk wanders about the true circle by +-0.15-0.3 px, slowly along the edge (the
+    speckle there moves the half-level crossing; smoothing along the arc barely helps), and two touching rigid
+    grains showed gaps of up to 0.29 px, beyond `metrics.config.CONTACT_GAP_PX`: 3-4 contacts in every heavy
+    frame of the 40-grain kappa 0.5 bench at 4 px/mm, all of them missed. A grain that is not a circle to that
+    tolerance keeps its contour."""
+    c = as_polygon(contour)
+    if len(c) < 8 or not max_rms > 0:
+        return c
+    x, y = c[:, 0] - c[:, 0].mean(), c[:, 1] - c[:, 1].mean()  # centred: the fit is well conditioned
+    sol = np.linalg.lstsq(np.column_stack([x, y, np.ones_like(x)]), x * x + y * y, rcond=None)[0]
+    cx, cy = sol[0] / 2.0, sol[1] / 2.0
+    r2 = sol[2] + cx * cx + cy * cy
+    if not r2 > 0:
+        return c
+    r = np.sqrt(r2)
+    dx, dy = x - cx, y - cy
+    if np.sqrt(np.mean((np.hypot(dx, dy) - r) ** 2)) > max_rms:
+        return c
+    theta = np.arctan2(dy, dx)
+    centre = np.array([cx + c[:, 0].mean(), cy + c[:, 1].mean()])
+    return centre + r * np.column_stack([np.cos(theta), np.sin(theta)])
 
 
 def rigid_boundary(

@@ -38,7 +38,8 @@ from dic.status import Status
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from metrics.config import MetricsSettings
 from metrics.contacts import Contacts, coordination, find_contacts, no_contacts
-from metrics.fields import StrainStats, deformed_boundary, frame_strain, particle_strain, rigid_boundary
+from metrics.fields import (StrainStats, deformed_boundary, frame_strain, particle_strain, rigid_boundary,
+                            rigid_outline)
 from metrics.geometry import Box, packing_fraction, shape_descriptors
 
 logger = logging.getLogger(__name__)
@@ -192,8 +193,11 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
     n_ok = int(ok.sum())
     boundary = np.full((len(grain.contour), 2), np.nan)
     if n_ok >= 3:
-        move = rigid_boundary if rigid and grain.kind == "rigid" else deformed_boundary
-        boundary = move(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
+        if rigid and grain.kind == "rigid":
+            boundary = rigid_boundary(rigid_outline(grain.contour), grain.points, disp[:, 0], disp[:, 1],
+                                      status=status)
+        else:
+            boundary = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
     if np.all(np.isfinite(boundary)):
         area, perimeter, asph = (float(d[0]) for d in shape_descriptors([boundary]))
     else:

@@ -142,3 +142,23 @@ def test_rigid_boundary_carries_the_contour_by_the_fitted_rotation_and_translati
     assert err_rigid.max() < 0.02 < np.sqrt(np.mean(err_local**2))
     with pytest.raises(ValueError, match="at least 2 valid"):
         rigid_motion(points, np.full(len(points), np.nan), v)
+
+
+def test_rigid_outline_is_the_circle_of_a_wandering_contour_and_leaves_other_shapes():
+    """A disk's contour that wanders +-0.2 px about the circle, slowly along the edge (as a segmented speckled
+    disk's does): its rigid outline is the circle to ~0.01 px, at the contour's own angles. An ellipse (axes 5 %
+    apart) and a contour too short to fit keep their vertices."""
+    from metrics.fields import rigid_outline
+
+    t = np.linspace(0, 2 * np.pi, 600, endpoint=False)
+    wander = 0.15 * np.sin(3 * t + 0.4) + 0.08 * np.cos(5 * t)  # RMS 0.12 px (a first harmonic would be a shift)
+    c0, r0 = np.array([120.0, 80.0]), 40.0
+    contour = c0 + (r0 + wander)[:, None] * np.column_stack([np.cos(t), np.sin(t)])
+    out = rigid_outline(contour)
+    assert np.max(np.abs(np.hypot(*(out - c0).T) - r0)) < 0.02
+    ang = np.arctan2(*(out - c0).T[::-1])
+    np.testing.assert_allclose(np.angle(np.exp(1j * (ang - t))), 0.0, atol=2e-3)
+    ellipse = c0 + np.column_stack([42.0 * np.cos(t), 40.0 * np.sin(t)])
+    assert np.array_equal(rigid_outline(ellipse), ellipse)
+    assert np.array_equal(rigid_outline(contour[:5]), contour[:5])
+    assert np.array_equal(rigid_outline(contour, max_rms=0.0), contour)
