@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dic.points import circle_fit
 from dic.rotation import polar_rotation
 from dic.status import Status
 from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
@@ -307,19 +308,16 @@ def rigid_outline(contour: np.ndarray, max_rms: float = RIGID_CIRCLE_RMS_PX) -> 
     c = as_polygon(contour)
     if len(c) < 8 or not max_rms > 0:
         return c
-    x, y = c[:, 0] - c[:, 0].mean(), c[:, 1] - c[:, 1].mean()  # centred: the fit is well conditioned
-    sol = np.linalg.lstsq(np.column_stack([x, y, np.ones_like(x)]), x * x + y * y, rcond=None)[0]
-    cx, cy = sol[0] / 2.0, sol[1] / 2.0
-    r2 = sol[2] + cx * cx + cy * cy
-    if not r2 > 0:
+    mean = c.mean(axis=0)
+    fit = circle_fit(c - mean)  # centred: well conditioned
+    if fit is None:
         return c
-    r = np.sqrt(r2)
-    dx, dy = x - cx, y - cy
-    if np.sqrt(np.mean((np.hypot(dx, dy) - r) ** 2)) > max_rms:
+    centre, r = fit
+    d = c - mean - centre
+    if np.sqrt(np.mean((np.hypot(d[:, 0], d[:, 1]) - r) ** 2)) > max_rms:
         return c
-    theta = np.arctan2(dy, dx)
-    centre = np.array([cx + c[:, 0].mean(), cy + c[:, 1].mean()])
-    return centre + r * np.column_stack([np.cos(theta), np.sin(theta)])
+    theta = np.arctan2(d[:, 1], d[:, 0])
+    return mean + centre + r * np.column_stack([np.cos(theta), np.sin(theta)])
 
 
 def rigid_boundary(

@@ -67,6 +67,7 @@ from skimage.measure._find_contours import (
 from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of watershed, see _flood
 
 from dic.frames import FrameReader, ThreadReaders, open_frame
+from dic.points import circle_fit
 from tracking._band import EdgeBand, half_level_data, mask_at_level, masked_histogram
 from tracking._morphology import block_morphology, deeper_than, edge_segments, fill_holes, h_maxima, keep_largest
 
@@ -395,17 +396,6 @@ class _Others:
         return tile
 
 
-def _circle_fit(p: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Least-squares (Kasa) circle through points ``(K, 2)``: centre and radius, None if degenerate."""
-    if len(p) < 5:
-        return None
-    A = np.column_stack([2.0 * p, np.ones(len(p))])
-    b = np.sum(p**2, axis=1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    r2 = sol[2] + sol[0] ** 2 + sol[1] ** 2
-    return (sol[:2], float(np.sqrt(r2))) if r2 > 0 and np.all(np.isfinite(sol)) else None
-
-
 #: contour points closer than this to another particle's pixels are bridged too (the neighbour's anti-aliased
 #: edge brightens them: 0.3-0.6 px outwards at 10 px/mm, where the gap stays below a pixel over tens of px), px
 BRIDGE_CLEARANCE_PX = 2.5
@@ -443,7 +433,7 @@ def _bridge_contacts(c: np.ndarray, hidden: np.ndarray) -> np.ndarray:
         before = (s0 - s) % perim
         after = (s - s1) % perim
         near = ~hidden & ((before <= hi) | (after <= hi))
-        fit = _circle_fit(c[near])
+        fit = circle_fit(c[near])
         if fit is None:
             continue
         centre, radius = fit
