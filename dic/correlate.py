@@ -358,6 +358,13 @@ class _Problem:
         """Texture measures of the reference subsets at ``centers`` grown side by side."""
         return uq.TextureGrowth(self.images, self.maps[0], centers, self.grad_gain)
 
+    def texture_ladder(self, centers: np.ndarray, halves: np.ndarray) -> uq.TextureLadder:
+        """Texture measures of the reference subsets at ``centers`` at each half-width of ``halves``, on demand
+        (memoised with the reference: a steady frame asks for the same points' sides as the last one)."""
+        return self._memo("ladder", lambda: uq.TextureLadder(self.images, self.maps[0], centers, halves,
+                                                             self.grad_gain),
+                          np.asarray(centers, dtype=np.int64), np.asarray(halves, dtype=np.int64), freeze=False)
+
     def decisive(self, t: uq.Texture, half) -> np.ndarray:
         """Whether the subsets of :class:`Texture` ``t`` (half sides ``half``: one for all, or one per subset)
         tell a correct match from a false one by themselves."""
@@ -838,10 +845,7 @@ class _Sizes:
         (a steady frame asks for the same points' sides as the last one: their sums are not made again)."""
         if self._ladder is None:
             prob, s, centers = self._args
-            sides = _verification_sides(s)
-            self._ladder = prob._memo(
-                "ladder", lambda: uq.TextureLadder(prob.images, prob.maps[0], centers, sides // 2, prob.grad_gain),
-                np.asarray(centers, dtype=np.int64), sides, freeze=False)
+            self._ladder = prob.texture_ladder(centers, _verification_sides(s) // 2)
         return self._ladder
 
     def __call__(self, idx: np.ndarray, limit) -> np.ndarray:

@@ -435,21 +435,27 @@ class TextureGrowth:
         """:func:`dic.kernels.texture.texture_from_sums` of the subsets grown to half-width ``half``."""
         if half < self._half:
             raise ValueError(f"half={half}: subsets only grow (the last was {self._half})")
-        stride = _stride(half)
-        inner = self._half
-        if inner >= 0 and (_stride(inner) != stride or (half - inner) % stride):
-            inner, self._acc = -1, np.zeros_like(self._acc)  # another lattice: summed again from nothing
-        if half != inner:
+        if half != self._half:
             im = self._images
-            self._acc = tk.grow_texture_sums(im.ref_f, im.ref_gx, im.ref_gy, im.ref_valid, self._m.residual,
-                                             self._m.clipped, self.centers, self._acc, inner, half, stride)
+            self._acc = _grown((im.ref_f, im.ref_gx, im.ref_gy, im.ref_valid), self._m, self.centers, self._acc,
+                               self._half, half)
         self._half = half
-        return tk.texture_from_sums(self._acc, half, stride)
+        return tk.texture_from_sums(self._acc, half, _stride(half))
 
     def keep(self, which) -> None:
         """Keep only the centres ``which`` (a boolean mask or indices)."""
         self.centers = self.centers[which]
         self._acc = self._acc[which]
+
+
+def _grown(ref, m: ImageMaps, centers: np.ndarray, acc: np.ndarray, inner: int, half: int) -> np.ndarray:
+    """Raw texture sums of the subsets of half-width ``half`` from those of half-width ``inner`` (``acc``;
+    ``inner = -1``: none), summed again from nothing where the two sides' sampling lattices differ.
+    ``ref``: the reference's ``(ref_f, ref_gx, ref_gy, ref_valid)``."""
+    stride = _stride(half)
+    if inner >= 0 and (_stride(inner) != stride or (half - inner) % stride):
+        inner, acc = -1, np.zeros_like(acc)  # another lattice
+    return tk.grow_texture_sums(*ref, m.residual, m.clipped, centers, acc, inner, half, stride)
 
 
 class TextureLadder:
@@ -477,18 +483,13 @@ class TextureLadder:
         missing = idx[self._pos[k][idx] < 0]
         if not len(missing):
             return
-        half = self.halves[k]
-        stride = _stride(half)
-        inner = self.halves[k - 1] if k else -1
-        if inner >= 0 and (_stride(inner) != stride or (half - inner) % stride):
-            inner = -1  # another lattice: summed again from nothing
-        if inner >= 0:
+        if k:
             self._ensure(k - 1, missing)
             acc = self._acc[k - 1][self._pos[k - 1][missing]]
         else:
             acc = np.zeros((len(missing), tk.N_ACC))
-        grown = tk.grow_texture_sums(*self._ref, self._m.residual, self._m.clipped, self.centers[missing], acc,
-                                     inner, half, stride)
+        grown = _grown(self._ref, self._m, self.centers[missing], acc, self.halves[k - 1] if k else -1,
+                       self.halves[k])
         self._pos[k][missing] = len(self._acc[k]) + np.arange(len(missing))
         self._acc[k] = np.concatenate([self._acc[k], grown])
 
