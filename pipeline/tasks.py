@@ -133,11 +133,8 @@ def _read_window(task: ParticleTask, k: int, mo: ParticleMotion | None, margin: 
     return Window(roi.image, (float(o[0]), float(o[1])))
 
 
-def predicted(task: ParticleTask, k: int, points: np.ndarray) -> np.ndarray | None:
-    """Start of every point in frame ``k`` from the tracked motion: rows ``(u, v, du/dx, du/dy, dv/dx, dv/dy)``."""
-    mo = _motion(task, k)
-    if mo is None:
-        return None
+def _start(mo: ParticleMotion, points: np.ndarray) -> np.ndarray:
+    """Start of every point from the tracked motion ``mo``: rows ``(u, v, du/dx, du/dy, dv/dx, dv/dy)``."""
     return np.column_stack([mo.displacement(points), mo.gradient(len(points)).reshape(-1, 4)])
 
 
@@ -182,7 +179,7 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
     for k in range(1, n):
         t = time.perf_counter()
         mo = _motion(task, k)
-        start = None if mo is None else predicted(task, k, points)
+        start = None if mo is None else _start(mo, points)
         if mo is None:
             # the tracker lost the particle here (a soft grain squeezed past what one affine map of its
             # template follows, say): the window is placed by the particle's own field in the last frame,
