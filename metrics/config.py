@@ -36,6 +36,16 @@ BOUNDARY_NEIGHBOURS: int = 8
 #: a speckled disk wanders +-0.15-0.3 px about it (the speckle at the edge moves the half-level crossing; RMS
 #: 0.065 px at 4 px/mm), which left touching rigid pairs up to 0.29 px apart, beyond the contact gap
 RIGID_CIRCLE_RMS_PX: float = 0.15
+#: Gaussian sigma along the arc of a soft grain's edge offsets (metrics.fields.edge_outline), px: the speckle at
+#: the edge moves each crossing by ~0.1 px; the segmentation smooths its contours by the same 2 px
+EDGE_SMOOTHING_PX: float = 2.0
+#: where a soft grain's edge is hidden (a contact, a neck narrower than 1.5 px), its outline takes this fraction
+#: of the offset interpolated from the edges seen on both sides (metrics.fields.edge_outline): 0 keeps the
+#: field's outline, which misses the bulge, 1 carries the bulge across and into the neighbour. Chosen on the
+#: 40-grain mechanical bench (kappa 0.5 at 4 and 10 px/mm, kappa 1 at 4 px/mm; worst |d<a>| past step 0: 0 ->
+#: 1.4e-3, 3.5e-3, 1.1e-4; 1 -> 2.8e-3, 1.6e-3, 5.1e-4; 0.5 -> 8.4e-4, 1.1e-3, 1.4e-4), checked on the runs
+#: not used to choose it (kappa 1 at 10 px/mm, the letter's 94.5 px/mm): see the README
+EDGE_HIDDEN_FRACTION: float = 0.5
 #: the walls of the compression box, by the coordinate they fix
 WALLS = ("x_min", "x_max", "y_min", "y_max")
 
@@ -49,6 +59,8 @@ __all__ = [
     "JAMMING_PRESSURE_PA",
     "BOUNDARY_NEIGHBOURS",
     "RIGID_CIRCLE_RMS_PX",
+    "EDGE_SMOOTHING_PX",
+    "EDGE_HIDDEN_FRACTION",
     "WALLS",
     "MetricsSettings",
 ]
@@ -89,6 +101,11 @@ class MetricsSettings:
         contour's; a contour within `RIGID_CIRCLE_RMS_PX` of a circle is carried as that circle,
         `metrics.fields.rigid_outline`); False: extrapolated from the nearest points like a soft grain's
         (`metrics.deformed_boundary`, which adds their noise: 0.05-0.1 px at the demo's contacts).
+    edges : bool
+        True (default): ``dic-run`` finds each soft grain's visible edge in every frame (`tracking.edges`) and
+        takes its area, perimeter and asphericity, and the packing fraction, from that outline with the
+        contacts' facets cut (`metrics.observables`); False: from the deformed boundaries (for images whose
+        grains show no clean edge against the background). The contacts are the boundaries' either way.
     unloaded_force : float
         N; with a force log, a frame whose piston force is at most this counts no contact (Z = 0, no
         contact lengths): frictionless grains with no in-plane body force, quasi-static, store no more than
@@ -109,6 +126,7 @@ class MetricsSettings:
     piston_length_mm: float | None = None
     jamming_pressure: float = JAMMING_PRESSURE_PA
     rigid_boundary: bool = True
+    edges: bool = True
     unloaded_force: float = 0.0
 
     def __post_init__(self) -> None:

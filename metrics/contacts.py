@@ -59,17 +59,25 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from metrics.config import CONTACT_TOLERANCE_PX, RATTLER_MIN_CONTACTS
-from metrics.geometry import Box, as_polygon, equivalent_diameter, polygon_area, signed_distance
+from metrics.geometry import (
+    Box,
+    as_polygon,
+    closest_points,
+    equivalent_diameter,
+    polygon_area,
+    signed_distance,
+)
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Contacts", "find_contacts", "no_contacts", "Coordination", "coordination", "contact_length_along"]
+__all__ = ["Contacts", "find_contacts", "no_contacts", "Coordination", "coordination", "contact_length_along",
+           "facet_outlines", "lengths_from_outlines"]
 
 
 @dataclass(frozen=True)
@@ -299,6 +307,106 @@ def find_contacts(
         tolerance=float(tolerance),
         n_particles=n,
     )
+
+
+def facet_outlines(outlines: Sequence[np.ndarray], kinds: Sequence[str], box: Box | None = None) -> list[np.ndarray]:
+    """Soft outlines that overlap a neighbour (or a wall) cut to the contact's facet.
+
+    Two grains cannot overlap; measured outlines do where each was found without the other (a contact hides
+    the edge between two grains, so there the outline is the DIC field's extrapolation, which does not
+    flatten). The facet a contact makes is put where elastic contact puts it. Two soft grains of one material
+    pressed together share the surface halfway between their undeformed ones (Hertz: with equal compliance
+    each yields the same displacement at every point of the contact, so the common surface is the mean of the
+    two profiles; curved towards the larger grain for unequal radii, straight for equal ones): each vertex of
+    one inside the other moves halfway to the other's outline, and the lens of the overlap is shared. A
+    rigid grain keeps its shape: a soft vertex inside it moves onto its outline. A wall: onto the wall.
+    Rigid outlines are not changed.
+
+    Parameters
+    ----------
+    outlines : sequence of ndarray of shape (M_i, 2)
+        Every grain's outline (NaN outlines are left as they are), px.
+    kinds : sequence of str
+        ``"soft"`` or ``"rigid"`` per grain.
+    box : Box, optional
+        The walls.
+
+    Returns
+    -------
+    list of ndarray of shape (M_i, 2)
+    """
+    polys = [np.array(b, dtype=np.float64) for b in outlines]
+    if len(kinds) != len(polys):
+        raise ValueError(f"{len(polys)} outlines and {len(kinds)} kinds")
+    out = [p.copy() for p in polys]
+    good = [len(p) >= 3 and bool(np.all(np.isfinite(p))) for p in polys]
+    idx = [i for i in range(len(polys)) if good[i]]
+    if not idx:
+        return out
+    trees = {i: cKDTree(polys[i]) for i in idx}
+    bb = {i: _bbox(polys[i]) for i in idx}
+    for a_, i in enumerate(idx):
+        for j in idx[a_ + 1:]:
+            if kinds[i] != "soft" and kinds[j] != "soft":
+                continue
+            lo = np.maximum(bb[i][:2], bb[j][:2])
+            hi = np.minimum(bb[i][2:], bb[j][2:])
+            if np.any(lo > hi):
+                continue
+            for me, other in ((i, j), (j, i)):
+                if kinds[me] != "soft":
+                    continue
+                p = polys[me]
+                near = np.flatnonzero(np.all((p >= lo) & (p <= hi), axis=1))
+                if not len(near):
+                    continue
+                inside = near[signed_distance(p[near], polys[other], tree=trees[other]) < 0]
+                if not len(inside):
+                    continue
+                q = closest_points(p[inside], polys[other], tree=trees[other])
+                out[me][inside] = q if kinds[other] != "soft" else 0.5 * (p[inside] + q)
+    if box is not None:
+        for i in idx:
+            if kinds[i] == "soft":
+                out[i][:, 0] = np.clip(out[i][:, 0], box.x_min, box.x_max)
+                out[i][:, 1] = np.clip(out[i][:, 1], box.y_min, box.y_max)
+    return out
+
+
+def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *, box: Box | None = None,
+                          diameters: np.ndarray | None = None) -> Contacts:
+    """The contacts with their lengths measured where the grains' outlines (not their boundaries) overlap.
+
+    A soft grain's outline is its boundary moved to the visible edge (`metrics.fields.edge_outline`): on both
+    sides of a contact it follows the grain's bulge, which the boundary (the field's extrapolation) misses,
+    so the two overlap over about the flattened length, where the boundaries overlap over a length set by how
+    far the field reaches. A contact whose outlines do not overlap (a light one, within the boundaries'
+    error) keeps the length its boundaries show. The pairs, the walls and the touching arcs are unchanged
+    (found on the boundaries). ``diameters``: the relative lengths' normalisation (default: the equivalent
+    diameters of the outlines)."""
+    polys = [as_polygon(o) for o in outlines]
+    if len(polys) != contacts.n_particles:
+        raise ValueError(f"{len(polys)} outlines for the {contacts.n_particles} particles of the contacts")
+    diam = (equivalent_diameter(np.array([polygon_area(p) for p in polys])) if diameters is None
+            else np.asarray(diameters, dtype=np.float64).ravel())
+    lengths = contacts.lengths.copy()
+    for q, (i, j) in enumerate(contacts.pairs):
+        pi, pj = polys[i], polys[j]
+        l_ij = 0.5 * (contact_length_along(pi, signed_distance(pi, pj), 0.0)
+                      + contact_length_along(pj, signed_distance(pj, pi), 0.0))
+        if l_ij > 0:
+            lengths[q] = l_ij
+    wall_lengths = contacts.wall_lengths.copy()
+    if box is not None:
+        for q, (i, wall) in enumerate(zip(contacts.wall_particles, contacts.walls, strict=True)):
+            length = contact_length_along(polys[i], box.inward_distance(polys[i], wall), 0.0)
+            if length > 0:
+                wall_lengths[q] = length
+    pairs = contacts.pairs
+    rel = lengths / (0.5 * (diam[pairs[:, 0]] + diam[pairs[:, 1]])) if len(pairs) else lengths.copy()
+    wrel = wall_lengths / diam[contacts.wall_particles] if len(wall_lengths) else wall_lengths.copy()
+    return replace(contacts, lengths=lengths, relative_lengths=rel, wall_lengths=wall_lengths,
+                   wall_relative_lengths=wrel)
 
 
 def no_contacts(n_particles: int, tolerance: float = CONTACT_TOLERANCE_PX) -> Contacts:

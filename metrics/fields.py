@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dic.points import circle_fit
+from dic.points import circle_fit, outward_normals
 from dic.rotation import polar_rotation
 from dic.status import Status
 from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
-from metrics.config import BOUNDARY_NEIGHBOURS, RIGID_CIRCLE_RMS_PX
+from metrics.config import BOUNDARY_NEIGHBOURS, EDGE_HIDDEN_FRACTION, EDGE_SMOOTHING_PX, RIGID_CIRCLE_RMS_PX
 from metrics.geometry import as_polygon
 
 logger = logging.getLogger(__name__)
@@ -35,6 +35,7 @@ __all__ = [
     "particle_strain",
     "frame_strain",
     "deformed_boundary",
+    "edge_outline",
     "rigid_motion",
     "rigid_boundary",
 ]
@@ -162,6 +163,7 @@ def deformed_boundary(
     *,
     status: np.ndarray | None = None,
     n_neighbours: int = BOUNDARY_NEIGHBOURS,
+    continuous: bool = False,
 ) -> np.ndarray:
     """Move a reference contour by a displacement field measured at scattered interior points.
 
@@ -169,6 +171,14 @@ def deformed_boundary(
     points by a least-squares affine fit ``u(X) ≈ u_b + G (X - X_b)`` evaluated at the contour point
     ``X_b``. An affine field (rigid motion, homogeneous strain) is therefore reproduced exactly; a smooth
     field to second order in the neighbour spacing.
+
+    With equal weights the fit jumps where the set of nearest points changes along the contour (0.3 px
+    against a typical 0.008 px from vertex to vertex on a smooth field): a zigzag that lengthens the outline.
+    ``continuous=True`` weights the ``n_neighbours`` nearest by ``(1 - (d / d_next)^2)^2``, ``d_next`` the
+    distance to the next nearest, so that a point's weight falls to 0 as it leaves the set and the outline is
+    as smooth as the field: the base that :func:`edge_outline` moves to the image's edge. The contacts are
+    found on the equal-weight outline (`metrics.contacts`: its error at contacts is what the contact gap
+    was measured on).
 
     Parameters
     ----------
@@ -215,11 +225,68 @@ def deformed_boundary(
         logger.debug("deformed_boundary: %d of %d points invalid, left out", len(X) - n_ok, len(X))
     Xv, dv = X[ok], disp[ok]
     k = max(3, min(int(n_neighbours), n_ok))
-    _, idx = cKDTree(Xv).query(X_b, k=k)
-    dx = Xv[idx] - X_b[:, None, :]  # (M, k, 2), relative to the contour point
+    smooth = continuous and n_ok > k
+    dist, idx = cKDTree(Xv).query(X_b, k=k + 1 if smooth else k)
+    idx = idx.reshape(len(X_b), -1)
+    dx = Xv[idx[:, :k]] - X_b[:, None, :]  # (M, k, 2), relative to the contour point
     scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
     A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (M, k, 3)
-    return X_b + _affine_values(A, dv[idx])
+    b = dv[idx[:, :k]]
+    if smooth:
+        dist = dist.reshape(len(X_b), -1)
+        w = np.clip(1.0 - (dist[:, :k] / np.maximum(dist[:, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
+        sw = np.sqrt(w)[:, :, None]
+        A, b = A * sw, b * sw
+    return X_b + _affine_values(A, b)
+
+
+def edge_outline(outline: np.ndarray, offsets: np.ndarray, *, smoothing: float = EDGE_SMOOTHING_PX,
+                 hidden: float = EDGE_HIDDEN_FRACTION) -> np.ndarray:
+    """A predicted outline moved to the particle's visible edge: ``outline + t n`` along its outward normals.
+
+    ``offsets`` are :func:`tracking.edges.edge_offsets` of ``outline`` (NaN where no edge was seen: a
+    contact, a narrow neck). Across such a stretch the offset is ``hidden`` times the one interpolated
+    linearly along the arc from the edges seen on both sides: the field's outline there (0) misses the bulge
+    that the edges on both sides show, and the bulge carried across (1) pushes the outline into the
+    neighbour it touches, further than the contact's facet (cut afterwards, :func:`metrics.contacts.
+    facet_outlines`) can bring back; the truth lies between. Then the offsets are smoothed along the arc by a
+    periodic Gaussian of ``smoothing`` px, as the segmentation smooths its contours (the speckle at the edge
+    moves each crossing by ~0.1 px). Fewer than 3 offsets: the outline unchanged.
+
+    Parameters
+    ----------
+    outline : ndarray of shape (M, 2)
+        Closed outline ``(x, y)``, px (:func:`deformed_boundary` with ``continuous=True``).
+    offsets : ndarray of shape (M,)
+        Distance to the edge along each vertex's outward normal, px (> 0 outwards).
+    smoothing : float
+        Gaussian sigma along the arc, px (0: none).
+    hidden : float
+        Fraction of the interpolated offset given to the stretches without an edge
+        (`metrics.config.EDGE_HIDDEN_FRACTION`).
+
+    Returns
+    -------
+    ndarray of shape (M, 2)
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    p = as_polygon(outline)
+    t = np.asarray(offsets, dtype=np.float64).ravel()
+    if t.shape != (len(p),):
+        raise ValueError(f"offsets must have shape ({len(p)},), got {t.shape}")
+    ok = np.isfinite(t)
+    if ok.sum() < 3:
+        return p
+    seg = np.hypot(*(np.roll(p, -1, axis=0) - p).T)
+    arc = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    length = float(seg.sum())
+    known = arc[ok]
+    tf = np.interp(arc, np.concatenate([known - length, known, known + length]), np.tile(t[ok], 3))
+    tf[~ok] *= float(hidden)
+    if smoothing > 0 and length > 0:
+        tf = gaussian_filter1d(tf, smoothing * len(p) / length, mode="wrap")
+    return p + tf[:, None] * outward_normals(p)
 
 
 #: :func:`_affine_values` solves the normal equations where this bound on their reciprocal condition number

@@ -23,6 +23,7 @@ __all__ = [
     "shape_descriptors",
     "equivalent_diameter",
     "signed_distance",
+    "closest_points",
     "Box",
     "packing_fraction",
 ]
@@ -135,6 +136,41 @@ def equivalent_diameter(area: np.ndarray | float) -> np.ndarray:
     return 2.0 * np.sqrt(np.asarray(area, dtype=np.float64) / np.pi)
 
 
+def _closest(pts: np.ndarray, poly: np.ndarray, tree: cKDTree | None, k: int):
+    """Closest boundary point of ``poly`` to each of ``pts`` (see :func:`signed_distance`): the points, the
+    distances, the edge ``e`` (from vertex ``e`` to ``e + 1``) and the position ``t`` in [0, 1] along it."""
+    m = len(poly)
+    if tree is None:
+        tree = cKDTree(poly)
+    k = min(k, m)
+    _, idx = tree.query(pts, k=k)
+    idx = np.asarray(idx).reshape(len(pts), k)
+    # candidate edges: (v-1, v) and (v, v+1) for each near vertex v, edge e joins e -> e+1
+    edges = np.concatenate([idx, (idx - 1) % m], axis=1)  # (P, 2k)
+    a = poly[edges]  # (P, 2k, 2)
+    b = poly[(edges + 1) % m]
+    ab = b - a
+    ap = pts[:, None, :] - a
+    len2 = np.einsum("pkd,pkd->pk", ab, ab)
+    t = np.clip(np.einsum("pkd,pkd->pk", ap, ab) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
+    closest = a + t[..., None] * ab
+    diff = pts[:, None, :] - closest
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    best = np.argmin(dist, axis=1)
+    rows = np.arange(len(pts))
+    return closest[rows, best], dist[rows, best], edges[rows, best], t[rows, best]
+
+
+def closest_points(points: np.ndarray, polygon: np.ndarray, *, tree: cKDTree | None = None, k: int = 3) -> np.ndarray:
+    """The closest point ``(P, 2)`` of a densely sampled polygon's boundary to each of ``points`` (as
+    :func:`signed_distance` finds it)."""
+    poly = as_polygon(polygon)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.empty((0, 2))
+    return _closest(pts, poly, tree, k)[0]
+
+
 def signed_distance(
     points: np.ndarray, polygon: np.ndarray, *, tree: cKDTree | None = None, k: int = 3
 ) -> np.ndarray:
@@ -167,27 +203,8 @@ def signed_distance(
     m = len(poly)
     if len(pts) == 0:
         return np.empty(0)
-    if tree is None:
-        tree = cKDTree(poly)
-    k = min(k, m)
-    _, idx = tree.query(pts, k=k)
-    idx = np.asarray(idx).reshape(len(pts), k)
-    # candidate edges: (v-1, v) and (v, v+1) for each near vertex v, edge e joins e -> e+1
-    edges = np.concatenate([idx, (idx - 1) % m], axis=1)  # (P, 2k)
-    a = poly[edges]  # (P, 2k, 2)
-    b = poly[(edges + 1) % m]
-    ab = b - a
-    ap = pts[:, None, :] - a
-    len2 = np.einsum("pkd,pkd->pk", ab, ab)
-    t = np.clip(np.einsum("pkd,pkd->pk", ap, ab) / np.where(len2 > 0, len2, 1.0), 0.0, 1.0)
-    closest = a + t[..., None] * ab
-    diff = pts[:, None, :] - closest
-    dist = np.hypot(diff[..., 0], diff[..., 1])
-    best = np.argmin(dist, axis=1)
-    rows = np.arange(len(pts))
-    d = dist[rows, best]
-    e = edges[rows, best]
-    tb = t[rows, best]
+    closest, d, e, tb = _closest(pts, poly, tree, k)
+    diff = pts - closest
 
     # outward unit normals of all edges: for a counter-clockwise polygon (positive shoelace area) the
     # outside is on the right of each edge, normal (dy, -dx)
@@ -199,7 +216,7 @@ def signed_distance(
     at_start, at_end = tb <= 0.0, tb >= 1.0
     n[at_start] = normal[e[at_start]] + normal[(e[at_start] - 1) % m]
     n[at_end] = normal[e[at_end]] + normal[(e[at_end] + 1) % m]
-    side = np.einsum("pd,pd->p", diff[rows, best], n)
+    side = np.einsum("pd,pd->p", diff, n)
     return np.where(side < 0.0, -d, d)
 
 

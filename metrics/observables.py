@@ -4,12 +4,26 @@
 
 1. per grain: the least-squares displacement gradient over a strain window (:mod:`dic.strain`), the
    right Cauchy-Green tensor C and its von Mises measure at every point, the deformed boundary (the
-   reference contour moved by the field; a rigid grain's by the rigid motion of its whole field), its area,
-   perimeter and asphericity, and the mean and standard deviation of the von Mises measure (the mean from
-   the subsets' own gradients where they are given: see below);
+   reference contour moved by the field; a rigid grain's by the rigid motion of its whole field), its
+   outline (below) with its area, perimeter and asphericity, and the mean and standard deviation of the von
+   Mises measure (the mean from the subsets' own gradients where they are given: see below);
 2. per frame: the box (with the piston where the frame's step put it), the packing fraction, the contacts
    between deformed boundaries and with the walls, the coordination with and without rattlers, the mean
    relative contact length, and the soft grains' pooled von Mises statistics and mean asphericity.
+
+**Which outline for which figure.** The contacts are found between the deformed boundaries (the field's
+extrapolation, on which the contact gap was measured: `metrics.contacts`); their lengths are where the
+outlines overlap, before the facets are cut (`metrics.contacts.lengths_from_outlines`; the boundaries'
+length where the outlines do not overlap: a light contact). The shapes (area, so phi;
+perimeter; asphericity) are those of the *outlines*: given a soft grain's edge offsets (``edge_offsets``, as
+``dic-run`` measures them in each frame: :mod:`tracking.edges`), its outline is the field's smooth outline
+moved to the visible edge (:func:`metrics.fields.edge_outline`), and every overlap between outlines is cut
+to the contact's facet (:func:`metrics.contacts.facet_outlines`). The field alone misses what happens in
+the last millimetre of a loaded soft grain (it bulges between its contacts and flattens against its
+neighbours): on the 40-grain bench at kappa 0.5, frame 60, the soft grains' mean asphericity was 7.5e-3
+above the truth at 4 px/mm and 3.5e-2 at 10 px/mm from the boundaries, 2.8e-3 and 1.6e-3 from the outlines
+(phi: -1.3e-3 -> -4.4e-4 and 9e-5 -> -2.7e-4). Without edge offsets (or for a rigid grain) the outline is
+the boundary.
 
 **Which gradient for which statistic.** The von Mises measure is, to second order,
 ``1 + tr E + 3/2 (E11 - E22)^2 + 6 E12^2``: its mean holds the *mean square* of the deviatoric strain, and a
@@ -30,16 +44,25 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 
 from dic.status import Status
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from metrics.config import MetricsSettings
-from metrics.contacts import Contacts, coordination, find_contacts, no_contacts
-from metrics.fields import (StrainStats, deformed_boundary, frame_strain, particle_strain, rigid_boundary,
-                            rigid_outline)
+from metrics.contacts import (Contacts, coordination, facet_outlines, find_contacts, lengths_from_outlines,
+                              no_contacts)
+from metrics.fields import (
+    StrainStats,
+    deformed_boundary,
+    edge_outline,
+    frame_strain,
+    particle_strain,
+    rigid_boundary,
+    rigid_outline,
+)
 from metrics.geometry import Box, packing_fraction, shape_descriptors
 
 logger = logging.getLogger(__name__)
@@ -68,6 +91,12 @@ class Grain:
     contour: np.ndarray
     diameter: float
 
+    @cached_property
+    def rigid_contour(self) -> np.ndarray:
+        """The outline a rigid grain's boundary is carried from (:func:`metrics.fields.rigid_outline`: its
+        contour's circle where the contour is that round), fitted once per grain, not once per frame."""
+        return rigid_outline(self.contour)
+
 
 @dataclass(frozen=True)
 class GrainObservables:
@@ -82,9 +111,12 @@ class GrainObservables:
     von_mises : ndarray of shape (P,)
         Its von Mises measure (1 at rest).
     boundary : ndarray of shape (M, 2)
-        Deformed boundary, px (NaN when the grain has fewer than 3 converged points).
+        Deformed boundary, px (NaN when the grain has fewer than 3 converged points): where contacts are found.
+    outline : ndarray of shape (M, 2)
+        Deformed outline, px: the boundary at the visible edge with the contact facets cut (module docstring);
+        the boundary when no edge was measured.
     area, perimeter, asphericity : float
-        Of the deformed boundary (px², px, ``p² / (4 pi s)``).
+        Of the outline (px², px, ``p² / (4 pi s)``).
     vm_mean, vm_std : float
         Mean and standard deviation of the von Mises measure over the grain (the mean from
         :attr:`mean_strain`, the deviation from :attr:`strain`).
@@ -101,6 +133,7 @@ class GrainObservables:
     C: np.ndarray
     von_mises: np.ndarray
     boundary: np.ndarray
+    outline: np.ndarray
     area: float
     perimeter: float
     asphericity: float
@@ -185,7 +218,7 @@ def frame_box(settings: MetricsSettings, frame: int, boundaries: Sequence[np.nda
 
 
 def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, frame: int,
-           rigid: bool, grad_subset: np.ndarray | None = None) -> GrainObservables:
+           rigid: bool, grad_subset: np.ndarray | None = None, edge: np.ndarray | None = None) -> GrainObservables:
     ok = status == Status.CONVERGED
     grad = least_squares_gradient(grain.points, disp, window=window, valid=ok)
     C = right_cauchy_green(grad)
@@ -194,12 +227,22 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
     boundary = np.full((len(grain.contour), 2), np.nan)
     if n_ok >= 3:
         if rigid and grain.kind == "rigid":
-            boundary = rigid_boundary(rigid_outline(grain.contour), grain.points, disp[:, 0], disp[:, 1],
+            boundary = rigid_boundary(grain.rigid_contour, grain.points, disp[:, 0], disp[:, 1],
                                       status=status)
         else:
             boundary = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
+    outline = boundary
+    if edge is not None and grain.kind == "soft" and n_ok >= 3:
+        t = np.asarray(edge, dtype=np.float64).ravel()
+        if t.shape != (len(grain.contour),):
+            raise ValueError(f"frame {frame}: a grain's edge offsets have shape {t.shape}, its contour "
+                             f"({len(grain.contour)},)")
+        if np.isfinite(t).sum() >= 3:
+            smooth = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status,
+                                       continuous=True)
+            outline = edge_outline(smooth, t)
     if np.all(np.isfinite(boundary)):
-        area, perimeter, asph = (float(d[0]) for d in shape_descriptors([boundary]))
+        area, perimeter, asph = (float(d[0]) for d in shape_descriptors([outline]))
     else:
         logger.warning("frame %d: a %s grain has %d converged points of %d; no boundary", frame, grain.kind, n_ok,
                        len(ok))
@@ -212,9 +255,15 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
             raise ValueError(f"frame {frame}: a grain's subset gradients have shape {g.shape}, its points "
                              f"{(len(ok), 2, 2)}")
         mean_st = particle_strain(g, status=status) if n_ok else st
-    return GrainObservables(grad=grad, C=C, von_mises=vm, boundary=boundary, area=area, perimeter=perimeter,
+    return GrainObservables(grad=grad, C=C, von_mises=vm, boundary=boundary, outline=outline, area=area,
+                            perimeter=perimeter,
                             asphericity=asph, vm_mean=mean_st.mean, vm_std=st.std,
                             converged_fraction=n_ok / max(len(ok), 1), strain=st, mean_strain=mean_st)
+
+
+def _reshaped(p: GrainObservables, outline: np.ndarray) -> GrainObservables:
+    area, perimeter, asph = (float(d[0]) for d in shape_descriptors([outline]))
+    return replace(p, outline=outline, area=area, perimeter=perimeter, asphericity=asph)
 
 
 def frame_observables(
@@ -227,6 +276,7 @@ def frame_observables(
     frame: int = 0,
     unloaded: bool = False,
     subset_gradients: Sequence[np.ndarray] | None = None,
+    edge_offsets: Sequence[np.ndarray | None] | None = None,
 ) -> FrameObservables:
     """Strain fields of every grain and the observables of one frame (module docstring).
 
@@ -250,6 +300,10 @@ def frame_observables(
     subset_gradients : sequence of ndarray of shape (P_i, 2, 2), optional
         Each grain's displacement gradients from its subsets' shape functions (``dic``'s ``grad``): the mean
         von Mises measure (``<C>``) is taken from them (module docstring); without them, from the window's.
+    edge_offsets : sequence of (ndarray of shape (M_i,) or None), optional
+        Each grain's :func:`tracking.edges.edge_offsets` along the normals of its smooth field outline
+        (:func:`metrics.deformed_boundary` with ``continuous=True``) at its reference contour's vertices (None
+        or all NaN: none seen): the soft grains' shapes are taken from their outlines (module docstring).
 
     Returns
     -------
@@ -262,24 +316,37 @@ def frame_observables(
         raise ValueError("frame_observables needs at least one grain")
     if subset_gradients is not None and len(subset_gradients) != len(grains):
         raise ValueError(f"{len(grains)} grains and {len(subset_gradients)} subset gradient fields: give one per grain")
+    if edge_offsets is not None and len(edge_offsets) != len(grains):
+        raise ValueError(f"{len(grains)} grains and {len(edge_offsets)} edge offset arrays: give one per grain")
     settings = MetricsSettings() if settings is None else settings
     subs = [None] * len(grains) if subset_gradients is None else subset_gradients
+    edges = [None] * len(grains) if edge_offsets is None else edge_offsets
     per = tuple(
         _grain(g, np.asarray(d, dtype=np.float64).reshape(-1, 2), np.asarray(s), strain_window, frame,
-               settings.rigid_boundary, gs)
-        for g, d, s, gs in zip(grains, displacements, statuses, subs, strict=True)
+               settings.rigid_boundary, gs, e)
+        for g, d, s, gs, e in zip(grains, displacements, statuses, subs, edges, strict=True)
     )
     boundaries = [p.boundary for p in per]
     n_lost = sum(not np.all(np.isfinite(b)) for b in boundaries)
     box = frame_box(settings, frame, boundaries)
+    seen = any(p.outline is not p.boundary for p in per)
+    uncut = [p.outline for p in per]
+    if seen:
+        # the outlines at the visible edges: every overlap cut to its contact's facet (module docstring)
+        cut = facet_outlines(uncut, [g.kind for g in grains], box)
+        per = tuple(_reshaped(p, o) if g.kind == "soft" and np.all(np.isfinite(p.boundary)) else p
+                    for g, p, o in zip(grains, per, cut, strict=True))
     nan = float("nan")
     phi, z, z_nr, n_contacts, rel, contacts = nan, nan, nan, -1, nan, None
     if n_lost == 0:
         phi = packing_fraction([p.area for p in per], box)
         # a frame that carries no force: no contact to look for
+        diameters = np.array([g.diameter for g in grains], dtype=np.float64)
         contacts = no_contacts(len(boundaries), settings.contact_tolerance) if unloaded else find_contacts(
             boundaries, box=box, tolerance=settings.contact_tolerance, gap=settings.contact_gap,
-            diameters=np.array([g.diameter for g in grains], dtype=np.float64))
+            diameters=diameters)
+        if seen and not unloaded:  # the lengths where the outlines overlap (module docstring)
+            contacts = lengths_from_outlines(contacts, uncut, box=box, diameters=diameters)
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0

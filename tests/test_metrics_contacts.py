@@ -142,3 +142,57 @@ def test_coordination_with_rattlers_removed_iteratively():
     np.testing.assert_array_equal(cow.rattlers, [False, False, False, False, False, True])
     assert cow.z_no_rattlers == pytest.approx(2 * 5 / 5)
     assert coordination(cw, include_walls=True).z_no_rattlers == pytest.approx((2 * 5 + 1) / 5)
+
+
+def test_facet_outlines_share_the_lens_of_two_soft_grains_and_follow_a_rigid_one_and_the_walls():
+    from metrics import facet_outlines, polygon_area
+    from metrics.geometry import signed_distance
+
+    a, b = circle(50.0, (0.0, 0.0), n=2000), circle(50.0, (96.0, 0.0), n=2000)  # overlap 4 px
+    ca, cb = facet_outlines([a, b], ["soft", "soft"])
+    # equal grains: the common facet is the plane halfway, x = 48, and neither outline enters the other (to
+    # 0.08 px at the tips of the lens, where the halfway points of the two arcs part: 2 % of the overlap)
+    moved = np.any(ca != a, axis=1)
+    assert moved.sum() > 10 and np.allclose(ca[moved, 0], 48.0, atol=0.05)
+    assert signed_distance(ca, cb).min() > -0.1 and signed_distance(cb, ca).min() > -0.1
+    # the lens (counted twice before) is shared: one grain loses half of it
+    lens = polygon_area(a) + polygon_area(b) - 2 * polygon_area(ca)
+    assert lens > 0 and abs(polygon_area(ca) - polygon_area(cb)) < 1e-6
+    # a small soft grain against a larger one: the facet bows into the larger grain (Hertz, equal materials)
+    small, big = circle(30.0, (0.0, 0.0), n=2000), circle(60.0, (88.0, 0.0), n=2000)
+    cs, _ = facet_outlines([small, big], ["soft", "soft"])
+    facet = cs[np.any(cs != small, axis=1)]
+    assert facet[:, 0].max() > facet[np.argmax(np.abs(facet[:, 1])), 0] + 0.1
+    # soft against rigid: onto the rigid outline, which stays; against a wall: onto the wall
+    r = circle(50.0, (96.0, 0.0), n=2000)
+    cs, cr = facet_outlines([a, r], ["soft", "rigid"], Box(-48.0, 200.0, -100.0, 100.0))
+    assert np.array_equal(cr, r)
+    assert signed_distance(cs, r).min() > -1e-6
+    assert cs[:, 0].min() >= -48.0 and np.sum(cs[:, 0] == -48.0) > 10
+    # apart: nothing changes; two rigid grains: nothing either; kinds must match the outlines
+    far = circle(50.0, (200.0, 0.0))
+    assert all(np.array_equal(x, y) for x, y in zip(facet_outlines([a, far], ["soft", "soft"]), [a, far], strict=True))
+    assert all(np.array_equal(x, y) for x, y in zip(facet_outlines([a, b], ["rigid", "rigid"]), [a, b], strict=True))
+    with pytest.raises(ValueError, match="kinds"):
+        facet_outlines([a, b], ["soft"])
+
+
+def test_lengths_from_outlines_where_they_overlap_else_the_boundaries():
+    from metrics import lengths_from_outlines
+
+    a, b, c = circle(50.0, (0.0, 0.0)), circle(50.0, (100.1, 0.0)), circle(50.0, (0.0, 100.1))
+    box = Box(-50.0, 300.0, -300.0, 300.0)
+    found = find_contacts([a, b, c], box=box, gap=0.2)  # two light contacts (0.1 px gaps), two on a wall
+    assert found.pairs.tolist() == [[0, 1], [0, 2]] and found.walls == ("x_min", "x_min")
+    # grain 0's outline lies 1 px out towards grain 1 (its bulge): that pair's length is the overlap's
+    a_out = a * np.where(a[:, :1] > 25.0, 51.0 / 50.0, 1.0)  # within 60 degrees of the x axis
+    got = lengths_from_outlines(found, [a_out, b, c], box=box, diameters=np.full(3, 100.0))
+    h = np.sqrt(51.0**2 - ((100.1**2 + 51.0**2 - 50.0**2) / (2 * 100.1)) ** 2)
+    assert got.lengths[0] == pytest.approx(2 * h, rel=0.02)  # the chord of the two arcs, radii 51 and 50
+    assert got.lengths[1] == found.lengths[1]  # no overlap: the boundaries' length
+    np.testing.assert_allclose(got.relative_lengths, got.lengths / 100.0)
+    # the wall: grain 0's outline does not cross x = -50, so the wall contact keeps its length
+    assert got.wall_lengths.tolist() == found.wall_lengths.tolist()
+    assert got.pairs is found.pairs and got.walls == found.walls
+    with pytest.raises(ValueError, match="outlines"):
+        lengths_from_outlines(found, [a, b])

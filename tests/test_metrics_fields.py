@@ -11,6 +11,7 @@ from metrics import (
     frame_strain,
     particle_strain,
     polygon_area,
+    polygon_perimeter,
     rigid_boundary,
     rigid_motion,
     von_mises_field,
@@ -162,3 +163,48 @@ def test_rigid_outline_is_the_circle_of_a_wandering_contour_and_leaves_other_sha
     assert np.array_equal(rigid_outline(ellipse), ellipse)
     assert np.array_equal(rigid_outline(contour[:5]), contour[:5])
     assert np.array_equal(rigid_outline(contour, max_rms=0.0), contour)
+
+
+def test_continuous_boundary_is_exact_for_an_affine_field_and_has_no_zigzag():
+    rng = np.random.default_rng(7)
+    centre = np.array([500.0, 400.0])
+    contour, points = disk_setup(rng, centre=centre, radius=200.0, n_points=600, m=2000)
+    F = np.array([[0.95, 0.03], [0.01, 1.04]])
+    d = (points - centre) @ (F - np.eye(2)).T + np.array([3.0, -2.0])
+    exact = deformed_boundary(contour, points, d[:, 0], d[:, 1], continuous=True)
+    want = centre + (contour - centre) @ F.T + np.array([3.0, -2.0])
+    assert np.max(np.hypot(*(exact - want).T)) < 1e-8
+    X = points - centre
+    u, v = 1e-4 * X[:, 0] ** 2 - 0.02 * X[:, 1], -5e-5 * X[:, 0] * X[:, 1]
+
+    Xb = contour - centre
+    truth = contour + np.stack([1e-4 * Xb[:, 0] ** 2 - 0.02 * Xb[:, 1], -5e-5 * Xb[:, 0] * Xb[:, 1]], axis=1)
+    noise = np.random.default_rng(8).normal(0.0, 0.02, (len(points), 2))  # the DIC's
+    # the equal-weight fit jumps where its set of neighbours changes: a zigzag that lengthens the outline
+    # (perimeter +2.1e-4 noise-free, +4.9e-4 with the noise; the weighted fit: +1e-6, +5e-5)
+    for du, dv, bound in ((0.0, 0.0, 1e-5), (noise[:, 0], noise[:, 1], 1.5e-4)):
+        equal = deformed_boundary(contour, points, u + du, v + dv)
+        smooth = deformed_boundary(contour, points, u + du, v + dv, continuous=True)
+        excess = [polygon_perimeter(b) / polygon_perimeter(truth) - 1.0 for b in (equal, smooth)]
+        assert abs(excess[1]) < bound < excess[0], excess
+        assert np.max(np.hypot(*(smooth - truth).T)) < 0.5
+
+
+def test_edge_outline_moves_along_the_normals_bridges_the_gaps_and_smooths():
+    from metrics import edge_outline
+
+    t = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
+    circle = np.column_stack([np.cos(t), np.sin(t)]) * 50.0 + 100.0
+    off = np.full(720, 0.8)
+    off[100:160] = np.nan  # a contact hides the edge: half the offset of both sides is carried across it
+    r = np.hypot(*(edge_outline(circle, off, smoothing=0.0) - 100.0).T)
+    assert np.allclose(r[off == 0.8], 50.8) and np.allclose(r[100:160], 50.4)
+    r = np.hypot(*(edge_outline(circle, off, smoothing=0.0, hidden=1.0) - 100.0).T)
+    assert np.allclose(r, 50.8)
+    ramp = np.where(np.arange(720) < 360, 0.0, 1.0)  # a step of 1 px, smoothed over 2 px of arc
+    sm = np.hypot(*(edge_outline(circle, ramp, smoothing=2.0) - 100.0).T) - 50.0
+    assert 0.0 < sm[359] < 0.5 < sm[361] < 1.0 and abs(sm[180]) < 1e-9 and abs(sm[540] - 1.0) < 1e-9
+    # too few offsets: the outline as it was; bad shapes refused
+    assert np.array_equal(edge_outline(circle, np.full(720, np.nan)), circle)
+    with pytest.raises(ValueError, match="offsets"):
+        edge_outline(circle, np.zeros(719))

@@ -148,3 +148,48 @@ def test_mean_von_mises_from_the_subset_gradients_is_not_smoothed():
     assert part.vm_mean_soft == pytest.approx(exact[1:].mean(), abs=1e-12)
     with pytest.raises(ValueError, match="subset gradient"):
         frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[])
+
+
+def test_shapes_from_the_visible_edges_and_contacts_from_the_field():
+    """Edge offsets move a soft grain's outline (area, phi, asphericity); its boundary and the contacts stay
+    the field's; an overlap of outlines is cut to the facet; a rigid grain and a grain without offsets keep
+    their boundary."""
+    grains = [_grain(c, k) for c, k in zip(CENTRES, KINDS, strict=True)]
+    disp, status = _fields(grains)
+    kw = dict(strain_window=8.0, settings=SETTINGS, frame=4)
+    plain = frame_observables(grains, disp, status, **kw)
+    for g in plain.grains:
+        assert g.outline is g.boundary
+    # grain 0's edge lies 0.3 px outside its field outline (a bulge the field missed), except where it faces
+    # grain 1 (a contact hides its edge: half the offset there); grain 1 has none; the rigid grain's are ignored
+    angle = np.abs(np.angle(np.exp(1j * np.linspace(0, 2 * np.pi, 400, endpoint=False))))
+    t0 = np.where(angle < 0.6, np.nan, 0.3)
+    edges = [t0, None, np.full(len(grains[2].contour), 5.0)]
+    obs = frame_observables(grains, disp, status, edge_offsets=edges, **kw)
+    for a, b in zip(obs.grains, plain.grains, strict=True):
+        np.testing.assert_array_equal(a.boundary, b.boundary)
+    assert obs.contacts.pairs.tolist() == plain.contacts.pairs.tolist()
+    np.testing.assert_array_equal(obs.contacts.lengths, plain.contacts.lengths)
+    np.testing.assert_array_equal(obs.grains[1].outline, obs.grains[1].boundary)  # 0.35 px apart: not cut
+    assert obs.grains[2].outline is obs.grains[2].boundary
+    from metrics.geometry import signed_distance
+
+    out = signed_distance(obs.grains[0].outline, plain.grains[0].boundary)
+    np.testing.assert_allclose(out[angle > 1.0], 0.3, atol=2e-3)  # the field's ellipse, 0.3 px out
+    np.testing.assert_allclose(out[angle < 0.2], 0.15, atol=2e-3)
+    # the area grows by the offsets times the perimeter, and phi with it
+    grow = obs.grains[0].area - plain.grains[0].area
+    assert grow == pytest.approx(np.mean(out) * plain.grains[0].perimeter, rel=0.02)
+    assert obs.phi - plain.phi == pytest.approx(grow / (100.0 * 160.0), rel=1e-9)
+    assert obs.grains[0].asphericity == pytest.approx(asphericity(obs.grains[0].outline), rel=1e-12)
+    assert obs.asphericity_soft == pytest.approx(np.mean([obs.grains[0].asphericity, obs.grains[1].asphericity]))
+    # an edge 1 px out on the side facing grain 1 (0.5 px away): the outlines overlap; the soft pair's
+    # facet is halfway, so neither outline enters the other
+    t_in = np.full(len(grains[0].contour), 1.0)
+    near = frame_observables(grains, disp, status, edge_offsets=[t_in, np.full(400, 1.0), None], **kw)
+    o0, o1 = near.grains[0].outline, near.grains[1].outline
+    assert signed_distance(o0, o1).min() > -0.1 and signed_distance(o1, o0).min() > -0.1
+    with pytest.raises(ValueError, match="edge offset"):
+        frame_observables(grains, disp, status, edge_offsets=edges[:2], **kw)
+    with pytest.raises(ValueError, match="edge offsets have shape"):
+        frame_observables(grains, disp, status, edge_offsets=[t0[:10], None, None], **kw)
