@@ -171,18 +171,21 @@ def _size_table(results: list[dict], args) -> None:
     for r in results:
         m, n = r["mean"], r["n_points"]
         rows.append({"px/mm": f"{r['px_per_mm']:g}", "Mpx": r["mpx"], "points": n, "track": m["track"],
-                     "io": m["io"], "dic": m["dic"], "metrics": m["metrics"], "total": m["total"],
+                     "io": m["io"], "dic": m["dic"], "edge": m.get("edge", 0.0), "metrics": m["metrics"],
+                     "total": m["total"],
                      "us": 1e6 * m["total"] / n, "dic_us": 1e6 * m["dic"] / n,
                      "ratio": (m["total"] / n) / (big["mean"]["total"] / big["n_points"]),
                      "dic_ratio": (m["dic"] / n) / (big["mean"]["dic"] / big["n_points"]), "peak": r["peak"]})
     print(f"\ncost against size: the same scene (seed {args.seed}), grid step {args.grid_step} px, subset "
           f"{args.subset} px, steady frames (after the first tracked one), {args.frames} frames per scale")
     print(table(rows, [("px/mm", ""), ("Mpx", ".0f"), ("points", "d"), ("track", ".1f"), ("io", ".1f"),
-                       ("dic", ".1f"), ("metrics", ".1f"), ("total", ".1f"), ("us", ".0f"), ("ratio", ".2f"),
+                       ("dic", ".1f"), ("edge", ".1f"), ("metrics", ".1f"), ("total", ".1f"), ("us", ".0f"),
+                       ("ratio", ".2f"),
                        ("dic_us", ".0f"), ("dic_ratio", ".2f"), ("peak", ".2f")])
           .replace("| points |", "| DIC points per frame |").replace("| track |", "| tracking (s) |")
           .replace("| io |", "| reading ROIs (s) |").replace("| dic |", "| DIC (s) |")
-          .replace("| metrics |", "| metrics (s) |").replace("| total |", "| frame (s) |")
+          .replace("| edge |", "| edges (s) |").replace("| metrics |", "| metrics (s) |")
+          .replace("| total |", "| frame (s) |")
           .replace("| us |", "| frame per point (us) |").replace("| ratio |", f"| per point / {big['px_per_mm']:g} px/mm's |")
           .replace("| dic_us |", "| DIC per point (us) |")
           .replace("| dic_ratio |", f"| DIC per point / {big['px_per_mm']:g} px/mm's |")
@@ -236,14 +239,15 @@ def _measure(args) -> dict:
     for k in range(T):
         tr = track_s.get(k, 0.0)
         row = {"frame": str(k), "track": tr, "io": fa[k]["seconds_io"], "dic": fa[k]["seconds_dic"],
-               "metrics": fa[k]["seconds_metrics"], "searched": str(searched.get(k, "-"))}
-        row["total"] = row["track"] + row["io"] + row["dic"] + row["metrics"]
+               "edge": fa[k].get("seconds_edge", 0.0), "metrics": fa[k]["seconds_metrics"],
+               "searched": str(searched.get(k, "-"))}
+        row["total"] = row["track"] + row["io"] + row["dic"] + row["edge"] + row["metrics"]
         rows.append(row)
     steady = rows[2:]
-    mean = {c: sum(r[c] for r in steady) / len(steady) for c in ("track", "io", "dic", "metrics", "total")}
+    mean = {c: sum(r[c] for r in steady) / len(steady) for c in ("track", "io", "dic", "edge", "metrics", "total")}
     rows.append({"frame": f"mean of {len(steady)} steady", "searched": "", **mean})
-    cols = [("frame", ""), ("track", ".1f"), ("searched", ""), ("io", ".1f"), ("dic", ".1f"), ("metrics", ".1f"),
-            ("total", ".1f")]
+    cols = [("frame", ""), ("track", ".1f"), ("searched", ""), ("io", ".1f"), ("dic", ".1f"), ("edge", ".1f"),
+            ("metrics", ".1f"), ("total", ".1f")]
     seg = float(a["seconds_segmentation"])
     first = rows[0]["total"] + rows[1]["total"]
     other = 12 if args.grid_step == 24 else 24
@@ -264,7 +268,7 @@ def _measure(args) -> dict:
                                                          else "particles in this process"))
     print(f"segmentation (frame 0): {seg:.1f} s; whole run (wall): {res['wall']:.1f} s")
     print(table(rows, cols).replace("| track |", "| tracking (s) |").replace("| io |", "| reading ROIs (s) |")
-          .replace("| dic |", "| DIC (s) |").replace("| metrics |", "| metrics (s) |").replace("| total |",
+          .replace("| dic |", "| DIC (s) |").replace("| edge |", "| edges (s) |").replace("| metrics |", "| metrics (s) |").replace("| total |",
                                                                                              "| frame (s) |"))
     print(f"steady frame time {mean['total']:.1f} s at grid step {args.grid_step} "
           f"(floor: <= 40 s at step 24 on 2 cores, 500 Mpx)")

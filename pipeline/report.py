@@ -54,7 +54,8 @@ def finish(store: Store, parts, cfg, forces, seconds_total: float) -> dict:
     n_part = max(len(parts), 1)
     frames = [store.frame_attrs(k) for k in store.frames()]
     # summed over frames (and over workers for a cluster run)
-    phases = {f"seconds_{phase}": float(sum(a[f"seconds_{phase}"] for a in frames)) for phase in ("io", "dic", "metrics")}
+    phases = {f"seconds_{phase}": float(sum(a.get(f"seconds_{phase}", 0.0) for a in frames))
+              for phase in ("io", "dic", "edge", "metrics")}
     n_pts = sum(int(a["n_points"]) for k, a in zip(store.frames(), frames, strict=True) if k > 0)  # 0: reference
     dic_s = phases["seconds_dic"]
     store.set_attrs(

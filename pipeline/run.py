@@ -354,7 +354,8 @@ def _segment_and_track(store: Store, paths, cfg: RunConfig, particles, t_seg: fl
 def _tasks(particles, tracks: Tracks, paths, cfg: RunConfig) -> list[ParticleTask]:
     return [
         ParticleTask(i, p, tuple(paths), tracks.translation[:, i].copy(), tracks.matrix[:, i].copy(),
-                     tracks.status[:, i].copy(), cfg)
+                     tracks.status[:, i].copy(), cfg,
+                     threshold=float(particles.threshold) if cfg.metrics.edges else float("nan"))
         for i, p in enumerate(particles)
     ]
 
@@ -434,7 +435,7 @@ def _unloaded(forces, cfg: RunConfig, k: int) -> bool:
 def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int, *,
                    unloaded: bool = False) -> metrics.FrameObservables:
     """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
-    fields = [store.fields(k, p.pid, ("u", "v", "status", "grad_subset")) for p in parts]
+    fields = [store.fields(k, p.pid, ("u", "v", "status", "grad_subset", "edge_offset")) for p in parts]
     return metrics.frame_observables(
         [p.grain for p in parts],
         [np.column_stack([f["u"], f["v"]]) for f in fields],
@@ -444,4 +445,5 @@ def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int,
         frame=k,
         unloaded=unloaded,
         subset_gradients=[f["grad_subset"] for f in fields],
+        edge_offsets=[f["edge_offset"] for f in fields],
     )

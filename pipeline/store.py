@@ -96,6 +96,7 @@ LAYOUT: tuple[Item, ...] = tuple(
         ("seconds_tracking", "s", "tracking every particle through the frames"),
         ("seconds_io", "s", "reading the particles' ROIs, summed over frames (and workers)"),
         ("seconds_dic", "s", "correlating, summed over frames (and workers)"),
+        ("seconds_edge", "s", "finding the soft particles' edges, summed over frames (and workers)"),
         ("seconds_metrics", "s", "per-frame metrics, summed over frames"),
         ("seconds_correlation_wall", "s", "wall time of the correlation of every particle"),
         ("poi_per_second", "1/s", "DIC points per second of correlation (frames after the reference)"),
@@ -119,10 +120,11 @@ LAYOUT: tuple[Item, ...] = tuple(
     ])
     + _a(FRAME, [
         ("complete", "", "written last: a frame without it is partial"),
-        ("seconds", "s", "run time of the frame (reading ROIs, DIC, metrics)"),
+        ("seconds", "s", "run time of the frame (reading ROIs, DIC, edges, metrics)"),
         ("seconds_per_particle", "s", "the same per particle"),
         ("seconds_io", "s", "reading the ROIs of the frame"),
         ("seconds_dic", "s", "correlating the frame"),
+        ("seconds_edge", "s", "finding the soft particles' edges"),
         ("seconds_metrics", "s", "the frame's metrics"),
         ("n_points", "1", "DIC points of the frame"),
     ])
@@ -135,18 +137,23 @@ LAYOUT: tuple[Item, ...] = tuple(
         ("status", "(P,)", "1", "dic.Status code (0 converged; values of other points are NaN)"),
         ("reference", "(P,)", "1", "frame the last increment was measured against (-1: none)"),
         ("iterations", "(P,)", "1", "Gauss-Newton iterations of the last increment"),
+        ("edge_offset", "(M,)", "px", "distance from the field's outline to the visible edge along each reference "
+                                      "contour vertex's outward normal (tracking.edges; NaN: none seen, rigid)"),
         ("grad", "(P, 2, 2)", "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares "
                                    "window"),
         ("C", "(P, 2, 2)", "1", "right Cauchy-Green tensor F^T F"),
         ("von_mises", "(P,)", "1", "von Mises measure of C (1 at rest)"),
-        ("boundary", "(M, 2)", "px", "deformed boundary (x, y)"),
+        ("boundary", "(M, 2)", "px", "deformed boundary (x, y): the contour moved by the DIC field (contacts)"),
+        ("outline", "(M, 2)", "px", "deformed outline (x, y): the boundary at the visible edge, contact facets cut "
+                                    "(area, perimeter, asphericity; metrics.observables)"),
     ])
     + _a(FIELDS, [
         ("seconds_io", "s", "reading this particle's ROI"),
         ("seconds_dic", "s", "correlating it"),
-        ("area", "px^2", "area of the deformed boundary"),
-        ("perimeter", "px", "perimeter of the deformed boundary"),
-        ("asphericity", "1", "p^2 / (4 pi s) of the deformed boundary"),
+        ("seconds_edge", "s", "finding its edge"),
+        ("area", "px^2", "area of the deformed outline"),
+        ("perimeter", "px", "perimeter of the deformed outline"),
+        ("asphericity", "1", "p^2 / (4 pi s) of the deformed outline"),
         ("vm_mean", "1", "mean von Mises measure over the particle (from the subsets' own gradients)"),
         ("vm_std", "1", "standard deviation of the von Mises measure over the particle"),
         ("converged_fraction", "1", "fraction of its points that converged"),
@@ -194,7 +201,7 @@ LAYOUT: tuple[Item, ...] = tuple(
 _DATASETS = {(i.where, i.name): i for i in LAYOUT if not i.attr}
 _ATTRS = {(i.where, i.name): i for i in LAYOUT if i.attr}
 #: the per-particle datasets written by the particle's task, and by the frame's metrics
-TASK_FIELDS = ("u", "v", "grad_subset", "zncc", "status", "reference", "iterations")
+TASK_FIELDS = ("u", "v", "grad_subset", "zncc", "status", "reference", "iterations", "edge_offset")
 SUMMARY_COLUMNS = tuple((i.name, i.units, i.description) for i in LAYOUT if i.where == SUMMARY)
 
 
@@ -453,7 +460,10 @@ class Store:
             _put(g, "grad_subset", res.grad[k])
             for name in ("zncc", "status", "reference", "iterations"):
                 _put(g, name, getattr(res, name)[k])
-            _set(g, seconds_io=float(res.seconds_io[k]), seconds_dic=float(res.seconds_dic[k]))
+            if res.edge is not None:
+                _put(g, "edge_offset", res.edge[k])
+            _set(g, seconds_io=float(res.seconds_io[k]), seconds_dic=float(res.seconds_dic[k]),
+                 seconds_edge=float(res.seconds_edge[k]) if res.seconds_edge is not None else 0.0)
             checkpoint("particle", pid)
         ds = _put(self.f["particles"]["points"], key, res.points)
         self.f.flush()
@@ -465,9 +475,10 @@ class Store:
         return self.f["particles"]["points"][particle_key(pid)][()]
 
     def fields(self, k: int, pid: int, names: Iterable[str] = ("u", "v", "status")) -> dict[str, np.ndarray]:
-        """Datasets ``names`` of particle ``pid`` in frame ``k``."""
+        """Datasets ``names`` of particle ``pid`` in frame ``k`` (``edge_offset`` is None in a run written before
+        edges were measured)."""
         g = self.f["frames"][frame_key(k)]["particles"][particle_key(pid)]
-        return {name: g[name][()] for name in names}
+        return {name: (g[name][()] if name in g or name != "edge_offset" else None) for name in names}
 
     def particle_attrs(self, k: int, pid: int) -> dict:
         return dict(self.f["frames"][frame_key(k)]["particles"][particle_key(pid)].attrs)
@@ -511,7 +522,7 @@ class Store:
         pg = grp["particles"]
         for pid, go in zip(pids, obs.grains, strict=True):
             g = pg[particle_key(pid)]
-            for name in ("grad", "C", "von_mises", "boundary"):
+            for name in ("grad", "C", "von_mises", "boundary", "outline"):
                 _put(g, name, getattr(go, name))
             _set(g, area=go.area, perimeter=go.perimeter, asphericity=go.asphericity, vm_mean=go.vm_mean,
                  vm_std=go.vm_std, converged_fraction=go.converged_fraction)
@@ -528,8 +539,10 @@ class Store:
              **obs.scalars())
         t_io = sum(float(pg[particle_key(p)].attrs["seconds_io"]) for p in pids)
         t_dic = sum(float(pg[particle_key(p)].attrs["seconds_dic"]) for p in pids)
-        total = t_io + t_dic + seconds_metrics
-        _set(grp, seconds_io=t_io, seconds_dic=t_dic, seconds_metrics=seconds_metrics, seconds=total,
+        t_edge = sum(float(pg[particle_key(p)].attrs.get("seconds_edge", 0.0)) for p in pids)
+        total = t_io + t_dic + t_edge + seconds_metrics
+        _set(grp, seconds_io=t_io, seconds_dic=t_dic, seconds_edge=t_edge, seconds_metrics=seconds_metrics,
+             seconds=total,
              seconds_per_particle=total / max(len(pids), 1),
              n_points=int(sum(len(pg[particle_key(p)]["u"]) for p in pids)))
         self.f.flush()
@@ -735,7 +748,8 @@ def read_run(path: Path) -> RunData:
 
 
 def read_frame_fields(path: Path, frame: int) -> FrameFields:
-    """Deformed boundaries, DIC points and von Mises values of every particle in frame ``frame`` of a run.
+    """Deformed outlines (boundaries in a run written before them), DIC points and von Mises values of every
+    particle in frame ``frame`` of a run.
 
     ``frame`` counts from 0; negative values count from the end (-1: the last frame).
 
@@ -766,7 +780,9 @@ def read_frame_fields(path: Path, frame: int) -> FrameFields:
             X = pts[key][()]
             points.append(X + np.column_stack([pg["u"][()], pg["v"][()]]))
             vms.append(pg["von_mises"][()] if "von_mises" in pg else np.full(len(X), np.nan))
-            boundaries.append(pg["boundary"][()] if "boundary" in pg else np.zeros((0, 2)))
+            # the outline (the visible edge, facets cut) where the run stored one: what the raw image shows
+            shape = "outline" if "outline" in pg else "boundary"
+            boundaries.append(pg[shape][()] if shape in pg else np.zeros((0, 2)))
         box = np.asarray(g["observables"].attrs["box"], dtype=np.float64) if "observables" in g else None
         return FrameFields(
             frame=k,

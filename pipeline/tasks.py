@@ -12,6 +12,11 @@ default); rigid grains through a fixed reference (no drift, no large-strain mach
 are never correlated: the DIC points lie inside the particle's mask, ``grid.rim`` px from its edge
 (:func:`tracking.roi.dic_points`).
 
+A soft grain's visible edge is measured in every frame, in the window the DIC read (no second read): the
+offsets from its field's outline (:func:`metrics.deformed_boundary`, ``continuous=True``) to the edge along
+its normals (:func:`tracking.edges.edge_offsets`, at the segmentation's threshold), from which the metrics
+take its shape (:func:`metrics.edge_outline`). Rigid grains keep the circle their whole field carries.
+
 A frame where the tracker lost the particle (a soft grain squeezed past what one affine map of its
 reference template follows, at heavy load) is not skipped when the particle's own field converged in the
 frame before: the window is placed by that field's affine fit and the correlation goes on from its last
@@ -31,7 +36,9 @@ import numpy as np
 from dic.frames import open_frame
 from dic.sequence import SequenceCorrelator, Window
 from dic.status import Status
+from metrics.fields import deformed_boundary
 from tracking import dic_points, extract_roi
+from tracking.edges import edge_offsets
 from tracking.motion import ParticleMotion
 from tracking.segment import Particle
 from tracking.track import TrackStatus
@@ -52,6 +59,8 @@ class ParticleTask:
     matrix: np.ndarray  # (T, 2, 2) tracked M
     track_status: np.ndarray  # (T,) TrackStatus codes
     config: object  # pipeline.config.RunConfig
+    #: the segmentation's grey level between particles and background (NaN: no edges measured)
+    threshold: float = float("nan")
 
 
 @dataclass
@@ -69,6 +78,8 @@ class ParticleResult:
     iterations: np.ndarray  # (T, P)
     seconds_io: np.ndarray  # (T,) reading the ROI
     seconds_dic: np.ndarray  # (T,) correlating it
+    edge: np.ndarray | None = None  # (T, M) float32 edge offsets along the contour's normals, px (NaN: none)
+    seconds_edge: np.ndarray | None = None  # (T,) finding the edge
 
 
 @contextlib.contextmanager
@@ -163,19 +174,24 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
         u=np.full((n, p), np.nan), v=np.full((n, p), np.nan), grad=np.full((n, p, 2, 2), np.nan),
         zncc=np.full((n, p), np.nan), status=np.zeros((n, p), np.int8), reference=np.full((n, p), -1, np.int32),
         iterations=np.zeros((n, p), np.int32), seconds_io=np.zeros(n), seconds_dic=np.zeros(n),
+        edge=np.full((n, len(task.particle.contour)), np.nan, np.float32), seconds_edge=np.zeros(n),
     )
     res.seconds_io[0] = io0
     if p == 0:
         return res
+    edges = task.particle.kind == "soft" and np.isfinite(task.threshold)
+    sign = -1.0 if cfg.segmentation.dark_particles else 1.0
     mode = cfg.sequence.soft_reference if task.particle.kind == "soft" else cfg.sequence.rigid_reference
     t = time.perf_counter()
     corr = SequenceCorrelator(Window(roi.image, (float(origin[0]), float(origin[1]))), points, settings=cfg.dic,
                               mask=inner, reference=mode, update_zncc=cfg.sequence.update_zncc,
                               update_strain=cfg.sequence.update_strain,
                               adaptive_shape=cfg.sequence.adaptive_shape and task.particle.kind == "soft")
-    del roi
     _store(res, 0, corr.first_result())
     res.seconds_dic[0] = time.perf_counter() - t
+    if edges:
+        _edge(task, res, 0, Window(roi.image, (float(origin[0]), float(origin[1]))), sign)
+    del roi
     for k in range(1, n):
         t = time.perf_counter()
         mo = _motion(task, k)
@@ -191,7 +207,20 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
         fr = corr.skip() if w is None else corr.step(w, predicted=start)
         _store(res, k, fr)
         res.seconds_dic[k] = time.perf_counter() - t
+        if edges and w is not None:
+            _edge(task, res, k, w, sign)
     return res
+
+
+def _edge(task: ParticleTask, res: ParticleResult, k: int, w: Window, sign: float) -> None:
+    """Frame k's edge offsets of the particle's field outline (module docstring), where it has one."""
+    t = time.perf_counter()
+    ok = res.status[k] == Status.CONVERGED
+    if int(ok.sum()) >= 3:
+        outline = deformed_boundary(task.particle.contour, res.points, res.u[k], res.v[k], status=res.status[k],
+                                    continuous=True)
+        res.edge[k] = edge_offsets(w.image, w.origin, outline, task.threshold, sign=sign)
+    res.seconds_edge[k] = time.perf_counter() - t
 
 
 def _store(res: ParticleResult, k: int, fr) -> None:
