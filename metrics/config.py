@@ -43,8 +43,9 @@ EDGE_SMOOTHING_PX: float = 2.0
 #: of the offset interpolated from the edges seen on both sides (metrics.fields.edge_outline): 0 keeps the
 #: field's outline, which misses the bulge, 1 carries the bulge across and into the neighbour. Chosen on the
 #: 40-grain mechanical bench (kappa 0.5 at 4 and 10 px/mm, kappa 1 at 4 px/mm; worst |d<a>| past step 0: 0 ->
-#: 1.4e-3, 3.5e-3, 1.1e-4; 1 -> 2.8e-3, 1.6e-3, 5.1e-4; 0.5 -> 8.4e-4, 1.1e-3, 1.4e-4), checked on the runs
-#: not used to choose it (kappa 1 at 10 px/mm, the letter's 94.5 px/mm): see the README
+#: 1.4e-3, 3.5e-3, 1.1e-4; 1 -> 2.8e-3, 1.6e-3, 5.1e-4; 0.5 -> 8.4e-4, 1.1e-3, 1.4e-4), a heuristic, checked on
+#: runs not used to choose it: kappa 1 at 10 px/mm 2.6e-4 (6.8e-3 from the boundaries), the letter's 94.5 px/mm
+#: (12 grains, kappa 0.5) 1.5e-3 (1.7e-2)
 EDGE_HIDDEN_FRACTION: float = 0.5
 #: the walls of the compression box, by the coordinate they fix
 WALLS = ("x_min", "x_max", "y_min", "y_max")

@@ -187,9 +187,27 @@ def _bbox(p: np.ndarray) -> np.ndarray:
     return np.concatenate([p.min(axis=0), p.max(axis=0)])
 
 
-def _distance_to(p_i: np.ndarray, poly_j: np.ndarray, tree_j: cKDTree, bbox_j: np.ndarray, cap: float):
-    """Signed distance of p_i's vertices to poly_j, capped at ``cap`` far from poly_j's bounding box."""
+def _disc(p: np.ndarray) -> tuple[np.ndarray, float]:
+    """A disc holding the polygon: its vertices' mean and their largest distance to it."""
+    c = p.mean(axis=0)
+    return c, float(np.sqrt(np.max(np.sum((p - c) ** 2, axis=1))))
+
+
+def _near(p_i: np.ndarray, bbox_j: np.ndarray, disc_j: tuple[np.ndarray, float] | None, cap: float) -> np.ndarray:
+    """The vertices of p_i within ``cap`` of poly_j's bounding box and of the disc holding it (those that can
+    lie within ``cap`` of poly_j: a tenth of a 2400-dpi grain's contour next to a contact, not a quarter)."""
     near = np.all((p_i >= bbox_j[:2] - cap) & (p_i <= bbox_j[2:] + cap), axis=1)
+    if disc_j is not None:
+        c, r = disc_j
+        near &= np.sum((p_i - c) ** 2, axis=1) <= (r + cap) ** 2
+    return near
+
+
+def _distance_to(p_i: np.ndarray, poly_j: np.ndarray, tree_j: cKDTree, bbox_j: np.ndarray, cap: float,
+                 disc_j: tuple[np.ndarray, float] | None = None):
+    """Signed distance of p_i's vertices to poly_j, capped at ``cap`` far from poly_j's bounding box (and from
+    the disc ``disc_j`` holding it, when given)."""
+    near = _near(p_i, bbox_j, disc_j, cap)
     d = np.full(len(p_i), cap)
     if np.any(near):
         d[near] = np.minimum(signed_distance(p_i[near], poly_j, tree=tree_j), cap)
@@ -245,6 +263,7 @@ def find_contacts(
             raise ValueError(f"diameters must have shape ({n},), got {diam.shape}")
     trees = [cKDTree(p) for p in polys]
     bboxes = np.array([_bbox(p) for p in polys]).reshape(n, 4)
+    discs = [_disc(p) for p in polys]
     spacing = np.array([np.max(np.hypot(*(np.roll(p, -1, axis=0) - p).T)) for p in polys])
     # a vertex within tolerance + one edge of another boundary lies within this margin of its bounding box
     cap = reach + 2.0 * (float(spacing.max()) if n else 0.0)
@@ -258,8 +277,8 @@ def find_contacts(
         )
         cand_i, cand_j = np.nonzero(np.triu(overlap, k=1))
         for i, j in zip(cand_i.tolist(), cand_j.tolist(), strict=True):
-            d_ij = _distance_to(polys[i], polys[j], trees[j], bboxes[j], cap)
-            d_ji = _distance_to(polys[j], polys[i], trees[i], bboxes[i], cap)
+            d_ij = _distance_to(polys[i], polys[j], trees[j], bboxes[j], cap, discs[j])
+            d_ji = _distance_to(polys[j], polys[i], trees[i], bboxes[i], cap, discs[i])
             l_ij = 0.5 * (
                 contact_length_along(polys[i], d_ij, tolerance)
                 + contact_length_along(polys[j], d_ji, tolerance)
@@ -345,6 +364,7 @@ def facet_outlines(outlines: Sequence[np.ndarray], kinds: Sequence[str], box: Bo
         return out
     trees = {i: cKDTree(polys[i]) for i in idx}
     bb = {i: _bbox(polys[i]) for i in idx}
+    discs = {i: _disc(polys[i]) for i in idx}
     for a_, i in enumerate(idx):
         for j in idx[a_ + 1:]:
             if kinds[i] != "soft" and kinds[j] != "soft":
@@ -357,7 +377,7 @@ def facet_outlines(outlines: Sequence[np.ndarray], kinds: Sequence[str], box: Bo
                 if kinds[me] != "soft":
                     continue
                 p = polys[me]
-                near = np.flatnonzero(np.all((p >= lo) & (p <= hi), axis=1))
+                near = np.flatnonzero(np.all((p >= lo) & (p <= hi), axis=1) & _near(p, bb[other], discs[other], 0.0))
                 if not len(near):
                     continue
                 inside = near[signed_distance(p[near], polys[other], tree=trees[other]) < 0]
@@ -390,10 +410,20 @@ def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *,
     diam = (equivalent_diameter(np.array([polygon_area(p) for p in polys])) if diameters is None
             else np.asarray(diameters, dtype=np.float64).ravel())
     lengths = contacts.lengths.copy()
+    trees, boxes = {}, {}
+
+    def near(i):  # a KD-tree and the bounding box of outline i, made once
+        if i not in trees:
+            trees[i], boxes[i] = cKDTree(polys[i]), (_bbox(polys[i]), _disc(polys[i]))
+        return trees[i], boxes[i]
+
     for q, (i, j) in enumerate(contacts.pairs):
         pi, pj = polys[i], polys[j]
-        l_ij = 0.5 * (contact_length_along(pi, signed_distance(pi, pj), 0.0)
-                      + contact_length_along(pj, signed_distance(pj, pi), 0.0))
+        (ti, (bi, di)), (tj, (bj, dj)) = near(i), near(j)
+        # only the vertices near the other's bounding box can lie inside it (the rest: capped, outside)
+        cap = 2.0 * float(max(np.hypot(*(np.roll(p, -1, axis=0) - p).T).max() for p in (pi, pj)))
+        l_ij = 0.5 * (contact_length_along(pi, _distance_to(pi, pj, tj, bj, cap, dj), 0.0)
+                      + contact_length_along(pj, _distance_to(pj, pi, ti, bi, cap, di), 0.0))
         if l_ij > 0:
             lengths[q] = l_ij
     wall_lengths = contacts.wall_lengths.copy()

@@ -35,6 +35,7 @@ __all__ = [
     "particle_strain",
     "frame_strain",
     "deformed_boundary",
+    "field_outlines",
     "edge_outline",
     "rigid_motion",
     "rigid_boundary",
@@ -208,6 +209,26 @@ def deformed_boundary(
     When a contour point's neighbours are (nearly) collinear the affine fit is under-determined and the
     minimum-norm least-squares solution is used (the gradient along the missing direction is set to zero).
     """
+    return _extrapolated(contour, points, u, v, status, n_neighbours, (bool(continuous),))[0]
+
+
+def field_outlines(
+    contour: np.ndarray,
+    points: np.ndarray,
+    u: np.ndarray,
+    v: np.ndarray,
+    *,
+    status: np.ndarray | None = None,
+    n_neighbours: int = BOUNDARY_NEIGHBOURS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`deformed_boundary` with equal weights and with ``continuous=True``, from one neighbour search (the
+    boundary a soft grain's contacts are found on, and the outline its edge is looked for from)."""
+    equal, smooth = _extrapolated(contour, points, u, v, status, n_neighbours, (False, True))
+    return equal, smooth
+
+
+def _extrapolated(contour, points, u, v, status, n_neighbours, modes) -> list[np.ndarray]:
+    """:func:`deformed_boundary` for each of ``modes`` (False: equal weights, True: continuous)."""
     X_b = as_polygon(contour)
     X = np.asarray(points, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 2:
@@ -225,19 +246,23 @@ def deformed_boundary(
         logger.debug("deformed_boundary: %d of %d points invalid, left out", len(X) - n_ok, len(X))
     Xv, dv = X[ok], disp[ok]
     k = max(3, min(int(n_neighbours), n_ok))
-    smooth = continuous and n_ok > k
-    dist, idx = cKDTree(Xv).query(X_b, k=k + 1 if smooth else k)
+    further = any(modes) and n_ok > k  # the (k+1)-th point, which the continuous weights need
+    dist, idx = cKDTree(Xv).query(X_b, k=k + 1 if further else k)
     idx = idx.reshape(len(X_b), -1)
     dx = Xv[idx[:, :k]] - X_b[:, None, :]  # (M, k, 2), relative to the contour point
     scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
     A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (M, k, 3)
     b = dv[idx[:, :k]]
-    if smooth:
-        dist = dist.reshape(len(X_b), -1)
-        w = np.clip(1.0 - (dist[:, :k] / np.maximum(dist[:, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
-        sw = np.sqrt(w)[:, :, None]
-        A, b = A * sw, b * sw
-    return X_b + _affine_values(A, b)
+    out = []
+    for continuous in modes:
+        if continuous and further:
+            d = dist.reshape(len(X_b), -1)
+            w = np.clip(1.0 - (d[:, :k] / np.maximum(d[:, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
+            sw = np.sqrt(w)[:, :, None]
+            out.append(X_b + _affine_values(A * sw, b * sw))
+        else:
+            out.append(X_b + _affine_values(A, b))
+    return out
 
 
 def edge_outline(outline: np.ndarray, offsets: np.ndarray, *, smoothing: float = EDGE_SMOOTHING_PX,

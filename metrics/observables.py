@@ -21,8 +21,8 @@ moved to the visible edge (:func:`metrics.fields.edge_outline`), and every overl
 to the contact's facet (:func:`metrics.contacts.facet_outlines`). The field alone misses what happens in
 the last millimetre of a loaded soft grain (it bulges between its contacts and flattens against its
 neighbours): on the 40-grain bench at kappa 0.5, frame 60, the soft grains' mean asphericity was 7.5e-3
-above the truth at 4 px/mm and 3.5e-2 at 10 px/mm from the boundaries, 2.8e-3 and 1.6e-3 from the outlines
-(phi: -1.3e-3 -> -4.4e-4 and 9e-5 -> -2.7e-4). Without edge offsets (or for a rigid grain) the outline is
+above the truth at 4 px/mm and 3.5e-2 at 10 px/mm from the boundaries, 8.4e-4 and 1.1e-3 from the outlines
+(phi: -1.3e-3 -> -1.0e-3 and +9e-5 -> -6.1e-4). Without edge offsets (or for a rigid grain) the outline is
 the boundary.
 
 **Which gradient for which statistic.** The von Mises measure is, to second order,
@@ -58,6 +58,7 @@ from metrics.fields import (
     StrainStats,
     deformed_boundary,
     edge_outline,
+    field_outlines,
     frame_strain,
     particle_strain,
     rigid_boundary,
@@ -224,23 +225,22 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
     C = right_cauchy_green(grad)
     vm = von_mises(C)
     n_ok = int(ok.sum())
-    boundary = np.full((len(grain.contour), 2), np.nan)
+    boundary, outline = np.full((len(grain.contour), 2), np.nan), None
     if n_ok >= 3:
         if rigid and grain.kind == "rigid":
             boundary = rigid_boundary(grain.rigid_contour, grain.points, disp[:, 0], disp[:, 1],
                                       status=status)
         else:
-            boundary = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
-    outline = boundary
-    if edge is not None and grain.kind == "soft" and n_ok >= 3:
-        t = np.asarray(edge, dtype=np.float64).ravel()
-        if t.shape != (len(grain.contour),):
-            raise ValueError(f"frame {frame}: a grain's edge offsets have shape {t.shape}, its contour "
-                             f"({len(grain.contour)},)")
-        if np.isfinite(t).sum() >= 3:
-            smooth = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status,
-                                       continuous=True)
-            outline = edge_outline(smooth, t)
+            t = None if edge is None else np.asarray(edge, dtype=np.float64).ravel()
+            if t is not None and t.shape != (len(grain.contour),):
+                raise ValueError(f"frame {frame}: a grain's edge offsets have shape {t.shape}, its contour "
+                                 f"({len(grain.contour)},)")
+            if t is not None and grain.kind == "soft" and np.isfinite(t).sum() >= 3:
+                boundary, smooth = field_outlines(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
+                outline = edge_outline(smooth, t)
+            else:
+                boundary = deformed_boundary(grain.contour, grain.points, disp[:, 0], disp[:, 1], status=status)
+    outline = boundary if outline is None else outline
     if np.all(np.isfinite(boundary)):
         area, perimeter, asph = (float(d[0]) for d in shape_descriptors([outline]))
     else:

@@ -144,8 +144,8 @@ LAYOUT: tuple[Item, ...] = tuple(
         ("C", "(P, 2, 2)", "1", "right Cauchy-Green tensor F^T F"),
         ("von_mises", "(P,)", "1", "von Mises measure of C (1 at rest)"),
         ("boundary", "(M, 2)", "px", "deformed boundary (x, y): the contour moved by the DIC field (contacts)"),
-        ("outline", "(M, 2)", "px", "deformed outline (x, y): the boundary at the visible edge, contact facets cut "
-                                    "(area, perimeter, asphericity; metrics.observables)"),
+        ("outline", "(M, 2)", "px", "deformed outline (x, y), float32: the boundary at the visible edge, contact "
+                                    "facets cut (area, perimeter, asphericity; metrics.observables)"),
     ])
     + _a(FIELDS, [
         ("seconds_io", "s", "reading this particle's ROI"),
@@ -522,8 +522,9 @@ class Store:
         pg = grp["particles"]
         for pid, go in zip(pids, obs.grains, strict=True):
             g = pg[particle_key(pid)]
-            for name in ("grad", "C", "von_mises", "boundary", "outline"):
+            for name in ("grad", "C", "von_mises", "boundary"):
                 _put(g, name, getattr(go, name))
+            _put(g, "outline", np.asarray(go.outline, dtype=np.float32))  # for drawing: 2 ppm of 25 000 px
             _set(g, area=go.area, perimeter=go.perimeter, asphericity=go.asphericity, vm_mean=go.vm_mean,
                  vm_std=go.vm_std, converged_fraction=go.converged_fraction)
             checkpoint("frame", k)

@@ -188,6 +188,12 @@ def test_continuous_boundary_is_exact_for_an_affine_field_and_has_no_zigzag():
         excess = [polygon_perimeter(b) / polygon_perimeter(truth) - 1.0 for b in (equal, smooth)]
         assert abs(excess[1]) < bound < excess[0], excess
         assert np.max(np.hypot(*(smooth - truth).T)) < 0.5
+        # both from one neighbour search: the same outlines
+        from metrics import field_outlines
+
+        pair = field_outlines(contour, points, u + du, v + dv)
+        np.testing.assert_allclose(pair[0], equal, atol=1e-9)
+        np.testing.assert_allclose(pair[1], smooth, atol=1e-9)
 
 
 def test_edge_outline_moves_along_the_normals_bridges_the_gaps_and_smooths():
