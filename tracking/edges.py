@@ -10,10 +10,10 @@ truth. Where the grain meets the background the image shows the edge itself. :fu
 along each vertex's outward normal, at the particle's half level, as the segmentation of the reference
 places its contour (:func:`tracking.segment._half_level`):
 
-1. the grey profile along the normal (bilinear, every ``step`` px over ``+-reach`` px);
-2. an edge: the profile falls below ``threshold`` there, having stayed above it over the ``INSIDE_PX`` before
-   and staying below it over the ``BACKGROUND_PX`` after (background, not a gap to a neighbour narrower than
-   that); of several, the one nearest to the predicted outline;
+1. the grey profile along the normal (bilinear, every ``step`` px over ``+-(reach + 3.5)`` px);
+2. an edge, within ``+-reach`` px of the outline: the profile falls below ``threshold`` there, having stayed
+   above it over the ``INSIDE_PX`` before and staying below it over the ``BACKGROUND_PX`` after (background,
+   not a gap to a neighbour narrower than that); of several, the one nearest to the predicted outline;
 3. the half level: midway between the grey just inside the edge (extrapolated linearly from the means over
    1-2 and 2-3 px inside: the demo's speckle thins out towards the edge) and the background (the median over
    the particle's edges of the mean 2-3.5 px outside); the edge is where the profile crosses it, within 1 px
