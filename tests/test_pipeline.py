@@ -132,10 +132,33 @@ def _walk(f: h5py.File) -> dict:
     return items
 
 
+#: floats of two runs agree to this (relative, absolute): a process that compiled a numba kernel itself and one
+#: that loaded it from the on-disk cache can round differently in the last bits (seen on an AMD EPYC with
+#: numba 0.68.1 and a cold cache: |du| <= 4e-15 px over a whole run, the run that compiled against resumed or
+#: dask-worker processes that loaded; numba/numba#10617 reports the two optimised differently), while a wrong
+#: resume or a lost task moves values by far more; integers, strings and NaN positions must be identical
+FLOAT_AGREEMENT = (1e-9, 1e-12)
+#: ... and the fits' JSON parameters and standard errors to this relative difference: a fit of a few frames
+#: amplifies those bits (4e-8 on a contact-length slope in that run), and the standard error of a 3-point fit
+#: whose residual is itself near the rounding of its values moves by 1e-4 (asphericity_vs_P: residuals ~1e-9 on
+#: values of 1.0001 that differed by 5e-14)
+FIT_AGREEMENT = 1e-3
+
+
 def _same(a, b) -> bool:
+    if isinstance(a, (str, bytes)) and isinstance(b, (str, bytes)) and a != b:
+        try:
+            ja, jb = json.loads(a), json.loads(b)
+        except ValueError:
+            return False
+        if not (isinstance(ja, dict) and isinstance(jb, dict) and ja.keys() == jb.keys()):
+            return False
+        return all(isinstance(ja[k], (int, float)) and isinstance(jb[k], (int, float))
+                   and bool(np.isclose(ja[k], jb[k], rtol=FIT_AGREEMENT, atol=1e-12, equal_nan=True)) for k in ja)
     a, b = np.asarray(a), np.asarray(b)
     if a.dtype.kind in "fc":
-        return a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
+        rtol, atol = FLOAT_AGREEMENT
+        return a.shape == b.shape and bool(np.allclose(a, b, rtol=rtol, atol=atol, equal_nan=True))
     return a.shape == b.shape and np.array_equal(a, b)
 
 
