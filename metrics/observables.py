@@ -330,10 +330,13 @@ def frame_observables(
     n_lost = sum(not np.all(np.isfinite(b)) for b in boundaries)
     box = frame_box(settings, frame, boundaries)
     seen = any(p.outline is not p.boundary for p in per)
+    walls = box if settings.box is not None else None
     uncut = [p.outline for p in per]
     if seen:
         # the outlines at the visible edges: every overlap cut to its contact's facet (module docstring)
-        cut = facet_outlines(uncut, [g.kind for g in grains], box)
+        # walls only where the settings give the box: the extent of the boundaries (no box given) is not a wall,
+        # and the outlines of the outermost grains bulge past it
+        cut = facet_outlines(uncut, [g.kind for g in grains], walls)
         per = tuple(_reshaped(p, o) if g.kind == "soft" and np.all(np.isfinite(p.boundary)) else p
                     for g, p, o in zip(grains, per, cut, strict=True))
     nan = float("nan")
@@ -346,7 +349,7 @@ def frame_observables(
             boundaries, box=box, tolerance=settings.contact_tolerance, gap=settings.contact_gap,
             diameters=diameters)
         if seen and not unloaded:  # the lengths where the outlines overlap (module docstring)
-            contacts = lengths_from_outlines(contacts, uncut, box=box, diameters=diameters)
+            contacts = lengths_from_outlines(contacts, uncut, box=walls, diameters=diameters)
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0

@@ -193,3 +193,15 @@ def test_shapes_from_the_visible_edges_and_contacts_from_the_field():
         frame_observables(grains, disp, status, edge_offsets=edges[:2], **kw)
     with pytest.raises(ValueError, match="edge offsets have shape"):
         frame_observables(grains, disp, status, edge_offsets=[t0[:10], None, None], **kw)
+
+
+def test_without_a_box_the_extent_of_the_boundaries_does_not_cut_the_outlines():
+    """No box given: the frame's box is the boundaries' extent, which is not a wall; an outermost soft grain
+    whose edge lies outside its boundary keeps that edge."""
+    grains = [_grain(c, k) for c, k in zip(CENTRES, KINDS, strict=True)]
+    disp, status = _fields(grains)
+    edges = [np.full(400, 0.5), None, None]
+    obs = frame_observables(grains, disp, status, strain_window=8.0, settings=MetricsSettings(), edge_offsets=edges)
+    x_min = min(g.boundary[:, 0].min() for g in obs.grains)
+    assert obs.box.x_min == pytest.approx(x_min)
+    assert obs.grains[0].outline[:, 0].min() < x_min - 0.4  # 0.5 px out, not cut at the extent
