@@ -194,8 +194,9 @@ def _disc(p: np.ndarray) -> tuple[np.ndarray, float]:
 
 
 def _near(p_i: np.ndarray, bbox_j: np.ndarray, disc_j: tuple[np.ndarray, float] | None, cap: float) -> np.ndarray:
-    """The vertices of p_i within ``cap`` of poly_j's bounding box and of the disc holding it (those that can
-    lie within ``cap`` of poly_j: a tenth of a 2400-dpi grain's contour next to a contact, not a quarter)."""
+    """The vertices of p_i within ``cap`` of poly_j's bounding box and of the disc holding it: the only ones
+    that can lie within ``cap`` of poly_j (the bounding box alone lets through the corners of a neighbour's
+    box, a sizeable part of a 2400-dpi contour; the disc cut find_contacts from 1.1 to 0.57 s a 500 Mpx frame)."""
     near = np.all((p_i >= bbox_j[:2] - cap) & (p_i <= bbox_j[2:] + cap), axis=1)
     if disc_j is not None:
         c, r = disc_j
@@ -412,16 +413,18 @@ def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *,
     lengths = contacts.lengths.copy()
     trees, boxes = {}, {}
 
-    def near(i):  # a KD-tree and the bounding box of outline i, made once
+    def near(i):  # a KD-tree, the bounding box, the disc and the longest edge of outline i, made once
         if i not in trees:
-            trees[i], boxes[i] = cKDTree(polys[i]), (_bbox(polys[i]), _disc(polys[i]))
+            p = polys[i]
+            trees[i] = cKDTree(p)
+            boxes[i] = (_bbox(p), _disc(p), float(np.hypot(*(np.roll(p, -1, axis=0) - p).T).max()))
         return trees[i], boxes[i]
 
     for q, (i, j) in enumerate(contacts.pairs):
         pi, pj = polys[i], polys[j]
-        (ti, (bi, di)), (tj, (bj, dj)) = near(i), near(j)
+        (ti, (bi, di, si)), (tj, (bj, dj, sj)) = near(i), near(j)
         # only the vertices near the other's bounding box can lie inside it (the rest: capped, outside)
-        cap = 2.0 * float(max(np.hypot(*(np.roll(p, -1, axis=0) - p).T).max() for p in (pi, pj)))
+        cap = 2.0 * max(si, sj)
         l_ij = 0.5 * (contact_length_along(pi, _distance_to(pi, pj, tj, bj, cap, dj), 0.0)
                       + contact_length_along(pj, _distance_to(pj, pi, ti, bi, cap, di), 0.0))
         if l_ij > 0:

@@ -435,7 +435,8 @@ def _unloaded(forces, cfg: RunConfig, k: int) -> bool:
 def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int, *,
                    unloaded: bool = False) -> metrics.FrameObservables:
     """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
-    fields = [store.fields(k, p.pid, ("u", "v", "status", "grad_subset", "edge_offset")) for p in parts]
+    edges = ("edge_offset",) if cfg.metrics.edges else ()
+    fields = [store.fields(k, p.pid, ("u", "v", "status", "grad_subset"), optional=edges) for p in parts]
     return metrics.frame_observables(
         [p.grain for p in parts],
         [np.column_stack([f["u"], f["v"]]) for f in fields],
@@ -445,5 +446,5 @@ def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int,
         frame=k,
         unloaded=unloaded,
         subset_gradients=[f["grad_subset"] for f in fields],
-        edge_offsets=[f["edge_offset"] for f in fields],
+        edge_offsets=[f.get("edge_offset") for f in fields],
     )

@@ -138,7 +138,7 @@ LAYOUT: tuple[Item, ...] = tuple(
         ("reference", "(P,)", "1", "frame the last increment was measured against (-1: none)"),
         ("iterations", "(P,)", "1", "Gauss-Newton iterations of the last increment"),
         ("edge_offset", "(M,)", "px", "distance from the field's outline to the visible edge along each reference "
-                                      "contour vertex's outward normal (tracking.edges; NaN: none seen, rigid)"),
+                                      "contour vertex's outward normal (tracking.edges; NaN: none seen; soft grains, metrics.edges on)"),
         ("grad", "(P, 2, 2)", "1", "displacement gradient [[du/dx, du/dy], [dv/dx, dv/dy]], least-squares "
                                    "window"),
         ("C", "(P, 2, 2)", "1", "right Cauchy-Green tensor F^T F"),
@@ -474,11 +474,14 @@ class Store:
         """Reference DIC points of particle ``pid``, ``(P, 2)``."""
         return self.f["particles"]["points"][particle_key(pid)][()]
 
-    def fields(self, k: int, pid: int, names: Iterable[str] = ("u", "v", "status")) -> dict[str, np.ndarray]:
-        """Datasets ``names`` of particle ``pid`` in frame ``k`` (``edge_offset`` is None in a run written before
-        edges were measured)."""
+    def fields(self, k: int, pid: int, names: Iterable[str] = ("u", "v", "status"),
+               optional: Iterable[str] = ()) -> dict[str, np.ndarray | None]:
+        """Datasets ``names`` of particle ``pid`` in frame ``k``, and those of ``optional`` that are there (None
+        where not: ``edge_offset`` of a rigid grain, of a run with ``metrics.edges`` off or written before)."""
         g = self.f["frames"][frame_key(k)]["particles"][particle_key(pid)]
-        return {name: (g[name][()] if name in g or name != "edge_offset" else None) for name in names}
+        out = {name: g[name][()] for name in names}
+        out.update({name: (g[name][()] if name in g else None) for name in optional})
+        return out
 
     def particle_attrs(self, k: int, pid: int) -> dict:
         return dict(self.f["frames"][frame_key(k)]["particles"][particle_key(pid)].attrs)

@@ -78,7 +78,8 @@ class ParticleResult:
     iterations: np.ndarray  # (T, P)
     seconds_io: np.ndarray  # (T,) reading the ROI
     seconds_dic: np.ndarray  # (T,) correlating it
-    edge: np.ndarray | None = None  # (T, M) float32 edge offsets along the contour's normals, px (NaN: none)
+    edge: np.ndarray | None = None  # (T, M) float32 edge offsets along the contour's normals, px (NaN: none
+    # seen); None where they are not measured (a rigid grain, metrics.edges off)
     seconds_edge: np.ndarray | None = None  # (T,) finding the edge
 
 
@@ -174,12 +175,14 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
         u=np.full((n, p), np.nan), v=np.full((n, p), np.nan), grad=np.full((n, p, 2, 2), np.nan),
         zncc=np.full((n, p), np.nan), status=np.zeros((n, p), np.int8), reference=np.full((n, p), -1, np.int32),
         iterations=np.zeros((n, p), np.int32), seconds_io=np.zeros(n), seconds_dic=np.zeros(n),
-        edge=np.full((n, len(task.particle.contour)), np.nan, np.float32), seconds_edge=np.zeros(n),
+        seconds_edge=np.zeros(n),
     )
     res.seconds_io[0] = io0
     if p == 0:
         return res
     edges = task.particle.kind == "soft" and np.isfinite(task.threshold)
+    if edges:  # nothing stored for a rigid grain, or with metrics.edges off
+        res.edge = np.full((n, len(task.particle.contour)), np.nan, np.float32)
     sign = -1.0 if cfg.segmentation.dark_particles else 1.0
     mode = cfg.sequence.soft_reference if task.particle.kind == "soft" else cfg.sequence.rigid_reference
     t = time.perf_counter()

@@ -49,7 +49,8 @@ def compared(tmp_path_factory, row_experiment):
         last = store.complete_frames()[-1]
         seen = {"soft": [], "rigid": []}
         for i in range(store.n_particles):
-            seen[store.kinds()[i]].append(np.isfinite(store.fields(last, i, ("edge_offset",))["edge_offset"]).mean())
+            t = store.fields(last, i, (), optional=("edge_offset",))["edge_offset"]  # None: not measured
+            seen[store.kinds()[i]].append(0.0 if t is None else np.isfinite(t).mean())
     return exp, found, compare_with_compaction_truth(out, exp, layout), seen
 
 

@@ -14,8 +14,9 @@ places its contour (:func:`tracking.segment._half_level`):
 2. an edge, within ``+-reach`` px of the outline: the profile falls below ``threshold`` there, having stayed
    above it over the ``INSIDE_PX`` before and staying below it over the ``BACKGROUND_PX`` after (background,
    not a gap to a neighbour narrower than that); of several, the one nearest to the predicted outline;
-3. the half level: midway between the grey just inside the edge (extrapolated linearly from the means over
-   1-2 and 2-3 px inside: the demo's speckle thins out towards the edge) and the background (the median over
+3. the half level: midway between the grey just inside the edge (0.75 px in, extrapolated linearly from the
+   means over 1-2 and 2-3 px inside with the segmentation's weights: the demo's speckle thins out towards the
+   edge; per vertex, where the segmentation takes one level per particle) and the background (the median over
    the particle's edges of the mean 2-3.5 px outside); the edge is where the profile crosses it, within 1 px
    of the crossing of step 2.
 
@@ -110,7 +111,9 @@ def _profiles(g, sign, ox, oy, p, n, s, thr, a, b, reach):
                 full = False
             out += prof[q, k]
         if full:
-            # the grey at the edge, extrapolated from the rims 1-2 and 2-3 px inside (mean depths 1.5, 2.5)
+            # the grey 0.75 px inside the edge, extrapolated linearly from the rims 1-2 and 2-3 px inside (mean
+            # depths 1.5 and 2.5; the segmentation's weights, tracking.segment._half_level; 2.5 / -1.5 would
+            # reach the edge itself: not tried)
             inside[q] = 1.75 * near / ii - 0.75 * far / ii
             outside[q] = out / (iout - 2 * ii)
     return prof, t0, inside, outside
