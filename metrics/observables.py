@@ -52,8 +52,14 @@ import numpy as np
 from dic.status import Status
 from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from metrics.config import MetricsSettings
-from metrics.contacts import (Contacts, coordination, facet_outlines, find_contacts, lengths_from_outlines,
-                              no_contacts)
+from metrics.contacts import (
+    Contacts,
+    coordination,
+    facet_outlines,
+    find_contacts,
+    lengths_from_outlines,
+    no_contacts,
+)
 from metrics.fields import (
     StrainStats,
     deformed_boundary,
