@@ -18,11 +18,11 @@ only), metrics, report. Reported: time per phase and per frame (tracking from it
 metrics from the run file's per-frame timings), the steady frame time (the mean over the frames after the
 first tracked one: from there tracking runs from its predictions) and the projection of a 90-frame
 experiment at this grid step and at the other one (12 <-> 24 px: the DIC part scaled by the number of points,
-the rest unchanged), the DIC phase broken down (the IC-GN kernel itself, B-spline prefilter, node gradients,
-FFT starts, the rest) with the kernel's share of it (the DIC phase's POI/s over the bare kernel's on the same
-points), and the child's peak RSS (``getrusage``), which must stay under 4 GB. The DIC displacement error
-against the scene's exact motion is printed as a check. Numba compiles on the first use of a kernel (cached
-on disk): run once to warm the cache, the second run is the measurement (the warm-up is printed apart).
+the rest unchanged), the DIC phase broken down over all frames and over the steady ones (the IC-GN kernel
+itself, B-spline prefilter, node gradients, FFT searches, the rest) with the kernel's share of it (the DIC
+phase's POI/s over the bare kernel's on the same points), and the child's peak RSS (``getrusage``), which
+must stay under 4 GB. The DIC displacement error against the scene's exact motion is printed as a check.
+Numba compiles on the first use of a kernel (cached on disk): run once to warm the cache, the second run is the measurement (the warm-up is printed apart).
 
 ``--sizes`` measures the same scene at several scales (px/mm) one after the other and ends with one table: the
 steady frame time and its phases, the DIC points per frame, the time per point against the largest scale's
@@ -68,7 +68,8 @@ class _FrameLog(logging.Handler):
 
 def _timed(module, name: str, spent: dict, phase: list) -> None:
     """Replace ``module.name`` by a wrapper adding its run time to ``spent[name]`` while ``phase[0]`` is true
-    (the DIC breakdown: the correlation of the particles, not tracking's calls)."""
+    (the DIC breakdown: the correlation of the particles, not tracking's calls), and to
+    ``spent[name + "@steady"]`` while a particle's frame ``phase[1]`` is 2 or later (the steady frames)."""
     fn = getattr(module, name)
 
     def wrapper(*args, **kwargs):
@@ -77,7 +78,10 @@ def _timed(module, name: str, spent: dict, phase: list) -> None:
             return fn(*args, **kwargs)
         finally:
             if phase[0]:
-                spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+                dt = time.perf_counter() - t
+                spent[name] = spent.get(name, 0.0) + dt
+                if phase[1] >= 2:
+                    spent[name + "@steady"] = spent.get(name + "@steady", 0.0) + dt
 
     setattr(module, name, wrapper)
 
@@ -99,7 +103,19 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
 
     correlate, bspline = import_module("dic.correlate"), import_module("dic.bspline")  # the modules
     spent: dict[str, float] = {}
-    phase = [False]
+    phase = [False, 0]  # in the correlation phase; the frame a particle's correlator is stepping to
+    from dic.sequence import SequenceCorrelator
+
+    step = SequenceCorrelator.step
+
+    def stepping(self, *a, **k):
+        phase[1] = self.frame + 1
+        try:
+            return step(self, *a, **k)
+        finally:
+            phase[1] = 0
+
+    SequenceCorrelator.step = stepping
     for module, name in ((correlate, "icgn"), (correlate, "integer_search"), (bspline, "coefficients"),
                          (bspline, "gradients")):
         _timed(module, name, spent, phase)
@@ -282,18 +298,23 @@ def _measure(args) -> dict:
               f"so the steady frame's wall time is about {steady_wall:.1f} s")
     print(f"90-frame experiment: {proj / 3600:.2f} h at grid step {args.grid_step} (measured), "
           f"{proj_other / 3600:.2f} h at grid step {other} (DIC scaled by the points, x{scale:.2f})")
-    rest = dic_total - kernel - sp.get("integer_search", 0.0) - sp.get("coefficients", 0.0) - sp.get(
-        "gradients", 0.0)
-    brk = [{"part": "IC-GN kernel (DIC points)", "s": kernel},
-           {"part": "B-spline prefilter", "s": sp.get("coefficients", 0.0)},
-           {"part": "node gradients", "s": sp.get("gradients", 0.0)},
-           {"part": "FFT starts", "s": sp.get("integer_search", 0.0)},
-           {"part": "DIC phase (sum of the tasks)", "s": dic_total},
-           {"part": "rest (conversions, masks, bookkeeping)", "s": rest}]
-    print(table(brk, [("part", ""), ("s", ".1f")]).replace("| s |", "| DIC phase, all frames (s) |"))
+    dic_steady = sum(r["dic"] for r in steady)
+
+    def breakdown(total, suffix=""):
+        parts = [sp.get(name + suffix, 0.0) for name in ("icgn", "coefficients", "gradients", "integer_search")]
+        return parts + [total, total - sum(parts)]
+
+    names = ["IC-GN kernel (DIC points)", "B-spline prefilter", "node gradients",
+             "FFT searches (starts, repeat test)", "DIC phase (sum of the tasks)", "rest (checks, maps, bookkeeping)"]
+    brk = [{"part": n, "all": x, "steady": y}
+           for n, x, y in zip(names, breakdown(dic_total), breakdown(dic_steady, "@steady"), strict=True)]
+    print(table(brk, [("part", ""), ("all", ".1f"), ("steady", ".1f")]).replace(
+        "| all |", "| all frames (s) |").replace("| steady |", f"| the {len(steady)} steady frames (s) |"))
+    kernel_steady = sp.get("icgn@steady", 0.0)
     print(f"points of interest: {n_points} per frame; DIC phase {poi_steady:,.0f} POI/s in the steady frames; "
-          f"the kernel is {kernel / max(dic_total, 1e-9):.0%} of the DIC phase over all frames (the DIC phase "
-          f"runs at that fraction of the bare kernel's POI/s on the same points; floor 80 %)")
+          f"the kernel is {kernel_steady / max(dic_steady, 1e-9):.0%} of the DIC phase in the steady frames, "
+          f"{kernel / max(dic_total, 1e-9):.0%} over all frames (the reference's one-off work included); the DIC "
+          f"phase runs at that fraction of the bare kernel's POI/s on the same points (floor 80 %)")
     for k in range(1, T):
         tk = truth[k]
         print(f"frame {k}: {tk['converged']:.1%} converged; displacement error against the exact motion RMS "

@@ -259,7 +259,7 @@ def kernel_options(s: Settings) -> IcgnOptions:
 #: :class:`Prepared` reference as long as it lives: a sequence correlates one reference with many frames, and
 #: these cost as much as a frame's own work (the self-similarity is an FFT search per probe). Each entry is
 #: keyed by the call's mask (by identity: a mask must not be changed in place while its reference is reused)
-#: and a digest of its arguments; at most ``_MEMO_ENTRIES`` per reference (the oldest dropped).
+#: and a digest of its arguments; at most ``_MEMO_ENTRIES`` per reference (the least recently used dropped).
 _REFERENCE_MEMO: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _MEMO_ENTRIES = 32
 
@@ -332,11 +332,13 @@ class _Problem:
     def _memo(self, name: str, compute, *key, freeze: bool = True):
         """``compute()``, or its value from an earlier call with the same reference, mask and ``key``
         (:data:`_REFERENCE_MEMO`); its arrays made read-only unless ``freeze`` is False (then no caller may
-        write them)."""
+        write them, except to add to a value that is a cache itself: :meth:`self_similarity`'s dict). A hit
+        becomes the newest entry: what every frame asks for is not dropped for one-off entries."""
         memo = _REFERENCE_MEMO.setdefault(self._prepared[0], {})
         k = (name, _digest(*key))
         hit = memo.get(k)
         if hit is not None and hit[0] is self._mask:
+            memo[k] = memo.pop(k)
             return hit[1]
         value = compute()
         parts = value if isinstance(value, tuple) else (value, *getattr(value, "__dict__", {}).values())
@@ -410,16 +412,22 @@ class _Problem:
     def self_similarity(self, centers: np.ndarray, half: int, exclude: np.ndarray) -> np.ndarray:
         """ZNCC of each reference subset at the best other place of the reference within the search radius
         (at least 4 px), outside ``exclude`` px of its own place (NaN where there is none); memoised with the
-        reference."""
+        reference point by point: the repeat test asks, frame after frame, for sets of points that differ
+        (which probes flag a repeat depends on the deformed image's noise), and only the points it has not
+        seen are searched (the search of a point does not depend on the others in its batch)."""
         s = self.s
         radius = max(s.search_radius, 4)
-
-        def compute():
-            return integer_search(self.ref, self.ref, centers, np.zeros((len(centers), 2)), half=half, radius=radius,
-                                  ref_valid=self.ref_valid_bool, threads=s.threads, exclude=exclude)[1]
-
-        return self._memo("self_similarity", compute, np.asarray(centers, dtype=np.int64), int(half), radius,
-                          np.asarray(exclude, dtype=np.float64))
+        known = self._memo("self_similarity", dict, int(half), radius, freeze=False)  # (x, y, exclude) -> ZNCC
+        c = np.asarray(centers, dtype=np.int64)
+        ex = np.asarray(exclude, dtype=np.float64)
+        keys = list(zip(c[:, 0].tolist(), c[:, 1].tolist(), ex.tolist(), strict=True))
+        missing = [i for i, key in enumerate(keys) if key not in known]
+        if missing:
+            m = np.asarray(missing, dtype=np.int64)
+            z = integer_search(self.ref, self.ref, c[m], np.zeros((len(m), 2)), half=half, radius=radius,
+                               ref_valid=self.ref_valid_bool, threads=s.threads, exclude=ex[m])[1]
+            known.update(zip((keys[i] for i in missing), z.tolist(), strict=True))
+        return np.array([known[key] for key in keys], dtype=np.float64)
 
     def refine_unclipped(self, centers: np.ndarray, p_px: np.ndarray):
         """IC-GN from converged warps ``p_px`` with the reference pixels that these warps carry onto clipped

@@ -237,6 +237,43 @@ def test_verification_sizes_side_by_side_and_all_at_once_agree():
         assert 0 in sizes and len(sizes - {0, subset + 4, subset + 8}) >= 2, sizes  # the batched sides decide some
 
 
+def test_self_similarity_is_searched_once_per_point_for_any_set_of_points(monkeypatch):
+    # the repeat test asks frame after frame for overlapping sets of points: each point is searched once per
+    # reference, and its value is the one a search of that point alone gives (whatever its batch)
+    import importlib
+
+    from dic.correlate import _Problem
+    from dic.image import Prepared
+
+    correlate = importlib.import_module("dic.correlate")
+    rows, cols = 120, 160
+    img = sy.render(sy.make_speckle((-20, cols + 20, -20, rows + 20), seed=5), (rows, cols), None, noise=0.5, seed=6)
+    s = dic.Settings(subset=15)
+    ref = Prepared(img, 3)
+    centers = np.array([[x, y] for x in range(20, 140, 10) for y in (30, 60, 90)], dtype=np.int64)
+    exclude = np.full(len(centers), 3.0)
+    searched = []
+    search = correlate.integer_search
+
+    def counting(*a, **k):
+        searched.append(len(a[2]))
+        return search(*a, **k)
+
+    monkeypatch.setattr(correlate, "integer_search", counting)
+    first = _Problem(ref, Prepared(img, 3), None, s).self_similarity(centers[:20], 7, exclude[:20])
+    again = _Problem(ref, Prepared(img, 3), None, s).self_similarity(centers[10:], 7, exclude[10:])  # a new frame
+    assert searched == [20, len(centers) - 20]  # only the points not seen before
+    np.testing.assert_array_equal(again[:10], first[10:])
+    alone = np.array([search(img, img, centers[i:i + 1], np.zeros((1, 2)), half=7, radius=s.search_radius,
+                             ref_valid=np.ones(img.shape, bool), exclude=exclude[i:i + 1])[1][0]
+                      for i in range(len(centers))])
+    np.testing.assert_allclose(np.concatenate([first, again[10:]]), alone, rtol=1e-12, atol=1e-12)
+    assert np.isfinite(alone).all() and np.all(alone < 0.9)
+    other = _Problem(Prepared(img, 3), Prepared(img, 3), None, s)  # another reference: searched afresh
+    other.self_similarity(centers[:5], 7, exclude[:5])
+    assert searched[-1] == 5
+
+
 # ------------------------------------------------------------------------------- holes and foreign content
 @pytest.mark.parametrize("subset", [11, 31])
 def test_points_in_a_hole_or_in_foreign_content_do_not_converge(subset):
