@@ -22,7 +22,8 @@ the rest unchanged), the DIC phase broken down over all frames and over the stea
 itself, B-spline prefilter, node gradients, FFT searches, the rest) with the kernel's share of it (the DIC
 phase's POI/s over the bare kernel's on the same points), and the child's peak RSS (``getrusage``), which
 must stay under 4 GB. The DIC displacement error against the scene's exact motion is printed as a check.
-Numba compiles on the first use of a kernel (cached on disk): run once to warm the cache, the second run is the measurement (the warm-up is printed apart).
+Numba compiles on the first use of a kernel (cached on disk): run once to warm the cache, the second run is
+the measurement (the warm-up is printed apart).
 
 ``--sizes`` measures the same scene at several scales (px/mm) one after the other and ends with one table: the
 steady frame time and its phases, the DIC points per frame, the time per point against the largest scale's

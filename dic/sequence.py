@@ -140,7 +140,7 @@ def _measurable(mask: np.ndarray | None, shape, local: np.ndarray, s: Settings) 
     return out
 
 
-def _composed(ref: "_Reference", disp, grad, ok):
+def _composed(ref: _Reference, disp, grad, ok):
     """The cumulative state ``(u, F)`` of the points after an increment ``(disp, grad)`` from ``ref``'s
     state, NaN where not ``ok``."""
     u = np.where(ok[:, None], ref.u + disp, np.nan)
@@ -171,7 +171,7 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     # the inverse of each point that serves a pixel, once (not once per pixel it serves: the same bits, 30x
     # faster on a large window; a point that serves none is not inverted, whatever its F)
     used, which = np.unique(j, return_inverse=True)
-    back = Xn[j] + np.einsum("nij,nj->ni", np.linalg.inv(Fn[used])[which], pix[near] - xn[j])
+    back = Xn[j] + np.einsum("nij,nj->ni", _inv2(Fn[used])[which], pix[near] - xn[j])
     bi = np.rint(back - np.asarray(origin0, dtype=np.float64)).astype(int)
     rows0, cols0 = mask0.shape
     inside = (bi[:, 0] >= 0) & (bi[:, 0] < cols0) & (bi[:, 1] >= 0) & (bi[:, 1] < rows0)
@@ -183,10 +183,26 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     return out
 
 
+def _inv2(F: np.ndarray) -> np.ndarray:
+    """Inverses of the 2 x 2 matrices ``F`` (N, 2, 2) in closed form (LAPACK's batched inverse takes 12 ms for
+    the 43 000 points of a 2400-dpi grain at grid step 12; this 1 ms). The deformation gradients inverted
+    here have det F > 0 far from 0 (a point whose F degenerates does not converge)."""
+    a, b, c, d = F[:, 0, 0], F[:, 0, 1], F[:, 1, 0], F[:, 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(F)
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = d / det, -b / det, -c / det, a / det
+    return out
+
+
 def _update_measures(zncc: np.ndarray, F: np.ndarray) -> tuple[float, float]:
-    """(5th percentile of ZNCC, 95th percentile of the largest |principal strain| of the increment)."""
-    E = 0.5 * (np.swapaxes(F, 1, 2) @ F - np.eye(2))
-    principal = np.abs(np.linalg.eigvalsh(E)).max(axis=1)
+    """(5th percentile of ZNCC, 95th percentile of the largest |principal strain| of the increment).
+
+    The principal strains of the symmetric 2 x 2 ``E = (F^T F - I) / 2`` in closed form, ``m +- r`` with
+    ``m = (E11 + E22) / 2``, ``r = hypot((E11 - E22) / 2, E12)``: the largest magnitude is ``|m| + r``."""
+    e11 = 0.5 * (F[:, 0, 0] ** 2 + F[:, 1, 0] ** 2 - 1.0)
+    e22 = 0.5 * (F[:, 0, 1] ** 2 + F[:, 1, 1] ** 2 - 1.0)
+    e12 = 0.5 * (F[:, 0, 0] * F[:, 0, 1] + F[:, 1, 0] * F[:, 1, 1])
+    principal = np.abs(0.5 * (e11 + e22)) + np.hypot(0.5 * (e11 - e22), e12)
     return float(np.percentile(zncc, 5)), float(np.percentile(principal, 95))
 
 
@@ -448,7 +464,7 @@ class SequenceCorrelator:
         if predicted is not None:
             # the increment that takes the reference state to the predicted cumulative warp
             Fp = predicted[todo, 2:].reshape(-1, 2, 2) + np.eye(2)
-            Fj = Fp @ np.linalg.inv(ref.F[todo])
+            Fj = Fp @ _inv2(ref.F[todo])
             init = np.column_stack([predicted[todo, :2] - ref.u[todo], (Fj - np.eye(2)).reshape(-1, 4)])
         elif use_last and self.last_inc is not None:
             ld, lg = self.last_inc

@@ -16,12 +16,11 @@ import pytest
 import skimage.morphology as skm
 from scipy import ndimage as ndi
 from skimage.measure import find_contours
+from skimage.measure._find_contours_cy import _get_contour_segments
 from skimage.segmentation import watershed
 
 import tracking.segment  # noqa: F401  (the module, not the function the package exports)
 from synthetic.scene import make_scene
-from skimage.measure._find_contours_cy import _get_contour_segments
-
 from tracking._morphology import (
     block_morphology,
     deeper_than,

@@ -69,7 +69,14 @@ from skimage.segmentation._watershed_cy import watershed_raveled  # the flood of
 from dic.frames import FrameReader, ThreadReaders, open_frame
 from dic.points import circle_fit
 from tracking._band import EdgeBand, half_level_data, mask_at_level, masked_histogram
-from tracking._morphology import block_morphology, deeper_than, edge_segments, fill_holes, h_maxima, keep_largest
+from tracking._morphology import (
+    block_morphology,
+    deeper_than,
+    edge_segments,
+    fill_holes,
+    h_maxima,
+    keep_largest,
+)
 
 __all__ = ["KINDS", "KindRule", "Particle", "ParticleTable", "segment", "classify", "coarse_factor_for"]
 

@@ -77,8 +77,8 @@ from dic.features import ratio_matches, sift_keypoints
 from dic.frames import FrameReader, ThreadReaders, open_frame
 from dic.register import WindowReference, register_prepared
 from dic.rotation import polar_angle, polar_rotation, rotation_matrix
-from tracking.motion import ParticleMotion
 from tracking._morphology import deeper_than
+from tracking.motion import ParticleMotion
 from tracking.segment import ParticleTable, coarse_factor_for
 
 __all__ = ["TrackStatus", "TrackSettings", "Tracks", "track"]
