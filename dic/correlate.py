@@ -636,11 +636,16 @@ def correlate_prepared(
     return r
 
 
-def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True) -> Result:
+def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_at=None) -> Result:
+    """Correlate the subsets about ``pts`` (the strategy in :func:`correlate`); ``report_at`` (default
+    ``pts``): where each point's displacement will be reported, where the verification compares warps
+    (:func:`_shifted` measures a point with a subset shifted off it)."""
+    at = (pts if report_at is None else report_at)  # minus the centres below: the checks' offsets
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     n, nparam = len(pts), s.n_params
     centers = np.rint(pts).astype(np.int64)
+    offsets = at - centers
     p = np.zeros((n, nparam))
     status = np.full(n, int(Status.NOT_COMPUTED), dtype=np.int8)
     zncc = np.full(n, np.nan)
@@ -656,6 +661,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True) -> Resul
     tex = prob.texture(centers, s.half)
     min_valid = kernel_options(s).min_valid
     decisive = prob.decisive(tex, s.half)
+    if report_at is not None:
+        # a subset shifted off its point (:func:`_shifted`) vouches for its own centre; the point's value is its
+        # warp carried there, which a larger subset must confirm at the point: the carried gradient (and the
+        # quadratic terms) multiply their errors by the shift, a pixel off a few px away (fuzz seed 100765)
+        decisive = np.zeros_like(decisive)
     # texture concentrated on one side: the point is measured only where a larger subset about it has its
     # texture spread (it is then verified there, like a subset too small to be decisive), else ONE_SIDED,
     # decided from the reference before any correlation; subsets with too few valid pixels or no texture
@@ -691,7 +701,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True) -> Resul
         timings["icgn"] += time.perf_counter() - t
         # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
         sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)
-        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings, sizes)
+        _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings, sizes, offsets)
         return pn, sn, zn, itn
 
     def fft(idx, p_around):
@@ -759,10 +769,12 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True) -> Resul
 
 
 def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings,
-           sizes: _Sizes) -> None:
+           sizes: _Sizes, offsets=None) -> None:
     """Demote converged points (in place) that fail the residual test or, where their subset is not
     decisive, the verification by a larger subset whose leverage is within ``verify_leverage`` (per
-    point) (:mod:`dic.uniqueness`); ``sizes``: the call's :class:`_Sizes`."""
+    point) (:mod:`dic.uniqueness`); ``sizes``: the call's :class:`_Sizes`; ``offsets``: each point's
+    position minus its subset's centre (all the call's points; None: the centres), where the verification
+    compares the two warps."""
     t = time.perf_counter()
     conv = np.flatnonzero(sn == Status.CONVERGED)
     if len(conv):
@@ -788,7 +800,7 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
         t = time.perf_counter()
         k = idx[todo]
         ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k],
-                           sizes(k, verify_leverage[k]))
+                           sizes(k, verify_leverage[k]), at=None if offsets is None else offsets[k])
         sn[todo[~ok]] = int(Status.AMBIGUOUS)
         timings["verify"] += time.perf_counter() - t
 
@@ -914,16 +926,20 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, si
     return out
 
 
-def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size):
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size, at=None):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
-    and that deviation. ``size``: the points' :func:`_verification_sizes`.
+    and that deviation. ``size``: the points' :func:`_verification_sizes`; ``at``: ``(N, 2)`` offsets of
+    the points from their ``centers`` (None: the centres), where the two warps are compared: a point is
+    reported there, and a match whose gradient is wrong can agree at the centre and be a pixel off at the
+    point (an inward-shifted verification, far from the point, does not tie the gradient down).
 
     The larger subset is centred on the point; where its warped image leaves the deformed image (a point
     near the deformed image's edge under a large stretch, whose own subset still fits), it is shifted
     inward (:func:`_inward`), still holding the point, and its warp is carried back to the point."""
     n = len(centers)
+    at = np.zeros((n, 2)) if at is None else np.asarray(at, dtype=np.float64)
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)
@@ -932,7 +948,7 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
     for side in np.unique(size[size > 0]):
         sel = np.flatnonzero(size == side)
         ok[sel], gap[sel], sigma[sel], st = _agree(prob, s, int(side), centers[sel], p_px[sel], sigma_own[sel],
-                                                   np.zeros((len(sel), 2), np.int64))
+                                                   np.zeros((len(sel), 2), np.int64), at[sel])
         left[sel] = st == Status.OUT_OF_BOUNDS
     k = np.flatnonzero(left)
     if len(k):
@@ -941,14 +957,15 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
         for side in np.unique(size[k]):
             sel = k[size[k] == side]
             dd = d[size[k] == side]
-            ok[sel], gap[sel], sigma[sel], _ = _agree(prob, s, int(side), centers[sel], p_px[sel], sigma_own[sel], dd)
+            ok[sel], gap[sel], sigma[sel], _ = _agree(prob, s, int(side), centers[sel], p_px[sel], sigma_own[sel], dd,
+                                                      at[sel])
     return ok, gap, sigma
 
 
-def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d):
+def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d, at=None):
     """Refine the ``side`` px subsets centred at ``centers + d`` from the warps ``p_px`` (about
-    ``centers``) and compare them with ``p_px`` at ``centers``: (agrees, gap px, deviation px, the larger
-    subsets' statuses)."""
+    ``centers``) and compare them with ``p_px`` at ``centers + at`` (the points; ``at`` None: the centres):
+    (agrees, gap px, deviation px, the larger subsets' statuses)."""
     vi = 3 if s.n_params == 6 else 6
     sv = replace(s, subset=side)
     c = centers + d
@@ -957,8 +974,10 @@ def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d):
     conv = np.flatnonzero(st == Status.CONVERGED)
     fits = np.zeros(len(c), dtype=bool)
     fits[conv] = prob.residual_ok(t.take(conv), c[conv], pv[conv], zv[conv], sv.half)
-    back = _move_params(pv, -d.astype(np.float64))
-    gap = np.hypot(back[:, 0] - p_px[:, 0], back[:, vi] - p_px[:, vi])
+    at = np.zeros((len(c), 2)) if at is None else at
+    back = _move_params(pv, at - d.astype(np.float64))  # the larger subset's warp at the point
+    own = _move_params(p_px, at)
+    gap = np.hypot(back[:, 0] - own[:, 0], back[:, vi] - own[:, vi])
     # the larger subset's deviation at its own centre: at the point (off-centre) it is larger, so this errs
     # on the strict side
     sigma = np.hypot(sigma_own, uq.displacement_sigma(t, zv, s.n_params))
@@ -1018,7 +1037,8 @@ def _shifted(prob: _Problem, s: Settings, pts, centers, p, status, zncc, iters, 
     x, y or both, by the fewest pixels that bring its warped image inside, less than the half-width (the
     point stays inside the subset), started from the nearest converged point's warp.
     Each shifted subset goes through every test a subset does (:func:`_run`, texture, repeats, residual,
-    verification); its warp is carried back to the point, whose status becomes ``CONVERGED`` only if the
+    verification, which it always needs: it is compared with a larger subset's warp at the point, not at its
+    centre); its warp is carried back to the point, whose status becomes ``CONVERGED`` only if the
     shifted subset's is. The displacement at the point is then the shifted subset's affine (or quadratic)
     warp evaluated off its centre, with a variance up to ``1 + 3 r^2`` times the centre's at a shift of ``r``
     half-widths along an axis (uniform texture: 1.75 at half the half-width, under 4 at the edge). The
@@ -1035,7 +1055,7 @@ def _shifted(prob: _Problem, s: Settings, pts, centers, p, status, zncc, iters, 
     d, fits = _shift_inward(prob, s, centers[out], est)
     k, d = out[fits], d[fits]
     if len(k):
-        r = _run(prob, pts[k] + d, s, _move_params(est[fits], d.astype(np.float64)), shift=False)
+        r = _run(prob, pts[k] + d, s, _move_params(est[fits], d.astype(np.float64)), shift=False, report_at=pts[k])
         ok = np.flatnonzero(r.status == Status.CONVERGED)
         kk = k[ok]
         p[kk] = _move_params(r.params[ok], (centers[kk] - r.centers[ok]).astype(np.float64))

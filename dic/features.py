@@ -105,7 +105,8 @@ def affine_starts(
     -------
     init : ndarray of shape (N, 6)
     ok : ndarray of shape (N,), bool
-        False everywhere when no affine map could be fitted.
+        False everywhere when no affine map could be fitted, and where the map is not finite at the point
+        (its start is then zeros).
     """
     n = len(points)
     init = np.zeros((n, 6))
@@ -114,7 +115,7 @@ def affine_starts(
     M, inl = cv2.estimateAffine2D(
         src.astype(np.float32), dst.astype(np.float32), ransacReprojThreshold=threshold, maxIters=5000
     )
-    if M is None or inl is None or inl.sum() < 3:
+    if M is None or inl is None or inl.sum() < 3 or not np.all(np.isfinite(M)):
         return init, np.zeros(n, bool)
     inl = inl.ravel().astype(bool)
     s_in, d_in = src[inl], dst[inl]
@@ -125,10 +126,14 @@ def affine_starts(
         if len(near) >= min_matches:
             local = _lstsq_affine(s_in[near], d_in[near])
             resid = np.abs(s_in[near] @ local[:, :2].T + local[:, 2] - d_in[near]).max()
-            if resid < 4 * threshold:
+            if resid < 4 * threshold:  # NaN (a degenerate local fit) is not
                 A = local
-        x = A[:, :2] @ p + A[:, 2]
+        with np.errstate(invalid="ignore", over="ignore"):
+            x = A[:, :2] @ p + A[:, 2]
         init[i, :2] = x - p
         init[i, 2:] = (A[:, :2] - np.eye(2)).ravel()
     log.debug("features: RANSAC kept %d of %d matches", int(inl.sum()), len(src))
-    return init, np.ones(n, bool)
+    # a map that overflows at a point (RANSAC on near-degenerate matches) gives that point no start
+    ok = np.all(np.isfinite(init), axis=1)
+    init[~ok] = 0.0
+    return init, ok

@@ -3,9 +3,10 @@
 Used by tests/test_fuzz_dic.py (a few hundred cases) and bench/fuzz_dic.py (as many as asked). A case is
 built from its seed alone, so a failure is replayed with ``run_case(seed)``.
 
-Every outcome must be one of: a ValueError or TypeError (with a message), or a result whose non-converged
-points are NaN everywhere and whose converged points are finite -- and none converged where the truth says
-nothing can be measured (unrelated images, constant or pure-noise images, subsets inside a hole).
+Every outcome must be one of: a ValueError or TypeError (with a message) for the invalid inputs, or a result
+whose non-converged points are NaN everywhere and whose converged points are finite -- and none converged
+where the truth says nothing can be measured (unrelated images, constant or pure-noise images, subsets inside
+a hole).
 """
 
 from __future__ import annotations
@@ -261,6 +262,9 @@ def run_case(seed: int) -> Outcome:
             _correlate_case(rng, kind, out)
     except (ValueError, TypeError) as e:
         assert str(e), f"{type(e).__name__} without a message"
+        # only the invalid inputs may be refused: every other case is a valid call (an internal step that
+        # raises, such as a start computed as NaN and then refused as the caller's, is a bug)
+        assert kind == "invalid", f"{kind}: a valid call raised {type(e).__name__}: {e}"
         out.result = type(e).__name__
         out.notes.append(str(e)[:120])
     out.seconds = time.perf_counter() - t

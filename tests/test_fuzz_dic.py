@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import collections
 
+import pytest
+
 from tests._fuzz import KINDS, run_case
 
 CASES = 240
@@ -27,3 +29,23 @@ def test_fuzz_dic():
     # the suite exercises both kinds of outcome: refusals and results with converged points
     assert sum(v for (k, r), v in seen.items() if r != "ok") >= 20
     assert seen[("related", "ok")] >= 10
+
+
+def test_a_start_that_overflows_is_no_start():
+    # seed 50655: unrelated images, RANSAC on three near-degenerate feature matches gave an affine map that
+    # overflowed at the point; its NaN start was then refused as if the caller had given it ("init holds NaN
+    # or inf") although no init was given. Now the point has no feature start, and nothing converges.
+    out = run_case(50655)
+    assert out.kind == "unrelated" and out.result == "ok" and out.converged == 0, out
+
+
+@pytest.mark.parametrize("seed", [105801, 100765])
+def test_a_point_measured_off_its_subset_centre_is_verified_where_it_is_reported(seed):
+    # 105801: an edge point (11 px subsets, noise 5) converged from a neighbour's start with a wrong gradient;
+    # the inward-shifted verification subset agreed with it at the subset's centre, and the displacement at
+    # the point, 0.5 px off the centre, was 1.04 px off the truth. 100765: a quadratic subset shifted 8 px off
+    # its point (the point's own subset left the image) was decisive, so never verified, and its warp carried
+    # back to the point was 1.93 px off. The verification now compares the warps at the point, and a shifted
+    # subset is always verified there.
+    out = run_case(seed)
+    assert out.result == "ok" and out.converged > 0, out
