@@ -681,6 +681,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
     timings["texture"] = time.perf_counter() - t
     t = time.perf_counter()
     measurable = (tex.valid >= min_valid) & ~one_sided
+    assessed = measurable.copy()  # (``measurable`` is reused below for the seeds)
     repeated = np.zeros(n, dtype=bool)
     if measurable.any():
         idx = np.flatnonzero(measurable)
@@ -701,6 +702,10 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
         timings["icgn"] += time.perf_counter() - t
         # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
         sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)
+        # a subset the texture measures found too few valid pixels in went untested (one-sided texture,
+        # repeats): the kernel's exact count may pass where the sampled one did not (a mask's edge at the
+        # threshold), and such a match is not vouched for (fuzz seed 205400: 4.45 px off, leverage inf)
+        sn[(sn == Status.CONVERGED) & ~assessed[idx]] = int(Status.TOO_FEW_VALID)
         _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings, sizes, offsets)
         return pn, sn, zn, itn
 

@@ -49,3 +49,11 @@ def test_a_point_measured_off_its_subset_centre_is_verified_where_it_is_reported
     # subset is always verified there.
     out = run_case(seed)
     assert out.result == "ok" and out.converged > 0, out
+
+
+def test_a_subset_too_thin_for_the_texture_tests_is_not_vouched_for():
+    # seed 205400: a masked subset whose sampled valid count fell just under the threshold skipped the
+    # one-sided and repeat tests (leverage inf: its texture has no extent across), the kernel's exact count
+    # passed, and it converged 4.45 px off. A converged match now needs the texture tests' verdict.
+    out = run_case(205400)
+    assert out.kind == "half" and out.result == "ok", out
