@@ -47,6 +47,12 @@ EDGE_SMOOTHING_PX: float = 2.0
 #: runs not used to choose it: kappa 1 at 10 px/mm 2.6e-4 (6.8e-3 from the boundaries), the letter's 94.5 px/mm
 #: (12 grains, kappa 0.5) 1.5e-3 (1.7e-2)
 EDGE_HIDDEN_FRACTION: float = 0.5
+#: an edge offset that folds the outline back (its tangent reversed against the field outline's: an edge found
+#: 2-4 px out beside a contact's corner, where the field outline curves tightly) is not trusted: it and this
+#: many vertices either side are treated as hidden (metrics.fields.edge_outline). On the 40-grain bench at
+#: kappa 0.5, 4 px/mm, one grain's fold put <a> 2.35e-3 off in the last frame (1.21e-3 without it); the other
+#: runs have no fold
+EDGE_FOLD_VERTICES: int = 2
 #: the walls of the compression box, by the coordinate they fix
 WALLS = ("x_min", "x_max", "y_min", "y_max")
 
@@ -62,6 +68,7 @@ __all__ = [
     "RIGID_CIRCLE_RMS_PX",
     "EDGE_SMOOTHING_PX",
     "EDGE_HIDDEN_FRACTION",
+    "EDGE_FOLD_VERTICES",
     "WALLS",
     "MetricsSettings",
 ]

@@ -19,7 +19,13 @@ from dic.points import circle_fit, outward_normals
 from dic.rotation import polar_rotation
 from dic.status import Status
 from dic.strain import deformation_gradient, green_lagrange, right_cauchy_green, von_mises
-from metrics.config import BOUNDARY_NEIGHBOURS, EDGE_HIDDEN_FRACTION, EDGE_SMOOTHING_PX, RIGID_CIRCLE_RMS_PX
+from metrics.config import (
+    BOUNDARY_NEIGHBOURS,
+    EDGE_FOLD_VERTICES,
+    EDGE_HIDDEN_FRACTION,
+    EDGE_SMOOTHING_PX,
+    RIGID_CIRCLE_RMS_PX,
+)
 from metrics.geometry import as_polygon
 
 logger = logging.getLogger(__name__)
@@ -276,7 +282,9 @@ def edge_outline(outline: np.ndarray, offsets: np.ndarray, *, smoothing: float =
     neighbour it touches, further than the contact's facet (cut afterwards, :func:`metrics.contacts.
     facet_outlines`) can bring back; the truth lies between. Then the offsets are smoothed along the arc by a
     periodic Gaussian of ``smoothing`` px, as the segmentation smooths its contours (the speckle at the edge
-    moves each crossing by ~0.1 px). Fewer than 3 offsets: the outline unchanged.
+    moves each crossing by ~0.1 px). Where the moved outline folds back (a segment's direction reversed against
+    ``outline``'s), the offsets there and `EDGE_FOLD_VERTICES` either side count as hidden, and the outline is
+    moved again (up to 3 times). Fewer than 3 offsets: the outline unchanged.
 
     Parameters
     ----------
@@ -294,12 +302,28 @@ def edge_outline(outline: np.ndarray, offsets: np.ndarray, *, smoothing: float =
     -------
     ndarray of shape (M, 2)
     """
-    from scipy.ndimage import gaussian_filter1d
-
     p = as_polygon(outline)
     t = np.asarray(offsets, dtype=np.float64).ravel()
     if t.shape != (len(p),):
         raise ValueError(f"offsets must have shape ({len(p)},), got {t.shape}")
+    q = _moved(p, t, smoothing, hidden)
+    step = np.roll(p, -1, axis=0) - p
+    for _ in range(3):  # an offset that folds the outline back is hidden (`metrics.config.EDGE_FOLD_VERTICES`)
+        fold = np.sum((np.roll(q, -1, axis=0) - q) * step, axis=1) <= 0.0
+        if not fold.any():
+            break
+        bad = np.zeros(len(t), bool)
+        for shift in range(-EDGE_FOLD_VERTICES, EDGE_FOLD_VERTICES + 2):  # segment i joins vertices i, i + 1
+            bad |= np.roll(fold, shift)
+        t = np.where(bad, np.nan, t)
+        q = _moved(p, t, smoothing, hidden)
+    return q
+
+
+def _moved(p: np.ndarray, t: np.ndarray, smoothing: float, hidden: float) -> np.ndarray:
+    """:func:`edge_outline`'s outline for offsets ``t`` (before the fold check)."""
+    from scipy.ndimage import gaussian_filter1d
+
     ok = np.isfinite(t)
     if ok.sum() < 3:
         return p

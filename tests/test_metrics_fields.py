@@ -214,3 +214,24 @@ def test_edge_outline_moves_along_the_normals_bridges_the_gaps_and_smooths():
     assert np.array_equal(edge_outline(circle, np.full(720, np.nan)), circle)
     with pytest.raises(ValueError, match="offsets"):
         edge_outline(circle, np.zeros(719))
+
+
+def test_edge_offsets_that_fold_the_outline_back_count_as_hidden():
+    # an edge found further inward than the outline curves (on the bench: 2-4 px out beside a contact's tight
+    # corner) folds the moved outline back on itself; those offsets and EDGE_FOLD_VERTICES either side are
+    # treated as hidden, so the outline bridges them as it bridges a contact
+    from metrics import edge_outline
+    from metrics.config import EDGE_FOLD_VERTICES
+
+    t = np.linspace(0.0, 2.0 * np.pi, 720, endpoint=False)
+    circle = np.column_stack([np.cos(t), np.sin(t)]) * 50.0 + 100.0
+    off = np.full(720, 0.8)
+    clean = edge_outline(circle, off, smoothing=0.0)
+    assert np.allclose(np.hypot(*(clean - 100.0).T), 50.8)  # no fold: as before
+    off[300:320] = -70.0  # past the centre: the moved stretch runs backwards
+    out = edge_outline(circle, off, smoothing=0.0)
+    step = np.roll(out, -1, axis=0) - out
+    assert np.all(np.sum(step * (np.roll(circle, -1, axis=0) - circle), axis=1) > 0)  # no segment reversed
+    r = np.hypot(*(out - 100.0).T)
+    hidden = np.arange(300 - EDGE_FOLD_VERTICES, 320 + EDGE_FOLD_VERTICES)
+    assert np.allclose(r[hidden], 50.4) and np.allclose(np.delete(r, hidden), 50.8)
