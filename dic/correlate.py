@@ -681,7 +681,6 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
     timings["texture"] = time.perf_counter() - t
     t = time.perf_counter()
     measurable = (tex.valid >= min_valid) & ~one_sided
-    assessed = measurable.copy()  # (``measurable`` is reused below for the seeds)
     repeated = np.zeros(n, dtype=bool)
     if measurable.any():
         idx = np.flatnonzero(measurable)
@@ -705,7 +704,7 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
         # a subset the texture measures found too few valid pixels in went untested (one-sided texture,
         # repeats): the kernel's exact count may pass where the sampled one did not (a mask's edge at the
         # threshold), and such a match is not vouched for (fuzz seed 205400: 4.45 px off, leverage inf)
-        sn[(sn == Status.CONVERGED) & ~assessed[idx]] = int(Status.TOO_FEW_VALID)
+        sn[(sn == Status.CONVERGED) & ~measurable[idx]] = int(Status.TOO_FEW_VALID)
         _check(prob, s, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings, sizes, offsets)
         return pn, sn, zn, itn
 
@@ -741,13 +740,13 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
         # seeds without a start are refined too, so that the kernel says why they cannot be measured
         accept(seeds, refine(seeds, q), only_better=False)
         if s.feature_start == "auto":
-            measurable = ~np.isin(status[seeds], [*_UNMEASURABLE, int(Status.REPEATED)])
+            tried = ~np.isin(status[seeds], [*_UNMEASURABLE, int(Status.REPEATED)])
             conv = status[seeds] == Status.CONVERGED
-            if measurable.any() and conv[measurable].mean() < 0.5:
+            if tried.any() and conv[tried].mean() < 0.5:
                 log.info(
                     "FFT start failed on most seeds (%d of %d converged): trying feature matching",
                     int(conv.sum()),
-                    int(measurable.sum()),
+                    int(tried.sum()),
                 )
                 q, ok = features(seeds)
                 if ok.any():

@@ -34,6 +34,7 @@ from dic.image import Prepared, check_image
 from dic.kernels.texture import box_sums
 from dic.settings import Settings
 from dic.status import Status
+from dic.strain import green_lagrange
 
 log = logging.getLogger(__name__)
 
@@ -197,11 +198,11 @@ def _inv2(F: np.ndarray) -> np.ndarray:
 def _update_measures(zncc: np.ndarray, F: np.ndarray) -> tuple[float, float]:
     """(5th percentile of ZNCC, 95th percentile of the largest |principal strain| of the increment).
 
-    The principal strains of the symmetric 2 x 2 ``E = (F^T F - I) / 2`` in closed form, ``m +- r`` with
-    ``m = (E11 + E22) / 2``, ``r = hypot((E11 - E22) / 2, E12)``: the largest magnitude is ``|m| + r``."""
-    e11 = 0.5 * (F[:, 0, 0] ** 2 + F[:, 1, 0] ** 2 - 1.0)
-    e22 = 0.5 * (F[:, 0, 1] ** 2 + F[:, 1, 1] ** 2 - 1.0)
-    e12 = 0.5 * (F[:, 0, 0] * F[:, 0, 1] + F[:, 1, 0] * F[:, 1, 1])
+    The principal strains of the symmetric 2 x 2 ``E`` (`dic.strain.green_lagrange`) in closed form, ``m +- r``
+    with ``m = (E11 + E22) / 2``, ``r = hypot((E11 - E22) / 2, E12)``: the largest magnitude is ``|m| + r``
+    (LAPACK's batched eigenvalues took 12 ms of a 43 000-point step)."""
+    E = green_lagrange(F - np.eye(2))
+    e11, e22, e12 = E[:, 0, 0], E[:, 1, 1], E[:, 0, 1]
     principal = np.abs(0.5 * (e11 + e22)) + np.hypot(0.5 * (e11 - e22), e12)
     return float(np.percentile(zncc, 5)), float(np.percentile(principal, 95))
 
