@@ -983,9 +983,13 @@ def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d, 
     own = _move_params(p_px, at)
     gap = np.hypot(back[:, 0] - own[:, 0], back[:, vi] - own[:, vi])
     # the larger subset's deviation at its own centre: at the point (off-centre) it is larger, so this errs
-    # on the strict side
-    sigma = np.hypot(sigma_own, uq.displacement_sigma(t, zv, s.n_params))
-    ok = fits & (gap <= np.maximum(uq.AGREE * sigma, uq.AGREE_FLOOR))
+    # on the strict side. An own deviation that cannot be estimated (inf: a one-sided texture's leverage, or a
+    # residual of exactly 0 on a saturated two-level texture) would make any gap agree (fuzz seeds 201070,
+    # 205953: 1.02 and 1.20 px off); it counts as 0, so that the point's value must agree with the larger
+    # subset's within the larger subset's own deviation, and one whose larger subset has none is not confirmed
+    sigma_large = uq.displacement_sigma(t, zv, s.n_params)
+    sigma = np.hypot(np.where(np.isfinite(sigma_own), sigma_own, 0.0), sigma_large)
+    ok = fits & np.isfinite(sigma) & (gap <= np.maximum(uq.AGREE * sigma, uq.AGREE_FLOOR))
     return ok, gap, sigma, st
 
 

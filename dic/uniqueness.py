@@ -37,7 +37,8 @@ A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this 
    the residual test by a factor ``MARGIN``. A point whose subset is not decisive is converged only if a
    larger subset about it -- the smallest decisive one, in steps of 4 px up to ``VERIFY_GROWTH`` times the
    side -- started from its warp, passes every test itself and agrees with it at the point within
-   ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each) or
+   ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each; an own one that
+   is inf counts as 0, so that it cannot widen the tolerance to anything) or
    ``AGREE_FLOOR`` px; otherwise it is ``AMBIGUOUS``.
 4. **Does the texture repeat?** A subset whose own image holds, within the search region and outside its
    main correlation peak (``LOBE`` correlation lengths), a place that would pass as its match

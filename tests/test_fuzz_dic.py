@@ -57,3 +57,15 @@ def test_a_subset_too_thin_for_the_texture_tests_is_not_vouched_for():
     # passed, and it converged 4.45 px off. A converged match now needs the texture tests' verdict.
     out = run_case(205400)
     assert out.kind == "half" and out.result == "ok", out
+
+
+@pytest.mark.parametrize("seed", [201070, 205953])
+def test_a_verification_with_no_own_deviation_does_not_agree_with_anything(seed):
+    # 201070 (a one-sided 7 px subset, leverage inf) and 205953 (a 7 px subset matched with ZNCC exactly 1 on
+    # a saturated two-level texture): the subset's own deviation was inf, so the verification's tolerance
+    # was inf and any gap agreed: converged 1.02 and 1.20 px off. The point must now agree with the larger
+    # subset within that subset's own deviation.
+    out = run_case(seed)
+    assert out.result == "ok", out
+    if seed == 201070:
+        assert out.converged > 0, out  # the points whose deviation is known still converge
