@@ -34,9 +34,9 @@ A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this 
    ``x = K / (2 ALPHA ln M)``: as ``1 - x^-1/2`` for many speckles (the extreme of ``M`` Gaussian
    correlations of ``K / ALPHA`` independent samples) and as ``FEW * x^4`` for few (measured:
    ``bench/bench_uniqueness.py``). A subset is *decisive* if such a false match would fail ``min_zncc`` or
-   the residual test by a factor ``MARGIN``. A point whose subset is not decisive is converged only if a
-   larger subset about it -- the smallest decisive one, in steps of 4 px up to ``VERIFY_GROWTH`` times the
-   side -- started from its warp, passes every test itself and agrees with it at the point within
+   the residual test by a factor ``MARGIN`` and it holds ``DECISIVE_MIN_PX`` valid pixels. A point whose
+   subset is not decisive is converged only if a larger subset about it -- the smallest decisive one, in
+   steps of 4 px up to ``VERIFY_GROWTH`` times the side -- started from its warp, passes every test itself and agrees with it at the point within
    ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each; an own one that
    is inf counts as 0, so that it cannot widen the tolerance to anything) or
    ``AGREE_FLOOR`` px; otherwise it is ``AMBIGUOUS``.
@@ -92,6 +92,11 @@ ALPHA = 12.0
 FEW = 0.1
 #: a decisive subset's predicted false match fails a test by at least this factor
 MARGIN = 2.0
+#: the fewest valid pixels of a subset decisive by itself (a full 9 px subset): below it the false match's
+#: ZNCC scatters beyond the envelope by more than ``MARGIN`` (fuzz seed 200147, a 7 px subset of fine speckle
+#: started 6.5 px off: 1 - z = 0.021 and a residual ratio below 6 where the envelope gave 0.038 and above
+#: 12), so the point is verified by a larger subset like any subset that is not decisive
+DECISIVE_MIN_PX = 81
 #: the largest verification subset, in multiples of the subset side
 VERIFY_GROWTH = 4
 #: a verified point agrees with its larger subset within this many standard deviations of their difference
@@ -537,7 +542,8 @@ def decisive(t: Texture, *, reach: float, min_zncc: float, max_residual: float, 
     expected = np.maximum(noise_ratio * t.resid, RESIDUAL_FLOOR * t.ssf)
     with np.errstate(divide="ignore", invalid="ignore"):
         chi_false = 2.0 * (1.0 - z_f) * t.ssf / expected
-    return (t.speckles > 0) & ((z_f < min_zncc) | (chi_false >= MARGIN * max_residual))
+    return ((t.speckles > 0) & (t.valid >= DECISIVE_MIN_PX)
+            & ((z_f < min_zncc) | (chi_false >= MARGIN * max_residual)))
 
 
 #: the screen passes a match whose approximate residual ratio is below this fraction of max_residual ...

@@ -69,3 +69,15 @@ def test_a_verification_with_no_own_deviation_does_not_agree_with_anything(seed)
     assert out.result == "ok", out
     if seed == 201070:
         assert out.converged > 0, out  # the points whose deviation is known still converge
+
+
+def test_a_subset_of_few_pixels_is_never_decisive_by_itself():
+    # seed 200147: a 7 px subset of fine speckle (correlation length 1.3 px) on a half-textured image, started
+    # by the caller 6.5 px off the truth with search_radius 0: the false-match envelope called it decisive,
+    # and the kernel's match 2 px from the start (ZNCC 0.979, residual test passed) was 5.69 px off. A subset
+    # of fewer than uq.DECISIVE_MIN_PX valid pixels is now verified by a larger one.
+    import dic.uniqueness as uq
+
+    assert 7 * 7 < uq.DECISIVE_MIN_PX <= 9 * 9
+    out = run_case(200147)
+    assert out.kind == "half" and out.result == "ok" and out.converged > 0, out
