@@ -45,8 +45,12 @@ MODES = ("fixed", "incremental", "auto", "mixed")
 #: percentile of F(6, ~430) is 3.8: an affine subset that fits the field leaves it there 1 time in 1000)
 ADAPTIVE_F = 4.0
 #: ``adaptive_shape``: an affine subset whose centre the field's curvature would bias by more than this (px) is
-#: correlated with the quadratic shape (`SequenceCorrelator._curved`)
-ADAPTIVE_BIAS_PX = 0.01
+#: correlated with the quadratic shape (`SequenceCorrelator._curved`). Not lower: the Laplacian from 12
+#: neighbours of a field 0.03 px noisy on a 7 px grid puts ~0.03 px of noise into the predicted bias of a 21 px
+#: subset, so that at 0.01 nearly every point took the 12-parameter shape and its noise (mechanical bench, κ 1,
+#: 4 px/mm: 0.032 -> 0.049 px rms at light load); at 0.04 the light load is unchanged and the most loaded frame
+#: goes 0.086 -> 0.079 px (κ 0.5: 0.118 -> 0.088)
+ADAPTIVE_BIAS_PX = 0.04
 
 
 @dataclass(frozen=True)
@@ -497,7 +501,11 @@ class SequenceCorrelator:
         extra parameters on the subset's pixels, ``(z_q - z_a) (n - 12) / (6 (1 - z_q))``, above
         `ADAPTIVE_F`; and the points where the field bends enough to bias an affine centre (:meth:`_curved`),
         which keep the quadratic result wherever it converges. Where the strain varies within a subset (near a
-        contact) an affine subset cannot follow the field; elsewhere its 6 parameters are less noisy than 12."""
+        contact) an affine subset cannot follow the field; elsewhere its 6 parameters are less noisy than 12.
+        In a chain of reference updates the curvature does the work: each increment's own misfit is small, so
+        the residual criterion alone changed nothing on the mechanical bench (κ 0.5 and 1, 4 px/mm), and
+        without its median filter (every point tried) it took the most loaded frame only from 0.118 to
+        0.105 px rms where the cumulative curvature took it to 0.088."""
         ok = status[todo] == Status.CONVERGED
         if ok.sum() < 8:
             return

@@ -55,12 +55,13 @@ class SequenceConfig(_Checked):
     update_strain : float
         auto: ... or when the 95th-percentile principal strain increment exceeds this.
     adaptive_shape : bool
-        Soft grains, with dic.shape affine: the points whose affine subset leaves a significant residual,
-        or whose field bends enough within a subset to bias an affine centre by 0.01 px (near contacts),
-        are correlated with the quadratic shape (`dic.sequence.SequenceCorrelator`). Off by default: on the
-        mechanical benchmark (κ 0.5, 4 px/mm, 21 px subsets) it lowers the displacement error of the most
-        loaded frame from 0.116 to 0.091 px rms and the ⟨𝒞⟩ bias from -0.013 to -0.008, but raises the
-        light-load error from 0.033 to 0.043 px and the ⟨a⟩ error (12 parameters are noisier than 6).
+        Soft grains, with dic.shape affine: the points whose field bends enough within a subset to bias an
+        affine centre by 0.04 px (near contacts), or whose affine subset leaves a significant residual, are
+        correlated with the quadratic shape (`dic.sequence.SequenceCorrelator`). Off by default: on the
+        mechanical benchmark (21 px subsets, 4 px/mm) it lowers the displacement error of the most loaded
+        frame from 0.118 to 0.088 px rms at κ 0.5 and from 0.086 to 0.079 at κ 1, light load unchanged,
+        but the outlines it moves near contacts raise the κ 0.5 ⟨a⟩ error from 1.2e-3 to 2.2e-3, and
+        the quadratic subsets are correlations on top of the affine ones.
     """
 
     _section = "sequence"

@@ -186,15 +186,16 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
     sign = -1.0 if cfg.segmentation.dark_particles else 1.0
     mode = cfg.sequence.soft_reference if task.particle.kind == "soft" else cfg.sequence.rigid_reference
     t = time.perf_counter()
-    corr = SequenceCorrelator(Window(roi.image, (float(origin[0]), float(origin[1]))), points, settings=cfg.dic,
+    w0 = Window(roi.image, (float(origin[0]), float(origin[1])))
+    corr = SequenceCorrelator(w0, points, settings=cfg.dic,
                               mask=inner, reference=mode, update_zncc=cfg.sequence.update_zncc,
                               update_strain=cfg.sequence.update_strain,
                               adaptive_shape=cfg.sequence.adaptive_shape and task.particle.kind == "soft")
     _store(res, 0, corr.first_result())
     res.seconds_dic[0] = time.perf_counter() - t
     if edges:
-        _edge(task, res, 0, Window(roi.image, (float(origin[0]), float(origin[1]))), sign)
-    del roi
+        _edge(task, res, 0, w0, sign)
+    del roi, w0
     for k in range(1, n):
         t = time.perf_counter()
         mo = _motion(task, k)
