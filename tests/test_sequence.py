@@ -9,6 +9,8 @@ sequences without decorrelation.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import tifffile
@@ -267,6 +269,7 @@ def test_prediction_replaces_the_search(rigid_frames):
         assert e.max() < 0.05
 
 
+@functools.lru_cache(maxsize=1)  # 31 frames at quadrature 3 take ~45 s to render; two tests read them
 def _pressed_frames(n=30, seed=4):
     """A disk pressed at its left and right poles (a local Gaussian indentation growing to 12 px, 0.12 R wide,
     as between two neighbours), drifting: affine subsets cannot follow the indentation, the rest is a drift."""
@@ -302,8 +305,10 @@ def test_mixed_reference_keeps_each_point_on_the_oldest_reference_it_correlates_
     true = fields[n].displacement(pts)
     far = np.abs(pts[:, 0] - C[0]) < 0.7 * R  # beyond the indentations
     res = {}
+    runs = {}
     for mode in ("auto", "mixed"):
-        last = list(correlate_sequence(frames, pts, mask=mask, reference=mode))[-1]
+        runs[mode] = list(correlate_sequence(frames, pts, mask=mask, reference=mode))
+        last = runs[mode][-1]
         assert last.converged.all(), mode
         e = np.hypot(last.u - true[:, 0], last.v - true[:, 1])
         res[mode] = (last, np.sqrt(np.mean(e**2)), np.sqrt(np.mean(e[far] ** 2)))
@@ -312,7 +317,7 @@ def test_mixed_reference_keeps_each_point_on_the_oldest_reference_it_correlates_
     assert np.all(mixed.reference[far] == 0) and np.any(mixed.reference[~far] > 0)
     assert res["mixed"][2] <= res["auto"][2] and res["mixed"][1] <= res["auto"][1] * 1.01
     assert res["mixed"][2] <= 0.012
-    full = list(correlate_sequence(frames, pts, mask=mask, reference="mixed"))
+    full = runs["mixed"]
     seq = SequenceCorrelator(frames[0], pts, mask=mask, reference="mixed")
     for k in range(1, 21):
         seq.step(frames[k])
