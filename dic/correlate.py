@@ -933,8 +933,8 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, si
 def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size, at=None):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
-    within ``AGREE`` standard deviations of their difference (or ``AGREE_FLOOR`` px); also the gap (px)
-    and that deviation. ``size``: the points' :func:`_verification_sizes`; ``at``: ``(N, 2)`` offsets of
+    within ``AGREE`` standard deviations of their difference (clipped to ``AGREE_FLOOR``..``AGREE_MAX``
+    px); also the gap (px) and that deviation. ``size``: the points' :func:`_verification_sizes`; ``at``: ``(N, 2)`` offsets of
     the points from their ``centers`` (None: the centres), where the two warps are compared: a point is
     reported there, and a match whose gradient is wrong can agree at the centre and be a pixel off at the
     point (an inward-shifted verification, far from the point, does not tie the gradient down).
@@ -989,7 +989,7 @@ def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d, 
     # subset's within the larger subset's own deviation, and one whose larger subset has none is not confirmed
     sigma_large = uq.displacement_sigma(t, zv, s.n_params)
     sigma = np.hypot(np.where(np.isfinite(sigma_own), sigma_own, 0.0), sigma_large)
-    ok = fits & np.isfinite(sigma) & (gap <= np.maximum(uq.AGREE * sigma, uq.AGREE_FLOOR))
+    ok = fits & np.isfinite(sigma) & (gap <= np.clip(uq.AGREE * sigma, uq.AGREE_FLOOR, uq.AGREE_MAX))
     return ok, gap, sigma, st
 
 

@@ -39,7 +39,7 @@ A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this 
    steps of 4 px up to ``VERIFY_GROWTH`` times the side -- started from its warp, passes every test itself and agrees with it at the point within
    ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each; an own one that
    is inf counts as 0, so that it cannot widen the tolerance to anything) or
-   ``AGREE_FLOOR`` px; otherwise it is ``AMBIGUOUS``.
+   ``AGREE_FLOOR`` px, and within ``AGREE_MAX`` px in any case; otherwise it is ``AMBIGUOUS``.
 4. **Does the texture repeat?** A subset whose own image holds, within the search region and outside its
    main correlation peak (``LOBE`` correlation lengths), a place that would pass as its match
    (:func:`look_alike`) cannot have a unique match: ``REPEATED``.
@@ -104,6 +104,11 @@ AGREE = 4.0
 #: ... or within this many px: differences below the systematic error of subset DIC (interpolation bias,
 #: 0.01 to 0.05 px for a cubic B-spline) are no evidence of another match
 AGREE_FLOOR = 0.05
+#: ... and never by more than this many px, however noisy the subset: a point half a pixel from the larger,
+#: more precise subset's value at the same place is too noisy to be told from a match a pixel off (fuzz seeds
+#: 302581, 310985: 7 and 9 px subsets whose own deviation was 0.26-0.29 px, 1.07 and 1.00 px off the truth
+#: within 4 of them)
+AGREE_MAX = 0.5
 #: the smallest residual energy a correct match is granted, relative to the subset's contrast energy
 #: (a noise-free float image still has interpolation error of a few 1e-3 of its contrast)
 RESIDUAL_FLOOR = 1e-5

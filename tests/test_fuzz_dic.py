@@ -81,3 +81,15 @@ def test_a_subset_of_few_pixels_is_never_decisive_by_itself():
     assert 7 * 7 < uq.DECISIVE_MIN_PX <= 9 * 9
     out = run_case(200147)
     assert out.kind == "half" and out.result == "ok" and out.converged > 0, out
+
+
+@pytest.mark.parametrize("seed", [302581, 310985])
+def test_a_verification_never_agrees_across_half_a_pixel(seed):
+    # 7 and 9 px subsets (noise 5 and 1.5) whose own deviation was 0.26-0.29 px: 4 deviations let a point
+    # 1.06 px from its larger subset's value agree, and it was 1.07 (1.00) px off the truth. The tolerance is
+    # now at most uq.AGREE_MAX px.
+    import dic.uniqueness as uq
+
+    assert uq.AGREE_MAX <= 0.5
+    out = run_case(seed)
+    assert out.kind == "related" and out.result == "ok" and out.converged > 0, out
