@@ -934,10 +934,11 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (clipped to ``AGREE_FLOOR``..``AGREE_MAX``
-    px); also the gap (px) and that deviation. ``size``: the points' :func:`_verification_sizes`; ``at``: ``(N, 2)`` offsets of
-    the points from their ``centers`` (None: the centres), where the two warps are compared: a point is
-    reported there, and a match whose gradient is wrong can agree at the centre and be a pixel off at the
-    point (an inward-shifted verification, far from the point, does not tie the gradient down).
+    px); also the gap (px) and that deviation. ``size``: the points' :func:`_verification_sizes`; ``at``:
+    ``(N, 2)`` offsets of the points from their ``centers`` (None: the centres), where the two warps are
+    compared: a point is reported there, and a match whose gradient is wrong can agree at the centre and
+    be a pixel off at the point (an inward-shifted verification, far from the point, does not tie the
+    gradient down).
 
     The larger subset is centred on the point; where its warped image leaves the deformed image (a point
     near the deformed image's edge under a large stretch, whose own subset still fits), it is shifted

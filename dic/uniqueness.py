@@ -36,10 +36,11 @@ A Gauss-Newton refinement converges to *a* minimum of the ZNSSD criterion; this 
    ``bench/bench_uniqueness.py``). A subset is *decisive* if such a false match would fail ``min_zncc`` or
    the residual test by a factor ``MARGIN`` and it holds ``DECISIVE_MIN_PX`` valid pixels. A point whose
    subset is not decisive is converged only if a larger subset about it -- the smallest decisive one, in
-   steps of 4 px up to ``VERIFY_GROWTH`` times the side -- started from its warp, passes every test itself and agrees with it at the point within
-   ``AGREE`` standard deviations of their difference (:func:`displacement_sigma` of each; an own one that
-   is inf counts as 0, so that it cannot widen the tolerance to anything) or
-   ``AGREE_FLOOR`` px, and within ``AGREE_MAX`` px in any case; otherwise it is ``AMBIGUOUS``.
+   steps of 4 px up to ``VERIFY_GROWTH`` times the side -- started from its warp, passes every test itself
+   and agrees with it at the point within ``AGREE`` standard deviations of their difference
+   (:func:`displacement_sigma` of each; an own one that is inf counts as 0, so that it cannot widen the
+   tolerance to anything) or ``AGREE_FLOOR`` px, and within ``AGREE_MAX`` px in any case; otherwise it is
+   ``AMBIGUOUS``.
 4. **Does the texture repeat?** A subset whose own image holds, within the search region and outside its
    main correlation peak (``LOBE`` correlation lengths), a place that would pass as its match
    (:func:`look_alike`) cannot have a unique match: ``REPEATED``.
