@@ -639,7 +639,8 @@ def correlate_prepared(
 def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_at=None) -> Result:
     """Correlate the subsets about ``pts`` (the strategy in :func:`correlate`); ``report_at`` (default
     ``pts``): where each point's displacement will be reported, where the verification compares warps
-    (:func:`_shifted` measures a point with a subset shifted off it)."""
+    (:func:`_shifted` measures a point with a subset shifted off it); a subset more than half a pixel from
+    its point is never decisive."""
     at = (pts if report_at is None else report_at)  # minus the centres below: the checks' offsets
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -660,12 +661,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
     t = time.perf_counter()
     tex = prob.texture(centers, s.half)
     min_valid = kernel_options(s).min_valid
-    decisive = prob.decisive(tex, s.half)
-    if report_at is not None:
-        # a subset shifted off its point (:func:`_shifted`) vouches for its own centre; the point's value is its
-        # warp carried there, which a larger subset must confirm at the point: the carried gradient (and the
-        # quadratic terms) multiply their errors by the shift, a pixel off a few px away (fuzz seed 100765)
-        decisive = np.zeros_like(decisive)
+    # a subset vouches for its own centre; a point reported farther from it than the half pixel of rounding
+    # (a subset shifted off its point, :func:`_shifted`) gets the warp carried there, whose gradient (and
+    # quadratic terms) multiply their errors by the distance: a larger subset must confirm it at the point
+    # (fuzz seed 100765: a decisive quadratic subset 8 px off carried its warp back 1.93 px off)
+    decisive = prob.decisive(tex, s.half) & np.all(np.abs(offsets) <= 0.5, axis=1)
     # texture concentrated on one side: the point is measured only where a larger subset about it has its
     # texture spread (it is then verified there, like a subset too small to be decisive), else ONE_SIDED,
     # decided from the reference before any correlation; subsets with too few valid pixels or no texture
