@@ -773,12 +773,12 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
 
 
 def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive, verify_leverage, timings,
-           sizes: _Sizes, offsets=None) -> None:
+           sizes: _Sizes, offsets) -> None:
     """Demote converged points (in place) that fail the residual test or, where their subset is not
     decisive, the verification by a larger subset whose leverage is within ``verify_leverage`` (per
     point) (:mod:`dic.uniqueness`); ``sizes``: the call's :class:`_Sizes`; ``offsets``: each point's
-    position minus its subset's centre (all the call's points; None: the centres), where the verification
-    compares the two warps."""
+    position minus its subset's centre (all the call's points), where the verification compares the two
+    warps."""
     t = time.perf_counter()
     conv = np.flatnonzero(sn == Status.CONVERGED)
     if len(conv):
@@ -804,7 +804,7 @@ def _check(prob: _Problem, s: Settings, idx, centers, pn, sn, zn, tex, decisive,
         t = time.perf_counter()
         k = idx[todo]
         ok, _, _ = _verify(prob, s, centers[k], pn[todo], zn[todo], tex.take(k), verify_leverage[k],
-                           sizes(k, verify_leverage[k]), at=None if offsets is None else offsets[k])
+                           sizes(k, verify_leverage[k]), offsets[k])
         sn[todo[~ok]] = int(Status.AMBIGUOUS)
         timings["verify"] += time.perf_counter() - t
 
@@ -930,12 +930,12 @@ def _repeats(prob: _Problem, s: Settings, centers, tex: uq.Texture, decisive, si
     return out
 
 
-def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size, at=None):
+def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, max_leverage, size, at):
     """Whether a larger, decisive subset about each point, started from its converged warp ``p_px``,
     converges, passes the texture and residual tests itself, and agrees with ``p_px`` at the point
     within ``AGREE`` standard deviations of their difference (clipped to ``AGREE_FLOOR``..``AGREE_MAX``
     px); also the gap (px) and that deviation. ``size``: the points' :func:`_verification_sizes`; ``at``:
-    ``(N, 2)`` offsets of the points from their ``centers`` (None: the centres), where the two warps are
+    ``(N, 2)`` offsets of the points from their ``centers``, where the two warps are
     compared: a point is reported there, and a match whose gradient is wrong can agree at the centre and
     be a pixel off at the point (an inward-shifted verification, far from the point, does not tie the
     gradient down).
@@ -944,7 +944,7 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
     near the deformed image's edge under a large stretch, whose own subset still fits), it is shifted
     inward (:func:`_inward`), still holding the point, and its warp is carried back to the point."""
     n = len(centers)
-    at = np.zeros((n, 2)) if at is None else np.asarray(at, dtype=np.float64)
+    at = np.asarray(at, dtype=np.float64)
     ok = np.zeros(n, dtype=bool)
     gap = np.full(n, np.nan)
     sigma = np.full(n, np.nan)
@@ -967,9 +967,9 @@ def _verify(prob: _Problem, s: Settings, centers, p_px, zncc, tex: uq.Texture, m
     return ok, gap, sigma
 
 
-def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d, at=None):
+def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d, at):
     """Refine the ``side`` px subsets centred at ``centers + d`` from the warps ``p_px`` (about
-    ``centers``) and compare them with ``p_px`` at ``centers + at`` (the points; ``at`` None: the centres):
+    ``centers``) and compare them with ``p_px`` at ``centers + at`` (the points):
     (agrees, gap px, deviation px, the larger subsets' statuses)."""
     vi = 3 if s.n_params == 6 else 6
     sv = replace(s, subset=side)
@@ -979,7 +979,6 @@ def _agree(prob: _Problem, s: Settings, side: int, centers, p_px, sigma_own, d, 
     conv = np.flatnonzero(st == Status.CONVERGED)
     fits = np.zeros(len(c), dtype=bool)
     fits[conv] = prob.residual_ok(t.take(conv), c[conv], pv[conv], zv[conv], sv.half)
-    at = np.zeros((len(c), 2)) if at is None else at
     back = _move_params(pv, at - d.astype(np.float64))  # the larger subset's warp at the point
     own = _move_params(p_px, at)
     gap = np.hypot(back[:, 0] - own[:, 0], back[:, vi] - own[:, vi])
