@@ -162,8 +162,11 @@ def test_row_experiment_converges_and_its_physics_holds(row):
     assert np.all(np.diff(P[jam.index :]) > 0)  # and so does P
     for k in range(exp.n_frames):
         w = exp.wall_forces_N[k]
-        # the force balance on the box closes to the residual forces
-        assert abs(w[0] - w[1]) <= exp.system.n_points * exp.solver[k].tolerance_N
+        # every grain is in balance to the tolerance (a soft grain's net force, not only each node's), so the
+        # force balance on the box closes to the grains' residual forces
+        g = exp.system.gradient(exp.positions_mm[k], exp.walls_mm[k])[1]
+        assert exp.system.residual_N(g) <= exp.solver[k].tolerance_N
+        assert abs(w[0] - w[1]) <= exp.n_particles * exp.solver[k].tolerance_N
         # a third of a 2400 dpi pixel (10.6 um) at most: the penetration is the contact pressure over the
         # penalty (ExperimentSpec.penalty_N_mm3), up to 2.1 um here
         assert exp.solver[k].max_penetration_mm < 10.6e-3 / 3
@@ -353,17 +356,17 @@ def test_truth_file_has_the_run_summary_names_with_units(row, tmp_path):
 
 
 def test_an_unconverged_step_is_solved_again_in_smaller_piston_increments(row):
-    """Newton capped at 6 iterations (fewer than some of the row's loaded steps take): those are solved again in
+    """Newton capped at 8 iterations (fewer than some of the row's loaded steps take): those are solved again in
     half and quarter increments of the piston and converge to the uncapped run's state; without sub-steps
     (depth 0) they stay flagged unconverged."""
     exp, _ = row
-    capped = simulate(ExperimentSpec(**{**ROW, "n_steps": 4, "max_iterations": 6}))
+    capped = simulate(ExperimentSpec(**{**ROW, "n_steps": 4, "max_iterations": 8}))
     assert all(s.converged for s in capped.solver), [(s.iterations, s.substeps) for s in capped.solver]
-    slow = [s.iterations > 6 for s in exp.solver[:5]]  # the steps the cap stops
+    slow = [s.iterations > 8 for s in exp.solver[:5]]  # the steps the cap stops
     assert any(slow) and [s.substeps > 1 for s in capped.solver] == slow
     assert capped.summary()["P"][3:] == pytest.approx(exp.summary()["P"][3:5], rel=0.03)
     k = slow.index(True)
-    flat = simulate(ExperimentSpec(**{**ROW, "n_steps": k, "max_iterations": 6, "max_substep_depth": 0}))
+    flat = simulate(ExperimentSpec(**{**ROW, "n_steps": k, "max_iterations": 8, "max_substep_depth": 0}))
     assert not flat.solver[k].converged and flat.solver[k].substeps == 1
 
 

@@ -63,7 +63,7 @@ __all__ = ["ExperimentSpec", "Experiment", "simulate", "MAX_FILL", "CODE_VERSION
 logger = logging.getLogger(__name__)
 
 #: bumped whenever the simulation's numbers change: part of the cache key
-CODE_VERSION = 5
+CODE_VERSION = 6
 #: largest area fraction of the (uncompressed) box the grains may take: frictionless bidisperse disks between
 #: walls jam near 0.75-0.80, so more grains than this cannot be placed loosely before the first step
 MAX_FILL = 0.74
@@ -122,7 +122,8 @@ class ExperimentSpec:
         steps 4, 7 and 11 of a 40-grain kappa = 0.5 run did not converge in 200 iterations, which at 2e3
         converge in 110-210.
     tolerance : float
-        Largest residual force on any node relative to the piston force (`synthetic.compaction.solver`).
+        Largest residual force on any node, and net residual force on any soft grain, relative to the piston
+        force (`synthetic.compaction.solver`).
         The frames are rendered from the solved FE state, so the DIC truth is exact whatever the residual;
         the residual decides only how physical the state is (equilibrium, the force balance on the box, P
         consistent with the geometry). 1e-3 of the piston force on the largest nodal residual is ample.

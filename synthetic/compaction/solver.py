@@ -20,8 +20,12 @@ Newton step
     (regula falsi). Since the gradient goes to zero at convergence, the damping moves only the path, not
     the equilibrium.
 Convergence
-    Largest residual force on any point (N, for the grain height) at most ``tolerance`` times the piston
-    force, or ``force_floor`` N when the piston force is smaller (before jamming). A frictionless packing
+    Largest residual force on any point (N, for the grain height) and largest net residual force on any
+    soft grain (the sum over its nodes) at most ``tolerance`` times the piston force, or ``force_floor`` N
+    when the piston force is smaller (before jamming). The point test alone left soft grains out of
+    balance: a grain's rigid motion is its stiffness's slowest mode, and hundreds of nodes each within the
+    tolerance summed to 40 times it (0.11 N at step 17 of a 40-grain kappa = 1 run, on contacts that carry
+    0.025 N); a rigid grain is one point, so it was always held to the tolerance. A frictionless packing
     past jamming rearranges at every step (chains of two-contact grains buckle, grains slide) and the
     Newton path through those rearrangements can be long: a step that has not converged within
     ``max_iterations`` is returned as is, flagged, with its residual.
@@ -387,6 +391,16 @@ class System:
         e, g, _, c = self._assemble(pos, walls, tangent=False)
         return e, g, c
 
+    def residual_N(self, g: np.ndarray) -> float:
+        """The convergence measure of the gradient ``g`` (n_dof,), N: the largest component of the force on
+        any point or of the net force on any soft grain (module docstring)."""
+        f = g.reshape(-1, 2)
+        worst = float(np.max(np.abs(f), initial=0.0))
+        if len(self.soft):
+            net = np.add.reduceat(f[: self.n_soft_nodes], self.node_start[:-1], axis=0)
+            worst = max(worst, float(np.max(np.abs(net))))
+        return self.height * worst
+
     def _assemble(self, pos, walls, *, tangent: bool):
         out = self._assemble_parts(pos, walls, tangent=tangent)
         return out[0], out[1], out[2], out[3]
@@ -560,7 +574,7 @@ class System:
         for it in range(max_iterations + 1):
             fp = self.wall_forces(c)[piston]
             tol = tolerance * max(fp, force_floor)
-            res = self.height * float(np.max(np.abs(g), initial=0.0))
+            res = self.residual_N(g)
             if res <= tol:
                 converged = True
                 break
