@@ -122,6 +122,23 @@ class MetricsSettings:
         that unloads the piston (the force falls to the sensors' noise: the packing has unjammed) the
         contacts that remain carry no more than that noise. Give the sensors' noise on a frame's mean.
         0 (default): off (with friction or gravity a packing can hold forces the piston does not see).
+    force_balance : bool
+        True: with the box given (``box``), a contact counts only where some static equilibrium of the
+        frame's contact network can load it (`metrics.contacts.loadable`: every grain's contact forces
+        balance, within `metrics.contacts.BALANCE_SLACK`, with ``contact_friction``): two boundaries that
+        touch within their error but cannot press (a grain held by one contact, or by contacts that do not
+        face each other) are not a contact. For grains free of in-plane body forces (the letter's, on oiled
+        glass; the mechanical demo's, which turns it on). On the 40-grain mechanical bench at 4 px/mm
+        (`bench/bench_compaction_pipeline.py`, frictionless), the worst |ΔZ| over every frame went 0.40 ->
+        0.20 (kappa 1) and 1.00 -> 0.70 (kappa 0.5, at 6 Pa, a packing half unjammed), over the frames above
+        1 kPa 0.20 -> 0.10 and 0.10 -> 0.10; contacts counted that the solver's truth has not, summed over
+        the frames, 117 -> 30 and 80 -> 36, true ones missed 10 -> 16 and 6 -> 10; the fits of Z_J and
+        alpha agree with the truth's at kappa 0.5 (7.7 and 4.7 sigma apart before). False (default): every
+        contact the boundaries show.
+    contact_friction : float
+        Coulomb coefficient of the grains' contacts in that balance (default 0: frictionless, as the
+        mechanical demo's grains; the letter's slippery grains jam at Z_J = 3.77, near the frictionless 4).
+        A larger one keeps more contacts: at 1, a grain wedged between two walls at a right angle holds.
     """
 
     pixel_size_mm: float = PIXEL_SIZE_MM
@@ -136,6 +153,8 @@ class MetricsSettings:
     rigid_boundary: bool = True
     edges: bool = True
     unloaded_force: float = 0.0
+    force_balance: bool = False
+    contact_friction: float = 0.0
 
     def __post_init__(self) -> None:
         if self.piston_wall not in WALLS:
@@ -150,3 +169,5 @@ class MetricsSettings:
             raise ValueError(f"metrics.contact_gap={self.contact_gap!r}: must be >= 0")
         if not self.unloaded_force >= 0:
             raise ValueError(f"metrics.unloaded_force={self.unloaded_force!r}: must be >= 0")
+        if not self.contact_friction >= 0:
+            raise ValueError(f"metrics.contact_friction={self.contact_friction!r}: must be >= 0")

@@ -77,7 +77,7 @@ from metrics.geometry import (
 logger = logging.getLogger(__name__)
 
 __all__ = ["Contacts", "find_contacts", "no_contacts", "Coordination", "coordination", "contact_length_along",
-           "facet_outlines", "lengths_from_outlines"]
+           "facet_outlines", "lengths_from_outlines", "loadable", "subset"]
 
 
 @dataclass(frozen=True)
@@ -440,6 +440,139 @@ def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *,
     wrel = wall_lengths / diam[contacts.wall_particles] if len(wall_lengths) else wall_lengths.copy()
     return replace(contacts, lengths=lengths, relative_lengths=rel, wall_lengths=wall_lengths,
                    wall_relative_lengths=wrel)
+
+
+#: the force balance's slack: each particle's net contact force may be this fraction of the sum of its
+#: contact forces (`loadable`): the error of a contact's direction (the line between the two centroids,
+#: which a flattened soft grain's facet tilts off) and of the forces near jamming, where a few mN are
+#: resolved to the simulation's tolerance. On the 40-grain mechanical bench at 4 px/mm (frictionless), the
+#: worst |ΔZ| past 200 Pa went 0.30 -> 0.10 (kappa 1) and 0.25 -> 0.20 (kappa 0.5) at 0.15 and at 0.2; at 0.05
+#: and 0.1 frames just past jamming (27-60 Pa) lost every contact (a near-isostatic network: one grain that
+#: cannot balance unloads its neighbours in turn); at 0.3 false contacts stayed (0.15 past 200 Pa, kappa 1)
+BALANCE_SLACK = 0.15
+#: inward normal of each wall (the direction it pushes a particle), ``y`` down
+_WALL_NORMALS = {"x_min": (1.0, 0.0), "x_max": (-1.0, 0.0), "y_min": (0.0, 1.0), "y_max": (0.0, -1.0)}
+
+
+def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
+             slack: float = BALANCE_SLACK) -> tuple[np.ndarray, np.ndarray]:
+    """Which contacts some static equilibrium of the contact network can load (the walls fixed).
+
+    Every particle's contact forces must balance (no in-plane body force: the letter's grains lie on oiled
+    glass): a contact carries a force ``f n + t τ`` with ``f >= 0``, ``|t| <= friction f``, ``n`` along the line
+    from the other particle's centre (from the wall, along its inward normal), and the sum over a particle's
+    contacts of the forces, and (with friction) of their moments about its centre, is at most ``slack`` of
+    the sum of its normal forces. A contact that every such equilibrium leaves at ``f = 0`` cannot carry
+    force: a particle held by one contact, two contacts that do not face each other (frictionless), three
+    that all push one way. It is what an image cannot tell by itself (``Contact rule``): grains that
+    touch within the boundaries' error without pressing.
+
+    The equilibria form a cone, so one linear programme decides every contact at once: maximise
+    ``sum min(f_c, 1)``; its optimum loads, to 1, every contact that some equilibrium loads (the sum of
+    those equilibria, scaled up, is one).
+
+    Parameters
+    ----------
+    contacts : Contacts
+    centers : ndarray of shape (n_particles, 2)
+        Each particle's centroid (the unit of the contacts' locations).
+    friction : float
+        Coulomb coefficient of the particle contacts (0: frictionless, the moments are not balanced: every
+        normal passes through the centre).
+    slack : float
+
+    Returns
+    -------
+    pairs, walls : ndarray of bool, shapes (K,) and (W,)
+    """
+    from scipy.optimize import linprog
+    from scipy.sparse import coo_matrix, vstack
+
+    if not friction >= 0 or not slack >= 0:
+        raise ValueError(f"loadable: friction={friction!r} and slack={slack!r} must be >= 0")
+    c = np.asarray(centers, dtype=np.float64)
+    pairs = np.asarray(contacts.pairs, dtype=np.int64).reshape(-1, 2)
+    K, W = len(pairs), len(contacts.wall_particles)
+    m = K + W
+    if m == 0:
+        return np.zeros(0, bool), np.zeros(0, bool)
+    if c.shape != (contacts.n_particles, 2) or not np.all(np.isfinite(c)):
+        raise ValueError(f"loadable: centers must be {contacts.n_particles} finite points (shape "
+                         f"{(contacts.n_particles, 2)}), got shape {c.shape}")
+    # each contact as (particle, normal on it, contact point) entries: a pair gives two, a wall one
+    a, b = pairs[:, 0], pairs[:, 1]
+    d = c[b] - c[a]
+    length = np.hypot(d[:, 0], d[:, 1])
+    n_ab = d / np.where(length > 0, length, 1.0)[:, None]
+    wn = np.array([_WALL_NORMALS[w] for w in contacts.walls], dtype=np.float64).reshape(-1, 2)
+    part = np.concatenate([a, b, contacts.wall_particles]).astype(np.int64)
+    con = np.concatenate([np.arange(K), np.arange(K), K + np.arange(W)])
+    normal = np.concatenate([-n_ab, n_ab, wn])  # the force's direction on the particle
+    loc = np.concatenate([contacts.locations, contacts.locations, contacts.wall_locations]).reshape(-1, 2)
+    # the tangential direction turns with the normal, so one t gives opposite forces on a pair's particles
+    tang = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
+    n_par = contacts.n_particles
+    fric = friction > 0
+    nv = m * (3 if fric else 2)  # f (m), t (m, with friction), s = min(f, 1) (m)
+    rows, cols, vals = [], [], []
+    eq = 0
+
+    def add(r, col, v):
+        rows.append(r)
+        cols.append(col)
+        vals.append(v)
+
+    # |sum of forces| <= slack sum f, per particle and axis, as two inequalities each
+    for axis in range(2):
+        for sign in (1.0, -1.0):
+            r = eq + part
+            add(r, con, sign * normal[:, axis] - slack)
+            if fric:
+                add(r, m + con, sign * tang[:, axis])
+            eq += n_par
+    if fric:  # |sum of moments| <= slack R sum f, R the particle's reach to its contacts
+        arm = loc - c[part]
+        reach = np.zeros(n_par)
+        np.maximum.at(reach, part, np.hypot(arm[:, 0], arm[:, 1]))
+        cross_n = arm[:, 0] * normal[:, 1] - arm[:, 1] * normal[:, 0]
+        cross_t = arm[:, 0] * tang[:, 1] - arm[:, 1] * tang[:, 0]
+        for sign in (1.0, -1.0):
+            r = eq + part
+            add(r, con, sign * cross_n - slack * reach[part])
+            add(r, m + con, sign * cross_t)
+            eq += n_par
+        # |t| <= friction f
+        for sign in (1.0, -1.0):
+            add(eq + np.arange(m), m + np.arange(m), np.full(m, sign))
+            add(eq + np.arange(m), np.arange(m), np.full(m, -friction))
+            eq += m
+    s0 = nv - m
+    add(eq + np.arange(m), s0 + np.arange(m), np.ones(m))  # s <= f
+    add(eq + np.arange(m), np.arange(m), -np.ones(m))
+    eq += m
+    A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(eq, nv)).tocsr()
+    cost = np.zeros(nv)
+    cost[s0:] = -1.0
+    bounds = [(0, None)] * m + ([(None, None)] * m if fric else []) + [(0, 1)] * m
+    res = linprog(cost, A_ub=A, b_ub=np.zeros(eq), bounds=bounds, method="highs")
+    if res.status != 0:  # the zero forces are always feasible: only a solver failure gets here
+        logger.warning("loadable: the force balance was not solved (%s): every contact kept", res.message)
+        return np.ones(K, bool), np.ones(W, bool)
+    ok = res.x[s0:] > 0.5
+    return ok[:K], ok[K:]
+
+
+def subset(contacts: Contacts, pairs: np.ndarray, walls: np.ndarray) -> Contacts:
+    """The contacts where ``pairs`` (K,) and ``walls`` (W,) are True (the arcs follow them)."""
+    pairs, walls = np.asarray(pairs, bool), np.asarray(walls, bool)
+    arcs = tuple(x for x, k in zip(contacts.arcs, np.concatenate([pairs, walls]), strict=True) if k) \
+        if len(contacts.arcs) else contacts.arcs
+    return replace(contacts, pairs=contacts.pairs[pairs], lengths=contacts.lengths[pairs],
+                   relative_lengths=contacts.relative_lengths[pairs], locations=contacts.locations[pairs],
+                   wall_particles=contacts.wall_particles[walls],
+                   walls=tuple(w for w, k in zip(contacts.walls, walls, strict=True) if k),
+                   wall_lengths=contacts.wall_lengths[walls], wall_relative_lengths=contacts.wall_relative_lengths[walls],
+                   wall_locations=contacts.wall_locations[walls], arcs=arcs)
 
 
 def no_contacts(n_particles: int, tolerance: float = CONTACT_TOLERANCE_PX) -> Contacts:

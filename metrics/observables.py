@@ -8,7 +8,8 @@
    outline (below) with its area, perimeter and asphericity, and the mean and standard deviation of the von
    Mises measure (the mean from the subsets' own gradients where they are given: see below);
 2. per frame: the box (with the piston where the frame's step put it), the packing fraction, the contacts
-   between deformed boundaries and with the walls, the coordination with and without rattlers, the mean
+   between deformed boundaries and with the walls (with ``force_balance``, only those an equilibrium of
+   the contact network can load: `metrics.contacts.loadable`), the coordination with and without rattlers, the mean
    relative contact length, and the soft grains' pooled von Mises statistics and mean asphericity.
 
 **Which outline for which figure.** The contacts are found between the deformed boundaries (the field's
@@ -58,7 +59,9 @@ from metrics.contacts import (
     facet_outlines,
     find_contacts,
     lengths_from_outlines,
+    loadable,
     no_contacts,
+    subset,
 )
 from metrics.fields import (
     StrainStats,
@@ -70,7 +73,7 @@ from metrics.fields import (
     rigid_boundary,
     rigid_outline,
 )
-from metrics.geometry import Box, packing_fraction, shape_descriptors
+from metrics.geometry import Box, packing_fraction, polygon_centroid, shape_descriptors
 
 logger = logging.getLogger(__name__)
 
@@ -356,6 +359,10 @@ def frame_observables(
             diameters=diameters)
         if seen and not unloaded:  # the lengths where the outlines overlap (module docstring)
             contacts = lengths_from_outlines(contacts, uncut, box=walls, diameters=diameters)
+        if settings.force_balance and walls is not None and not unloaded:
+            # only the contacts some equilibrium of the network can load (`metrics.contacts.loadable`)
+            centers = np.array([polygon_centroid(b) for b in boundaries])
+            contacts = subset(contacts, *loadable(contacts, centers, friction=settings.contact_friction))
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0

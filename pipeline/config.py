@@ -319,6 +319,7 @@ LIMITS: dict[str, Limit] = {
     "metrics.piston_length_mm": Limit(lo=0, lo_open=True, hi=1e6),
     "metrics.jamming_pressure": Limit(lo=0, hi=1e12),
     "metrics.unloaded_force": Limit(lo=0, hi=1e12),
+    "metrics.contact_friction": Limit(lo=0, hi=1e3),
     "force.time_column": Limit(lo=0, hi=10_000),
     "force.force_columns": Limit(item=int, lo=0, hi=10_000),
     "force.time_scale": Limit(lo=0, lo_open=True, hi=1e9),

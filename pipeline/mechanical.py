@@ -86,7 +86,10 @@ def run_sections(exp, layout) -> dict:
         "dic": {"subset": _odd(min(DEMO_SUBSET_MM * ppm, DEMO_SUBSET_MAX_PX))},
         "grid": {"step": max(int(round(DEMO_STEP_MM * ppm)), 2), "strain_window": DEMO_WINDOW_MM * ppm,
                  "rim": DEMO_RIM_MM * ppm},
-        "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA, "unloaded_force": DEMO_UNLOADED_N},
+        # the simulation's contacts are frictionless and its grains feel no in-plane body force: a contact
+        # counts where the network's balance can load it (`metrics.MetricsSettings.force_balance`)
+        "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA, "unloaded_force": DEMO_UNLOADED_N,
+                    "force_balance": True, "contact_friction": 0.0},
     }
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from metrics import Box, contact_length_along, coordination, find_contacts
+from metrics.contacts import Contacts, loadable, subset
 
 
 def circle(radius, centre=(0.0, 0.0), n=3000):
@@ -196,3 +197,47 @@ def test_lengths_from_outlines_where_they_overlap_else_the_boundaries():
     assert got.pairs is found.pairs and got.walls == found.walls
     with pytest.raises(ValueError, match="outlines"):
         lengths_from_outlines(found, [a, b])
+
+
+# ------------------------------------------------------------------------------------------ force balance
+def _contacts(pairs, wall_particles, walls, n, locations=None, wall_locations=None) -> Contacts:
+    pairs = np.array(pairs, np.int64).reshape(-1, 2)
+    k, w = len(pairs), len(wall_particles)
+    return Contacts(pairs=pairs, lengths=np.ones(k), relative_lengths=np.ones(k),
+                    locations=np.zeros((k, 2)) if locations is None else np.asarray(locations, float),
+                    wall_particles=np.array(wall_particles, np.int64), walls=tuple(walls), wall_lengths=np.ones(w),
+                    wall_relative_lengths=np.ones(w),
+                    wall_locations=np.zeros((w, 2)) if wall_locations is None else np.asarray(wall_locations, float),
+                    arcs=(), tolerance=0.0, n_particles=n)
+
+
+def test_a_contact_counts_where_an_equilibrium_can_load_it():
+    """`metrics.contacts.loadable`: a straight chain between two walls holds; without its far wall, or kinked
+    (frictionless), nothing in it can press; a disc wedged in a right-angled corner holds from friction 1."""
+    row = np.array([[10.0, 0.0], [30.0, 0.0], [50.0, 0.0]])
+    chain = _contacts([[0, 1], [1, 2]], [0, 2], ["x_min", "x_max"], 3)
+    pairs, walls = loadable(chain, row)
+    assert pairs.all() and walls.all()
+    # the end grain has one contact: it cannot be pressed, so neither can the rest (the rule cascades)
+    pairs, walls = loadable(_contacts([[0, 1], [1, 2]], [0], ["x_min"], 3), row)
+    assert not pairs.any() and not walls.any()
+    # the middle grain pushed 30 degrees off the line: its two contacts do not face each other
+    kinked = row + np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 11.5]])
+    assert not loadable(chain, kinked)[0].any()
+    # 2 degrees off: within the balance's slack (BALANCE_SLACK, the error of a contact's direction)
+    bent = row + np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 20.0 * np.tan(np.deg2rad(2.0))]])
+    assert loadable(chain, bent)[0].all()
+    # a disc against the left and top walls: the two forces are at 90 degrees, each 45 degrees off the chord
+    # between the contact points, so friction must reach tan 45 = 1
+    corner = _contacts([], [0, 0], ["x_min", "y_min"], 1, wall_locations=[[0.0, 10.0], [10.0, 0.0]])
+    centre = np.array([[10.0, 10.0]])
+    assert not loadable(corner, centre, friction=0.0)[1].any()
+    assert not loadable(corner, centre, friction=0.9, slack=0.0)[1].any()
+    assert loadable(corner, centre, friction=1.1, slack=0.0)[1].all()
+    # kept contacts as a Contacts; bad input refused
+    kept = subset(chain, np.array([True, False]), np.array([False, True]))
+    assert kept.pairs.tolist() == [[0, 1]] and kept.wall_particles.tolist() == [2] and kept.walls == ("x_max",)
+    with pytest.raises(ValueError, match="friction"):
+        loadable(chain, row, friction=-1.0)
+    with pytest.raises(ValueError, match="centers"):
+        loadable(chain, row[:2])

@@ -4,6 +4,8 @@ exactly), in a box whose piston steps in."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -97,6 +99,11 @@ def test_every_observable_of_an_affine_frame():
     assert idle.phi == obs.phi and idle.vm_mean_soft == obs.vm_mean_soft
     assert idle.n_contacts == 0 and idle.Z == 0.0 and idle.rel_contact_length == 0.0
     assert len(idle.contacts.pairs) == len(idle.contacts.wall_particles) == 0
+    # with the force balance (metrics.MetricsSettings.force_balance): the two soft grains touch only each
+    # other, so nothing can press them together and the contact goes; the geometry stays
+    held = frame_observables(grains, disp, status, strain_window=8.0, frame=4,
+                             settings=replace(SETTINGS, force_balance=True))
+    assert held.phi == obs.phi and held.n_contacts == 0 and held.Z == 0.0
 
 
 def test_a_grain_without_boundary_makes_the_frame_figures_nan():
