@@ -486,7 +486,7 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
     pairs, walls : ndarray of bool, shapes (K,) and (W,)
     """
     from scipy.optimize import linprog
-    from scipy.sparse import coo_matrix, vstack
+    from scipy.sparse import coo_matrix
 
     if not friction >= 0 or not slack >= 0:
         raise ValueError(f"loadable: friction={friction!r} and slack={slack!r} must be >= 0")
