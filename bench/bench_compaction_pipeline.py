@@ -14,7 +14,7 @@ the truth (agree within 2 combined standard errors, or both not fitted).
     python bench/bench_compaction_pipeline.py --quick          # 12 grains, 10 steps, κ = 0.5, 4 px/mm
     python bench/bench_compaction_pipeline.py                  # 40 grains, 60 steps, κ = 0, 0.5, 1, 4 and 10 px/mm
     python bench/bench_compaction_pipeline.py --letter-scale   # the --quick experiment at 94.5 px/mm (2400 dpi),
-                                                               # steps 0, 1, 2 (3 frames of 11 000 x 8 300 px)
+                                                               # steps 0, 5, 10 (3 frames of 11 000 x 8 300 px)
 
 ``--letter-scale`` is the letter's resolution on a smaller box than the letter's (110 x 80 mm, 12 grains of the
 same 20 and 30 mm: 91 Mpx frames instead of 500) so that it runs in minutes on 2 cores; ``--at-steps`` frames
@@ -108,12 +108,14 @@ def main() -> None:
     p.add_argument("--at-steps", type=int, nargs="*", help="frame only these piston steps (0, d, 2d, ...)")
     p.add_argument("--every", type=int, nargs="*", help="frame every K-th step, one K per px/mm (default 1)")
     p.add_argument("--letter-scale", action="store_true",
-                   help="the --quick experiment at 94.5 px/mm, frames at steps 0, 1, 2")
+                   help="the --quick experiment at 94.5 px/mm, frames at steps 0, 5, 10")
     a = p.parse_args()
     if a.letter_scale:
         a.quick = True
         a.ppm = a.ppm or [94.5]
-        a.at_steps = a.at_steps or [0, 1, 2]
+        # loaded frames: steps 1 and 2 are before the piston presses (P 0 and 1.9 Pa, no contact to check);
+        # 5 and 10 are at 1.6 and 3.9 kPa
+        a.at_steps = a.at_steps or [0, 5, 10]
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
     if a.cache:
         import os
