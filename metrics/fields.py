@@ -42,6 +42,7 @@ __all__ = [
     "frame_strain",
     "deformed_boundary",
     "field_outlines",
+    "cell_areas",
     "edge_outline",
     "rigid_motion",
     "rigid_boundary",
@@ -106,9 +107,12 @@ class StrainStats:
     std: float
     n_valid: int
     n_dropped: int
+    #: what the points stand for when pooled (`frame_strain`): their total weight (None: one per point)
+    weight: float | None = None
 
 
-def particle_strain(grad: np.ndarray, *, status: np.ndarray | None = None) -> StrainStats:
+def particle_strain(grad: np.ndarray, *, status: np.ndarray | None = None,
+                    weights: np.ndarray | None = None) -> StrainStats:
     """Mean and standard deviation of the von Mises measure of C over one particle.
 
     Parameters
@@ -117,6 +121,9 @@ def particle_strain(grad: np.ndarray, *, status: np.ndarray | None = None) -> St
         Displacement gradients at the particle's DIC points.
     status : ndarray of shape (N,), optional
         `dic.Status` codes; non-converged points are left out like NaN points.
+    weights : ndarray of shape (N,), optional
+        Each point's weight (`cell_areas`: the area it stands for); default one per point. Valid points of
+        zero total weight fall back to equal weights.
 
     Returns
     -------
@@ -131,15 +138,87 @@ def particle_strain(grad: np.ndarray, *, status: np.ndarray | None = None) -> St
     if n == 0:
         logger.warning("particle_strain: no valid point among %d", len(g))
         return StrainStats(float("nan"), float("nan"), 0, len(g))
-    return StrainStats(float(vm.mean()), float(vm.std()), n, len(g) - n)
+    if weights is None:
+        return StrainStats(float(vm.mean()), float(vm.std()), n, len(g) - n)
+    w = np.asarray(weights, dtype=np.float64).ravel()
+    if w.shape != (len(g),) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError(f"weights must be {len(g)} finite values >= 0, got shape {w.shape}")
+    w = w[ok]
+    if not w.sum() > 0:
+        w = np.ones(n)
+    mean = float(np.sum(w * vm) / w.sum())
+    return StrainStats(mean, float(np.sqrt(np.sum(w * (vm - mean) ** 2) / w.sum())), n, len(g) - n, float(w.sum()))
+
+
+def cell_areas(points: np.ndarray, contour: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+    """The area each valid point stands for in the particle: the part of the polygon ``contour`` nearer to it
+    than to any other valid point (its Voronoi cell clipped to the particle), 0 for the others.
+
+    A particle's DIC points keep a subset's half-width (and ``grid.rim``) from its edge, so with one weight per
+    point the band along the edge, where contacts strain a grain most, counts for nothing; with these weights
+    the outer ring of points stands for it. Sampled on a grid of half the points' spacing (the median distance
+    to the nearest point): an interior point of a regular grid gets its square. On the 40-grain mechanical
+    bench (`bench/bench_compaction_pipeline.py`), the worst |Δ⟨𝒞⟩| over 60 frames went 3.1e-3 -> 1.7e-3
+    (kappa 0.5) and 1.2e-3 -> 1.1e-3 (kappa 1) at 4 px/mm, 1.8e-3 -> 1.9e-3 and 3.9e-4 -> 4.8e-4 at 10 px/mm;
+    the fits of the σ_𝒞 slope came to agree with the truth's at 4 px/mm (2.3 and 2.1 sigma apart before).
+    71 ms for a 2400-dpi grain's 10 000 points.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        Reference points, px.
+    contour : ndarray of shape (M, 2)
+        The particle's reference contour, px.
+    valid : ndarray of bool, shape (N,), optional
+
+    Returns
+    -------
+    ndarray of shape (N,), px^2
+    """
+    import cv2
+
+    X = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    ok = np.ones(len(X), bool) if valid is None else np.asarray(valid, bool).ravel()
+    out = np.zeros(len(X))
+    idx = np.flatnonzero(ok)
+    if len(idx) < 2:
+        out[idx] = 1.0
+        return out
+    tree = cKDTree(X[idx])
+    spacing = float(np.median(tree.query(X[idx], k=2)[0][:, 1]))
+    if not spacing > 0:
+        out[idx] = 1.0
+        return out
+    h = 0.5 * spacing
+    poly = as_polygon(contour)
+    lo = poly.min(axis=0)
+    # the samples are the centres of an h grid's cells inside the polygon: OpenCV's scan fill, O(area) (a
+    # point-in-polygon test per sample is O(area x vertices): 1 s for a 2400-dpi grain's 4 000-vertex contour,
+    # and 0.2 s for the edge's cells alone)
+    q = (poly - lo) / h - 0.5
+    size = np.ceil(q.max(axis=0)).astype(int) + 2
+    mask = np.zeros((size[1], size[0]), np.uint8)
+    cv2.fillPoly(mask, [np.rint(q * 256).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=8)
+    # the fill takes every cell the edge crosses, about half of each inside: they count half
+    inner = cv2.erode(mask, np.ones((3, 3), np.uint8))
+    rr, cc = np.nonzero(mask)
+    share = np.where(inner[rr, cc] > 0, 1.0, 0.5)
+    samples = lo + (np.column_stack([cc, rr]) + 0.5) * h
+    if not len(samples):
+        out[idx] = 1.0
+        return out
+    nearest = tree.query(samples)[1]
+    out[idx] = np.bincount(nearest, weights=share, minlength=len(idx)) * h * h
+    return out
 
 
 def frame_strain(stats: Sequence[StrainStats]) -> StrainStats:
     """Pool per-particle statistics into those of all their points (e.g. the soft particles of a frame).
 
     The letter's ``<C>`` and ``σ_C`` of a frame: mean and population standard deviation over every valid
-    point of the given particles, each point weighted equally (exact pooling of the per-particle
-    ``n``, mean and variance). Particles without valid points contribute nothing.
+    point of the given particles, each point weighted equally, or by its weight where the statistics carry
+    one (`particle_strain`'s ``weights``: give them for all particles or none; exact pooling of the
+    per-particle weight, mean and variance). Particles without valid points contribute nothing.
 
     Parameters
     ----------
@@ -149,7 +228,8 @@ def frame_strain(stats: Sequence[StrainStats]) -> StrainStats:
     -------
     StrainStats
     """
-    n = np.array([s.n_valid for s in stats], dtype=np.float64)
+    n = np.array([(s.n_valid if s.weight is None else s.weight) if s.n_valid > 0 else 0.0 for s in stats],
+                 dtype=np.float64)
     use = n > 0
     dropped = int(sum(s.n_dropped for s in stats))
     if not np.any(use):
@@ -159,7 +239,9 @@ def frame_strain(stats: Sequence[StrainStats]) -> StrainStats:
     n = n[use]
     mean = float(np.sum(n * m) / n.sum())
     var = float(np.sum(n * (sd**2 + (m - mean) ** 2)) / n.sum())
-    return StrainStats(mean, float(np.sqrt(var)), int(n.sum()), dropped)
+    weighted = any(s.weight is not None for s in stats)
+    return StrainStats(mean, float(np.sqrt(var)), int(sum(s.n_valid for s in stats)), dropped,
+                       float(n.sum()) if weighted else None)
 
 
 def deformed_boundary(

@@ -33,7 +33,9 @@ terms are large and of opposite sign (tr E = -0.050 and +0.044 for the deviatori
 kappa 0.5 bench's last frame), so the window's smoothing alone moved ``<C>`` by -0.013 there. The subset's own
 gradient (the IC-GN's shape function, one subset wide) is smoothed far less and is unbiased under noise to
 ~1e-4: given (``subset_gradients``, as ``dic-run`` gives them), the grains' and the frame's ``<C>`` are the
-mean of *its* von Mises measure over the converged points. The field itself (``von_mises``, what Fig. 1b
+mean of *its* von Mises measure over the converged points. Both statistics weight each point by the area of
+the grain it stands for (`metrics.fields.cell_areas`): the points keep a subset's half-width from the edge,
+and the band they leave is where contacts strain a grain most. The field itself (``von_mises``, what Fig. 1b
 draws) and ``sigma_C`` stay the window's: the subsets' noise (~5e-3 in C per point at 4 px/mm) would be
 sigma_C's floor at light load, where the true spread is ~1e-3.
 
@@ -65,6 +67,7 @@ from metrics.contacts import (
 )
 from metrics.fields import (
     StrainStats,
+    cell_areas,
     deformed_boundary,
     edge_outline,
     field_outlines,
@@ -256,14 +259,19 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
         logger.warning("frame %d: a %s grain has %d converged points of %d; no boundary", frame, grain.kind, n_ok,
                        len(ok))
         area = perimeter = asph = float("nan")
-    st = particle_strain(grad, status=np.where(np.isfinite(vm), Status.CONVERGED, Status.NOT_COMPUTED))
+    # each point weighted by the area it stands for (`metrics.fields.cell_areas`: the outer ring stands for
+    # the rim band the points do not reach), for the window's field and for the subsets' converged points
+    finite = np.isfinite(vm)
+    w_field = cell_areas(grain.points, grain.contour, finite) if finite.any() else None
+    st = particle_strain(grad, status=np.where(finite, Status.CONVERGED, Status.NOT_COMPUTED), weights=w_field)
     mean_st = st
     if grad_subset is not None:
         g = np.asarray(grad_subset, dtype=np.float64)
         if g.shape != (len(ok), 2, 2):
             raise ValueError(f"frame {frame}: a grain's subset gradients have shape {g.shape}, its points "
                              f"{(len(ok), 2, 2)}")
-        mean_st = particle_strain(g, status=status) if n_ok else st
+        w_conv = w_field if np.array_equal(ok, finite) else cell_areas(grain.points, grain.contour, ok)
+        mean_st = particle_strain(g, status=status, weights=w_conv) if n_ok else st
     return GrainObservables(grad=grad, C=C, von_mises=vm, boundary=boundary, outline=outline, area=area,
                             perimeter=perimeter,
                             asphericity=asph, vm_mean=mean_st.mean, vm_std=st.std,

@@ -235,3 +235,31 @@ def test_edge_offsets_that_fold_the_outline_back_count_as_hidden():
     r = np.hypot(*(out - 100.0).T)
     hidden = np.arange(300 - EDGE_FOLD_VERTICES, 320 + EDGE_FOLD_VERTICES)
     assert np.allclose(r[hidden], 50.4) and np.allclose(np.delete(r, hidden), 50.8)
+
+
+def test_cell_areas_give_the_rim_band_to_the_outer_points():
+    """`metrics.fields.cell_areas`: points on a 4 px grid inside a disc of radius 30 px, kept 6 px from its
+    edge: an interior point stands for its 4 x 4 square, the outer ring for the band out to the edge, and the
+    cells add up to the disc; a point left out gives its area to its neighbours."""
+    from metrics.fields import cell_areas
+    from metrics.geometry import polygon_area
+
+    t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    contour = 30.0 * np.column_stack([np.cos(t), np.sin(t)])
+    g = np.arange(-28.0, 29.0, 4.0)
+    pts = np.array([(x, y) for x in g for y in g if np.hypot(x, y) < 24.0])
+    w = cell_areas(pts, contour)
+    r = np.hypot(*pts.T)
+    assert np.allclose(w[r < 16.0], 16.0)  # interior: the grid's square, exactly at half-spacing samples
+    assert w[r > 20.0].min() > 16.0  # the outer ring also stands for the band to the edge
+    assert w.sum() == pytest.approx(polygon_area(contour), rel=0.02)  # to the 2 px sampling of the edge
+    off = np.ones(len(pts), bool)
+    off[0] = False
+    w2 = cell_areas(pts, contour, off)
+    assert w2[0] == 0 and w2.sum() == pytest.approx(w.sum())
+    # weighted statistics: a constant field is that constant; weights of the wrong shape are refused
+    grad = np.zeros((len(pts), 2, 2))
+    s = particle_strain(grad, weights=w)
+    assert s.mean == pytest.approx(1.0) and s.std == pytest.approx(0.0, abs=1e-12) and s.weight == pytest.approx(w.sum())
+    with pytest.raises(ValueError, match="weights"):
+        particle_strain(grad, weights=w[:-1])

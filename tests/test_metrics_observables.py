@@ -11,6 +11,7 @@ import pytest
 
 from dic.status import Status
 from metrics import Grain, MetricsSettings, frame_box, frame_observables
+from metrics.fields import cell_areas
 from metrics.geometry import asphericity, polygon_area
 
 RADIUS = 20.0
@@ -144,15 +145,17 @@ def test_mean_von_mises_from_the_subset_gradients_is_not_smoothed():
     window = frame_observables([g], [disp], [status], strain_window=8.0, settings=st)
     mine = frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[grad])
     exact = von_mises(right_cauchy_green(grad))
-    assert mine.vm_mean_soft == pytest.approx(exact.mean(), abs=1e-12)
-    assert mine.grains[0].vm_mean == pytest.approx(exact.mean(), abs=1e-12)
-    assert exact.mean() - window.vm_mean_soft > 5e-3  # the window's smoothing lowers the mean
+    w = cell_areas(g.points, g.contour)  # each point weighted by the area it stands for
+    assert mine.vm_mean_soft == pytest.approx(np.sum(w * exact) / w.sum(), abs=1e-12)
+    assert mine.grains[0].vm_mean == pytest.approx(np.sum(w * exact) / w.sum(), abs=1e-12)
+    assert np.sum(w * exact) / w.sum() - window.vm_mean_soft > 5e-3  # the window's smoothing lowers the mean
     assert mine.vm_std_soft == window.vm_std_soft
     assert np.array_equal(mine.grains[0].von_mises, window.grains[0].von_mises, equal_nan=True)
     # a point that did not converge is left out of the mean
     status[0] = Status.DIVERGED
     part = frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[grad])
-    assert part.vm_mean_soft == pytest.approx(exact[1:].mean(), abs=1e-12)
+    w = cell_areas(g.points, g.contour, status == Status.CONVERGED)
+    assert w[0] == 0 and part.vm_mean_soft == pytest.approx(np.sum(w * exact) / w.sum(), abs=1e-12)
     with pytest.raises(ValueError, match="subset gradient"):
         frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[])
 
