@@ -450,8 +450,6 @@ def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *,
 #: and 0.1 frames just past jamming (27-60 Pa) lost every contact (a near-isostatic network: one grain that
 #: cannot balance unloads its neighbours in turn); at 0.3 false contacts stayed (0.15 past 200 Pa, kappa 1)
 BALANCE_SLACK = 0.15
-#: inward normal of each wall (the direction it pushes a particle), ``y`` down
-_WALL_NORMALS = {"x_min": (1.0, 0.0), "x_max": (-1.0, 0.0), "y_min": (0.0, 1.0), "y_max": (0.0, -1.0)}
 
 
 def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
@@ -504,7 +502,7 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
     d = c[b] - c[a]
     length = np.hypot(d[:, 0], d[:, 1])
     n_ab = d / np.where(length > 0, length, 1.0)[:, None]
-    wn = np.array([_WALL_NORMALS[w] for w in contacts.walls], dtype=np.float64).reshape(-1, 2)
+    wn = np.array([Box.wall_normals[w] for w in contacts.walls], dtype=np.float64).reshape(-1, 2)
     part = np.concatenate([a, b, contacts.wall_particles]).astype(np.int64)
     con = np.concatenate([np.arange(K), np.arange(K), K + np.arange(W)])
     normal = np.concatenate([-n_ab, n_ab, wn])  # the force's direction on the particle

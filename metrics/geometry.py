@@ -237,6 +237,9 @@ class Box:
     y_max: float
 
     wall_names: ClassVar[tuple[str, ...]] = ("x_min", "x_max", "y_min", "y_max")
+    #: each wall's inward unit normal (the direction it pushes a particle; ``y`` down)
+    wall_normals: ClassVar[dict[str, tuple[float, float]]] = {
+        "x_min": (1.0, 0.0), "x_max": (-1.0, 0.0), "y_min": (0.0, 1.0), "y_max": (0.0, -1.0)}
 
     def __post_init__(self) -> None:
         if not (self.x_max > self.x_min and self.y_max > self.y_min):
@@ -271,17 +274,11 @@ class Box:
 
     def inward_distance(self, points: np.ndarray, wall: str) -> np.ndarray:
         """Distance of ``points`` (P, 2) from ``wall``, positive inside the box, negative beyond the wall."""
+        if wall not in self.wall_normals:
+            raise ValueError(f"wall must be one of {self.wall_names}, got {wall!r}")
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        pos = getattr(self, wall)
-        if wall == "x_min":
-            return pts[:, 0] - pos
-        if wall == "x_max":
-            return pos - pts[:, 0]
-        if wall == "y_min":
-            return pts[:, 1] - pos
-        if wall == "y_max":
-            return pos - pts[:, 1]
-        raise ValueError(f"wall must be one of {self.wall_names}, got {wall!r}")
+        axis = 0 if wall[0] == "x" else 1
+        return (pts[:, axis] - getattr(self, wall)) * self.wall_normals[wall][axis]
 
 
 def packing_fraction(areas: np.ndarray | Sequence[float], box: Box | float) -> float:
