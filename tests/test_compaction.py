@@ -124,18 +124,69 @@ def test_hertz_contact_width_and_diametral_compression_centre_stress():
     b = 0.5 * (x.max() - x.min()) + 0.5 * 0.1  # active nodes' extent plus half a node spacing
     b_hertz = np.sqrt(4 * f * R / (np.pi * E0))
     assert b == pytest.approx(b_hertz, rel=0.06)
-    # the truth's contact lengths are measured so (synthetic.compaction.truth.active_length)
+    # the truth's contact length (synthetic.compaction.truth.resolved_length): 11 loaded nodes, Hertz's width
     from synthetic.compaction.truth import contact_report
 
     rep = contact_report(s, pos, walls, min_force=0.0, E_rigid=1200.0)
     (l_top,) = rep["wall_length_mm"][rep["wall_index"] == 3]
-    assert l_top == pytest.approx(2 * b, rel=2e-3) and l_top == pytest.approx(2 * b_hertz, rel=0.06)
+    assert l_top == pytest.approx(2 * b_hertz, rel=0.02)
     _, sig = element_stress(pos, m.elements, m.shape_gradients(), MU)
     cen = pos[m.elements].mean(axis=1)
     near = np.hypot(cen[:, 0] - 50.0, cen[:, 1] - R) < 1.5
     D = 2 * R
     assert sig[near, 0, 0].mean() == pytest.approx(2 * f / (np.pi * D), rel=0.1)
     assert sig[near, 1, 1].mean() == pytest.approx(-6 * f / (np.pi * D), rel=0.1)
+
+
+@pytest.mark.parametrize("delta", [0.02, 0.1, 0.4])
+def test_truth_contact_length_is_hertz_width_at_the_experiment_boundary_spacing(delta):
+    """A disk between plates meshed as the experiment's grains (0.5 mm between boundary nodes): its contact
+    lengths are 2-D Hertz's within 5 % from 0.2 to 2.3 mm, where the loaded nodes alone (the old rule: half
+    an edge past each) said 1.0 mm at the two lightest loads."""
+    from synthetic.compaction.truth import RESOLVED_NODES, active_length, contact_report
+
+    R = 10.0
+    pk = Packing(kinds=("soft",), centers=np.array([[50.0, R]]), radii=np.array([R]))
+    m = disk_mesh(R, boundary_spacing=0.5, mesh_size=2.0, grading=0.1)
+    spec = ExperimentSpec()
+    s = System(pk, {0: m}, mu=MU, penalty=spec.penalty_N_mm3, point_penalty=spec.point_penalty_N_mm2, height=15.0)
+    walls = np.array([0.0, 100.0, delta / 2, 2 * R - delta / 2])
+    pos, st = s.solve(s.X0.copy(), walls, piston=3, tolerance=1e-6, force_floor=1e-3, max_iterations=100)
+    assert st.converged
+    rep = contact_report(s, pos, walls, min_force=0.0, E_rigid=1200.0)
+    c = s.contacts(pos, walls)
+    for w in (2, 3):
+        f = s.wall_forces(c)[w] / s.height
+        l_hertz = 2 * np.sqrt(4 * f * R / (np.pi * E0))
+        (length,) = rep["wall_length_mm"][rep["wall_index"] == w]
+        assert length == pytest.approx(l_hertz, rel=0.05)
+        loaded = np.zeros(m.n_boundary, dtype=bool)
+        loaded[c.node[(c.master == w) & (c.gap < c.eps)]] = True
+        if loaded.sum() < RESOLVED_NODES:  # the old rule, on the same nodes
+            assert active_length(pos[: m.n_boundary], loaded) > 1.3 * l_hertz
+
+
+def test_truth_soft_soft_contact_length_is_hertz_width_with_half_the_modulus():
+    """Two equal soft disks stacked between plates, finely meshed (0.1 mm): the pair's length, from its
+    loaded nodes (`resolved_length`), is the 2-D Hertz width with R* = R / 2 and E* = E0 / 2 (plane stress),
+    as the truth takes it for a contact its nodes do not resolve; each plate's, with R and E0."""
+    from synthetic.compaction.truth import contact_report
+
+    R, delta = 10.0, 0.4
+    pk = Packing(kinds=("soft", "soft"), centers=np.array([[50.0, R], [50.0, 3 * R]]), radii=np.array([R, R]))
+    m = disk_mesh(R, boundary_spacing=0.1, mesh_size=1.0, grading=0.1)
+    spec = ExperimentSpec()
+    s = System(pk, {0: m, 1: m}, mu=MU, penalty=spec.penalty_N_mm3, point_penalty=spec.point_penalty_N_mm2,
+               height=15.0)
+    walls = np.array([50 - R - 0.3, 50 + R + 0.3, delta / 2, 4 * R - delta / 2])  # side walls: no sliding off
+    pos, st = s.solve(s.X0.copy(), walls, piston=3, tolerance=1e-6, force_floor=1e-3, max_iterations=200)
+    assert st.converged
+    rep = contact_report(s, pos, walls, min_force=0.0, E_rigid=1200.0)
+    f = rep["pair_force_N"][0] / s.height
+    assert rep["pair_length_mm"][0] == pytest.approx(2 * np.sqrt(4 * f * (R / 2) / (np.pi * E0 / 2)), rel=0.02)
+    for w in (2, 3):
+        (length,) = rep["wall_length_mm"][rep["wall_index"] == w]
+        assert length == pytest.approx(2 * np.sqrt(4 * f * R / (np.pi * E0)), rel=0.03)
 
 
 # ------------------------------------------------------------------------------------ a small experiment
@@ -209,6 +260,26 @@ def test_simulation_is_cached_and_reproducible(row):
     assert again.observables(exp.n_steps) == exp.observables(exp.n_steps)
     fresh = simulate(ExperimentSpec(**{**ROW, "n_steps": 3}))  # recomputed: the same first steps
     assert np.allclose(fresh.positions_mm, exp.positions_mm[:4], atol=1e-9)
+
+
+def test_a_cached_experiment_with_older_contact_reports_has_them_recomputed(row, tmp_path):
+    from synthetic.compaction.truth import REPORT_VERSION
+
+    exp, cache = row
+    (path,) = cache.glob("compaction-*.npz")
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    assert int(arrays["report_version"]) == REPORT_VERSION
+    del arrays["report_version"]  # a file of version 1
+    arrays["c_pair_length_mm"] = arrays["c_pair_length_mm"] + 1.0
+    old = tmp_path / path.name
+    np.savez_compressed(old, **arrays)
+    again = simulate(ExperimentSpec(**ROW), cache_dir=tmp_path)
+    k = exp.n_steps
+    assert again.contacts_raw[k]["pair_length_mm"] == pytest.approx(exp.contacts_raw[k]["pair_length_mm"], rel=1e-12)
+    assert again.observables(k) == exp.observables(k)
+    with np.load(old) as z:  # written again with this version
+        assert int(z["report_version"]) == REPORT_VERSION
 
 
 def test_exact_fields_and_boundary(row):

@@ -4,17 +4,21 @@ Contacts (`contact_report`)
     Two grains are in contact when the solver's contact terms between them carry more than ``min_force``
     (the step's residual tolerance: the force the solution resolves). Contact length ``l``: the length of
     each side's boundary whose nodes carry contact pressure (gap below the penalty's smoothing ``eps``:
-    `synthetic.compaction.contact.penalty`), each end of a run of such nodes halfway along the edge to the
-    first node without pressure (`active_length`), averaged over the two sides of a soft-soft contact. The
-    pressure falls to zero somewhere on that edge; its middle is the unbiased guess (the 2-D Hertz test
-    holds with it to 6 %), while the ends located by interpolating the gap, which grows from zero only as
-    the power 3/2 of the distance past the edge, sit on the last loaded node: every contact one node
-    spacing short, 0.5 mm, 10-25 % of the contacts of the letter's loads. A soft grain against a rigid one (or a
-    wall) lies on the circle (line) over the contact, so both sides have the soft side's length (to the
-    chord-arc difference, ``h^2 / (24 R^2)`` relative). Rigid grains touch at a point in the model; their
-    contact length is the 2-D Hertz width of the PVC contact they stand for, ``l = 2 b``,
-    ``b = sqrt(4 f R* / (pi E*))`` (``f`` per unit thickness, ``R* = R1 R2 / (R1 + R2)``, plane stress
-    ``1 / E* = 1 / E1 + 1 / E2``; a wall is rigid), a few tenths of a mm.
+    `synthetic.compaction.contact.penalty`), averaged over the two sides of a soft-soft contact
+    (`resolved_length`). Each end lies past the last loaded node, where the pressure extrapolated from the
+    last two loaded nodes falls to zero: near the edge of a smooth frictionless contact the pressure goes as
+    the square root of the distance to the edge (Hertz), so its square is linear there; the end is kept
+    within the edge to the first unloaded node (halfway along it when the pressure does not fall outwards).
+    A contact whose side has fewer than `RESOLVED_NODES` loaded nodes is not resolved by the boundary's
+    spacing (0.5 mm by default, so a light contact's nodes give 0.5 or 1 mm whatever its width): its length
+    is the 2-D Hertz width ``l = 2 b``, ``b = sqrt(4 f R* / (pi E*))`` from the pair's force (``f`` per unit
+    thickness, ``R* = R1 R2 / (R1 + R2)``, plane stress ``1 / E* = 1 / E1 + 1 / E2``; a wall is rigid), which
+    the model follows at such loads (tests/test_compaction.py: a disk between plates, and two soft disks,
+    within a few % of Hertz at a tenth of the spacing; the old rule, each end halfway along the edge to the
+    first unloaded node, was 30-400 % long at the default spacing below 1.5 mm). A soft grain against a
+    rigid one (or a wall) lies on the circle (line) over the contact, so both sides have the soft side's
+    length (to the chord-arc difference, ``h^2 / (24 R^2)`` relative). Rigid grains touch at a point in the
+    model; their contact length is the Hertz width of the PVC contact they stand for, a few tenths of a mm.
 Observables (`observables`), named and defined as a run's ``/summary/*`` (pipeline/report.py)
     ``phi``: sum of the deformed grain areas (exact polygons) over the box area at that step; ``Z``,
     ``Z_no_rattlers``: `metrics.coordination` on those contacts (rattlers: fewer than 2 contacts, walls
@@ -55,6 +59,9 @@ __all__ = [
     "load_experiment",
     "SUMMARY",
     "PAIR_KINDS",
+    "REPORT_VERSION",
+    "recompute_reports",
+    "resolved_length",
 ]
 
 logger = logging.getLogger(__name__)
@@ -78,17 +85,51 @@ PAIR_KINDS = ("soft-soft", "soft-rigid", "rigid-rigid")
 _CAP = 1e3
 
 
-def _hertz_length(f: np.ndarray, r_eff: np.ndarray, e_eff: float) -> np.ndarray:
-    return 2.0 * np.sqrt(4.0 * np.maximum(f, 0.0) * r_eff / (np.pi * e_eff))
+#: loaded nodes a contact side needs for its length to come from the boundary (`resolved_length`); with
+#: fewer, the Hertz width from the force. A disk between plates at 0.5 mm spacing (tests/test_compaction.py):
+#: 3 loaded nodes +5 %, 4 +0.2 %, 5 -4.6 % against Hertz; at 0.25 mm, 3 nodes +13 to +25 %, 5 to 10 nodes
+#: within 3 %
+RESOLVED_NODES = 4
 
 
 def active_length(polygon: np.ndarray, active: np.ndarray) -> float:
     """Length of a closed polygon's boundary under contact pressure: every edge between two ``active``
-    vertices, and half of every edge from an active vertex to an inactive one (module docstring)."""
+    vertices, and half of every edge from an active vertex to an inactive one."""
     a0 = np.asarray(active, dtype=bool)
     a1 = np.roll(a0, -1)
     seg = np.hypot(*(np.roll(polygon, -1, axis=0) - polygon).T)
     return float(np.sum(seg[a0 & a1]) + 0.5 * np.sum(seg[a0 != a1]))
+
+
+def resolved_length(polygon: np.ndarray, pressure: np.ndarray) -> float:
+    """Length of a closed polygon's boundary under contact pressure (``pressure > 0`` at a vertex), each end
+    of a loaded run placed where the square of the pressure, extrapolated linearly from the run's last two
+    vertices, reaches zero, within the edge to the first unloaded vertex (halfway along it when the run has
+    one vertex or the pressure does not fall outwards). Module docstring."""
+    p = np.asarray(polygon, dtype=np.float64)
+    q = np.asarray(pressure, dtype=np.float64)
+    n = len(p)
+    act = q > 0
+    seg = np.hypot(*(np.roll(p, -1, axis=0) - p).T)  # edge k: vertex k -> k + 1
+    length = float(np.sum(seg[act & np.roll(act, -1)]))
+    for k in np.nonzero(act)[0]:
+        for step in (1, -1):
+            out = (k + step) % n
+            if act[out]:
+                continue
+            inner = (k - step) % n
+            h_out = seg[k] if step == 1 else seg[out]
+            h_in = seg[inner] if step == 1 else seg[k]
+            p1, p2 = q[k] ** 2, q[inner] ** 2
+            if act[inner] and inner != out and p2 > p1:
+                length += min(h_out, h_in * p1 / (p2 - p1))
+            else:
+                length += 0.5 * h_out
+    return length
+
+
+def _hertz_length(f: np.ndarray, r_eff: np.ndarray, e_eff: float) -> np.ndarray:
+    return 2.0 * np.sqrt(4.0 * np.maximum(f, 0.0) * r_eff / (np.pi * e_eff))
 
 
 def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_force: float,
@@ -132,15 +173,28 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
             polys[g] = pos[system.bnode[system.bstart[s] : system.bstart[s] + system.bcount[s]]]
         return polys[g]
 
-    def side(sel: np.ndarray, g: int) -> tuple[float, np.ndarray]:
-        """Contact length of soft grain g's boundary over the terms ``sel`` and the mean active position."""
+    def side(sel: np.ndarray, g: int) -> tuple[float, int, np.ndarray]:
+        """Soft grain g's boundary over the terms ``sel``: its loaded length (`resolved_length`), its loaded
+        nodes and their mean position."""
         s = int(system.local[g])
         gaps = np.full(int(system.bcount[s]), _CAP)
         np.minimum.at(gaps, c.node[sel], np.where(np.isfinite(c.gap[sel]), c.gap[sel], _CAP))
         p = poly(g)
         act = gaps < c.eps
-        return active_length(p, act), (p[act].mean(axis=0) if act.any() else np.full(2, np.nan))
+        # the penalty's pressure at each node, up to its constant (`synthetic.compaction.contact.penalty`)
+        x = -gaps
+        pressure = np.where(x >= c.eps, x, np.where(act, (x + c.eps) ** 2 / (4.0 * c.eps), 0.0))
+        return (resolved_length(p, pressure), int(act.sum()),
+                p[act].mean(axis=0) if act.any() else np.full(2, np.nan))
 
+    def soft_length(lens, loaded, f_total, r_eff, e_eff) -> tuple[float, float]:
+        """Both sides' lengths: the boundary's where every side has `RESOLVED_NODES`, else Hertz's."""
+        if min(loaded) >= RESOLVED_NODES:
+            return lens
+        lh = float(_hertz_length(np.array(f_total / h), r_eff, e_eff))
+        return (lh, lh)
+
+    e_soft = 3.0 * system.mu  # incompressible neo-Hookean, plane stress
     gg = np.isin(c.kind, (SOFT_SOFT, SOFT_RIGID, RIGID_RIGID))
     lo, hi = np.minimum(c.slave, c.master), np.maximum(c.slave, c.master)
     key = lo * n + hi
@@ -152,19 +206,19 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
             continue
         i, j = int(k // n), int(k % n)
         kind = int(c.kind[sel][0])
+        r_eff = radii[i] * radii[j] / (radii[i] + radii[j])
         if kind == SOFT_SOFT:
-            li, pi_ = side(sel & (c.slave == i), i)
-            lj, pj = side(sel & (c.slave == j), j)
+            li, ni, pi_ = side(sel & (c.slave == i), i)
+            lj, nj, pj = side(sel & (c.slave == j), j)
             loc = np.nanmean(np.vstack([pi_, pj]), axis=0)
-            lens = (li, lj)
+            lens = soft_length((li, lj), (ni, nj), ftot, r_eff, e_soft / 2.0)
             code = 0
         elif kind == SOFT_RIGID:
             soft = int(c.slave[sel][0])
-            ls, loc = side(sel, soft)
-            lens = (ls, ls)
+            ls, ns, loc = side(sel, soft)
+            lens = soft_length((ls, ls), (ns,), ftot, r_eff, 1.0 / (1.0 / e_soft + 1.0 / E_rigid))
             code = 1
         else:
-            r_eff = radii[i] * radii[j] / (radii[i] + radii[j])
             lh = float(_hertz_length(np.array(ftot / h), r_eff, E_rigid / 2.0))
             lens = (lh, lh)
             ci, cj = pos[system.rigid_point[system.local[i]]], pos[system.rigid_point[system.local[j]]]
@@ -193,7 +247,8 @@ def contact_report(system: System, pos: np.ndarray, walls: np.ndarray, *, min_fo
             continue
         g, w = int(k // 4), int(k % 4)
         if c.kind[sel][0] == SOFT_WALL:
-            length, loc = side(sel, g)
+            length, loaded, loc = side(sel, g)
+            length = soft_length((length,), (loaded,), ftot, radii[g], e_soft)[0]
         else:
             length = float(_hertz_length(np.array(ftot / h), radii[g], E_rigid))
             cp = pos[system.rigid_point[system.local[g]]].copy()
@@ -315,6 +370,12 @@ def summary(exp) -> dict[str, np.ndarray]:
 
 
 # -------------------------------------------------------------------------------------------- cache file
+#: version of `contact_report`'s numbers (2: the lengths of `resolved_length` and Hertz's below
+#: `RESOLVED_NODES`). Not part of the cache key: an experiment cached with another version has its reports
+#: recomputed from its stored states when it is loaded, and is written again (the states are the
+#: simulation; the reports are read off them in a second per step)
+REPORT_VERSION = 2
+
 _REPORT_KEYS = ("pairs", "pair_kind", "pair_force_N", "pair_length_mm", "pair_side_lengths_mm", "pair_location_mm",
                 "wall_grain", "wall_index", "wall_force_N", "wall_length_mm", "wall_location_mm")
 
@@ -332,6 +393,7 @@ def save_experiment(exp, path: str | Path) -> Path:
         "positions_mm": exp.positions_mm,
         "wall_forces_N": exp.wall_forces_N,
         "times": np.array([exp.packing_seconds, exp.seconds]),
+        "report_version": np.array(REPORT_VERSION),
     }
     for f in ("iterations", "factorizations", "residual_N", "tolerance_N", "seconds", "converged",
               "max_penetration_mm", "substeps"):
@@ -379,10 +441,28 @@ def load_experiment(path: str | Path, spec=None):
             for ik in ("pair_kind", "wall_grain", "wall_index"):
                 reports[k][ik] = reports[k][ik].astype(np.int64)
         times = z["times"]
-        return Experiment(spec=sp, kinds=tuple(str(k) for k in z["kinds"]), reference_centers_mm=z["centers_mm"],
-                          radii_mm=z["radii_mm"], walls_mm=z["walls_mm"], positions_mm=z["positions_mm"],
-                          wall_forces_N=z["wall_forces_N"], contacts_raw=reports, solver=solver,
-                          packing_seconds=float(times[0]), seconds=float(times[1]))
+        version = int(z["report_version"]) if "report_version" in z else 1
+        exp = Experiment(spec=sp, kinds=tuple(str(k) for k in z["kinds"]), reference_centers_mm=z["centers_mm"],
+                         radii_mm=z["radii_mm"], walls_mm=z["walls_mm"], positions_mm=z["positions_mm"],
+                         wall_forces_N=z["wall_forces_N"], contacts_raw=reports, solver=solver,
+                         packing_seconds=float(times[0]), seconds=float(times[1]))
+    if version != REPORT_VERSION:
+        logger.info("compaction: %s holds contact reports of version %d, not %d: recomputed from its states",
+                    path, version, REPORT_VERSION)
+        exp = recompute_reports(exp)
+        save_experiment(exp, path)
+    return exp
+
+
+def recompute_reports(exp):
+    """The experiment with every step's `contact_report` computed again from its stored states (the solver's
+    tolerance of each step as the contacts' ``min_force``, as `synthetic.compaction.simulate` does)."""
+    import dataclasses
+
+    system = exp.system
+    reports = [contact_report(system, exp.positions_mm[k], exp.walls_mm[k], min_force=exp.solver[k].tolerance_N,
+                              E_rigid=exp.spec.E_rigid_MPa) for k in range(len(exp.walls_mm))]
+    return dataclasses.replace(exp, contacts_raw=reports, _cache={})
 
 
 # ------------------------------------------------------------------------------------------------ force log
@@ -501,6 +581,7 @@ def write_truth(exp, path: str | Path, layout) -> Path:
         f.attrs["grain_height_mm"] = exp.spec.grain_height_mm
         f.attrs["piston_length_mm"] = exp.piston_length_mm()
         f.attrs["code_version"] = CODE_VERSION
+        f.attrs["report_version"] = REPORT_VERSION
         s = summary(exp)
         sg = f.create_group("summary")
         for name, unit, desc in SUMMARY:
