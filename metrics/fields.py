@@ -157,11 +157,15 @@ def cell_areas(points: np.ndarray, contour: np.ndarray, valid: np.ndarray | None
     A particle's DIC points keep a subset's half-width (and ``grid.rim``) from its edge, so with one weight per
     point the band along the edge, where contacts strain a grain most, counts for nothing; with these weights
     the outer ring of points stands for it. Sampled on a grid of half the points' spacing (the median distance
-    to the nearest point): an interior point of a regular grid gets its square. On the 40-grain mechanical
+    between nearest points, all of them): an interior point of a regular grid gets its square. On the 40-grain mechanical
     bench (`bench/bench_compaction_pipeline.py`), the worst |Δ⟨𝒞⟩| over 60 frames went 3.1e-3 -> 1.8e-3
     (kappa 0.5) and 1.2e-3 -> 1.1e-3 (kappa 1) at 4 px/mm, 1.8e-3 -> 1.9e-3 and 3.9e-4 -> 4.8e-4 at 10 px/mm;
     the fits of the σ_𝒞 slope came to agree with the truth's at 4 px/mm (2.3 and 2.1 sigma apart before).
-    71 ms for a 2400-dpi grain's 10 000 points.
+
+    The samples and their nearest point among all ``points`` depend only on ``points`` and ``contour``, which
+    a run's grain keeps from frame to frame: they are kept for the last `CELL_MEMO` particles (keyed by the
+    arrays' bytes), and a call re-assigns only the samples whose nearest point is not valid. 71 ms for a
+    2400-dpi grain's 10 000 points the first time, a few ms after.
 
     Parameters
     ----------
@@ -175,41 +179,65 @@ def cell_areas(points: np.ndarray, contour: np.ndarray, valid: np.ndarray | None
     -------
     ndarray of shape (N,), px^2
     """
-    import cv2
-
     X = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     ok = np.ones(len(X), bool) if valid is None else np.asarray(valid, bool).ravel()
+    if ok.shape != (len(X),):
+        raise ValueError(f"valid must have shape ({len(X)},), got {ok.shape}")
     out = np.zeros(len(X))
     idx = np.flatnonzero(ok)
-    if len(idx) < 2:
+    cells = _cell_samples(X, as_polygon(contour)) if len(idx) >= 2 else None
+    if cells is None:
         out[idx] = 1.0
         return out
-    tree = cKDTree(X[idx])
-    spacing = float(np.median(tree.query(X[idx], k=2)[0][:, 1]))
-    if not spacing > 0:
-        out[idx] = 1.0
-        return out
-    h = 0.5 * spacing
-    poly = as_polygon(contour)
-    lo = poly.min(axis=0)
-    # the samples are the centres of an h grid's cells inside the polygon: OpenCV's scan fill, O(area) (a
-    # point-in-polygon test per sample is O(area x vertices): 1 s for a 2400-dpi grain's 4 000-vertex contour,
-    # and 0.2 s for the edge's cells alone)
-    q = (poly - lo) / h - 0.5
-    size = np.ceil(q.max(axis=0)).astype(int) + 2
-    mask = np.zeros((size[1], size[0]), np.uint8)
-    cv2.fillPoly(mask, [np.rint(q * 256).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=8)
-    # the fill takes every cell the edge crosses, about half of each inside: they count half
-    inner = cv2.erode(mask, np.ones((3, 3), np.uint8))
-    rr, cc = np.nonzero(mask)
-    share = np.where(inner[rr, cc] > 0, 1.0, 0.5)
-    samples = lo + (np.column_stack([cc, rr]) + 0.5) * h
-    if not len(samples):
-        out[idx] = 1.0
-        return out
-    nearest = tree.query(samples)[1]
-    out[idx] = np.bincount(nearest, weights=share, minlength=len(idx)) * h * h
+    samples, share, nearest, area = cells
+    lost = ~ok[nearest]
+    if lost.any():  # the samples of invalid points go to their nearest valid one
+        nearest = nearest.copy()
+        nearest[lost] = idx[cKDTree(X[idx]).query(samples[lost])[1]]
+    out[:] = np.bincount(nearest, weights=share, minlength=len(X)) * area
     return out
+
+
+#: particles whose `cell_areas` samples are kept (a run's grains: about 100, 1 MB each at 2400 dpi)
+CELL_MEMO = 256
+_cell_memo: dict = {}
+
+
+def _cell_samples(X: np.ndarray, poly: np.ndarray):
+    """The samples of `cell_areas` in ``poly`` (float32 (S, 2)), each one's share (1 inside, 0.5 on the edge,
+    float32), its nearest point of ``X`` (int32) and a sample's area; None when there are none (memoised)."""
+    import hashlib
+
+    import cv2
+
+    key = hashlib.blake2b(X.tobytes() + b"|" + poly.tobytes(), digest_size=16).digest()
+    if key in _cell_memo:
+        _cell_memo[key] = _cell_memo.pop(key)  # most recently used last
+        return _cell_memo[key]
+    tree = cKDTree(X)
+    spacing = float(np.median(tree.query(X, k=2)[0][:, 1]))
+    cells = None
+    if spacing > 0:
+        h = 0.5 * spacing
+        lo = poly.min(axis=0)
+        # the samples are the centres of an h grid's cells inside the polygon: OpenCV's scan fill, O(area) (a
+        # point-in-polygon test per sample is O(area x vertices): 1 s for a 2400-dpi grain's 4 000-vertex
+        # contour, and 0.2 s for the edge's cells alone)
+        q = (poly - lo) / h - 0.5
+        size = np.ceil(q.max(axis=0)).astype(int) + 2
+        mask = np.zeros((size[1], size[0]), np.uint8)
+        cv2.fillPoly(mask, [np.rint(q * 256).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=8)
+        # the fill takes every cell the edge crosses, about half of each inside: they count half
+        inner = cv2.erode(mask, np.ones((3, 3), np.uint8))
+        rr, cc = np.nonzero(mask)
+        if len(rr):
+            samples = (lo + (np.column_stack([cc, rr]) + 0.5) * h).astype(np.float32)
+            share = np.where(inner[rr, cc] > 0, 1.0, 0.5).astype(np.float32)
+            cells = (samples, share, tree.query(samples)[1].astype(np.int32), h * h)
+    _cell_memo[key] = cells
+    while len(_cell_memo) > CELL_MEMO:
+        _cell_memo.pop(next(iter(_cell_memo)))
+    return cells
 
 
 def frame_strain(stats: Sequence[StrainStats]) -> StrainStats:

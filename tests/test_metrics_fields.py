@@ -257,6 +257,17 @@ def test_cell_areas_give_the_rim_band_to_the_outer_points():
     off[0] = False
     w2 = cell_areas(pts, contour, off)
     assert w2[0] == 0 and w2.sum() == pytest.approx(w.sum())
+    # the samples are kept per particle: a valid set met again, or a new one, gives what a first call gives
+    from metrics import fields
+
+    rng = np.random.default_rng(3)
+    sets = [rng.random(len(pts)) > 0.3 for _ in range(3)]
+    kept = [cell_areas(pts, contour, v) for v in sets]
+    fields._cell_memo.clear()
+    for v, k in zip(sets, kept, strict=True):
+        fields._cell_memo.clear()
+        assert np.array_equal(cell_areas(pts, contour, v), k)
+        assert k[~v].sum() == 0 and k.sum() == pytest.approx(w.sum())
     # weighted statistics: a constant field is that constant; weights of the wrong shape are refused
     grad = np.zeros((len(pts), 2, 2))
     s = particle_strain(grad, weights=w)
