@@ -7,7 +7,9 @@ of a synthetic experiment and a notebook's own arrays.
 
 Per run (`fit_run`, Figs. 2-4 of the letter)
     The jamming point (first frame with ``P`` above the threshold: ``φ_J``, ``Z_J``; their uncertainty is the
-    frame spacing there over √12, since jamming lies anywhere between that frame and the one before); then,
+    frame spacing there over √12, since jamming lies anywhere between that frame and the one before, and for
+    ``Z_J`` also the scatter of one frame's ``Z`` about the power law below, since ``Z_J`` is one frame's count:
+    without it a ``Z`` that did not change from the frame before had an uncertainty of 0); then,
     over the frames after it: the power law ``Z - Z_J = k (φ - φ_J)^α``, ``φ_max`` of eq. (1) (with ``Z_0 =
     Z_J``, ``φ_0 = φ_J``, ``k`` from the joint power law when there is one, ``α`` and the material constants
     from ``laws``), the linear laws ``<a>(P)`` and ``<l>(φ - φ_J)``, the cross-over ``C_c`` with its two
@@ -131,6 +133,15 @@ def _step_stderr(values: np.ndarray, i: int) -> float:
     return float(abs(values[i] - values[i - 1]) / np.sqrt(12.0))
 
 
+def _z_j_stderr(z: np.ndarray, i: int, coordination: FitResult | None) -> float:
+    """`_step_stderr` of ``Z`` at frame ``i``, with the scatter of one frame's ``Z`` about the power law."""
+    step = _step_stderr(z, i)
+    if coordination is None or coordination.n_points <= 2:
+        return step
+    scatter = coordination.residual * np.sqrt(coordination.n_points / (coordination.n_points - 2))
+    return float(np.hypot(step, scatter))
+
+
 @dataclass(frozen=True)
 class RunFits:
     """The letter's fits of one run (see the module docstring).
@@ -140,7 +151,9 @@ class RunFits:
     kappa : float
     jamming : JammingPoint or None
     phi_J_stderr, Z_J_stderr : float
-        Frame spacing of ``φ`` and ``Z`` at jamming over √12 (NaN when the first frame is jammed).
+        Frame spacing of ``φ`` and ``Z`` at jamming over √12 (NaN when the first frame is jammed); for ``Z_J``
+        combined with the scatter of ``Z`` about this run's power law (its RMS residual, over ``n - 2``
+        degrees of freedom) when there is one.
     coordination : FitResult or None
         This run's own power law ``Z - Z_J = k (φ - φ_J)^α``.
     compaction : FitResult or None
@@ -283,7 +296,7 @@ def fit_run(
         float(kappa),
         jp,
         _step_stderr(s["phi"], jp.index),
-        _step_stderr(s["Z"], jp.index),
+        _z_j_stderr(s["Z"], jp.index, coordination),
         coordination,
         compaction,
         asph,

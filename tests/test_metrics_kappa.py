@@ -144,3 +144,22 @@ def test_compare_fits_against_truth():
     )
     v = {x.quantity: x for x in mk.compare_fits(none, truth)}["vm_std_cutoff"]
     assert v.agree is None and "measured: fit_linear_regime_end" in v.reason
+
+
+def test_z_j_uncertainty_holds_the_scatter_of_one_frames_count():
+    """Z_J is one frame's Z: its standard error holds the scatter of Z about the power law (0.02 here), also
+    when Z did not change from the frame before jamming (the frame spacing alone then gave 0)."""
+    s = kr.summary(0.6, seed=5)
+    s["Z"][1] = s["Z"][2]  # the frame before jamming has the jamming frame's Z
+    rf = mk.fit_run(s, kappa=0.6, jamming_pressure=kr.THRESHOLD, laws=kr.LAWS)
+    e = rf.quantities()["Z_J"][1]
+    assert rf.coordination is not None
+    assert e == pytest.approx(0.02, rel=0.35)
+    n = rf.coordination.n_points
+    assert e == pytest.approx(rf.coordination.residual * np.sqrt(n / (n - 2)), rel=1e-12)
+    # with a step at jamming, both: the step over sqrt(12), and the scatter
+    s2 = kr.summary(0.6, seed=5)
+    rf2 = mk.fit_run(s2, kappa=0.6, jamming_pressure=kr.THRESHOLD, laws=kr.LAWS)
+    step = abs(s2["Z"][2] - s2["Z"][1]) / np.sqrt(12.0)
+    assert rf2.quantities()["Z_J"][1] == pytest.approx(np.hypot(step, rf2.coordination.residual * np.sqrt(
+        rf2.coordination.n_points / (rf2.coordination.n_points - 2))), rel=1e-12)
