@@ -50,7 +50,7 @@ DEMO_FILL = 0.62
 DEMO_JAMMING_PA = 200.0
 #: `metrics.MetricsSettings.unloaded_force` of the demo's runs, N: above the force log's noise on a frame's
 #: mean (0.02 N per sample over 3000 samples: 0.4 mN) and the simulation's resolution of a contact force (the
-#: solver's tolerance, 2 mN before jamming): 10 mN, 4 Pa on a 150 mm piston
+#: solver's tolerance, 0.05 mN before jamming): 10 mN, 4 Pa on a 150 mm piston
 DEMO_UNLOADED_N = 0.01
 
 

@@ -427,17 +427,17 @@ def test_truth_file_has_the_run_summary_names_with_units(row, tmp_path):
 
 
 def test_an_unconverged_step_is_solved_again_in_smaller_piston_increments(row):
-    """Newton capped at 8 iterations (fewer than some of the row's loaded steps take): those are solved again in
+    """Newton capped at 10 iterations (fewer than some of the row's loaded steps take): those are solved again in
     half and quarter increments of the piston and converge to the uncapped run's state; without sub-steps
     (depth 0) they stay flagged unconverged."""
     exp, _ = row
-    capped = simulate(ExperimentSpec(**{**ROW, "n_steps": 4, "max_iterations": 8}))
+    capped = simulate(ExperimentSpec(**{**ROW, "n_steps": 4, "max_iterations": 10}))
     assert all(s.converged for s in capped.solver), [(s.iterations, s.substeps) for s in capped.solver]
-    slow = [s.iterations > 8 for s in exp.solver[:5]]  # the steps the cap stops
+    slow = [s.iterations > 10 for s in exp.solver[:5]]  # the steps the cap stops
     assert any(slow) and [s.substeps > 1 for s in capped.solver] == slow
     assert capped.summary()["P"][3:] == pytest.approx(exp.summary()["P"][3:5], rel=0.03)
     k = slow.index(True)
-    flat = simulate(ExperimentSpec(**{**ROW, "n_steps": k, "max_iterations": 8, "max_substep_depth": 0}))
+    flat = simulate(ExperimentSpec(**{**ROW, "n_steps": k, "max_iterations": 10, "max_substep_depth": 0}))
     assert not flat.solver[k].converged and flat.solver[k].substeps == 1
 
 

@@ -129,10 +129,12 @@ class ExperimentSpec:
         consistent with the geometry). 1e-3 of the piston force on the largest nodal residual is ample.
     force_floor_N : float
         Reference force of the tolerance while the piston force is below it (before and near jamming):
-        2 N is P = 0.66 kPa on the letter's 202 mm piston (0.9 kPa on 150 mm), below the 1 kPa where the
-        letter puts jamming. Near jamming the packing is floppy (grains slide between barely loaded
-        contacts) and a residual of a thousandth of a millinewton is not worth the Newton iterations it
-        takes; 1e-3 of the force at the jamming threshold is.
+        0.05 N, so the residual there is at most 0.05 mN, below the forces of the contacts it decides. It was
+        2 N (2 mN): just past jamming the contacts carry 0.1-2 mN, and a state converged to 2 mN was not an
+        equilibrium. On the 40-grain kappa = 0.5 bench, step 7 had 36 contacts and 13.8 mN on the piston;
+        solved again from it to 0.05 mN it had none and no force (unjammed), and step 8 went from 47
+        contacts to 57. The whole 61-step run took 325 s before and 299 s at 0.05 N (3245 Newton
+        iterations: more at the light steps, fewer wasted on states that were not equilibria).
     contact_smoothing_mm : float
         Half-width ``eps`` of the smoothing of the contact penalty (`synthetic.compaction.contact.penalty`):
         the contact pressure ramps in quadratically from a gap of ``+eps`` to a penetration of ``eps``,
@@ -186,7 +188,7 @@ class ExperimentSpec:
     penalty_N_mm3: float = 30.0
     point_penalty_N_mm2: float = 2.0e3
     tolerance: float = 1e-3
-    force_floor_N: float = 2.0
+    force_floor_N: float = 0.05
     contact_smoothing_mm: float = 2e-5
     max_iterations: int = 600
     max_substep_depth: int = 2
