@@ -25,6 +25,13 @@ CONTACT_TOLERANCE_PX: float = 0.0
 #: a light contact (an indentation below that error) is missed. A measurement error in px, the same at any
 #: resolution in px; in mm it shrinks as the resolution grows, as the boundaries' error does (metrics.contacts)
 CONTACT_GAP_PX: float = 0.2
+#: boundaries closer than this carry force in the force balance (`metrics.MetricsSettings.force_balance`)
+#: without being counted as contacts, px: the loaded contacts the boundaries missed. On the 40-grain
+#: mechanical bench at 4 px/mm (kappa 1) the frames of 1-110 Pa each missed one or two, 0.21-0.41 px apart
+#: (10-30 mN at 14 and 107 Pa), and the balance then dropped the grains around them: Z 1.80 for a true 2.75.
+#: Worst |dZ| over the 60 frames (kappa 1 / 0.5): none 0.95 / 0.25; 0.3 px 0.35 / 0.10; 0.42 and 0.5 px
+#: 0.35-0.40 / 0.10 (a wider support loads pairs that touch without force: 6 more at 910 Pa); 1 px 0.40 / 0.10
+BALANCE_SUPPORT_GAP_PX: float = 0.3
 #: particles with fewer contacts than this are rattlers (removed iteratively)
 RATTLER_MIN_CONTACTS: int = 2
 #: stress threshold of the jamming point, in Pa (the letter: 1 kPa)
@@ -62,6 +69,7 @@ __all__ = [
     "GRAIN_HEIGHT_MM",
     "CONTACT_TOLERANCE_PX",
     "CONTACT_GAP_PX",
+    "BALANCE_SUPPORT_GAP_PX",
     "RATTLER_MIN_CONTACTS",
     "JAMMING_PRESSURE_PA",
     "BOUNDARY_NEIGHBOURS",
@@ -135,6 +143,11 @@ class MetricsSettings:
         the frames, 117 -> 30 and 80 -> 36, true ones missed 10 -> 16 and 6 -> 10; the fits of Z_J and
         alpha agree with the truth's at kappa 0.5 (7.7 and 4.7 sigma apart before). False (default): every
         contact the boundaries show.
+    balance_support_gap : float
+        px; in that balance, pairs of boundaries (and a boundary and a wall) this close that do not touch
+        may carry force too, without being counted (`metrics.contacts.loadable`'s ``support``,
+        `metrics.config.BALANCE_SUPPORT_GAP_PX`, 0.3): a loaded contact the boundaries missed by a fraction
+        of a pixel no longer unbalances the grains around it. 0: none.
     contact_friction : float
         Coulomb coefficient of the grains' contacts in that balance (default 0: frictionless, as the
         mechanical demo's grains; the letter's slippery grains jam at Z_J = 3.77, near the frictionless 4).
@@ -154,6 +167,7 @@ class MetricsSettings:
     edges: bool = True
     unloaded_force: float = 0.0
     force_balance: bool = False
+    balance_support_gap: float = BALANCE_SUPPORT_GAP_PX
     contact_friction: float = 0.0
 
     def __post_init__(self) -> None:
@@ -169,5 +183,7 @@ class MetricsSettings:
             raise ValueError(f"metrics.contact_gap={self.contact_gap!r}: must be >= 0")
         if not self.unloaded_force >= 0:
             raise ValueError(f"metrics.unloaded_force={self.unloaded_force!r}: must be >= 0")
+        if not self.balance_support_gap >= 0:
+            raise ValueError(f"metrics.balance_support_gap={self.balance_support_gap!r}: must be >= 0")
         if not self.contact_friction >= 0:
             raise ValueError(f"metrics.contact_friction={self.contact_friction!r}: must be >= 0")

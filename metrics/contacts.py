@@ -453,7 +453,7 @@ BALANCE_SLACK = 0.15
 
 
 def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
-             slack: float = BALANCE_SLACK) -> tuple[np.ndarray, np.ndarray]:
+             slack: float = BALANCE_SLACK, support: Contacts | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which contacts some static equilibrium of the contact network can load (the walls fixed).
 
     Every particle's contact forces must balance (no in-plane body force: the letter's grains lie on oiled
@@ -468,6 +468,11 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
     The equilibria form a cone, so one linear programme decides every contact at once: maximise
     ``sum min(f_c, 1)``; its optimum loads, to 1, every contact that some equilibrium loads (the sum of
     those equilibria, scaled up, is one).
+
+    ``support``: pairs and walls that may carry force in the equilibria without being decided or counted
+    (boundaries that come near without touching: a loaded contact whose boundaries the measurement left a
+    fraction of a pixel apart). Without them such a miss unbalances its particles, and near jamming, where
+    the network is nearly isostatic, the particles around them in turn.
 
     Parameters
     ----------
@@ -489,29 +494,46 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
     if not friction >= 0 or not slack >= 0:
         raise ValueError(f"loadable: friction={friction!r} and slack={slack!r} must be >= 0")
     c = np.asarray(centers, dtype=np.float64)
-    pairs = np.asarray(contacts.pairs, dtype=np.int64).reshape(-1, 2)
-    K, W = len(pairs), len(contacts.wall_particles)
-    m = K + W
-    if m == 0:
+    K0, W0 = len(contacts.pairs), len(contacts.wall_particles)
+    if K0 + W0 == 0:
         return np.zeros(0, bool), np.zeros(0, bool)
     if c.shape != (contacts.n_particles, 2) or not np.all(np.isfinite(c)):
         raise ValueError(f"loadable: centers must be {contacts.n_particles} finite points (shape "
                          f"{(contacts.n_particles, 2)}), got shape {c.shape}")
+    sets = [contacts]
+    if support is not None:
+        if support.n_particles != contacts.n_particles:
+            raise ValueError(f"loadable: support has {support.n_particles} particles, the contacts "
+                             f"{contacts.n_particles}")
+        sets.append(support)
+    # decided contacts first (pairs, then walls), then the support's: a variable f each
+    pairs = np.concatenate([np.asarray(x.pairs, dtype=np.int64).reshape(-1, 2) for x in sets])
+    ploc = np.concatenate([np.asarray(x.locations, dtype=np.float64).reshape(-1, 2) for x in sets])
+    wpart = np.concatenate([np.asarray(x.wall_particles, dtype=np.int64).ravel() for x in sets])
+    wloc = np.concatenate([np.asarray(x.wall_locations, dtype=np.float64).reshape(-1, 2) for x in sets])
+    wnames = [w for x in sets for w in x.walls]
+    K, W = len(pairs), len(wpart)
+    m = K + W
+    # the variables: pairs of the contacts, then of the support, walls of the contacts, then of the support
+    order = np.concatenate([np.arange(K0), K + np.arange(W0), K0 + np.arange(K - K0), K + W0 + np.arange(W - W0)])
+    col = np.empty(m, np.int64)
+    col[order] = np.arange(m)
+    decided = K0 + W0
     # each contact as (particle, normal on it, contact point) entries: a pair gives two, a wall one
     a, b = pairs[:, 0], pairs[:, 1]
     d = c[b] - c[a]
     length = np.hypot(d[:, 0], d[:, 1])
     n_ab = d / np.where(length > 0, length, 1.0)[:, None]
-    wn = np.array([Box.wall_normals[w] for w in contacts.walls], dtype=np.float64).reshape(-1, 2)
-    part = np.concatenate([a, b, contacts.wall_particles]).astype(np.int64)
-    con = np.concatenate([np.arange(K), np.arange(K), K + np.arange(W)])
+    wn = np.array([Box.wall_normals[w] for w in wnames], dtype=np.float64).reshape(-1, 2)
+    part = np.concatenate([a, b, wpart]).astype(np.int64)
+    con = col[np.concatenate([np.arange(K), np.arange(K), K + np.arange(W)])]
     normal = np.concatenate([-n_ab, n_ab, wn])  # the force's direction on the particle
-    loc = np.concatenate([contacts.locations, contacts.locations, contacts.wall_locations]).reshape(-1, 2)
+    loc = np.concatenate([ploc, ploc, wloc]).reshape(-1, 2)
     # the tangential direction turns with the normal, so one t gives opposite forces on a pair's particles
     tang = np.stack([-normal[:, 1], normal[:, 0]], axis=1)
     n_par = contacts.n_particles
     fric = friction > 0
-    nv = m * (3 if fric else 2)  # f (m), t (m, with friction), s = min(f, 1) (m)
+    nv = m * (2 if fric else 1) + decided  # f (m), t (m, with friction), s = min(f, 1) (the decided ones)
     rows, cols, vals = [], [], []
     eq = 0
 
@@ -544,20 +566,20 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
             add(eq + np.arange(m), m + np.arange(m), np.full(m, sign))
             add(eq + np.arange(m), np.arange(m), np.full(m, -friction))
             eq += m
-    s0 = nv - m
-    add(eq + np.arange(m), s0 + np.arange(m), np.ones(m))  # s <= f
-    add(eq + np.arange(m), np.arange(m), -np.ones(m))
-    eq += m
+    s0 = nv - decided
+    add(eq + np.arange(decided), s0 + np.arange(decided), np.ones(decided))  # s <= f
+    add(eq + np.arange(decided), np.arange(decided), -np.ones(decided))
+    eq += decided
     A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(eq, nv)).tocsr()
     cost = np.zeros(nv)
     cost[s0:] = -1.0
-    bounds = [(0, None)] * m + ([(None, None)] * m if fric else []) + [(0, 1)] * m
+    bounds = [(0, None)] * m + ([(None, None)] * m if fric else []) + [(0, 1)] * decided
     res = linprog(cost, A_ub=A, b_ub=np.zeros(eq), bounds=bounds, method="highs")
     if res.status != 0:  # the zero forces are always feasible: only a solver failure gets here
         logger.warning("loadable: the force balance was not solved (%s): every contact kept", res.message)
-        return np.ones(K, bool), np.ones(W, bool)
+        return np.ones(K0, bool), np.ones(W0, bool)
     ok = res.x[s0:] > 0.5
-    return ok[:K], ok[K:]
+    return ok[:K0], ok[K0:]
 
 
 def subset(contacts: Contacts, pairs: np.ndarray, walls: np.ndarray) -> Contacts:

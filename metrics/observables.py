@@ -278,6 +278,22 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
                             converged_fraction=n_ok / max(len(ok), 1), strain=st, mean_strain=mean_st)
 
 
+def _support(boundaries, box, contacts: Contacts, gap: float) -> Contacts | None:
+    """The pairs and walls whose boundaries come within ``gap`` px without being ``contacts``: the force
+    balance's support (`metrics.MetricsSettings.balance_support_gap`); None when there are none."""
+    if not gap > 0:
+        return None
+    near = find_contacts(boundaries, box=box, tolerance=0.0, gap=gap)
+    have = {tuple(p) for p in contacts.pairs.tolist()}
+    have_w = set(zip(contacts.wall_particles.tolist(), contacts.walls, strict=True))
+    pairs = np.array([tuple(p) not in have for p in near.pairs.tolist()], dtype=bool)
+    walls = np.array([w not in have_w for w in zip(near.wall_particles.tolist(), near.walls, strict=True)],
+                     dtype=bool)
+    if not pairs.any() and not walls.any():
+        return None
+    return subset(near, pairs, walls)
+
+
 def _reshaped(p: GrainObservables, outline: np.ndarray) -> GrainObservables:
     area, perimeter, asph = (float(d[0]) for d in shape_descriptors([outline]))
     return replace(p, outline=outline, area=area, perimeter=perimeter, asphericity=asph)
@@ -370,7 +386,9 @@ def frame_observables(
         if settings.force_balance and walls is not None and not unloaded:
             # only the contacts some equilibrium of the network can load (`metrics.contacts.loadable`)
             centers = np.array([polygon_centroid(b) for b in boundaries])
-            contacts = subset(contacts, *loadable(contacts, centers, friction=settings.contact_friction))
+            support = _support(boundaries, box, contacts, settings.balance_support_gap)
+            contacts = subset(contacts, *loadable(contacts, centers, friction=settings.contact_friction,
+                                                  support=support))
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0

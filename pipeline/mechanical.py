@@ -48,10 +48,11 @@ DEMO_FILL = 0.62
 #: 40 grains, 60 steps); from 200 Pa, a step or two past the onset, alpha is 0.85 +- 0.06 and 0.98 +- 0.07
 #: (0.6-1.1 from 50 to 200 Pa). The kinematic scene's is the same (pipeline.demo)
 DEMO_JAMMING_PA = 200.0
-#: `metrics.MetricsSettings.unloaded_force` of the demo's runs, N: above the force log's noise on a frame's
-#: mean (0.02 N per sample over 3000 samples: 0.4 mN) and the simulation's resolution of a contact force (the
-#: solver's tolerance, 0.05 mN before jamming): 10 mN, 4 Pa on a 150 mm piston
-DEMO_UNLOADED_N = 0.01
+#: `metrics.MetricsSettings.unloaded_force` of the demo's runs, N: five times the force log's noise on a
+#: frame's mean (0.02 N per sample over 3000 samples: 0.4 mN), above the simulation's resolution of a contact
+#: force (the solver's tolerance, 0.05 mN before jamming): 2 mN, 0.9 Pa on a 150 mm piston. It was 10 mN
+#: while the solver resolved 2 mN; on the resolved truth, frames at 4 Pa (9 mN) carry 55 contacts
+DEMO_UNLOADED_N = 0.002
 
 
 def cache_dir() -> Path:

@@ -241,3 +241,20 @@ def test_a_contact_counts_where_an_equilibrium_can_load_it():
         loadable(chain, row, friction=-1.0)
     with pytest.raises(ValueError, match="centers"):
         loadable(chain, row[:2])
+
+
+def test_support_carries_force_without_being_counted():
+    """`loadable(support=)`: a chain whose middle contact the boundaries missed (a fraction of a pixel apart)
+    holds when that pair may carry force, which is neither decided nor returned; a support pair cannot make
+    an unbalanced grain balance by itself (one that pulls), and the support's size is checked."""
+    row = np.array([[10.0, 0.0], [30.0, 0.0], [50.0, 0.0]])
+    broken = _contacts([[1, 2]], [0, 2], ["x_min", "x_max"], 3)  # the 0-1 contact missed
+    assert not loadable(broken, row)[0].any() and not loadable(broken, row)[1].any()
+    near = _contacts([[0, 1]], [], [], 3)
+    pairs, walls = loadable(broken, row, support=near)
+    assert pairs.tolist() == [True] and walls.tolist() == [True, True]
+    # grain 2 pressed by its wall alone, the support on the wrong side of it (between 0 and 1): no balance
+    lone = _contacts([], [2], ["x_max"], 3)
+    assert not loadable(lone, row, support=near)[1].any()
+    with pytest.raises(ValueError, match="support"):
+        loadable(broken, row, support=_contacts([[0, 1]], [], [], 4))

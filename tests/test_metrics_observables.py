@@ -107,6 +107,27 @@ def test_every_observable_of_an_affine_frame():
     assert held.phi == obs.phi and held.n_contacts == 0 and held.Z == 0.0
 
 
+def test_force_balance_is_not_broken_by_a_contact_the_boundaries_missed():
+    """Two grains in a row between the walls, each touching its wall, 0.25 px apart from each other (beyond
+    `metrics.config.CONTACT_GAP_PX`: a loaded contact the boundaries missed). Without the balance's support
+    (``balance_support_gap`` 0) neither grain can balance its wall's push and both wall contacts go; with it
+    (the default, 0.3 px) they stay, and the pair is still not counted."""
+    y = 60.0
+    centres = np.array([[30.0 + RADIUS, y], [30.0 + 3 * RADIUS + 0.25, y]])
+    grains = [_grain(c, "soft") for c in centres]
+    disp = [np.zeros((len(g.points), 2)) for g in grains]
+    status = [np.zeros(len(g.points), np.int8) for g in grains]
+    box = (30.0, 30.0 + 4 * RADIUS + 0.25, 20.0, 180.0)
+    base = MetricsSettings(box=box, piston_wall="x_max", force_balance=True)
+    raw = frame_observables(grains, disp, status, strain_window=8.0, settings=replace(base, force_balance=False))
+    assert len(raw.contacts.pairs) == 0 and sorted(raw.contacts.walls) == ["x_max", "x_min"]
+    cut = frame_observables(grains, disp, status, strain_window=8.0, settings=replace(base, balance_support_gap=0.0))
+    assert len(cut.contacts.wall_particles) == 0 and cut.Z == 0.0
+    held = frame_observables(grains, disp, status, strain_window=8.0, settings=base)
+    assert len(held.contacts.pairs) == 0 and sorted(held.contacts.walls) == ["x_max", "x_min"]
+    assert held.n_contacts == raw.n_contacts and held.Z == raw.Z
+
+
 def test_a_grain_without_boundary_makes_the_frame_figures_nan():
     grains = [_grain(c, k) for c, k in zip(CENTRES, KINDS, strict=True)]
     disp, status = _fields(grains, fail=(1,))
