@@ -157,8 +157,8 @@ def cell_areas(points: np.ndarray, contour: np.ndarray, valid: np.ndarray | None
     A particle's DIC points keep a subset's half-width (and ``grid.rim``) from its edge, so with one weight per
     point the band along the edge, where contacts strain a grain most, counts for nothing; with these weights
     the outer ring of points stands for it. Sampled on a grid of half the points' spacing (the median distance
-    between nearest points, all of them): an interior point of a regular grid gets its square. On the 40-grain mechanical
-    bench (`bench/bench_compaction_pipeline.py`), the worst |Δ⟨𝒞⟩| over 60 frames went 3.1e-3 -> 1.8e-3
+    between nearest points, all of them): an interior point of a regular grid gets its square. On the 40-grain
+    mechanical bench (`bench/bench_compaction_pipeline.py`), the worst |Δ⟨𝒞⟩| over 60 frames went 3.1e-3 -> 1.8e-3
     (kappa 0.5) and 1.2e-3 -> 1.1e-3 (kappa 1) at 4 px/mm, 1.8e-3 -> 1.9e-3 and 3.9e-4 -> 4.8e-4 at 10 px/mm;
     the fits of the σ_𝒞 slope came to agree with the truth's at 4 px/mm (2.3 and 2.1 sigma apart before).
 
