@@ -141,8 +141,11 @@ class MetricsSettings:
         0.20 (kappa 1) and 1.00 -> 0.70 (kappa 0.5, at 6 Pa, a packing half unjammed), over the frames above
         1 kPa 0.20 -> 0.10 and 0.10 -> 0.10; contacts counted that the solver's truth has not, summed over
         the frames, 117 -> 30 and 80 -> 36, true ones missed 10 -> 16 and 6 -> 10; the fits of Z_J and
-        alpha agree with the truth's at kappa 0.5 (7.7 and 4.7 sigma apart before). False (default): every
-        contact the boundaries show.
+        alpha agree with the truth's at kappa 0.5 (7.7 and 4.7 sigma apart before). Those figures are of a
+        truth solved to 2 mN near jamming; on the truth solved to 0.05 mN (`synthetic.compaction`'s
+        ``force_floor_N``), every frame, kappa 1 / 0.5: without the balance 0.50 / 0.25, with it and its
+        support (``balance_support_gap``) 0.35 / 0.10 at 4 px/mm, 0.25 / 0.10 at 10 px/mm. False (default):
+        every contact the boundaries show.
     balance_support_gap : float
         px; in that balance, pairs of boundaries (and a boundary and a wall) this close that do not touch
         may carry force too, without being counted (`metrics.contacts.loadable`'s ``support``,
