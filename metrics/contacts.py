@@ -516,8 +516,8 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
     m = K + W
     # the variables: pairs of the contacts, then of the support, walls of the contacts, then of the support
     order = np.concatenate([np.arange(K0), K + np.arange(W0), K0 + np.arange(K - K0), K + W0 + np.arange(W - W0)])
-    col = np.empty(m, np.int64)
-    col[order] = np.arange(m)
+    var = np.empty(m, np.int64)
+    var[order] = np.arange(m)
     decided = K0 + W0
     # each contact as (particle, normal on it, contact point) entries: a pair gives two, a wall one
     a, b = pairs[:, 0], pairs[:, 1]
@@ -526,7 +526,7 @@ def loadable(contacts: Contacts, centers: np.ndarray, *, friction: float = 0.0,
     n_ab = d / np.where(length > 0, length, 1.0)[:, None]
     wn = np.array([Box.wall_normals[w] for w in wnames], dtype=np.float64).reshape(-1, 2)
     part = np.concatenate([a, b, wpart]).astype(np.int64)
-    con = col[np.concatenate([np.arange(K), np.arange(K), K + np.arange(W)])]
+    con = var[np.concatenate([np.arange(K), np.arange(K), K + np.arange(W)])]
     normal = np.concatenate([-n_ab, n_ab, wn])  # the force's direction on the particle
     loc = np.concatenate([ploc, ploc, wloc]).reshape(-1, 2)
     # the tangential direction turns with the normal, so one t gives opposite forces on a pair's particles

@@ -256,5 +256,12 @@ def test_support_carries_force_without_being_counted():
     # grain 2 pressed by its wall alone, the support on the wrong side of it (between 0 and 1): no balance
     lone = _contacts([], [2], ["x_max"], 3)
     assert not loadable(lone, row, support=near)[1].any()
+    # with friction: the disc wedged in a corner, one wall a decided contact, the other support
+    left = _contacts([], [0], ["x_min"], 1, wall_locations=[[0.0, 10.0]])
+    top = _contacts([], [0], ["y_min"], 1, wall_locations=[[10.0, 0.0]])
+    centre = np.array([[10.0, 10.0]])
+    assert not loadable(left, centre, friction=1.1, slack=0.0)[1].any()
+    assert loadable(left, centre, friction=1.1, slack=0.0, support=top)[1].tolist() == [True]
+    assert not loadable(left, centre, friction=0.9, slack=0.0, support=top)[1].any()
     with pytest.raises(ValueError, match="support"):
         loadable(broken, row, support=_contacts([[0, 1]], [], [], 4))
