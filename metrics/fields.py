@@ -154,9 +154,10 @@ def cell_areas(points: np.ndarray, contour: np.ndarray, valid: np.ndarray | None
     """The area each valid point stands for in the particle: the part of the polygon ``contour`` nearer to it
     than to any other valid point (its Voronoi cell clipped to the particle), 0 for the others.
 
-    A particle's DIC points keep a subset's half-width (and ``grid.rim``) from its edge, so with one weight per
-    point the band along the edge, where contacts strain a grain most, counts for nothing; with these weights
-    the outer ring of points stands for it. Sampled on a grid of half the points' spacing (the median distance
+    A particle's DIC points lie on a grid inside its mask eroded by ``grid.rim`` (`tracking.roi.dic_points`),
+    so the outermost ones sit between ``rim`` and ``rim`` plus a grid step from its edge (3-10 px at the
+    mechanical demo's 4 px/mm), and with one weight per point that band, where contacts strain a grain most,
+    counts for little; with these weights the outer ring of points stands for it. Sampled on a grid of half the points' spacing (the median distance
     between nearest points, all of them): an interior point of a regular grid gets its square. On the 40-grain
     mechanical bench (`bench/bench_compaction_pipeline.py`), the worst |Δ⟨𝒞⟩| over 60 frames went 3.1e-3 -> 1.8e-3
     (kappa 0.5) and 1.2e-3 -> 1.1e-3 (kappa 1) at 4 px/mm, 1.8e-3 -> 1.9e-3 and 3.9e-4 -> 4.8e-4 at 10 px/mm;

@@ -34,9 +34,9 @@ kappa 0.5 bench's last frame), so the window's smoothing alone moved ``<C>`` by 
 gradient (the IC-GN's shape function, one subset wide) is smoothed far less and is unbiased under noise to
 ~1e-4: given (``subset_gradients``, as ``dic-run`` gives them), the grains' and the frame's ``<C>`` are the
 mean of *its* von Mises measure over the converged points. Both statistics weight each point by the area of
-the grain it stands for (`metrics.fields.cell_areas`): the points keep a subset's half-width from the edge,
-and the band they leave is where contacts strain a grain most. The field itself (``von_mises``, what Fig. 1b
-draws) and ``sigma_C`` stay the window's: the subsets' noise (~5e-3 in C per point at 4 px/mm) would be
+the grain it stands for (`metrics.fields.cell_areas`): the outermost points sit a rim and up to a grid step
+inside the edge, and the band they leave is where contacts strain a grain most. The field itself
+(``von_mises``, what Fig. 1b draws) and ``sigma_C`` stay the window's: the subsets' noise (~5e-3 in C per point at 4 px/mm) would be
 sigma_C's floor at light load, where the true spread is ~1e-3.
 
 A grain with fewer than 3 converged points has no boundary: its geometry is NaN and so are the frame's

@@ -145,13 +145,7 @@ def test_truth_contact_length_is_hertz_width_at_the_experiment_boundary_spacing(
     an edge past each) said 1.0 mm at the two lightest loads."""
     from synthetic.compaction.truth import RESOLVED_NODES, active_length, contact_report
 
-    R = 10.0
-    pk = Packing(kinds=("soft",), centers=np.array([[50.0, R]]), radii=np.array([R]))
-    m = disk_mesh(R, boundary_spacing=0.5, mesh_size=2.0, grading=0.1)
-    spec = ExperimentSpec()
-    s = System(pk, {0: m}, mu=MU, penalty=spec.penalty_N_mm3, point_penalty=spec.point_penalty_N_mm2, height=15.0)
-    walls = np.array([0.0, 100.0, delta / 2, 2 * R - delta / 2])
-    pos, st = s.solve(s.X0.copy(), walls, piston=3, tolerance=1e-6, force_floor=1e-3, max_iterations=100)
+    s, pos, walls, st, R, m = _disk_between_plates(delta, hb=0.5)
     assert st.converged
     rep = contact_report(s, pos, walls, min_force=0.0, E_rigid=1200.0)
     c = s.contacts(pos, walls)
