@@ -152,17 +152,24 @@ class Field:
         return X + self.displacement(X)
 
     def inverse(self, x: np.ndarray, iterations: int = 30, tol: float = 1e-11) -> np.ndarray:
-        """Material points ``X`` with ``X + u(X) = x`` (Newton's method, vectorised)."""
+        """Material points ``X`` with ``X + u(X) = x`` (Newton's method, vectorised; each point stops once its
+        residual is below ``tol``, so a few slow points, near a fold of the map, do not keep the whole frame
+        iterating: tests/test_tracking_synthetic.py's squeezed grain rendered 23 -> 3 s)."""
         x = np.asarray(x, dtype=np.float64)
         X = x - self.displacement(x)
+        todo = np.arange(len(x))
         for _ in range(iterations):
-            r = X + self.displacement(X) - x
-            if np.max(np.abs(r), initial=0.0) < tol:
+            r = X[todo] + self.displacement(X[todo]) - x[todo]
+            going = np.max(np.abs(r), axis=1, initial=0.0) >= tol
+            todo, r = todo[going], r[going]
+            if len(todo) == 0:
                 break
-            F = self.gradient(X)
-            F[:, 0, 0] += 1.0
-            F[:, 1, 1] += 1.0
-            X = X - np.linalg.solve(F, r[..., None])[..., 0]
+            g = self.gradient(X[todo])
+            # (I + grad u)^-1 r by Cramer's rule: numpy's batched solve of 2 x 2 systems took 60 % of a
+            # frame's rendering (tests/test_sequence.py's pressed disk)
+            a, b, c, d = 1.0 + g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], 1.0 + g[:, 1, 1]
+            det = a * d - b * c
+            X[todo] -= np.column_stack([(d * r[:, 0] - b * r[:, 1]) / det, (a * r[:, 1] - c * r[:, 0]) / det])
         return X
 
 
