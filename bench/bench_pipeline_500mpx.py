@@ -6,6 +6,7 @@
     python bench/bench_pipeline_500mpx.py --threads 1         # one numba thread (parallel efficiency)
     python bench/bench_pipeline_500mpx.py --workers 2         # the particles on 2 dask worker processes
     python bench/bench_pipeline_500mpx.py --sizes 20,45,94.5  # cost against size: the same scene at 3 scales
+    python bench/bench_pipeline_500mpx.py --profile P.prof    # and cProfile's top functions of the steady DIC
 
 The frames are :func:`synthetic.scene.make_scene`'s compaction experiment with the letter's box (73 speckled
 particles of 20 and 30 mm, 22 rigid) at piston steps 0, 2, 4, ... (``--frames``, at least 4 so that the
@@ -28,14 +29,24 @@ the measurement (the warm-up is printed apart).
 ``--sizes`` measures the same scene at several scales (px/mm) one after the other and ends with one table: the
 steady frame time and its phases, the DIC points per frame, the time per point against the largest scale's
 (proportional to the points within 20 % is the goal), and the peak memory of each scale.
+
+``--profile FILE`` profiles the particles' steady DIC steps (cProfile, enabled only inside them: its overhead
+on the numba kernels is a call each) and prints the 25 functions of most own time: the kernel against each
+whole-window pass (prefilter, the high-pass of the noise maps, box sums, dilations) and the Python of the checks.
+A numba cache that has lived through many edits and machines can hold slower code than a fresh compile (the
+prefilter of a 2900 px window: 130-150 ms from an old cache, 70-80 ms compiled afresh, 2026-12-17): clear the
+``__pycache__/*.nbi``/``*.nbc`` files before a measurement that matters.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import json
 import logging
 import multiprocessing as mp
+import pstats
 import re
 import resource
 import sys
@@ -87,8 +98,10 @@ def _timed(module, name: str, spent: dict, phase: list) -> None:
     setattr(module, name, wrapper)
 
 
-def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | None, workers: int | None) -> None:
-    """Child process: the pipeline, then its peak RSS, tracking's per-frame times and the DIC breakdown."""
+def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | None, workers: int | None,
+         profile: str | None = None) -> None:
+    """Child process: the pipeline, then its peak RSS, tracking's per-frame times and the DIC breakdown (and,
+    with ``profile``, cProfile's statistics of the particles' steady DIC steps written there)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for noisy in ("matplotlib", "PIL", "numba"):
         logging.getLogger(noisy).setLevel(logging.WARNING)
@@ -109,11 +122,18 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
 
     step = SequenceCorrelator.step
 
+    prof = cProfile.Profile() if profile else None
+
     def stepping(self, *a, **k):
         phase[1] = self.frame + 1
+        on = prof is not None and phase[0] and phase[1] >= 2
+        if on:
+            prof.enable()
         try:
             return step(self, *a, **k)
         finally:
+            if on:
+                prof.disable()
             phase[1] = 0
 
     SequenceCorrelator.step = stepping
@@ -142,6 +162,8 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
     else:
         run_particles(paths, Path(out), config=build(sets), progress=False)
     wall = time.perf_counter() - t
+    if prof is not None:
+        prof.dump_stats(profile)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     rss_workers = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # the largest finished child
     Path(result).write_text(json.dumps({"wall": wall, "rss": rss, "rss_workers": rss_workers, "spent": spent, "track": frames.seconds,
@@ -161,6 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compression", default=None, help="tifffile compression of the frames (default raw)")
     ap.add_argument("--quick", action="store_true", help="20 px/mm (~22 Mpx frames): minutes, not half an hour")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--profile", default=None, metavar="FILE",
+                    help="write cProfile's statistics of the particles' steady DIC steps to FILE and print their "
+                         "top functions (particles in this process only)")
     ap.add_argument("--sizes", default=None,
                     help="cost against size: the same scene at these px/mm, comma-separated (e.g. 20,45,94.5), "
                          "each measured as above, then one table of time per frame against DIC points")
@@ -233,7 +258,7 @@ def _measure(args) -> dict:
     sets = {"dic": {"subset": args.subset}, "grid": {"step": args.grid_step, "strain_window": 3.0 * args.grid_step}}
     logger.info("pipeline on %d x %d px (%.0f Mpx) frames, %d particles", *scene.shape, n_mpx, scene.n_particles)
     child = ctx.Process(target=_run, args=([str(p) for p in paths], str(out), sets, str(result), args.threads,
-                                               args.workers))
+                                               args.workers, args.profile))
     child.start()
     child.join()
     if child.exitcode != 0:
@@ -320,6 +345,11 @@ def _measure(args) -> dict:
         tk = truth[k]
         print(f"frame {k}: {tk['converged']:.1%} converged; displacement error against the exact motion RMS "
               f"{tk['disp_rms']:.4f} px, max {tk['disp_max']:.3f} px; von Mises RMS {tk['vm_rms']:.1e}")
+    if args.profile and not args.workers:
+        buf = io.StringIO()
+        pstats.Stats(args.profile, stream=buf).sort_stats("tottime").print_stats(25)
+        print(f"the steady DIC steps' 25 costliest functions by own time (cProfile, {args.profile}):")
+        print("\n".join(line for line in buf.getvalue().splitlines() if line.strip())[-3000:])
     peak = res["rss"]
     if args.workers:
         peak = peak + args.workers * res["rss_workers"]

@@ -233,6 +233,7 @@ class ImageMaps:
         self._tables = None
         self._direct = 0  # pixels summed directly so far (:meth:`box_sums`)
         self.clipped = ext if clipped else np.zeros((1, 1), np.uint8)
+        self._n_clipped = int(n_ext) if clipped else 0
         self.contrast = std
 
     @property
@@ -241,7 +242,12 @@ class ImageMaps:
         if self._reach is None:
             if self.clipped.size > 1:
                 side = 2 * (self._order // 2 + 1) + 1
-                self._reach = _square(self.clipped, side, grow=True).view(np.uint8)
+                if self._n_clipped * SPARSE_DILATION < self.clipped.size:
+                    # a few clipped pixels (the usual case: a scan's extreme values are rare): their squares
+                    # marked one by one, the same map as the filter's
+                    self._reach = tk.dilate_sparse(self.clipped, side // 2)
+                else:
+                    self._reach = _square(self.clipped, side, grow=True).view(np.uint8)
             else:
                 self._reach = self.clipped
         return self._reach
@@ -274,6 +280,11 @@ class ImageMaps:
         near = _box(clip_table, r0, r1, c0, c1) > 0 if clip_table is not None else np.zeros(len(r0), bool)
         return _box(res_table, r0, r1, c0, c1), near
 
+
+#: :attr:`ImageMaps.clipped_reach` marks each clipped pixel's square on its own while fewer than one pixel
+#: in this many is clipped, else filters the whole map (on a 2900 x 2900 px map, random pixels: 6 ms against
+#: 28 at 0.3 %, 13 against 30 at 1 %, even at 3 %)
+SPARSE_DILATION = 40
 
 #: :meth:`ImageMaps.box_sums` sums boxes directly up to this many times the image's pixels, then makes tables
 DIRECT_BOX_PIXELS = 5

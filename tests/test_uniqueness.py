@@ -479,6 +479,31 @@ def test_highpass_and_filters_equal_scipy():
     assert stats[5] == 2
 
 
+def test_sparse_dilation_equals_the_filter_and_serves_the_clipped_reach():
+    """dilate_sparse marks the square about each nonzero pixel: the filter's dilation, bit for bit, at any
+    density, radius, shape and run of pixels; ImageMaps takes it for a few clipped pixels and the filter for
+    many, with the same map."""
+    from dic.kernels import texture as tk
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        shape = tuple(int(v) for v in rng.integers(1, 45, 2))
+        m = (rng.random(shape) < rng.choice([0.0, 0.01, 0.1, 0.5, 1.0])).astype(np.uint8)
+        radius = int(rng.integers(0, 5))
+        np.testing.assert_array_equal(tk.dilate_sparse(m, radius), tk.square_filter(m, radius, True),
+                                      err_msg=f"{shape} radius {radius}")
+    for fraction in (0.001, 0.06):  # sparse and dense clipped pixels: each path
+        data = rng.integers(1, 255, (60, 70)).astype(np.uint8)
+        data[rng.random(data.shape) < fraction] = 255
+        data[0, 0] = 0
+        m = uq.ImageMaps(data, None, 3)
+        sparse = m._n_clipped * uq.SPARSE_DILATION < m.clipped.size
+        assert sparse == (fraction < 0.01)
+        want = tk.square_filter(m.clipped, 2, True)
+        np.testing.assert_array_equal(m.clipped_reach, want)
+        assert 0 < want.sum() < want.size
+
+
 def test_texture_kernels_equal_the_naive_sums():
     from dic.bspline import coefficients, gradients
     from dic.kernels import texture as tk

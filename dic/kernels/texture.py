@@ -524,6 +524,37 @@ def square_filter(mask, radius, grow):
 
 
 @njit(cache=True)
+def dilate_sparse(mask, radius):
+    """:func:`square_filter`'s dilation of a uint8 ``mask`` (the same bits) by marking the square about each
+    nonzero pixel: time in proportion to the pixels (one read each) plus their squares, for a mask with few
+    nonzero pixels (an image's clipped pixels: the two-pass filter cost 30 ms a 2400-dpi window and frame
+    for ~1 % of its pixels). Rows are scanned eight bytes at a time."""
+    rows, cols = mask.shape
+    out = np.zeros((rows, cols), np.uint8)
+    words = cols // 8
+    for i in range(rows):
+        row = mask[i]
+        packed = row[: 8 * words].view(np.uint64)
+        j = 0
+        while j < cols:
+            w = j // 8
+            if j % 8 == 0 and w < words and packed[w] == 0:
+                j += 8
+                continue
+            if row[j] == 0:
+                j += 1
+                continue
+            e = j + 1  # a run of nonzero pixels j .. e - 1: one square-wide band marked for all of it
+            while e < cols and row[e] != 0:
+                e += 1
+            j0, j1 = max(j - radius, 0), min(e + radius, cols)
+            for ii in range(max(i - radius, 0), min(i + radius + 1, rows)):
+                out[ii, j0:j1] = 1
+            j = e
+    return out
+
+
+@njit(cache=True)
 def summed_area(a, reach):
     """Zero-padded summed-area table of ``a`` (any real dtype) away from the pixels where ``reach`` (uint8, of
     ``a``'s shape, or (1, 1): none) is nonzero: ``S[i, j] = sum(a[:i, :j])`` over those pixels, float64
