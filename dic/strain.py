@@ -32,9 +32,16 @@ def deformation_gradient(grad: np.ndarray) -> np.ndarray:
 
 
 def right_cauchy_green(grad: np.ndarray) -> np.ndarray:
-    """``C = F^T F``, shape ``(..., 2, 2)``."""
+    """``C = F^T F``, shape ``(..., 2, 2)`` (element by element: numpy's stacked 2 x 2 matmul took 2.4 ms a
+    2400-dpi grain of 8 000 points, 0.5 s of a 500 Mpx frame's metrics)."""
     F = deformation_gradient(grad)
-    return np.swapaxes(F, -1, -2) @ F
+    a, b, c, d = F[..., 0, 0], F[..., 0, 1], F[..., 1, 0], F[..., 1, 1]
+    C = np.empty(F.shape)
+    C[..., 0, 0] = a * a + c * c
+    C[..., 0, 1] = a * b + c * d
+    C[..., 1, 0] = b * a + d * c
+    C[..., 1, 1] = b * b + d * d
+    return C
 
 
 def green_lagrange(grad: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dic.kernels.strain import boundary_affine_fits
 from dic.points import circle_fit, outward_normals
 from dic.rotation import polar_rotation
 from dic.status import Status
@@ -366,19 +367,26 @@ def _extrapolated(contour, points, u, v, status, n_neighbours, modes) -> list[np
     further = any(modes) and n_ok > k  # the (k+1)-th point, which the continuous weights need
     dist, idx = cKDTree(Xv).query(X_b, k=k + 1 if further else k)
     idx = idx.reshape(len(X_b), -1)
-    dx = Xv[idx[:, :k]] - X_b[:, None, :]  # (M, k, 2), relative to the contour point
-    scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
-    A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (M, k, 3)
-    b = dv[idx[:, :k]]
+    d = np.ascontiguousarray(dist.reshape(len(X_b), -1), dtype=np.float64)
+    idx = np.ascontiguousarray(idx, dtype=np.int64)
     out = []
     for continuous in modes:
-        if continuous and further:
-            d = dist.reshape(len(X_b), -1)
-            w = np.clip(1.0 - (d[:, :k] / np.maximum(d[:, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
-            sw = np.sqrt(w)[:, :, None]
-            out.append(X_b + _affine_values(A * sw, b * sw))
-        else:
-            out.append(X_b + _affine_values(A, b))
+        weighted = bool(continuous and further)
+        # each contour point's fit summed and solved in one kernel (dic.kernels.strain.boundary_affine_fits);
+        # the few ill-conditioned ones (collinear neighbours) by the minimum-norm solution below
+        val, good = boundary_affine_fits(X_b, Xv, dv, idx, d, k, weighted, NORMAL_RCOND)
+        bad = np.flatnonzero(~good)
+        if len(bad):
+            dx = Xv[idx[bad, :k]] - X_b[bad, None, :]  # (B, k, 2), relative to the contour point
+            scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
+            A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (B, k, 3)
+            b = dv[idx[bad, :k]]
+            if weighted:
+                w = np.clip(1.0 - (d[bad, :k] / np.maximum(d[bad, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
+                sw = np.sqrt(w)[:, :, None]
+                A, b = A * sw, b * sw
+            val[bad] = _affine_values(A, b)
+        out.append(X_b + val)
     return out
 
 

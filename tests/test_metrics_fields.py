@@ -274,3 +274,46 @@ def test_cell_areas_give_the_rim_band_to_the_outer_points():
     assert s.mean == pytest.approx(1.0) and s.std == pytest.approx(0.0, abs=1e-12) and s.weight == pytest.approx(w.sum())
     with pytest.raises(ValueError, match="weights"):
         particle_strain(grad, weights=w[:-1])
+
+
+def _numpy_boundary_fits(contour, Xv, dv, k, weighted):
+    """The batched numpy fit the kernel replaced: (M, k, 3) design matrices, sqrt-weighted rows, then
+    metrics.fields._affine_values (cofactors, pinv where ill-conditioned)."""
+    from scipy.spatial import cKDTree
+
+    from metrics.fields import _affine_values
+
+    dist, idx = cKDTree(Xv).query(contour, k=k + 1)
+    dx = Xv[idx[:, :k]] - contour[:, None, :]
+    scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
+    A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)
+    b = dv[idx[:, :k]]
+    if weighted:
+        w = np.clip(1.0 - (dist[:, :k] / np.maximum(dist[:, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
+        A, b = A * np.sqrt(w)[:, :, None], b * np.sqrt(w)[:, :, None]
+    return contour + _affine_values(A, b)
+
+
+def test_boundary_fit_kernel_equals_the_batched_least_squares():
+    """dic.kernels.strain.boundary_affine_fits (deformed_boundary's fits, one kernel) gives the batched numpy
+    solution to rounding, with equal and continuous weights, and hands the ill-conditioned fits (collinear
+    neighbours) to the minimum-norm solution as before."""
+    from metrics.config import BOUNDARY_NEIGHBOURS as K
+    from metrics.fields import field_outlines
+
+    rng = np.random.default_rng(9)
+    contour, points = disk_setup(rng, radius=150.0, n_points=600, m=700)
+    X = points - points.mean(axis=0)
+    u = 0.01 * X[:, 0] + 2e-4 * X[:, 1] ** 2 + rng.normal(0, 0.02, len(X))
+    v = -0.02 * X[:, 1] + 1e-4 * X[:, 0] * X[:, 1] + rng.normal(0, 0.02, len(X))
+    equal, smooth = field_outlines(contour, points, u, v)
+    dv = np.column_stack([u, v])
+    np.testing.assert_allclose(equal, _numpy_boundary_fits(contour, points, dv, K, False), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(smooth, _numpy_boundary_fits(contour, points, dv, K, True), rtol=0, atol=1e-9)
+    assert np.abs(equal - smooth).max() > 1e-3  # the two weightings differ: each was compared
+    # every point on one line: every fit is rank-deficient, solved by the minimum-norm least squares
+    line = np.column_stack([np.linspace(1000.0, 1400.0, 40), np.full(40, 800.0)])
+    dl = np.column_stack([0.01 * (line[:, 0] - 1200.0), np.full(40, -1.0)])
+    got = deformed_boundary(contour, line, dl[:, 0], dl[:, 1])
+    np.testing.assert_allclose(got, _numpy_boundary_fits(contour, line, dl, K, False), rtol=0, atol=1e-9)
+    assert np.all(np.isfinite(got))

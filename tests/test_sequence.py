@@ -269,7 +269,7 @@ def test_prediction_replaces_the_search(rigid_frames):
         assert e.max() < 0.05
 
 
-@functools.lru_cache(maxsize=1)  # 31 frames at quadrature 3 take ~45 s to render; two tests read them
+@functools.lru_cache(maxsize=1)  # 31 frames at quadrature 3 take ~10 s to render; two tests read them
 def _pressed_frames(n=30, seed=4):
     """A disk pressed at its left and right poles (a local Gaussian indentation growing to 12 px, 0.12 R wide,
     as between two neighbours), drifting: affine subsets cannot follow the indentation, the rest is a drift."""
@@ -285,6 +285,16 @@ def _pressed_frames(n=30, seed=4):
             w = 0.12 * R
             bump = np.exp(-(((R - np.abs(d[:, 0])) / w) ** 2)) * np.exp(-((d[:, 1] / w) ** 2))
             return np.column_stack([-self.A * np.sign(d[:, 0]) * bump + self.t[0], np.full(len(X), self.t[1])])
+
+        def gradient(self, X, h=None):  # analytic (the rendering's Newton inverse calls it every iteration)
+            d = X - np.asarray(C)
+            w = 0.12 * R
+            a = (R - np.abs(d[:, 0])) / w
+            bump = np.exp(-(a**2)) * np.exp(-((d[:, 1] / w) ** 2))
+            g = np.zeros((len(X), 2, 2))
+            g[:, 0, 0] = -self.A * bump * 2.0 * a / w
+            g[:, 0, 1] = 2.0 * self.A * np.sign(d[:, 0]) * bump * d[:, 1] / w**2
+            return g
 
     rng = np.random.default_rng(seed)
     sp = sy.make_speckle((0, SHAPE[1], 0, SHAPE[0]), seed=seed)
