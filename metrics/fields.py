@@ -365,7 +365,7 @@ def _extrapolated(contour, points, u, v, status, n_neighbours, modes) -> list[np
     Xv, dv = X[ok], disp[ok]
     k = max(3, min(int(n_neighbours), n_ok))
     further = any(modes) and n_ok > k  # the (k+1)-th point, which the continuous weights need
-    dist, idx = cKDTree(Xv).query(X_b, k=k + 1 if further else k)
+    dist, idx = cKDTree(Xv).query(X_b, k=k + 1 if further else k, workers=-1)  # the same result on all cores
     idx = idx.reshape(len(X_b), -1)
     d = np.ascontiguousarray(dist.reshape(len(X_b), -1), dtype=np.float64)
     idx = np.ascontiguousarray(idx, dtype=np.int64)
