@@ -269,7 +269,7 @@ def test_prediction_replaces_the_search(rigid_frames):
         assert e.max() < 0.05
 
 
-@functools.lru_cache(maxsize=1)  # 31 frames at quadrature 3 take ~10 s to render; two tests read them
+@functools.lru_cache(maxsize=1)  # 31 frames at quadrature 3 take ~15 s to render; two tests read them
 def _pressed_frames(n=30, seed=4):
     """A disk pressed at its left and right poles (a local Gaussian indentation growing to 12 px, 0.12 R wide,
     as between two neighbours), drifting: affine subsets cannot follow the indentation, the rest is a drift."""

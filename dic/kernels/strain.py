@@ -4,6 +4,9 @@ For every point ``i`` the displacements of the valid points ``j`` of the same re
 fitted with a plane ``u_j = a + b (x_j - x_i) + c (y_j - y_i)`` (and likewise ``v``); ``(b, c)`` is the
 gradient. Neighbours are found on a grid of cells of side ``radius``.
 
+:func:`boundary_affine_fits` is the same kind of fit at a particle's contour points, from their nearest DIC
+points (given): the value of the plane there, which moves the reference contour to the deformed boundary.
+
 References
 ----------
 B. Pan, A. Asundi, H. Xie, J. Gao, "Digital image correlation using iterative least squares and pointwise
