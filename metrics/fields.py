@@ -385,7 +385,7 @@ def _extrapolated(contour, points, u, v, status, n_neighbours, modes) -> list[np
                 w = np.clip(1.0 - (d[bad, :k] / np.maximum(d[bad, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
                 sw = np.sqrt(w)[:, :, None]
                 A, b = A * sw, b * sw
-            val[bad] = _affine_values(A, b)
+            val[bad] = _min_norm_values(A, b)
         out.append(X_b + val)
     return out
 
@@ -457,33 +457,16 @@ def _moved(p: np.ndarray, t: np.ndarray, smoothing: float, hidden: float) -> np.
     return p + tf[:, None] * outward_normals(p)
 
 
-#: :func:`_affine_values` solves the normal equations where this bound on their reciprocal condition number
-#: holds (then they lose at most 8 of the 16 digits), else takes the minimum-norm least-squares solution
+#: the boundary fits (`dic.kernels.strain.boundary_affine_fits`) solve their normal equations where this bound on
+#: their reciprocal condition number holds (then they lose at most 8 of the 16 digits); the others (collinear
+#: neighbours) take the minimum-norm least-squares solution (`_min_norm_values`)
 NORMAL_RCOND = 1e-8
 
 
-def _affine_values(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row 0 of the least-squares solutions of ``A[m] c = b[m]`` (``A`` (M, k, 3), ``b`` (M, k, 2)): the
-    fitted value at each contour point. The 3 x 3 normal equations are solved in closed form (cofactors,
-    vectorised: a batched SVD of every contour point's fit was 40 % of a 500 Mpx frame's metrics); where
-    they are not clearly well conditioned (``det N / |N|_F^3``, a lower bound of ``lambda_min /
-    lambda_max``, below :data:`NORMAL_RCOND`: collinear neighbours) by ``np.linalg.pinv`` as before."""
-    At = A.transpose(0, 2, 1)
-    N = At @ A  # (M, 3, 3), symmetric
-    r = At @ b  # (M, 3, 2)
-    a, b_, c = N[:, 0, 0], N[:, 0, 1], N[:, 0, 2]
-    d, e, f = N[:, 1, 1], N[:, 1, 2], N[:, 2, 2]
-    c00, c01, c02 = d * f - e * e, c * e - b_ * f, b_ * e - c * d  # first row of the adjugate (symmetric)
-    det = a * c00 + b_ * c01 + c * c02
-    norm = np.sqrt(np.sum(N * N, axis=(1, 2)))
-    good = np.abs(det) > NORMAL_RCOND * norm**3
-    out = np.empty((len(A), 2))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out[:] = (c00[:, None] * r[:, 0] + c01[:, None] * r[:, 1] + c02[:, None] * r[:, 2]) / det[:, None]
-    bad = np.flatnonzero(~good)
-    if len(bad):
-        out[bad] = (np.linalg.pinv(A[bad], rcond=1e-8) @ b[bad])[:, 0, :]
-    return out
+def _min_norm_values(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row 0 of the minimum-norm least-squares solutions of ``A[m] c = b[m]`` (``A`` (M, k, 3), ``b`` (M, k,
+    2)): the fitted value at each contour point whose fit is ill-conditioned."""
+    return (np.linalg.pinv(A, rcond=1e-8) @ b)[:, 0, :]
 
 
 def rigid_motion(

@@ -277,11 +277,9 @@ def test_cell_areas_give_the_rim_band_to_the_outer_points():
 
 
 def _numpy_boundary_fits(contour, Xv, dv, k, weighted):
-    """The batched numpy fit the kernel replaced: (M, k, 3) design matrices, sqrt-weighted rows, then
-    metrics.fields._affine_values (cofactors, pinv where ill-conditioned)."""
+    """The fits written independently: (M, k, 3) design matrices, sqrt-weighted rows, each solved by its
+    pseudo-inverse (the least-squares solution; the minimum-norm one where the neighbours are collinear)."""
     from scipy.spatial import cKDTree
-
-    from metrics.fields import _affine_values
 
     dist, idx = cKDTree(Xv).query(contour, k=k + 1)
     dx = Xv[idx[:, :k]] - contour[:, None, :]
@@ -291,13 +289,13 @@ def _numpy_boundary_fits(contour, Xv, dv, k, weighted):
     if weighted:
         w = np.clip(1.0 - (dist[:, :k] / np.maximum(dist[:, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
         A, b = A * np.sqrt(w)[:, :, None], b * np.sqrt(w)[:, :, None]
-    return contour + _affine_values(A, b)
+    return contour + (np.linalg.pinv(A, rcond=1e-8) @ b)[:, 0, :]
 
 
 def test_boundary_fit_kernel_equals_the_batched_least_squares():
-    """dic.kernels.strain.boundary_affine_fits (deformed_boundary's fits, one kernel) gives the batched numpy
-    solution to rounding, with equal and continuous weights, and hands the ill-conditioned fits (collinear
-    neighbours) to the minimum-norm solution as before."""
+    """dic.kernels.strain.boundary_affine_fits (deformed_boundary's fits, one kernel) gives each fit's
+    least-squares solution to rounding, with equal and continuous weights, and hands the ill-conditioned fits
+    (collinear neighbours) to the minimum-norm solution."""
     from metrics.config import BOUNDARY_NEIGHBOURS as K
     from metrics.fields import field_outlines
 
