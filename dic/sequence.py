@@ -34,6 +34,7 @@ from dic.image import Prepared, check_image
 from dic.kernels.texture import box_sums
 from dic.settings import Settings
 from dic.status import Status
+from dic.strain import inverse_2x2
 from dic.strain import green_lagrange
 
 log = logging.getLogger(__name__)
@@ -176,7 +177,7 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     # the inverse of each point that serves a pixel, once (not once per pixel it serves: the same bits, 30x
     # faster on a large window; a point that serves none is not inverted, whatever its F)
     used, which = np.unique(j, return_inverse=True)
-    back = Xn[j] + np.einsum("nij,nj->ni", _inv2(Fn[used])[which], pix[near] - xn[j])
+    back = Xn[j] + np.einsum("nij,nj->ni", inverse_2x2(Fn[used])[which], pix[near] - xn[j])
     bi = np.rint(back - np.asarray(origin0, dtype=np.float64)).astype(int)
     rows0, cols0 = mask0.shape
     inside = (bi[:, 0] >= 0) & (bi[:, 0] < cols0) & (bi[:, 1] >= 0) & (bi[:, 1] < rows0)
@@ -188,15 +189,6 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     return out
 
 
-def _inv2(F: np.ndarray) -> np.ndarray:
-    """Inverses of the 2 x 2 matrices ``F`` (N, 2, 2) in closed form (LAPACK's batched inverse takes 12 ms for
-    the 43 000 points of a 2400-dpi grain at grid step 12; this 1 ms). The deformation gradients inverted
-    here have det F > 0 far from 0 (a point whose F degenerates does not converge)."""
-    a, b, c, d = F[:, 0, 0], F[:, 0, 1], F[:, 1, 0], F[:, 1, 1]
-    det = a * d - b * c
-    out = np.empty_like(F)
-    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = d / det, -b / det, -c / det, a / det
-    return out
 
 
 def _update_measures(zncc: np.ndarray, F: np.ndarray) -> tuple[float, float]:
@@ -469,7 +461,7 @@ class SequenceCorrelator:
         if predicted is not None:
             # the increment that takes the reference state to the predicted cumulative warp
             Fp = predicted[todo, 2:].reshape(-1, 2, 2) + np.eye(2)
-            Fj = Fp @ _inv2(ref.F[todo])
+            Fj = Fp @ inverse_2x2(ref.F[todo])
             init = np.column_stack([predicted[todo, :2] - ref.u[todo], (Fj - np.eye(2)).reshape(-1, 4)])
         elif use_last and self.last_inc is not None:
             ld, lg = self.last_inc

@@ -19,6 +19,7 @@ import numpy as np
 
 from dic.points import grid_points  # re-exported: tests and benchmarks place their points with it
 from dic.rotation import rotation_matrix
+from dic.strain import inverse_2x2
 from synthetic._blobs import gaussian_blobs
 
 __all__ = [
@@ -164,12 +165,10 @@ class Field:
             todo, r = todo[going], r[going]
             if len(todo) == 0:
                 break
-            g = self.gradient(X[todo])
-            # (I + grad u)^-1 r by Cramer's rule: numpy's batched solve of 2 x 2 systems took 60 % of a
-            # frame's rendering (tests/test_sequence.py's pressed disk)
-            a, b, c, d = 1.0 + g[:, 0, 0], g[:, 0, 1], g[:, 1, 0], 1.0 + g[:, 1, 1]
-            det = a * d - b * c
-            X[todo] -= np.column_stack([(d * r[:, 0] - b * r[:, 1]) / det, (a * r[:, 1] - c * r[:, 0]) / det])
+            # (I + grad u)^-1 r in closed form: numpy's batched solve of 2 x 2 systems took 60 % of a frame's
+            # rendering (tests/test_sequence.py's pressed disk)
+            Finv = inverse_2x2(self.gradient(X[todo]) + np.eye(2))
+            X[todo] -= np.einsum("nij,nj->ni", Finv, r)
         return X
 
 
