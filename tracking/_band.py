@@ -21,7 +21,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from tracking._morphology import padded, tiles_not_uniform
+from tracking._morphology import kernel_grey, padded, tiles_not_uniform
 
 __all__ = ["BAND_TILE", "EdgeBand", "half_level_data", "mask_at_level", "masked_histogram"]
 
@@ -179,7 +179,7 @@ class EdgeBand:
         grey = np.asarray(grey)
         if grey.shape != self.own.shape:
             raise ValueError(f"mask {self.own.shape} and grey {grey.shape}: one 2-D shape")
-        return grey
+        return kernel_grey(grey)
 
 
 def half_level_data(own, grey: np.ndarray, sign: float, threshold: float):

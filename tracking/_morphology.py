@@ -561,6 +561,18 @@ def _edge_segments(m, grey, level, eps, tile, negate):  # pragma: no cover - com
 EDGE_SEGMENT_TILE = 16
 
 
+def kernel_grey(grey) -> np.ndarray:
+    """A window's grey as the edge and band kernels take it: uint8 and uint16 as they are, any other dtype as
+    float32, C-contiguous. Those kernels read every grey value through float32 (their integer histograms
+    only from uint8 and uint16), so converting first gives the same values; it leaves them one compiled
+    specialisation per kind (uint8, uint16, float32) instead of one per dtype and layout (each costs the
+    cold test suite 2-5 s of compilation)."""
+    g = np.asarray(grey)
+    if g.dtype not in (np.uint8, np.uint16, np.float32):
+        g = g.astype(np.float32)
+    return np.ascontiguousarray(g)
+
+
 def edge_segments(mask: np.ndarray, grey: np.ndarray, level: float, eps: float, sign: float = 1.0) -> list:
     """``skimage.measure._find_contours_cy._get_contour_segments(g, level, False, None)`` (marching squares,
     low values fully connected) of the padded array ``g`` that ``tracking.segment._subpixel_contour`` draws
@@ -577,7 +589,7 @@ def edge_segments(mask: np.ndarray, grey: np.ndarray, level: float, eps: float, 
     m = np.ascontiguousarray(mask, dtype=bool)
     if m.ndim != 2 or np.shape(grey) != m.shape:
         raise ValueError(f"mask {m.shape} and grey {np.shape(grey)}: one 2-D shape")
-    seg = _edge_segments(m.view(np.uint8), np.asarray(grey), float(level), float(eps), EDGE_SEGMENT_TILE,
+    seg = _edge_segments(m.view(np.uint8), kernel_grey(grey), float(level), float(eps), EDGE_SEGMENT_TILE,
                          bool(sign < 0))
     a, b, c, d = seg.T.tolist()
     return list(zip(zip(a, b), zip(c, d)))

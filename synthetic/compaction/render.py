@@ -212,22 +212,27 @@ def shade_grain(xdef, xref, tri, r0, r1, c0, c1, band0, qoff, w2, cx, cy, sigma,
         sv = np.empty(qq)
         sw = np.empty(qq)
         g = np.empty(qq)
+        hx = np.empty(qq)
+        hy = np.empty(qq)
         for jj in range(nc):
             k0 = jj * qq
-            full = True
+            m = 0
+            for s in range(qq):  # the pixel's samples inside a triangle, together
+                if hit[k0 + s]:
+                    hx[m] = X[k0 + s]
+                    hy[m] = Y[k0 + s]
+                    m += 1
+            if m == 0:
+                continue
+            # one call site: blob_sums is inlined once (each call site is a copy of it, and of its compile time);
+            # a point's sum does not depend on the points it is grouped with
+            blob_sums(hx, hy, m, g, cx, cy, sigma, amp, cell_start, cell_count, cell, x0, y0, ncx, ncy, lim)
+            m = 0
             for s in range(qq):
-                full &= hit[k0 + s]
-            if full:  # the pixel inside one triangle or more: its samples together
-                blob_sums(X[k0 : k0 + qq], Y[k0 : k0 + qq], qq, g, cx, cy, sigma, amp, cell_start, cell_count, cell,
-                          x0, y0, ncx, ncy, lim)
-            for s in range(qq):
-                k = k0 + s
-                if hit[k]:
-                    if not full:
-                        blob_sums(X[k : k + 1], Y[k : k + 1], 1, g[s : s + 1], cx, cy, sigma, amp, cell_start,
-                                  cell_count, cell, x0, y0, ncx, ncy, lim)
-                    sv[s] = (g[s] + level) * w2[s]
+                if hit[k0 + s]:
+                    sv[s] = (g[m] + level) * w2[s]
                     sw[s] = w2[s]
+                    m += 1
                 else:
                     sv[s] = 0.0
                     sw[s] = 0.0
