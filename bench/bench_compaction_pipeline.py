@@ -15,6 +15,8 @@ the truth (agree within 2 combined standard errors, or both not fitted).
     python bench/bench_compaction_pipeline.py                  # 40 grains, 60 steps, κ = 0, 0.5, 1, 4 and 10 px/mm
     python bench/bench_compaction_pipeline.py --letter-scale   # the --quick experiment at 94.5 px/mm (2400 dpi),
                                                                # steps 0, 5, 10 (3 frames of 11 000 x 8 300 px)
+    python bench/bench_compaction_pipeline.py --kappa 1 --ppm 4 --set sequence.soft_reference=mixed
+                                                               # any run setting changed, as dic-run --set
 
 ``--letter-scale`` is the letter's resolution on a smaller box than the letter's (110 x 80 mm, 12 grains of the
 same 20 and 30 mm: 91 Mpx frames instead of 500) so that it runs in minutes on 2 cores; ``--at-steps`` frames
@@ -44,6 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench._common import machine  # noqa: E402
 from pipeline.demo import SceneConfig  # noqa: E402
+from pipeline.config import read_sections  # noqa: E402
 from pipeline.mechanical import OBSERVABLE_NAMES, cache_dir, make_mechanical_experiment, spec_of  # noqa: E402
 from pipeline.run import run_particles  # noqa: E402
 
@@ -109,7 +112,13 @@ def main() -> None:
     p.add_argument("--every", type=int, nargs="*", help="frame every K-th step, one K per px/mm (default 1)")
     p.add_argument("--letter-scale", action="store_true",
                    help="the --quick experiment at 94.5 px/mm, frames at steps 0, 5, 10")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one setting of the runs (as dic-run --set), e.g. sequence.soft_reference=mixed")
     a = p.parse_args()
+    try:
+        sections = read_sections(None, a.set)
+    except ValueError as err:
+        p.error(str(err))
     if a.letter_scale:
         a.quick = True
         a.ppm = a.ppm or [94.5]
@@ -144,7 +153,7 @@ def main() -> None:
             if stride > 1 and at is None:
                 at = list(range(0, sim.n_steps + 1, stride))
             t = time.perf_counter()
-            exp = make_mechanical_experiment(kappa, scene, d, steps=at, progress=False)
+            exp = make_mechanical_experiment(kappa, scene, d, sections, steps=at, progress=False)
             t_make = time.perf_counter() - t
             print(exp.summary, flush=True)
             out = d / "run.h5"

@@ -333,7 +333,8 @@ _TRUTH_COLUMNS = (
     ("contacts_missed", "contacts missed", "{}"), ("contacts_extra", "contacts extra", "{}"),
     ("contact_length_rel_err", "contact length rel err", "{:.3f}"), ("asphericity_soft", "<a>", "{:.4f}"),
     ("asphericity_soft_true", "<a> true", "{:.4f}"), ("vm_mean_soft", "<vm>", "{:.4f}"),
-    ("vm_mean_soft_true", "<vm> true", "{:.4f}"),
+    ("vm_mean_soft_true", "<vm> true", "{:.4f}"), ("vm_std_soft", "σvm", "{:.2e}"),
+    ("vm_std_soft_true", "σvm true", "{:.2e}"), ("vm_std_soft_true_at_points", "σvm true at the points", "{:.2e}"),
 )
 
 

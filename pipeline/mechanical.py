@@ -184,12 +184,16 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
     dict
         ``"frames"``: one row per frame: ``converged`` (fraction of DIC points), ``disp_rms``, ``disp_max``
         (px), ``vm_rms`` (per point, soft grains), then ``X`` and ``X_true`` for every observable ``X`` of
-        :data:`OBSERVABLE_NAMES`, ``P_true`` (Pa), ``contacts_missed``, ``contacts_extra``,
+        :data:`OBSERVABLE_NAMES`, ``P_true`` (Pa), ``vm_std_soft_true_at_points`` (the exact von Mises
+        measure's spread over the soft grains' measured points, weighted as the run weighs them: what
+        ``vm_std_soft`` can reach, against ``vm_std_soft_true`` over the whole grains, whose spread
+        concentrates within a millimetre of the contacts, where no point of a 4 or 10 px/mm run lies), ``contacts_missed``, ``contacts_extra``,
         ``contact_length_rel_err`` (median over the pairs found by both), and against the geometric truth
         (`_contact_errors`) ``contacts_missed_geometric``, ``contacts_extra_geometric``, ``Z_geometric``.
         ``"fits"``: :class:`metrics.kappa.Agreement` rows.
     """
     from dic.strain import right_cauchy_green, von_mises
+    from metrics.fields import cell_areas
     from metrics.kappa import compare_summaries
 
     rows = []
@@ -199,7 +203,7 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
         cfg = store.config
         for k in store.complete_frames():
             step = k if steps is None else int(steps[k])
-            errs, vm_errs, conv = [], [], []
+            errs, vm_errs, conv, at_points = [], [], [], []
             for i, g in enumerate(match):
                 X = store.points(i)
                 if not len(X):
@@ -215,6 +219,8 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
                     vm = got["von_mises"]
                     keep = np.isfinite(vm) & np.isfinite(vm_true)
                     vm_errs.append((vm - vm_true)[keep])
+                    if keep.any():  # the exact field where the run measures it, weighted as the run weighs it
+                        at_points.append((vm_true[keep], cell_areas(X, store.contour(i), keep)[keep]))
             e = np.concatenate(errs) if errs else np.zeros(0)
             ev = np.concatenate(vm_errs) if vm_errs else np.zeros(0)
             obs, tru = store.observables(k), exp.observables(step)
@@ -226,6 +232,7 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
                 row[name] = float(obs[name])
                 row[f"{name}_true"] = float(tru[name])
             row["P_true"] = float(tru["P"])
+            row["vm_std_soft_true_at_points"] = _pooled_std(at_points)
             row.update(_contact_errors(store, k, match, exp, step, layout))
             rows.append(row)
         measured = store.summary()
@@ -240,6 +247,18 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
         log.warning("demo: fits not compared: %s", err)
         fits = []
     return {"frames": rows, "fits": fits}
+
+
+def _pooled_std(samples: list[tuple[np.ndarray, np.ndarray]]) -> float:
+    """Weighted population standard deviation of ``(values, weights)`` pooled over grains (NaN if none)."""
+    if not samples:
+        return float("nan")
+    v = np.concatenate([a for a, _ in samples])
+    w = np.concatenate([b for _, b in samples])
+    if not w.sum() > 0:
+        return float("nan")
+    m = np.sum(w * v) / w.sum()
+    return float(np.sqrt(np.sum(w * (v - m) ** 2) / w.sum()))
 
 
 #: the observables compared frame by frame (names of a run's /frames/KKKKK/observables and /summary)
