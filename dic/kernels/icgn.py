@@ -706,6 +706,7 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
     st = S.MAX_ITERATIONS
     it = 0
     last_zncc = math.nan
+    prev_norm = math.nan  # no contraction known before the second increment
     while it < opts.max_iterations:
         it += 1
         bad, sg, sgg, sfg = deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wxy[0], wxy[1], wxy[2])
@@ -731,9 +732,16 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
                     p[ui + 2] - p0[ui + 2], opts.max_shift):
             st = S.DIVERGED
             break
-        if increment_norm(dp, nparam) < opts.tolerance:
+        norm = increment_norm(dp, nparam)
+        if norm < opts.tolerance:
             st = S.CONVERGED
             break
+        # contracting (the increment at most half the last one): the next increment, about norm^2 / prev_norm,
+        # would be below the tolerance; the iteration that would only confirm it is saved
+        if norm <= 0.5 * prev_norm and norm * norm < opts.tolerance * prev_norm:
+            st = S.CONVERGED
+            break
+        prev_norm = norm
     if st == S.CONVERGED and not (last_zncc >= opts.min_zncc):
         st = S.LOW_ZNCC
     return st, last_zncc, it
