@@ -29,8 +29,8 @@ class Settings:
         Convergence threshold on the warp increment, in pixels: the largest displacement the increment
         causes anywhere on the subset border (translation plus gradient terms times the half-width). A
         point also converges when its increments contract (each at most half the last) and the next one,
-        predicted as ``norm^2 / previous norm``, would fall below the threshold: the iteration that would
-        only confirm convergence is not made.
+        predicted as ``norm^2 / previous norm``, would fall below a tenth of the threshold: the iteration
+        that would only confirm convergence is not made.
     min_zncc : float
         Points whose final zero-normalised cross-correlation is below this are flagged ``LOW_ZNCC``.
     max_residual : float

@@ -105,6 +105,11 @@ _INT_OPTIONS = ("half", "order", "max_iterations", "min_valid")
 #: dask workers did not reproduce the local run bit for bit); without it both give identical results
 FASTMATH = {"reassoc", "arcp", "nsz"}
 
+#: :func:`refine_point` stops a contracting point once its next increment, predicted as ``norm^2 / previous
+#: norm``, is below this fraction of the tolerance (bench_speed's realistic grid: 3.01 -> 2.37 iterations a
+#: point, warps within 2.5e-4 px and 3.3e-5 in the gradient of those made to the tolerance)
+EARLY_STOP = 0.1
+
 
 # ----------------------------------------------------------------------------------- small linear algebra
 @scalar
@@ -737,8 +742,11 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
             st = S.CONVERGED
             break
         # contracting (the increment at most half the last one): the next increment, about norm^2 / prev_norm,
-        # would be below the tolerance; the iteration that would only confirm it is saved
-        if norm <= 0.5 * prev_norm and norm * norm < opts.tolerance * prev_norm:
+        # would be below a tenth of the tolerance; the iteration that would only confirm convergence is saved.
+        # A tenth: what is left undone is then below what the last increment under the tolerance leaves (its
+        # next one, ~ratio x tolerance); at the full tolerance the undone gradient increments (up to 1.7e-4)
+        # moved the 40-grain bench's worst <C> by 2.2e-4 (kappa 0.5, 2.57e-3 -> 2.79e-3 from the truth)
+        if norm <= 0.5 * prev_norm and norm * norm < EARLY_STOP * opts.tolerance * prev_norm:
             st = S.CONVERGED
             break
         prev_norm = norm
