@@ -437,6 +437,12 @@ def test_highpass_and_filters_equal_scipy():
     a = rng.normal(0, 1, (37, 53))
     want = ndimage.correlate1d(ndimage.correlate1d(a, uq.HP, axis=1, mode="reflect"), uq.HP, axis=0, mode="reflect")
     np.testing.assert_allclose(tk.highpass(a, uq.HP), want, rtol=1e-5, atol=1e-3)
+    # the noise filter's 7 taps take a one-pass path; any other length the tap-by-tap loop: the same sums
+    five = np.array([1.0, -4.0, 6.0, -4.0, 1.0])
+    want5 = ndimage.correlate1d(ndimage.correlate1d(a, five, axis=1, mode="reflect"), five, axis=0, mode="reflect")
+    np.testing.assert_allclose(tk.highpass(a, five), want5, rtol=1e-5, atol=1e-3)
+    nine = tk.highpass(a, np.concatenate([[0.0], uq.HP, [0.0]]))  # zero outer taps: the general path, same filter
+    np.testing.assert_allclose(nine, tk.highpass(a, uq.HP), rtol=1e-6, atol=1e-6)
     m = rng.random((37, 53)) > 0.1
     for grow in (True, False):
         f = ndimage.binary_dilation if grow else ndimage.binary_erosion

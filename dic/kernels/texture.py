@@ -364,12 +364,20 @@ def _highpass(data, taps, square, zero):
         for t_i in range(i1 - i0 + 2 * r):
             src = data[_mirror(i0 - r + t_i, rows)]
             dst = tmp[t_i, lo:hi]
-            dst[:] = 0.0
-            for k in range(n):
-                t = taps[k]
-                seg = src[k : k + m]  # zero-based loops over slices: no index wrap-around, so they vectorise
+            if n == 7:  # the noise filter's taps: one pass, the sum in the same order as the loop below
+                t0, t1, t2, t3, t4, t5, t6 = taps[0], taps[1], taps[2], taps[3], taps[4], taps[5], taps[6]
+                s0, s1, s2, s3 = src[0:m], src[1 : 1 + m], src[2 : 2 + m], src[3 : 3 + m]
+                s4, s5, s6 = src[4 : 4 + m], src[5 : 5 + m], src[6 : 6 + m]
                 for j in range(m):
-                    dst[j] += t * seg[j]
+                    dst[j] = (((((0.0 + t0 * s0[j]) + t1 * s1[j]) + t2 * s2[j]) + t3 * s3[j]) + t4 * s4[j]
+                              + t5 * s5[j]) + t6 * s6[j]
+            else:
+                dst[:] = 0.0
+                for k in range(n):
+                    t = taps[k]
+                    seg = src[k : k + m]  # zero-based loops over slices: no index wrap-around, so they vectorise
+                    for j in range(m):
+                        dst[j] += t * seg[j]
             for j in range(cols):
                 if j >= lo and j < hi:
                     continue
@@ -379,12 +387,21 @@ def _highpass(data, taps, square, zero):
                 tmp[t_i, j] = acc
         acc = np.empty(cols)
         for i in range(i0, i1):
-            acc[:] = 0.0
-            for k in range(-r, r + 1):
-                t = taps[k + r]
-                src = tmp[i + k - i0 + r]  # the row pass of row _mirror(i + k)
+            if n == 7:
+                b = i - i0  # rows b .. b + 6 of tmp: the row passes of rows _mirror(i - 3 .. i + 3)
+                q0, q1, q2, q3 = tmp[b], tmp[b + 1], tmp[b + 2], tmp[b + 3]
+                q4, q5, q6 = tmp[b + 4], tmp[b + 5], tmp[b + 6]
+                t0, t1, t2, t3, t4, t5, t6 = taps[0], taps[1], taps[2], taps[3], taps[4], taps[5], taps[6]
                 for j in range(cols):
-                    acc[j] += t * src[j]
+                    acc[j] = (((((0.0 + t0 * q0[j]) + t1 * q1[j]) + t2 * q2[j]) + t3 * q3[j]) + t4 * q4[j]
+                              + t5 * q5[j]) + t6 * q6[j]
+            else:
+                acc[:] = 0.0
+                for k in range(-r, r + 1):
+                    t = taps[k + r]
+                    src = tmp[i + k - i0 + r]  # the row pass of row _mirror(i + k)
+                    for j in range(cols):
+                        acc[j] += t * src[j]
             o = out[i]
             for j in range(cols):
                 o[j] = acc[j]
