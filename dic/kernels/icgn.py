@@ -743,9 +743,10 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
             break
         # contracting (the increment at most half the last one): the next increment, about norm^2 / prev_norm,
         # would be below a tenth of the tolerance; the iteration that would only confirm convergence is saved.
-        # A tenth: what is left undone is then below what the last increment under the tolerance leaves (its
-        # next one, ~ratio x tolerance); at the full tolerance the undone gradient increments (up to 1.7e-4)
-        # moved the 40-grain bench's worst <C> by 2.2e-4 (kappa 0.5, 2.57e-3 -> 2.79e-3 from the truth)
+        # A tenth: what is left undone is then of the order of what the plain stop leaves undone (the increment
+        # after one below the tolerance, ~ratio x tolerance); at the full tolerance the undone gradient
+        # increments (up to 1.7e-4) moved the 40-grain bench's worst <C> by 2.2e-4 (kappa 0.5, 2.57e-3 ->
+        # 2.79e-3 from the truth)
         if norm <= 0.5 * prev_norm and norm * norm < EARLY_STOP * opts.tolerance * prev_norm:
             st = S.CONVERGED
             break
