@@ -369,19 +369,20 @@ def _extrapolated(contour, points, u, v, status, n_neighbours, modes) -> list[np
     idx = idx.reshape(len(X_b), -1)
     d = np.ascontiguousarray(dist.reshape(len(X_b), -1), dtype=np.float64)
     idx = np.ascontiguousarray(idx, dtype=np.int64)
+    weighted = np.array([bool(c and further) for c in modes], dtype=np.uint8)
+    # every contour point's fits, one per weighting, summed and solved in one kernel from one neighbour set
+    # (dic.kernels.strain.boundary_affine_fits); the few ill-conditioned ones (collinear neighbours) by the
+    # minimum-norm solution below
+    vals, goods = boundary_affine_fits(X_b, Xv, dv, idx, d, k, weighted, NORMAL_RCOND)
     out = []
-    for continuous in modes:
-        weighted = bool(continuous and further)
-        # each contour point's fit summed and solved in one kernel (dic.kernels.strain.boundary_affine_fits);
-        # the few ill-conditioned ones (collinear neighbours) by the minimum-norm solution below
-        val, good = boundary_affine_fits(X_b, Xv, dv, idx, d, k, weighted, NORMAL_RCOND)
+    for val, good, wt in zip(vals, goods, weighted, strict=True):
         bad = np.flatnonzero(~good)
         if len(bad):
             dx = Xv[idx[bad, :k]] - X_b[bad, None, :]  # (B, k, 2), relative to the contour point
             scale = np.maximum(np.sqrt(np.mean(np.sum(dx**2, axis=2), axis=1)), 1e-12)[:, None, None]
             A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (B, k, 3)
             b = dv[idx[bad, :k]]
-            if weighted:
+            if wt:  # the kernel's weights
                 w = np.clip(1.0 - (d[bad, :k] / np.maximum(d[bad, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
                 sw = np.sqrt(w)[:, :, None]
                 A, b = A * sw, b * sw

@@ -113,18 +113,20 @@ def plane_fit_gradients(
 def boundary_affine_fits(Xb, Xv, dv, idx, dist, k, weighted, rcond):
     """The value at each contour point ``Xb[m]`` of the least-squares affine fit to the displacements ``dv`` of
     its ``k`` nearest valid points ``Xv[idx[m, :k]]`` (``metrics.fields.deformed_boundary``), in coordinates
-    relative to the contour point and scaled by the neighbours' RMS distance; ``weighted``: each neighbour
-    weighted by ``(1 - (d / d_{k+1})^2)^2`` (``dist[m]``, with the ``k + 1``-th neighbour's distance), which falls
-    to 0 at the next point so that the fit changes continuously along the contour.
+    relative to the contour point and scaled by the neighbours' RMS distance, once per weighting ``weighted[w]``
+    (0: equal weights; 1: each neighbour weighted by ``(1 - (d / d_{k+1})^2)^2`` (``dist[m]``, with the
+    ``k + 1``-th neighbour's distance), which falls to 0 at the next point so that the fit changes continuously
+    along the contour). The neighbours and their scale are found once for all the weightings.
 
-    The 3 x 3 normal equations are summed in float64 and solved by cofactors; ``good[m]`` is False where
+    The 3 x 3 normal equations are summed in float64 and solved by cofactors; ``good[w, m]`` is False where
     ``|det N| <= rcond |N|_F^3`` (nearly collinear neighbours), and the caller solves those rows otherwise
-    (their value here is undefined). Returns ``(values (M, 2), good (M,))``: what the batched numpy solve
+    (their value here is undefined). Returns ``(values (W, M, 2), good (W, M))``: what the batched numpy solve
     computed, to rounding, without its (M, k, 3) temporaries (28 of the 40 ms a 2400-dpi grain's outline
     took)."""
     m_pts = Xb.shape[0]
-    out = np.full((m_pts, 2), np.nan)
-    good = np.zeros(m_pts, np.bool_)
+    n_w = weighted.shape[0]
+    out = np.full((n_w, m_pts, 2), np.nan)
+    good = np.zeros((n_w, m_pts), np.bool_)
     for m in prange(m_pts):
         x0 = Xb[m, 0]
         y0 = Xb[m, 1]
@@ -135,39 +137,41 @@ def boundary_affine_fits(Xb, Xv, dv, idx, dist, k, weighted, rcond):
             ey = Xv[j, 1] - y0
             ss += ex * ex + ey * ey
         scale = max(math.sqrt(ss / k), 1e-12)
-        dk = max(dist[m, k], 1e-12) if weighted else 1.0
-        n00 = n01 = n02 = n11 = n12 = n22 = 0.0
-        r0u = r1u = r2u = r0v = r1v = r2v = 0.0
-        for q in range(k):
-            j = idx[m, q]
-            a1 = (Xv[j, 0] - x0) / scale
-            a2 = (Xv[j, 1] - y0) / scale
-            w = 1.0
-            if weighted:
-                t = dist[m, q] / dk
-                w = min(max(1.0 - t * t, 0.0), 1.0)
-                w = w * w
-            n00 += w
-            n01 += w * a1
-            n02 += w * a2
-            n11 += w * a1 * a1
-            n12 += w * a1 * a2
-            n22 += w * a2 * a2
-            bu = dv[j, 0]
-            bv = dv[j, 1]
-            r0u += w * bu
-            r1u += w * a1 * bu
-            r2u += w * a2 * bu
-            r0v += w * bv
-            r1v += w * a1 * bv
-            r2v += w * a2 * bv
-        c00 = n11 * n22 - n12 * n12
-        c01 = n02 * n12 - n01 * n22
-        c02 = n01 * n12 - n02 * n11
-        det = n00 * c00 + n01 * c01 + n02 * c02
-        norm = math.sqrt(n00 * n00 + n11 * n11 + n22 * n22 + 2.0 * (n01 * n01 + n02 * n02 + n12 * n12))
-        if abs(det) > rcond * norm * norm * norm:
-            good[m] = True
-            out[m, 0] = (c00 * r0u + c01 * r1u + c02 * r2u) / det
-            out[m, 1] = (c00 * r0v + c01 * r1v + c02 * r2v) / det
+        for wi in range(n_w):
+            wt = weighted[wi] != 0
+            dk = max(dist[m, k], 1e-12) if wt else 1.0
+            n00 = n01 = n02 = n11 = n12 = n22 = 0.0
+            r0u = r1u = r2u = r0v = r1v = r2v = 0.0
+            for q in range(k):
+                j = idx[m, q]
+                a1 = (Xv[j, 0] - x0) / scale
+                a2 = (Xv[j, 1] - y0) / scale
+                w = 1.0
+                if wt:
+                    t = dist[m, q] / dk
+                    w = min(max(1.0 - t * t, 0.0), 1.0)
+                    w = w * w
+                n00 += w
+                n01 += w * a1
+                n02 += w * a2
+                n11 += w * a1 * a1
+                n12 += w * a1 * a2
+                n22 += w * a2 * a2
+                bu = dv[j, 0]
+                bv = dv[j, 1]
+                r0u += w * bu
+                r1u += w * a1 * bu
+                r2u += w * a2 * bu
+                r0v += w * bv
+                r1v += w * a1 * bv
+                r2v += w * a2 * bv
+            c00 = n11 * n22 - n12 * n12
+            c01 = n02 * n12 - n01 * n22
+            c02 = n01 * n12 - n02 * n11
+            det = n00 * c00 + n01 * c01 + n02 * c02
+            norm = math.sqrt(n00 * n00 + n11 * n11 + n22 * n22 + 2.0 * (n01 * n01 + n02 * n02 + n12 * n12))
+            if abs(det) > rcond * norm * norm * norm:
+                good[wi, m] = True
+                out[wi, m, 0] = (c00 * r0u + c01 * r1u + c02 * r2u) / det
+                out[wi, m, 1] = (c00 * r0v + c01 * r1v + c02 * r2v) / det
     return out, good
