@@ -34,8 +34,7 @@ from dic.image import Prepared, check_image
 from dic.kernels.texture import box_sums
 from dic.settings import Settings
 from dic.status import Status
-from dic.strain import inverse_2x2
-from dic.strain import green_lagrange
+from dic.strain import green_lagrange, inverse_2x2
 
 log = logging.getLogger(__name__)
 
@@ -187,8 +186,6 @@ def _move_mask(mask0, origin0, X, u, F, ok, shape, origin, reach: float) -> np.n
     flat[np.flatnonzero(near)] = val
     out[lo[1] : hi[1] + 1, lo[0] : hi[0] + 1] = flat.reshape(yy.shape)
     return out
-
-
 
 
 def _update_measures(zncc: np.ndarray, F: np.ndarray) -> tuple[float, float]:

@@ -19,7 +19,7 @@ import numpy as np
 
 from dic.points import grid_points  # re-exported: tests and benchmarks place their points with it
 from dic.rotation import rotation_matrix
-from dic.strain import inverse_2x2
+from dic.strain import deformation_gradient, inverse_2x2
 from synthetic._blobs import gaussian_blobs
 
 __all__ = [
@@ -167,7 +167,7 @@ class Field:
                 break
             # (I + grad u)^-1 r in closed form: numpy's batched solve of 2 x 2 systems took 60 % of a frame's
             # rendering (tests/test_sequence.py's pressed disk)
-            Finv = inverse_2x2(self.gradient(X[todo]) + np.eye(2))
+            Finv = inverse_2x2(deformation_gradient(self.gradient(X[todo])))
             X[todo] -= np.einsum("nij,nj->ni", Finv, r)
         return X
 
