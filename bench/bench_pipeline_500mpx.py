@@ -78,11 +78,13 @@ class _FrameLog(logging.Handler):
                 self.searched[int(m.group(1)) - 1] = int(m.group(2))
 
 
-def _timed(module, name: str, spent: dict, phase: list) -> None:
-    """Replace ``module.name`` by a wrapper adding its run time to ``spent[name]`` while ``phase[0]`` is true
-    (the DIC breakdown: the correlation of the particles, not tracking's calls), and to
-    ``spent[name + "@steady"]`` while a particle's frame ``phase[1]`` is 2 or later (the steady frames)."""
+def _timed(module, name: str, spent: dict, phase: list, key: str | None = None) -> None:
+    """Replace ``module.name`` by a wrapper adding its run time to ``spent[key]`` (``key`` default ``name``)
+    while ``phase[0]`` is true (the DIC breakdown: the correlation of the particles, not tracking's calls),
+    and to ``spent[key + "@steady"]`` while a particle's frame ``phase[1]`` is 2 or later (the steady
+    frames)."""
     fn = getattr(module, name)
+    key = name if key is None else key
 
     def wrapper(*args, **kwargs):
         t = time.perf_counter()
@@ -91,9 +93,9 @@ def _timed(module, name: str, spent: dict, phase: list) -> None:
         finally:
             if phase[0]:
                 dt = time.perf_counter() - t
-                spent[name] = spent.get(name, 0.0) + dt
+                spent[key] = spent.get(key, 0.0) + dt
                 if phase[1] >= 2:
-                    spent[name + "@steady"] = spent.get(name + "@steady", 0.0) + dt
+                    spent[key + "@steady"] = spent.get(key + "@steady", 0.0) + dt
 
     setattr(module, name, wrapper)
 
@@ -140,6 +142,19 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
     for module, name in ((correlate, "icgn"), (correlate, "integer_search"), (bspline, "coefficients"),
                          (bspline, "gradients")):
         _timed(module, name, spent, phase)
+    # the kernel in two halves (a reference's subsets set up once, iterated frame after frame): the kernel's
+    # time, and the set-up apart to tell what the bare kernel (which sets every point up) would take
+    _timed(correlate, "icgn_prepared", spent, phase, key="icgn")
+    _timed(correlate, "icgn_setup", spent, phase, key="icgn")
+    _timed(correlate, "icgn_setup", spent, phase, key="setup")
+    setup = correlate.icgn_setup
+
+    def counted(images, centers, *a):
+        if phase[0]:
+            spent["setup_points"] = spent.get("setup_points", 0.0) + len(centers)
+        return setup(images, centers, *a)
+
+    correlate.icgn_setup = counted
     correlate_all = prun._correlate_all
 
     def in_dic(*a, **k):
@@ -337,10 +352,18 @@ def _measure(args) -> dict:
     print(table(brk, [("part", ""), ("all", ".1f"), ("steady", ".1f")]).replace(
         "| all |", "| all frames (s) |").replace("| steady |", f"| the {len(steady)} steady frames (s) |"))
     kernel_steady = sp.get("icgn@steady", 0.0)
+    # the bare kernel (bench_speed's icgn) sets every point up; the pipeline sets a reference's points up once
+    # (icgn_setup, timed at the reference) and iterates them frame after frame (icgn_prepared)
+    per_setup = sp.get("setup", 0.0) / max(sp.get("setup_points", 0.0), 1.0)
+    n_steady = sum(int(f["n_points"]) for f in fa[2:])
+    bare_steady = kernel_steady + per_setup * n_steady
     print(f"points of interest: {n_points} per frame; DIC phase {poi_steady:,.0f} POI/s in the steady frames; "
           f"the kernel is {kernel_steady / max(dic_steady, 1e-9):.0%} of the DIC phase in the steady frames, "
-          f"{kernel / max(dic_total, 1e-9):.0%} over all frames (the reference's one-off work included); the DIC "
-          f"phase runs at that fraction of the bare kernel's POI/s on the same points (floor 80 %)")
+          f"{kernel / max(dic_total, 1e-9):.0%} over all frames (the reference's one-off work included)")
+    print(f"the bare kernel (each point set up, as bench_speed times it) would take {bare_steady:.1f} s on the "
+          f"steady frames' points (their iterations {kernel_steady:.1f} s + {per_setup * 1e6:.2f} us of set-up a "
+          f"point, measured where the references were set up): the DIC phase runs at "
+          f"{bare_steady / max(dic_steady, 1e-9):.0%} of the bare kernel's POI/s on the same points (floor 80 %)")
     for k in range(1, T):
         tk = truth[k]
         print(f"frame {k}: {tk['converged']:.1%} converged; displacement error against the exact motion RMS "

@@ -61,7 +61,7 @@ from dic import uniqueness as uq
 from dic.features import affine_starts, match_features
 from dic.fftinit import integer_search
 from dic.image import Prepared, check_image
-from dic.kernels.icgn import IcgnOptions, Images, icgn
+from dic.kernels.icgn import IcgnOptions, Images, icgn, icgn_prepared, icgn_setup
 from dic.kernels.texture import match_residual, without_clipped
 from dic.settings import Settings
 from dic.status import RETRYABLE, Status
@@ -441,15 +441,35 @@ class _Problem:
                                 s.half)
         return self.refine(c, p_px, ref_valid=valid)
 
-    def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None, *, ref_valid=None):
+    def setup(self, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The reference side of the IC-GN at ``centers`` with the problem's settings
+        (:func:`dic.kernels.icgn.icgn_setup`), memoised with the reference: a sequence's every frame
+        refines the same subsets of one reference, and their set-up (subset mean, Hessian and its inverse)
+        is ~10 % of the kernel's work. None on the GPU (its kernel sets each point up itself)."""
+        if self.backend == "cuda":
+            return None
+        o = kernel_options(self.s)
+        c = np.ascontiguousarray(centers, dtype=np.int64)
+        # left writeable (no caller writes them): the kernel is compiled again for read-only arrays, and the
+        # retries pass writeable copies of some rows
+        return self._memo("setup", lambda: icgn_setup(self.images, c, o, self.s.n_params),
+                          c, o.half, o.min_valid, o.max_condition, self.s.n_params, freeze=False)
+
+    def refine(self, centers: np.ndarray, p_px: np.ndarray, s: Settings | None = None, *, ref_valid=None,
+               setup: tuple[np.ndarray, np.ndarray] | None = None):
         """IC-GN from ``p_px`` (pixel units) at ``centers``; ``s`` overrides the settings (another subset),
-        ``ref_valid`` the reference's valid pixels (then on the CPU)."""
+        ``ref_valid`` the reference's valid pixels (then on the CPU); ``setup``: the points' rows of
+        :meth:`setup` (the problem's settings, CPU), which the kernel then does not compute again."""
         s = self.s if s is None else s
         scale = _scale(s.n_params, s.half)
         p0 = np.ascontiguousarray(p_px * scale)
         centers = np.ascontiguousarray(centers, dtype=np.int64)
         if ref_valid is not None:
             p, status, zncc, iters = icgn(self.images._replace(ref_valid=ref_valid), centers, p0, kernel_options(s))
+        elif setup is not None:
+            if s is not self.s:
+                raise ValueError("a set-up made with the problem's settings was passed with other settings")
+            p, status, zncc, iters = icgn_prepared(self.images, centers, p0, kernel_options(s), *setup)
         elif self.backend == "cuda":
             if self._device is None:
                 self._device = gpu.device_images(*self._prepared, self.images.ref_valid)
@@ -625,7 +645,7 @@ def correlate_prepared(
     if s.threads is not None:
         numba.set_num_threads(min(s.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        r = _run(_Problem(reference, deformed, mask, s, backend), pts, s, p_start)
+        r = _run(_Problem(reference, deformed, mask, s, backend), pts, s, p_start, keep_setup=True)
     finally:
         numba.set_num_threads(previous_threads)
     if off.any():
@@ -636,11 +656,13 @@ def correlate_prepared(
     return r
 
 
-def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_at=None) -> Result:
+def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_at=None,
+         keep_setup: bool = False) -> Result:
     """Correlate the subsets about ``pts`` (the strategy in :func:`correlate`); ``report_at`` (default
     ``pts``): where each point's displacement will be reported, where the verification compares warps
     (:func:`_shifted` measures a point with a subset shifted off it); a subset more than half a pixel from
-    its point is never decisive."""
+    its point is never decisive. ``keep_setup``: the points' IC-GN set-up is kept with the reference
+    (:meth:`_Problem.setup`; for the points a sequence asks for frame after frame, not one-off ones)."""
     at = (pts if report_at is None else report_at)  # minus the centres below: the checks' offsets
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -688,6 +710,10 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
                                   lambda j: sizes(idx[j], s.max_leverage))
     timings["repeats"] = time.perf_counter() - t
 
+    t = time.perf_counter()
+    setup = prob.setup(centers) if keep_setup and s is prob.s else None
+    timings["icgn"] += time.perf_counter() - t
+
     def refine(idx, p_try):
         t = time.perf_counter()
         m = len(idx)
@@ -697,7 +723,11 @@ def _run(prob: _Problem, pts, s: Settings, p_start, shift: bool = True, report_a
         itn = np.zeros(m, dtype=np.int32)
         go = ~one_sided[idx]
         if go.any():
-            pn[go], sn[go], zn[go], itn[go] = prob.refine(centers[idx[go]], p_try[go])
+            ii = idx[go]
+            su = setup
+            if su is not None and not (len(ii) == n and np.array_equal(ii, np.arange(n))):
+                su = (su[0][ii], su[1][ii])
+            pn[go], sn[go], zn[go], itn[go] = prob.refine(centers[ii], p_try[go], setup=su)
         timings["icgn"] += time.perf_counter() - t
         # a texture that repeats: said once the kernel has had its say (a 1-D texture is ill-conditioned)
         sn[(sn == Status.CONVERGED) & repeated[idx]] = int(Status.REPEATED)

@@ -339,3 +339,35 @@ def test_integer_images_prepare_like_their_float_copies(translation_pair):
         np.testing.assert_array_equal(a.status, b.status)
         np.testing.assert_allclose(a.u, b.u, atol=1e-12)
         np.testing.assert_allclose(a.v, b.v, atol=1e-12)
+
+
+def test_a_reference_reused_for_another_frame_sets_its_subsets_up_once_and_gives_the_same_result(monkeypatch):
+    """A sequence correlates one prepared reference with frame after frame: the subsets' IC-GN set-up is
+    kept with the reference (dic.correlate._Problem.setup) and the second frame's result is what a fresh
+    reference gives, bit for bit, retries and verifications included."""
+    from importlib import import_module
+
+    from dic.image import Prepared
+
+    C = import_module("dic.correlate")  # the module (dic.correlate is also the function)
+
+    field1 = sy.Affine(A=((0.01, -0.004), (0.003, -0.008)), t=(0.4, -0.3), center=CENTER)
+    field2 = sy.Affine(A=((0.02, -0.008), (0.006, -0.016)), t=(1.3, -0.9), center=CENTER)
+    ref, de1, _ = sy.image_pair(SHAPE, field1, noise=NOISE, seed=12)
+    _, de2, _ = sy.image_pair(SHAPE, field2, noise=NOISE, seed=12)
+    pts = _points(step=15)
+    s = dic.Settings()
+    calls = []
+    setup = C.icgn_setup
+    monkeypatch.setattr(C, "icgn_setup", lambda *a: calls.append(len(a[1])) or setup(*a))
+    kept = Prepared(ref, s.order)
+    init = field2.displacement(pts) * 0.8  # a start off the truth, as the last frame's field would be
+    C.correlate_prepared(kept, Prepared(de1, s.order), pts, settings=s, init=field1.displacement(pts))
+    again = C.correlate_prepared(kept, Prepared(de2, s.order), pts, settings=s, init=init)
+    fresh = C.correlate_prepared(Prepared(ref, s.order), Prepared(de2, s.order), pts, settings=s, init=init)
+    assert calls == [len(pts), len(pts)]  # once per reference (the kept one, the fresh one), not per frame
+    for name in ("u", "v", "grad", "zncc", "status", "iterations"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(fresh, name))
+    assert again.converged.mean() > 0.95
+    e, _ = _errors(again, field2, pts)
+    assert _rms(e) < 0.05

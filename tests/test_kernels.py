@@ -318,3 +318,44 @@ def test_vectorised_rows_of_the_deformed_sums_match_the_pixel_loop_and_scipy(npa
     statuses = set(fast[:, 0].astype(int))
     assert statuses == {0, Status.OUT_OF_BOUNDS}, statuses
     assert fast[-3, 0] == Status.OUT_OF_BOUNDS and fast[-2, 0] == Status.OUT_OF_BOUNDS and fast[-1, 0] == 0
+
+
+@pytest.mark.parametrize("shape", ["affine", "quadratic"])
+def test_the_kernel_set_up_once_gives_the_same_bits_as_the_kernel_that_sets_up_each_point(shape, rng):
+    """``icgn_setup`` then ``icgn_prepared`` (a sequence's reference set up once, reused frame after frame)
+    against ``icgn``: the same warps, statuses, ZNCC and iterations bit for bit, on points that converge
+    and on points the set-up stops (masked out, no texture, NaN under the subset) or the iterations stop
+    (a start too far off)."""
+    from dic.correlate import _Problem, kernel_options
+    from dic.image import Prepared
+
+    field = sy.Affine(A=((0.012, -0.008), (0.006, -0.01)), t=(1.4, -0.8), center=(80.0, 70.0))
+    ref, de, _ = sy.image_pair((150, 170), field, noise=0.01, seed=41, bits=None)
+    ref, de = ref.copy(), de.copy()
+    ref[:, 135:] = 100.0 + 40.0 * np.sin(np.arange(135, 170))  # texture along x only: ill-conditioned
+    de[100:104, 30:34] = np.nan  # NaN under a warped subset
+    mask = np.ones(ref.shape, bool)
+    mask[115:150, 90:135] = False  # masked out: too few valid pixels
+    s = dic.Settings(subset=21, shape=shape)
+    prob = _Problem(Prepared(ref, s.order), Prepared(de, s.order), mask, s)
+    c = np.column_stack([rng.integers(12, 124, 300), rng.integers(12, 138, 300)]).astype(np.int64)
+    c[:4] = [[150, 40], [32, 102], [120, 130], [100, 140]]
+    nparam = s.n_params
+    p0 = np.zeros((len(c), nparam))
+    vi = 3 if nparam == 6 else 6
+    u = field.displacement(c.astype(float))
+    p0[:, 0], p0[:, vi] = np.rint(u[:, 0]) / s.half, np.rint(u[:, 1]) / s.half
+    p0[-20:, 0] += 9.0 / s.half  # starts far off: some diverge or end elsewhere
+    o = kernel_options(s)
+    plain = K.icgn(prob.images, c, p0, o)
+    st, setup = K.icgn_setup(prob.images, c, o, nparam)
+    assert setup.shape == (len(c), K.setup_width(nparam))
+    prepared = K.icgn_prepared(prob.images, c, p0, o, st, setup)
+    for a, b in zip(plain, prepared, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert plain[1][:4].tolist() == [int(x) for x in (Status.ILL_CONDITIONED, Status.NAN_INPUT,
+                                                       Status.TOO_FEW_VALID, Status.TOO_FEW_VALID)]
+    assert (plain[1] == Status.CONVERGED).mean() > 0.8 and (plain[1][-20:] != Status.CONVERGED).any()
+    # the set-up's own stops, where the iterations never start
+    assert st.tolist()[:4] == [int(Status.ILL_CONDITIONED), 0, int(Status.TOO_FEW_VALID), int(Status.TOO_FEW_VALID)]
+    assert np.all(plain[3][[0, 2, 3]] == 0) and plain[3][1] > 0

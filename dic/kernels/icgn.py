@@ -48,7 +48,8 @@ from dic.kernels import status as S
 from dic.kernels.bspline import PAD, interpolate_cubic, spline_value
 from dic.kernels.targets import scalar
 
-__all__ = ["Images", "IcgnOptions", "icgn", "refine_point", "CHUNK", "VEC_ROWS"]
+__all__ = ["Images", "IcgnOptions", "icgn", "icgn_setup", "icgn_prepared", "refine_point", "setup_width", "CHUNK",
+           "VEC_ROWS"]
 
 #: points handled by one workspace allocation (parallel chunks)
 CHUNK = 16
@@ -683,28 +684,35 @@ def deformed_sums(images, cx, cy, half, fm, nparam, order, vec, wx, wy, row):
 
 # ------------------------------------------------------------------------------------------------ one point
 @scalar(inline=False)
-def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwork, wxy):
-    """IC-GN of the subset centred on pixel ``(cx, cy)`` from the warp ``vec[V_P]`` (= ``vec[V_P0]``).
+def setup_point(images, opts, cx, cy, nparam, vec, H, Hinv, work):
+    """The reference side of the IC-GN of the subset centred on pixel ``(cx, cy)``, which no warp changes:
+    its valid pixels' count ``nv`` and mean ``fm``, ``sum J`` and ``sum J (f - fm)`` (into ``vec``), the
+    inverse Hessian (into ``Hinv``; ``H`` and ``work`` are scratch), ``sum (f - fm)`` and ``df = |f - fm|``.
 
-    The whole per-point algorithm, shared by the CPU kernel (:func:`icgn`) and its CUDA twin
-    (:mod:`dic.kernels.cuda_icgn`): they differ only in how points are spread over threads and where the
-    workspaces live. Workspaces: ``vec`` ``(VEC_ROWS, nparam)``, ``H``, ``Hinv`` ``(nparam, nparam)``, ``work``
-    ``(nparam, 2 nparam)``, ``W`` ``(4, nw, nw)`` and ``wwork`` ``(nw, 2 nw)`` with ``nw`` 3 (affine) or 6
-    (quadratic), ``wxy`` ``(3, 6)``.
-
-    Returns ``(status, zncc, iterations)``; the final warp is left in ``vec[V_P]`` (meaningful only when
-    the status is CONVERGED).
-    """
+    Returns ``(status, nv, fm, sfc, df)``, ``nv`` as a float; status is CONVERGED (here: nothing stops the
+    iterations), TOO_FEW_VALID, NAN_INPUT or ILL_CONDITIONED (the other values are then meaningless)."""
     half = opts.half
     nv, fm = subset_mean(images, cx, cy, half)
     if nv < opts.min_valid:
-        return S.TOO_FEW_VALID, math.nan, 0
+        return S.TOO_FEW_VALID, float(nv), fm, math.nan, math.nan
     ssf, sfc = reference_sums(images, cx, cy, half, fm, nparam, vec, H)
     if not math.isfinite(ssf):
-        return S.NAN_INPUT, math.nan, 0
+        return S.NAN_INPUT, float(nv), fm, sfc, math.nan
     df = math.sqrt(ssf)
     if not hessian_inverse(H, Hinv, nparam, work, df, opts.max_condition):
-        return S.ILL_CONDITIONED, math.nan, 0
+        return S.ILL_CONDITIONED, float(nv), fm, sfc, df
+    return S.CONVERGED, float(nv), fm, sfc, df
+
+
+@scalar(inline=False)
+def iterate_point(images, opts, cx, cy, nparam, order, vec, Hinv, W, wwork, wxy, nv, fm, sfc, df):
+    """The Gauss-Newton iterations of the subset centred on pixel ``(cx, cy)`` from the warp ``vec[V_P]``
+    (= ``vec[V_P0]``), its reference side set up (:func:`setup_point`: ``nv``, ``fm``, ``sfc``, ``df``,
+    ``vec[V_JSUM]``, ``vec[V_JF]`` and ``Hinv``).
+
+    Returns ``(status, zncc, iterations)``; the final warp is left in ``vec[V_P]`` (meaningful only when
+    the status is CONVERGED)."""
+    half = opts.half
     Jsum, Jf, Jg, b, p, dp, p0 = vec[V_JSUM], vec[V_JF], vec[V_JG], vec[V_B], vec[V_P], vec[V_DP], vec[V_P0]
     nw = 3 if nparam == 6 else 6
     ui = 3 if nparam == 6 else 6  # index of v in the parameter vector
@@ -756,7 +764,45 @@ def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwo
     return st, last_zncc, it
 
 
+@scalar(inline=False)
+def refine_point(images, opts, cx, cy, nparam, order, vec, H, Hinv, work, W, wwork, wxy):
+    """IC-GN of the subset centred on pixel ``(cx, cy)`` from the warp ``vec[V_P]`` (= ``vec[V_P0]``):
+    :func:`setup_point`, then :func:`iterate_point`.
+
+    The whole per-point algorithm, shared by the CPU kernel (:func:`icgn`) and its CUDA twin
+    (:mod:`dic.kernels.cuda_icgn`): they differ only in how points are spread over threads and where the
+    workspaces live. Workspaces: ``vec`` ``(VEC_ROWS, nparam)``, ``H``, ``Hinv`` ``(nparam, nparam)``, ``work``
+    ``(nparam, 2 nparam)``, ``W`` ``(4, nw, nw)`` and ``wwork`` ``(nw, 2 nw)`` with ``nw`` 3 (affine) or 6
+    (quadratic), ``wxy`` ``(3, 6)``.
+
+    Returns ``(status, zncc, iterations)``; the final warp is left in ``vec[V_P]`` (meaningful only when
+    the status is CONVERGED).
+    """
+    st, nv, fm, sfc, df = setup_point(images, opts, cx, cy, nparam, vec, H, Hinv, work)
+    if st != S.CONVERGED:
+        return st, math.nan, 0
+    return iterate_point(images, opts, cx, cy, nparam, order, vec, Hinv, W, wwork, wxy, nv, fm, sfc, df)
+
+
 # ------------------------------------------------------------------------------------------------- the kernel
+@njit(cache=True)
+def _outputs(n_points, nparam):
+    """The kernels' outputs before any point is done: warps NaN, status 0, ZNCC NaN, iterations 0."""
+    return (np.full((n_points, nparam), np.nan), np.zeros(n_points, dtype=np.int8), np.full(n_points, np.nan),
+            np.zeros(n_points, dtype=np.int32))
+
+
+@njit(inline="always", cache=True)
+def _put(i, st, z, it, vec, p_out, status, zncc, iterations):
+    """Point ``i``'s outcome into the kernels' outputs (its warp from ``vec[V_P]`` only if converged)."""
+    status[i] = st
+    zncc[i] = z
+    iterations[i] = it
+    if st == S.CONVERGED:
+        for k in range(p_out.shape[1]):
+            p_out[i, k] = vec[V_P, k]
+
+
 @njit(parallel=True, cache=True, fastmath=FASTMATH, nogil=True)
 def icgn(images, centers, p0, opts):
     """Refine the warp of every subset (CPU, parallel over chunks of points).
@@ -782,10 +828,7 @@ def icgn(images, centers, p0, opts):
     n_points = centers.shape[0]
     nparam = p0.shape[1]
     nw = 3 if nparam == 6 else 6
-    p_out = np.full((n_points, nparam), np.nan)
-    status = np.zeros(n_points, dtype=np.int8)
-    zncc = np.full(n_points, np.nan)
-    iterations = np.zeros(n_points, dtype=np.int32)
+    p_out, status, zncc, iterations = _outputs(n_points, nparam)
     n_chunks = (n_points + CHUNK - 1) // CHUNK
     for chunk in prange(n_chunks):
         # per-chunk workspaces, allocated once for CHUNK points (their size does not depend on the subset)
@@ -802,10 +845,94 @@ def icgn(images, centers, p0, opts):
                 vec[V_P0, k] = p0[i, k]
             st, z, it = refine_point(images, opts, centers[i, 0], centers[i, 1], nparam, opts.order, vec, H, Hinv,
                                      work, W, wwork, wxy)
+            _put(i, st, z, it, vec, p_out, status, zncc, iterations)
+    return p_out, status, zncc, iterations
+
+
+# ------------------------------------------------------------- the kernel in two halves: set up once, iterate
+#: columns of :func:`icgn_setup`'s per-point rows before ``sum J``, ``sum J (f - fm)`` and ``H^-1``:
+#: ``nv, fm, sum (f - fm), df``
+SETUP_SCALARS = 4
+
+
+@njit(cache=True)
+def setup_width(nparam):
+    """Columns of one point's row of :func:`icgn_setup`: its scalars, ``sum J``, ``sum J (f - fm)`` and the
+    inverse Hessian."""
+    return SETUP_SCALARS + 2 * nparam + nparam * nparam
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH, nogil=True)
+def icgn_setup(images, centers, opts, nparam):
+    """The reference side of every point's IC-GN (:func:`setup_point`), to be kept as long as the reference
+    and reused frame after frame by :func:`icgn_prepared` (a sequence correlates one reference with many
+    frames; the set-up is about one iteration's work, ~10 % of a point's).
+
+    Only the reference arrays of ``images`` are read (the deformed ones may be any). Returns ``status``
+    ``(N,)`` int8 (CONVERGED: ready, else why the point cannot be measured) and ``setup`` ``(N,
+    setup_width(nparam))`` float64: ``nv, fm, sum (f - fm), df``, then ``sum J``, ``sum J (f - fm)`` and the
+    inverse Hessian row by row."""
+    n_points = centers.shape[0]
+    width = setup_width(nparam)
+    status = np.zeros(n_points, dtype=np.int8)
+    setup = np.full((n_points, width), np.nan)
+    n_chunks = (n_points + CHUNK - 1) // CHUNK
+    for chunk in prange(n_chunks):
+        vec = np.empty((VEC_ROWS, nparam))
+        H = np.empty((nparam, nparam))
+        Hinv = np.empty((nparam, nparam))
+        work = np.empty((nparam, 2 * nparam))
+        for i in range(chunk * CHUNK, min(n_points, (chunk + 1) * CHUNK)):
+            st, nv, fm, sfc, df = setup_point(images, opts, centers[i, 0], centers[i, 1], nparam, vec, H, Hinv,
+                                              work)
             status[i] = st
-            zncc[i] = z
-            iterations[i] = it
-            if st == S.CONVERGED:
-                for k in range(nparam):
-                    p_out[i, k] = vec[V_P, k]
+            if st != S.CONVERGED:
+                continue
+            row = setup[i]
+            row[0], row[1], row[2], row[3] = nv, fm, sfc, df
+            o = SETUP_SCALARS
+            for k in range(nparam):
+                row[o + k] = vec[V_JSUM, k]
+                row[o + nparam + k] = vec[V_JF, k]
+            o += 2 * nparam
+            for r in range(nparam):
+                for c in range(nparam):
+                    row[o + r * nparam + c] = Hinv[r, c]
+    return status, setup
+
+
+@njit(parallel=True, cache=True, fastmath=FASTMATH, nogil=True)
+def icgn_prepared(images, centers, p0, opts, setup_status, setup):
+    """:func:`icgn` with every point's reference side from :func:`icgn_setup` (made with the same reference
+    arrays, centres, ``half``, ``min_valid`` and ``max_condition``): the same results, bit for bit, without
+    the set-up's pass over each reference subset."""
+    n_points = centers.shape[0]
+    nparam = p0.shape[1]
+    nw = 3 if nparam == 6 else 6
+    p_out, status, zncc, iterations = _outputs(n_points, nparam)
+    n_chunks = (n_points + CHUNK - 1) // CHUNK
+    for chunk in prange(n_chunks):
+        vec = np.empty((VEC_ROWS, nparam))
+        Hinv = np.empty((nparam, nparam))
+        W = np.empty((4, nw, nw))
+        wwork = np.empty((nw, 2 * nw))
+        wxy = np.empty((3, 6))
+        for i in range(chunk * CHUNK, min(n_points, (chunk + 1) * CHUNK)):
+            if setup_status[i] != S.CONVERGED:
+                status[i] = setup_status[i]
+                continue
+            row = setup[i]
+            o = SETUP_SCALARS
+            for k in range(nparam):
+                vec[V_P, k] = p0[i, k]
+                vec[V_P0, k] = p0[i, k]
+                vec[V_JSUM, k] = row[o + k]
+                vec[V_JF, k] = row[o + nparam + k]
+            o += 2 * nparam
+            for r in range(nparam):
+                for c in range(nparam):
+                    Hinv[r, c] = row[o + r * nparam + c]
+            st, z, it = iterate_point(images, opts, centers[i, 0], centers[i, 1], nparam, opts.order, vec, Hinv, W,
+                                      wwork, wxy, row[0], row[1], row[2], row[3])
+            _put(i, st, z, it, vec, p_out, status, zncc, iterations)
     return p_out, status, zncc, iterations
