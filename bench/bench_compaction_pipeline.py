@@ -45,8 +45,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench._common import machine  # noqa: E402
-from pipeline.demo import SceneConfig  # noqa: E402
 from pipeline.config import read_sections  # noqa: E402
+from pipeline.demo import SceneConfig  # noqa: E402
 from pipeline.mechanical import OBSERVABLE_NAMES, cache_dir, make_mechanical_experiment, spec_of  # noqa: E402
 from pipeline.run import run_particles  # noqa: E402
 

@@ -360,10 +360,14 @@ def _measure(args) -> dict:
     print(f"points of interest: {n_points} per frame; DIC phase {poi_steady:,.0f} POI/s in the steady frames; "
           f"the kernel is {kernel_steady / max(dic_steady, 1e-9):.0%} of the DIC phase in the steady frames, "
           f"{kernel / max(dic_total, 1e-9):.0%} over all frames (the reference's one-off work included)")
-    print(f"the bare kernel (each point set up, as bench_speed times it) would take {bare_steady:.1f} s on the "
-          f"steady frames' points (their iterations {kernel_steady:.1f} s + {per_setup * 1e6:.2f} us of set-up a "
-          f"point, measured where the references were set up): the DIC phase runs at "
-          f"{bare_steady / max(dic_steady, 1e-9):.0%} of the bare kernel's POI/s on the same points (floor 80 %)")
+    if args.workers:
+        print("the kernel's share and the bare kernel's time: not measured with --workers (the workers' calls are "
+              "not timed)")
+    else:
+        print(f"the bare kernel (each point set up, as bench_speed times it) would take {bare_steady:.1f} s on the "
+              f"steady frames' points (their iterations {kernel_steady:.1f} s + {per_setup * 1e6:.2f} us of set-up a "
+              f"point, measured where the references were set up): the DIC phase runs at "
+              f"{bare_steady / max(dic_steady, 1e-9):.0%} of the bare kernel's POI/s on the same points (floor 80 %)")
     for k in range(1, T):
         tk = truth[k]
         print(f"frame {k}: {tk['converged']:.1%} converged; displacement error against the exact motion RMS "

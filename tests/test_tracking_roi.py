@@ -153,7 +153,7 @@ def test_dic_points_are_the_grid_nodes_inside_the_eroded_mask():
         yy, xx = np.mgrid[-4:5, -4:5]
         disk = (yy**2 + xx**2) <= rim * rim
         want = np.ones((h, w), bool)
-        for dy, dx in zip(yy[disk], xx[disk]):
+        for dy, dx in zip(yy[disk], xx[disk], strict=True):
             want &= pad[4 + dy:4 + dy + h, 4 + dx:4 + dx + w]
         assert np.array_equal(inner, want)
         ys, xs = np.nonzero(want & ((np.arange(h)[:, None] + int(origin[1])) % step == 0)

@@ -492,7 +492,7 @@ def test_sparse_dilation_equals_the_filter_and_serves_the_clipped_reach():
     from dic.kernels import texture as tk
 
     rng = np.random.default_rng(5)
-    for trial in range(300):
+    for _trial in range(300):
         shape = tuple(int(v) for v in rng.integers(1, 45, 2))
         m = (rng.random(shape) < rng.choice([0.0, 0.01, 0.1, 0.5, 1.0])).astype(np.uint8)
         radius = int(rng.integers(0, 5))

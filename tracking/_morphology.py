@@ -592,4 +592,4 @@ def edge_segments(mask: np.ndarray, grey: np.ndarray, level: float, eps: float, 
     seg = _edge_segments(m.view(np.uint8), kernel_grey(grey), float(level), float(eps), EDGE_SEGMENT_TILE,
                          bool(sign < 0))
     a, b, c, d = seg.T.tolist()
-    return list(zip(zip(a, b), zip(c, d)))
+    return list(zip(zip(a, b, strict=True), zip(c, d, strict=True), strict=True))
