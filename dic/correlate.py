@@ -445,7 +445,9 @@ class _Problem:
         """The reference side of the IC-GN at ``centers`` with the problem's settings
         (:func:`dic.kernels.icgn.icgn_setup`), memoised with the reference: a sequence's every frame
         refines the same subsets of one reference, and their set-up (subset mean, Hessian and its inverse)
-        is ~10 % of the kernel's work. None on the GPU (its kernel sets each point up itself)."""
+        is 10-20 % of the kernel's work (3 us a point on bench_speed's grid, 8 us at 2400 dpi, where it is
+        the first pass to read each subset's reference arrays from memory). None on the GPU (its kernel
+        sets each point up itself)."""
         if self.backend == "cuda":
             return None
         o = kernel_options(self.s)
@@ -467,8 +469,10 @@ class _Problem:
         if ref_valid is not None:
             p, status, zncc, iters = icgn(self.images._replace(ref_valid=ref_valid), centers, p0, kernel_options(s))
         elif setup is not None:
-            if s is not self.s:
-                raise ValueError("a set-up made with the problem's settings was passed with other settings")
+            if s is not self.s or len(setup[0]) != len(centers) or len(setup[1]) != len(centers):
+                # the kernel reads row i for point i, unchecked: a mismatch is a bug, stopped here
+                raise ValueError(f"a set-up of {len(setup[0])} points made with the problem's settings was passed "
+                                 f"for {len(centers)} points{'' if s is self.s else ' with other settings'}")
             p, status, zncc, iters = icgn_prepared(self.images, centers, p0, kernel_options(s), *setup)
         elif self.backend == "cuda":
             if self._device is None:

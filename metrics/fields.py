@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dic.kernels.strain import boundary_affine_fits
+from dic.kernels.strain import boundary_affine_fits, continuous_weights
 from dic.points import circle_fit, outward_normals
 from dic.rotation import polar_rotation
 from dic.status import Status
@@ -383,8 +383,7 @@ def _extrapolated(contour, points, u, v, status, n_neighbours, modes) -> list[np
             A = np.concatenate([np.ones(dx.shape[:2] + (1,)), dx / scale], axis=2)  # (B, k, 3)
             b = dv[idx[bad, :k]]
             if wt:  # the kernel's weights
-                w = np.clip(1.0 - (d[bad, :k] / np.maximum(d[bad, k:], 1e-12)) ** 2, 0.0, 1.0) ** 2
-                sw = np.sqrt(w)[:, :, None]
+                sw = np.sqrt(continuous_weights(np.ascontiguousarray(d[bad]), k))[:, :, None]
                 A, b = A * sw, b * sw
             val[bad] = _min_norm_values(A, b)
         out.append(X_b + val)

@@ -485,7 +485,7 @@ def test_highpass_and_filters_equal_scipy():
     assert stats[5] == 2
 
 
-def test_sparse_dilation_equals_the_filter_and_serves_the_clipped_reach():
+def test_sparse_dilation_equals_the_filter_and_serves_the_clipped_reach(monkeypatch):
     """dilate_sparse marks the square about each nonzero pixel: the filter's dilation, bit for bit, at any
     density, radius, shape and run of pixels; ImageMaps takes it for a few clipped pixels and the filter for
     many, with the same map."""
@@ -498,13 +498,17 @@ def test_sparse_dilation_equals_the_filter_and_serves_the_clipped_reach():
         radius = int(rng.integers(0, 5))
         np.testing.assert_array_equal(tk.dilate_sparse(m, radius), tk.square_filter(m, radius, True),
                                       err_msg=f"{shape} radius {radius}")
+    sparse_calls = []
+    dilate_sparse = tk.dilate_sparse
+    monkeypatch.setattr(tk, "dilate_sparse", lambda *a: sparse_calls.append(1) or dilate_sparse(*a))
     for fraction in (0.001, 0.06):  # sparse and dense clipped pixels: each path
         data = rng.integers(1, 255, (60, 70)).astype(np.uint8)
         data[rng.random(data.shape) < fraction] = 255
         data[0, 0] = 0
         m = uq.ImageMaps(data, None, 3)
-        sparse = m._n_clipped * uq.SPARSE_DILATION < m.clipped.size
-        assert sparse == (fraction < 0.01)
+        sparse_calls.clear()
+        m.clipped_reach  # noqa: B018 - made on first use, by the path this density takes
+        assert len(sparse_calls) == (1 if fraction < 0.01 else 0)
         want = tk.square_filter(m.clipped, 2, True)
         np.testing.assert_array_equal(m.clipped_reach, want)
         assert 0 < want.sum() < want.size

@@ -1,6 +1,8 @@
 """Inverse-compositional Gauss-Newton (IC-GN) subset refinement with the ZNSSD criterion.
 
-For every point the Hessian of the reference subset is computed once; each iteration interpolates the deformed image at the warped subset, solves
+For every point the Hessian of the reference subset is computed once (once per reference in a sequence:
+:func:`icgn_setup` keeps each point's reference side, :func:`icgn_prepared` iterates from it, the same bits as
+:func:`icgn`); each iteration interpolates the deformed image at the warped subset, solves
 ``dp = -H^-1 sum J^T [(f - fm) - (df / dg)(g - gm)]`` and composes ``W(p) <- W(p) o W(dp)^-1``.
 First-order warps compose as 3 x 3 matrices; second-order warps as the 6 x 6 matrices of Gao et al.
 
@@ -866,7 +868,7 @@ def setup_width(nparam):
 def icgn_setup(images, centers, opts, nparam):
     """The reference side of every point's IC-GN (:func:`setup_point`), to be kept as long as the reference
     and reused frame after frame by :func:`icgn_prepared` (a sequence correlates one reference with many
-    frames; the set-up is about one iteration's work, ~10 % of a point's).
+    frames; the set-up is about one iteration's work, 10-20 % of a point's).
 
     Only the reference arrays of ``images`` are read (the deformed ones may be any). Returns ``status``
     ``(N,)`` int8 (CONVERGED: ready, else why the point cannot be measured) and ``setup`` ``(N,

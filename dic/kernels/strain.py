@@ -109,6 +109,27 @@ def plane_fit_gradients(
     return grad, count
 
 
+@njit(inline="always", cache=True)
+def _continuous_weight(d, d_next):
+    """The continuous weighting of :func:`boundary_affine_fits`: ``(1 - (d / d_next)^2)^2``, clipped to [0, 1]."""
+    t = d / d_next
+    w = min(max(1.0 - t * t, 0.0), 1.0)
+    return w * w
+
+
+@njit(cache=True)
+def continuous_weights(dist, k):
+    """``(M, k)`` weights of the ``k`` nearest neighbours of each row of ``dist`` (``(M, k + 1)`` distances,
+    the ``k + 1``-th neighbour's last) in :func:`boundary_affine_fits`' continuous weighting, the kernel's own
+    numbers (for the rows a caller solves otherwise)."""
+    out = np.empty((dist.shape[0], k))
+    for m in range(dist.shape[0]):
+        dk = max(dist[m, k], 1e-12)
+        for q in range(k):
+            out[m, q] = _continuous_weight(dist[m, q], dk)
+    return out
+
+
 @njit(parallel=True, cache=True)
 def boundary_affine_fits(Xb, Xv, dv, idx, dist, k, weighted, rcond):
     """The value at each contour point ``Xb[m]`` of the least-squares affine fit to the displacements ``dv`` of
@@ -146,11 +167,7 @@ def boundary_affine_fits(Xb, Xv, dv, idx, dist, k, weighted, rcond):
                 j = idx[m, q]
                 a1 = (Xv[j, 0] - x0) / scale
                 a2 = (Xv[j, 1] - y0) / scale
-                w = 1.0
-                if wt:
-                    t = dist[m, q] / dk
-                    w = min(max(1.0 - t * t, 0.0), 1.0)
-                    w = w * w
+                w = _continuous_weight(dist[m, q], dk) if wt else 1.0
                 n00 += w
                 n01 += w * a1
                 n02 += w * a2
