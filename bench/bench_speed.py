@@ -28,7 +28,7 @@ import dic  # noqa: E402
 from bench._common import machine, table  # noqa: E402
 from dic.correlate import _Problem, kernel_options  # noqa: E402
 from dic.image import Prepared  # noqa: E402
-from dic.kernels.icgn import icgn  # noqa: E402
+from dic.kernels.icgn import icgn, icgn_prepared, icgn_setup  # noqa: E402
 from synthetic import speckle as sy  # noqa: E402
 
 SHAPE = (800, 1000)
@@ -162,11 +162,27 @@ def main() -> None:
     for mi in (1, 2, 3):
         opts = kernel_options(s)._replace(max_iterations=mi, tolerance=1e-12, min_valid=400, max_shift=2.0)
         icgn(prob.images, c, p0, opts)
-        t = time.perf_counter()
-        icgn(prob.images, c, p0, opts)
-        times[mi] = time.perf_counter() - t
+        times[mi] = np.inf
+        for _ in range(3):  # best of 3: one timing of a noisy machine made the set-up's share negative
+            t = time.perf_counter()
+            icgn(prob.images, c, p0, opts)
+            times[mi] = min(times[mi], time.perf_counter() - t)
     per_it = (times[3] - times[1]) / 2
     setup = times[1] - per_it
+    # the kernel as run to convergence, and with each point's set-up made once and reused (icgn_setup, then
+    # icgn_prepared: what a sequence's frames after the reference's pay; the same bits)
+    opts = kernel_options(s)
+    best = {"icgn": np.inf, "icgn_setup": np.inf, "icgn_prepared": np.inf}
+    for _ in range(5):  # interleaved, best of 5: the shared machine's speed drifts by tens of % within minutes
+        t = time.perf_counter()
+        icgn(prob.images, c, p0, opts)
+        best["icgn"] = min(best["icgn"], time.perf_counter() - t)
+        t = time.perf_counter()
+        st, rows_su = icgn_setup(prob.images, c, opts, 6)
+        best["icgn_setup"] = min(best["icgn_setup"], time.perf_counter() - t)
+        t = time.perf_counter()
+        icgn_prepared(prob.images, c, p0, opts, st, rows_su)
+        best["icgn_prepared"] = min(best["icgn_prepared"], time.perf_counter() - t)
     print("\nIC-GN kernel profile (2 threads), per point:")
     print(
         table(
@@ -174,13 +190,21 @@ def main() -> None:
                 {
                     "stage": "subset set-up (mean, Hessian, inverse, checks)",
                     "us/point": 1e6 * setup / len(c),
+                    "POI/s": "",
                 },
                 {
                     "stage": "one iteration (interpolate 961 px, residual, update)",
                     "us/point": 1e6 * per_it / len(c),
+                    "POI/s": "",
                 },
+                {"stage": "icgn to convergence (each point set up)", "us/point": 1e6 * best["icgn"] / len(c),
+                 "POI/s": f"{len(c) / best['icgn']:,.0f}"},
+                {"stage": "icgn_setup alone (once per reference in a sequence)",
+                 "us/point": 1e6 * best["icgn_setup"] / len(c), "POI/s": ""},
+                {"stage": "icgn_prepared to convergence (the set-up reused)",
+                 "us/point": 1e6 * best["icgn_prepared"] / len(c), "POI/s": f"{len(c) / best['icgn_prepared']:,.0f}"},
             ],
-            [("stage", "s"), ("us/point", ".2f")],
+            [("stage", "s"), ("us/point", ".2f"), ("POI/s", "")],
         )
     )
 
