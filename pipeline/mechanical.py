@@ -192,8 +192,9 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
         (`_contact_errors`) ``contacts_missed_geometric``, ``contacts_extra_geometric``, ``Z_geometric``.
         ``"fits"``: :class:`metrics.kappa.Agreement` rows.
     """
+    from dic.status import Status
     from dic.strain import right_cauchy_green, von_mises
-    from metrics.fields import cell_areas
+    from metrics.fields import cell_areas, frame_strain, particle_strain
     from metrics.kappa import compare_summaries
 
     rows = []
@@ -219,8 +220,10 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
                     vm = got["von_mises"]
                     keep = np.isfinite(vm) & np.isfinite(vm_true)
                     vm_errs.append((vm - vm_true)[keep])
-                    if keep.any():  # the exact field where the run measures it, weighted as the run weighs it
-                        at_points.append((vm_true[keep], cell_areas(X, store.contour(i), keep)[keep]))
+                    if keep.any():  # the exact field where the run measures it, weighed and pooled as the run does
+                        at_points.append(particle_strain(G, status=np.where(keep, Status.CONVERGED,
+                                                                             Status.NOT_COMPUTED),
+                                                         weights=cell_areas(X, store.contour(i), keep)))
             e = np.concatenate(errs) if errs else np.zeros(0)
             ev = np.concatenate(vm_errs) if vm_errs else np.zeros(0)
             obs, tru = store.observables(k), exp.observables(step)
@@ -232,7 +235,7 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
                 row[name] = float(obs[name])
                 row[f"{name}_true"] = float(tru[name])
             row["P_true"] = float(tru["P"])
-            row["vm_std_soft_true_at_points"] = _pooled_std(at_points)
+            row["vm_std_soft_true_at_points"] = frame_strain(at_points).std if at_points else float("nan")
             row.update(_contact_errors(store, k, match, exp, step, layout))
             rows.append(row)
         measured = store.summary()
@@ -247,18 +250,6 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
         log.warning("demo: fits not compared: %s", err)
         fits = []
     return {"frames": rows, "fits": fits}
-
-
-def _pooled_std(samples: list[tuple[np.ndarray, np.ndarray]]) -> float:
-    """Weighted population standard deviation of ``(values, weights)`` pooled over grains (NaN if none)."""
-    if not samples:
-        return float("nan")
-    v = np.concatenate([a for a, _ in samples])
-    w = np.concatenate([b for _, b in samples])
-    if not w.sum() > 0:
-        return float("nan")
-    m = np.sum(w * v) / w.sum()
-    return float(np.sqrt(np.sum(w * (v - m) ** 2) / w.sum()))
 
 
 #: the observables compared frame by frame (names of a run's /frames/KKKKK/observables and /summary)
