@@ -145,16 +145,21 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
     # the kernel in two halves (a reference's subsets set up once, iterated frame after frame): the kernel's
     # time, and the set-up apart to tell what the bare kernel (which sets every point up) would take
     _timed(correlate, "icgn_prepared", spent, phase, key="icgn")
-    _timed(correlate, "icgn_setup", spent, phase, key="icgn")
-    _timed(correlate, "icgn_setup", spent, phase, key="setup")
     setup = correlate.icgn_setup
 
-    def counted(images, centers, *a):
-        if phase[0]:
-            spent["setup_points"] = spent.get("setup_points", 0.0) + len(centers)
-        return setup(images, centers, *a)
+    def timed_setup(images, centers, *a):
+        t = time.perf_counter()
+        try:
+            return setup(images, centers, *a)
+        finally:
+            if phase[0]:  # the kernel's time, and the set-up's own with its points
+                dt = time.perf_counter() - t
+                for key, x in (("icgn", dt), ("setup", dt), ("setup_points", len(centers))):
+                    spent[key] = spent.get(key, 0.0) + x
+                if phase[1] >= 2:
+                    spent["icgn@steady"] = spent.get("icgn@steady", 0.0) + dt
 
-    correlate.icgn_setup = counted
+    correlate.icgn_setup = timed_setup
     correlate_all = prun._correlate_all
 
     def in_dic(*a, **k):
