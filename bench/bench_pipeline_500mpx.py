@@ -15,8 +15,9 @@ process and cached under ``bench/cache/`` (shared with ``bench_tracking_memory.p
 
 The measured process (a fresh child, so its peak resident memory is the pipeline's alone) runs
 ``pipeline.run_particles`` on the sequence: segmentation, tracking, one task per particle (its ROI windows
-only), metrics, report. Reported: time per phase and per frame (tracking from its log, reading ROIs, DIC and
-metrics from the run file's per-frame timings), the steady frame time (the mean over the frames after the
+only), metrics, report. Reported: time per phase and per frame (tracking from its log, reading ROIs, DIC,
+edges and metrics from the run file's per-frame timings, writing: the run file's writes of the frame's
+fields and metrics, timed here; a particle's writes of all its frames shared equally), the steady frame time (the mean over the frames after the
 first tracked one: from there tracking runs from its predictions) and the projection of a 90-frame
 experiment at this grid step and at the other one (12 <-> 24 px: the DIC part scaled by the number of points,
 the rest unchanged), the DIC phase broken down over all frames and over the steady ones (the IC-GN kernel
@@ -170,6 +171,30 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
             phase[0] = False
 
     prun._correlate_all = in_dic
+    # the store's writes, per frame: a particle's result holds every frame (shared equally between them),
+    # a frame's metrics one; not in the phases' own timings (the frame time counts them)
+    from pipeline.store import Store
+
+    write_particle, write_frame = Store.write_particle, Store.write_frame
+    writes: dict[int, float] = {}
+
+    def timed_particle(self, res, pid):
+        t = time.perf_counter()
+        try:
+            return write_particle(self, res, pid)
+        finally:
+            n = res.u.shape[0]
+            for k in range(n):
+                writes[k] = writes.get(k, 0.0) + (time.perf_counter() - t) / n
+
+    def timed_frame(self, k, *a, **kw):
+        t = time.perf_counter()
+        try:
+            return write_frame(self, k, *a, **kw)
+        finally:
+            writes[k] = writes.get(k, 0.0) + time.perf_counter() - t
+
+    Store.write_particle, Store.write_frame = timed_particle, timed_frame
     frames = _FrameLog()
     logging.getLogger("tracking.track").addHandler(frames)
     t = time.perf_counter()
@@ -187,7 +212,7 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     rss_workers = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # the largest finished child
     Path(result).write_text(json.dumps({"wall": wall, "rss": rss, "rss_workers": rss_workers, "spent": spent, "track": frames.seconds,
-                                        "searched": frames.searched}))
+                                        "searched": frames.searched, "writes": writes}))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -234,20 +259,21 @@ def _size_table(results: list[dict], args) -> None:
         m, n = r["mean"], r["n_points"]
         rows.append({"px/mm": f"{r['px_per_mm']:g}", "Mpx": r["mpx"], "points": n, "track": m["track"],
                      "io": m["io"], "dic": m["dic"], "edge": m.get("edge", 0.0), "metrics": m["metrics"],
-                     "total": m["total"],
+                     "write": m.get("write", 0.0), "total": m["total"],
                      "us": 1e6 * m["total"] / n, "dic_us": 1e6 * m["dic"] / n,
                      "ratio": (m["total"] / n) / (big["mean"]["total"] / big["n_points"]),
                      "dic_ratio": (m["dic"] / n) / (big["mean"]["dic"] / big["n_points"]), "peak": r["peak"]})
     print(f"\ncost against size: the same scene (seed {args.seed}), grid step {args.grid_step} px, subset "
           f"{args.subset} px, steady frames (after the first tracked one), {args.frames} frames per scale")
     print(table(rows, [("px/mm", ""), ("Mpx", ".0f"), ("points", "d"), ("track", ".1f"), ("io", ".1f"),
-                       ("dic", ".1f"), ("edge", ".1f"), ("metrics", ".1f"), ("total", ".1f"), ("us", ".0f"),
+                       ("dic", ".1f"), ("edge", ".1f"), ("metrics", ".1f"), ("write", ".1f"), ("total", ".1f"),
+                       ("us", ".0f"),
                        ("ratio", ".2f"),
                        ("dic_us", ".0f"), ("dic_ratio", ".2f"), ("peak", ".2f")])
           .replace("| points |", "| DIC points per frame |").replace("| track |", "| tracking (s) |")
           .replace("| io |", "| reading ROIs (s) |").replace("| dic |", "| DIC (s) |")
           .replace("| edge |", "| edges (s) |").replace("| metrics |", "| metrics (s) |")
-          .replace("| total |", "| frame (s) |")
+          .replace("| write |", "| writing (s) |").replace("| total |", "| frame (s) |")
           .replace("| us |", "| frame per point (us) |").replace("| ratio |", f"| per point / {big['px_per_mm']:g} px/mm's |")
           .replace("| dic_us |", "| DIC per point (us) |")
           .replace("| dic_ratio |", f"| DIC per point / {big['px_per_mm']:g} px/mm's |")
@@ -297,19 +323,21 @@ def _measure(args) -> dict:
     truth = compare_with_truth(out, scene, steps=[k * args.step for k in range(T)])["frames"]
     track_s = {int(k): v for k, v in res["track"].items()}
     searched = {int(k): v for k, v in res["searched"].items()}
+    writes = {int(k): v for k, v in res.get("writes", {}).items()}
     rows = []
     for k in range(T):
         tr = track_s.get(k, 0.0)
         row = {"frame": str(k), "track": tr, "io": fa[k]["seconds_io"], "dic": fa[k]["seconds_dic"],
                "edge": fa[k].get("seconds_edge", 0.0), "metrics": fa[k]["seconds_metrics"],
-               "searched": str(searched.get(k, "-"))}
-        row["total"] = row["track"] + row["io"] + row["dic"] + row["edge"] + row["metrics"]
+               "write": writes.get(k, 0.0), "searched": str(searched.get(k, "-"))}
+        row["total"] = row["track"] + row["io"] + row["dic"] + row["edge"] + row["metrics"] + row["write"]
         rows.append(row)
     steady = rows[2:]
-    mean = {c: sum(r[c] for r in steady) / len(steady) for c in ("track", "io", "dic", "edge", "metrics", "total")}
+    mean = {c: sum(r[c] for r in steady) / len(steady)
+            for c in ("track", "io", "dic", "edge", "metrics", "write", "total")}
     rows.append({"frame": f"mean of {len(steady)} steady", "searched": "", **mean})
     cols = [("frame", ""), ("track", ".1f"), ("searched", ""), ("io", ".1f"), ("dic", ".1f"), ("edge", ".1f"),
-            ("metrics", ".1f"), ("total", ".1f")]
+            ("metrics", ".1f"), ("write", ".1f"), ("total", ".1f")]
     seg = float(a["seconds_segmentation"])
     first = rows[0]["total"] + rows[1]["total"]
     other = 12 if args.grid_step == 24 else 24
@@ -330,16 +358,16 @@ def _measure(args) -> dict:
                                                          else "particles in this process"))
     print(f"segmentation (frame 0): {seg:.1f} s; whole run (wall): {res['wall']:.1f} s")
     print(table(rows, cols).replace("| track |", "| tracking (s) |").replace("| io |", "| reading ROIs (s) |")
-          .replace("| dic |", "| DIC (s) |").replace("| edge |", "| edges (s) |").replace("| metrics |", "| metrics (s) |").replace("| total |",
-                                                                                             "| frame (s) |"))
+          .replace("| dic |", "| DIC (s) |").replace("| edge |", "| edges (s) |").replace("| metrics |", "| metrics (s) |").replace("| write |", "| writing (s) |")
+          .replace("| total |", "| frame (s) |"))
     print(f"steady frame time {mean['total']:.1f} s at grid step {args.grid_step} "
           f"(floor: <= 40 s at step 24 on 2 cores, 500 Mpx)")
     if args.workers:  # the table sums the workers' task seconds: the wall time of the correlation phase instead
         wall_corr = float(a.get("seconds_correlation_wall", float("nan")))
-        tasks = sum(r["io"] + r["dic"] for r in rows[:T])
+        tasks = sum(r["io"] + r["dic"] + r["edge"] for r in rows[:T])
         share = wall_corr / tasks if tasks > 0 else float("nan")
-        steady_wall = mean["track"] + (mean["io"] + mean["dic"]) * share + mean["metrics"]
-        print(f"{args.workers} workers: the ROI and DIC columns are the sum of the workers' task seconds; the "
+        steady_wall = mean["track"] + (mean["io"] + mean["dic"] + mean["edge"]) * share + mean["metrics"] + mean["write"]
+        print(f"{args.workers} workers: the ROI, DIC and edge columns are the sum of the workers' task seconds; the "
               f"correlation phase took {wall_corr:.1f} s of wall time for {tasks:.1f} s of tasks (x{share:.2f}), "
               f"so the steady frame's wall time is about {steady_wall:.1f} s")
     print(f"90-frame experiment: {proj / 3600:.2f} h at grid step {args.grid_step} (measured), "
