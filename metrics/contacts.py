@@ -64,6 +64,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dic.kernels.polygons import extent, near_vertices, touching_length
 from metrics.config import CONTACT_TOLERANCE_PX, RATTLER_MIN_CONTACTS
 from metrics.geometry import (
     Box,
@@ -162,17 +163,15 @@ def contact_length_along(polygon: np.ndarray, distance: np.ndarray, tolerance: f
         side, located by linear interpolation.
     """
     p = as_polygon(polygon)
-    f = np.asarray(distance, dtype=np.float64) - tolerance
-    if f.shape != (len(p),):
-        raise ValueError(f"distance must have shape ({len(p)},), got {f.shape}")
-    f0, f1 = f, np.roll(f, -1)
-    seg = np.hypot(*(np.roll(p, -1, axis=0) - p).T)
-    both = (f0 <= 0) & (f1 <= 0)
-    cross = (f0 <= 0) != (f1 <= 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(f0 <= 0, f0 / (f0 - f1), f1 / (f1 - f0))
-    frac = np.where(cross, np.clip(frac, 0.0, 1.0), 0.0)
-    return float(np.sum(seg * both) + np.sum(seg * frac))
+    d = np.ascontiguousarray(distance, dtype=np.float64)
+    if d.shape != (len(p),):
+        raise ValueError(f"distance must have shape ({len(p)},), got {d.shape}")
+    return _length(p, d, tolerance)
+
+
+def _length(p: np.ndarray, d: np.ndarray, tolerance: float) -> float:
+    """:func:`contact_length_along` of a valid polygon (float64) and distances (float64, one per vertex)."""
+    return float(touching_length(p, d, float(tolerance)))
 
 
 def _arc(p: np.ndarray, touching: np.ndarray) -> np.ndarray:
@@ -183,25 +182,20 @@ def _arc(p: np.ndarray, touching: np.ndarray) -> np.ndarray:
     return np.roll(p, -start, axis=0)[np.roll(touching, -start)]
 
 
-def _bbox(p: np.ndarray) -> np.ndarray:
-    return np.concatenate([p.min(axis=0), p.max(axis=0)])
-
-
-def _disc(p: np.ndarray) -> tuple[np.ndarray, float]:
-    """A disc holding the polygon: its vertices' mean and their largest distance to it."""
-    c = p.mean(axis=0)
-    return c, float(np.sqrt(np.max(np.sum((p - c) ** 2, axis=1))))
+def _extent(p: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, float], float]:
+    """The polygon's bounding box ``(x_min, y_min, x_max, y_max)``, a disc holding it (its vertices' mean and
+    their largest distance to it) and its longest edge (one pass, :func:`dic.kernels.polygons.extent`)."""
+    e = extent(p)
+    return e[:4], (e[4:6], float(e[6])), float(e[7])
 
 
 def _near(p_i: np.ndarray, bbox_j: np.ndarray, disc_j: tuple[np.ndarray, float] | None, cap: float) -> np.ndarray:
     """The vertices of p_i within ``cap`` of poly_j's bounding box and of the disc holding it: the only ones
     that can lie within ``cap`` of poly_j (the bounding box alone lets through the corners of a neighbour's
     box, a sizeable part of a 2400-dpi contour; the disc cut find_contacts from 1.1 to 0.57 s a 500 Mpx frame)."""
-    near = np.all((p_i >= bbox_j[:2] - cap) & (p_i <= bbox_j[2:] + cap), axis=1)
-    if disc_j is not None:
-        c, r = disc_j
-        near &= np.sum((p_i - c) ** 2, axis=1) <= (r + cap) ** 2
-    return near
+    c, r2 = ((0.0, 0.0), np.inf) if disc_j is None else (disc_j[0], (disc_j[1] + cap) ** 2)
+    lo, hi = bbox_j[:2] - cap, bbox_j[2:] + cap
+    return near_vertices(p_i, lo[0], lo[1], hi[0], hi[1], float(c[0]), float(c[1]), float(r2)).view(bool)
 
 
 def _distance_to(p_i: np.ndarray, poly_j: np.ndarray, tree_j: cKDTree, bbox_j: np.ndarray, cap: float,
@@ -262,10 +256,16 @@ def find_contacts(
         diam = np.asarray(diameters, dtype=np.float64).ravel()
         if diam.shape != (n,):
             raise ValueError(f"diameters must have shape ({n},), got {diam.shape}")
-    trees = [cKDTree(p) for p in polys]
-    bboxes = np.array([_bbox(p) for p in polys]).reshape(n, 4)
-    discs = [_disc(p) for p in polys]
-    spacing = np.array([np.max(np.hypot(*(np.roll(p, -1, axis=0) - p).T)) for p in polys])
+    ext = [_extent(p) for p in polys]
+    bboxes = np.array([e[0] for e in ext]).reshape(n, 4)
+    discs = [e[1] for e in ext]
+    spacing = np.array([e[2] for e in ext])
+    trees: dict[int, cKDTree] = {}  # made for the grains that have a candidate neighbour, once
+
+    def tree(i: int) -> cKDTree:
+        if i not in trees:
+            trees[i] = cKDTree(polys[i])
+        return trees[i]
     # a vertex within tolerance + one edge of another boundary lies within this margin of its bounding box
     cap = reach + 2.0 * (float(spacing.max()) if n else 0.0)
 
@@ -278,11 +278,11 @@ def find_contacts(
         )
         cand_i, cand_j = np.nonzero(np.triu(overlap, k=1))
         for i, j in zip(cand_i.tolist(), cand_j.tolist(), strict=True):
-            d_ij = _distance_to(polys[i], polys[j], trees[j], bboxes[j], cap, discs[j])
-            d_ji = _distance_to(polys[j], polys[i], trees[i], bboxes[i], cap, discs[i])
+            d_ij = _distance_to(polys[i], polys[j], tree(j), bboxes[j], cap, discs[j])
+            d_ji = _distance_to(polys[j], polys[i], tree(i), bboxes[i], cap, discs[i])
             l_ij = 0.5 * (
-                contact_length_along(polys[i], d_ij, tolerance)
-                + contact_length_along(polys[j], d_ji, tolerance)
+                _length(polys[i], d_ij, tolerance)
+                + _length(polys[j], d_ji, tolerance)
             )
             if not _kept(l_ij, min(d_ij.min(), d_ji.min()), min_length, gap):
                 continue
@@ -301,7 +301,7 @@ def find_contacts(
                 d = box.inward_distance(p, wall)
                 if d.min() > reach:
                     continue
-                length = contact_length_along(p, d, tolerance)
+                length = _length(p, d, tolerance)
                 if not _kept(length, d.min(), min_length, gap):
                     continue
                 touch = _arc(p, d <= reach)
@@ -363,9 +363,10 @@ def facet_outlines(outlines: Sequence[np.ndarray], kinds: Sequence[str], box: Bo
     idx = [i for i in range(len(polys)) if good[i]]
     if not idx:
         return out
-    trees = {i: cKDTree(polys[i]) for i in idx}
-    bb = {i: _bbox(polys[i]) for i in idx}
-    discs = {i: _disc(polys[i]) for i in idx}
+    trees: dict[int, cKDTree] = {}  # made for the grains that overlap another, once
+    ext = {i: _extent(polys[i]) for i in idx}
+    bb = {i: e[0] for i, e in ext.items()}
+    discs = {i: e[1] for i, e in ext.items()}
     for a_, i in enumerate(idx):
         for j in idx[a_ + 1:]:
             if kinds[i] != "soft" and kinds[j] != "soft":
@@ -378,9 +379,12 @@ def facet_outlines(outlines: Sequence[np.ndarray], kinds: Sequence[str], box: Bo
                 if kinds[me] != "soft":
                     continue
                 p = polys[me]
-                near = np.flatnonzero(np.all((p >= lo) & (p <= hi), axis=1) & _near(p, bb[other], discs[other], 0.0))
+                # p lies in its own bounding box: in the two boxes' overlap is in the other's box
+                near = np.flatnonzero(_near(p, bb[other], discs[other], 0.0))
                 if not len(near):
                     continue
+                if other not in trees:
+                    trees[other] = cKDTree(polys[other])
                 inside = near[signed_distance(p[near], polys[other], tree=trees[other]) < 0]
                 if not len(inside):
                     continue
@@ -417,7 +421,7 @@ def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *,
         if i not in trees:
             p = polys[i]
             trees[i] = cKDTree(p)
-            boxes[i] = (_bbox(p), _disc(p), float(np.hypot(*(np.roll(p, -1, axis=0) - p).T).max()))
+            boxes[i] = _extent(p)
         return trees[i], boxes[i]
 
     for q, (i, j) in enumerate(contacts.pairs):
@@ -425,14 +429,14 @@ def lengths_from_outlines(contacts: Contacts, outlines: Sequence[np.ndarray], *,
         (ti, (bi, di, si)), (tj, (bj, dj, sj)) = near(i), near(j)
         # only the vertices near the other's bounding box can lie inside it (the rest: capped, outside)
         cap = 2.0 * max(si, sj)
-        l_ij = 0.5 * (contact_length_along(pi, _distance_to(pi, pj, tj, bj, cap, dj), 0.0)
-                      + contact_length_along(pj, _distance_to(pj, pi, ti, bi, cap, di), 0.0))
+        l_ij = 0.5 * (_length(pi, _distance_to(pi, pj, tj, bj, cap, dj), 0.0)
+                      + _length(pj, _distance_to(pj, pi, ti, bi, cap, di), 0.0))
         if l_ij > 0:
             lengths[q] = l_ij
     wall_lengths = contacts.wall_lengths.copy()
     if box is not None:
         for q, (i, wall) in enumerate(zip(contacts.wall_particles, contacts.walls, strict=True)):
-            length = contact_length_along(polys[i], box.inward_distance(polys[i], wall), 0.0)
+            length = _length(polys[i], box.inward_distance(polys[i], wall), 0.0)
             if length > 0:
                 wall_lengths[q] = length
     pairs = contacts.pairs

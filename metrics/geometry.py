@@ -209,13 +209,18 @@ def signed_distance(
     # outward unit normals of all edges: for a counter-clockwise polygon (positive shoelace area) the
     # outside is on the right of each edge, normal (dy, -dx)
     orient = 1.0 if _signed_area(poly) > 0 else -1.0
-    edge_vec = np.roll(poly, -1, axis=0) - poly
-    normal = orient * np.stack([edge_vec[:, 1], -edge_vec[:, 0]], axis=1)
-    normal /= np.maximum(np.hypot(normal[:, 0], normal[:, 1]), 1e-300)[:, None]
-    n = normal[e].copy()
+
+    def normal(edges: np.ndarray) -> np.ndarray:  # of the edges asked for only (a few of a dense contour's)
+        vec = poly[(edges + 1) % m] - poly[edges]
+        nrm = orient * np.stack([vec[:, 1], -vec[:, 0]], axis=1)
+        return nrm / np.maximum(np.hypot(nrm[:, 0], nrm[:, 1]), 1e-300)[:, None]
+
+    n = normal(e)
     at_start, at_end = tb <= 0.0, tb >= 1.0
-    n[at_start] = normal[e[at_start]] + normal[(e[at_start] - 1) % m]
-    n[at_end] = normal[e[at_end]] + normal[(e[at_end] + 1) % m]
+    if at_start.any():
+        n[at_start] += normal((e[at_start] - 1) % m)
+    if at_end.any():
+        n[at_end] += normal((e[at_end] + 1) % m)
     side = np.einsum("pd,pd->p", diff, n)
     return np.where(side < 0.0, -d, d)
 

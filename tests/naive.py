@@ -239,3 +239,18 @@ def subpixel_contour_levels(grey: np.ndarray, mask: np.ndarray, level: float) ->
     g = np.asarray(grey, dtype=np.float32)
     g = np.where(mask, np.maximum(g, level + eps), np.minimum(g, level - eps)).astype(np.float64)
     return np.pad(g, 1, constant_values=level - eps)
+
+
+def touching_length(polygon: np.ndarray, distance: np.ndarray, tolerance: float) -> float:
+    """Length of a closed polygon where ``distance`` (linear along each edge) is at most ``tolerance``, edge
+    by edge in whole-array numpy (what :func:`dic.kernels.polygons.touching_length` replaced)."""
+    p = np.asarray(polygon, dtype=np.float64)
+    f = np.asarray(distance, dtype=np.float64) - tolerance
+    f0, f1 = f, np.roll(f, -1)
+    seg = np.hypot(*(np.roll(p, -1, axis=0) - p).T)
+    both = (f0 <= 0) & (f1 <= 0)
+    cross = (f0 <= 0) != (f1 <= 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(f0 <= 0, f0 / (f0 - f1), f1 / (f1 - f0))
+    frac = np.where(cross, np.clip(frac, 0.0, 1.0), 0.0)
+    return float(np.sum(seg * both) + np.sum(seg * frac))

@@ -265,3 +265,39 @@ def test_support_carries_force_without_being_counted():
     assert not loadable(left, centre, friction=0.9, slack=0.0, support=top)[1].any()
     with pytest.raises(ValueError, match="support"):
         loadable(broken, row, support=_contacts([[0, 1]], [], [], 4))
+
+
+def test_polygon_kernels_match_their_numpy_definitions():
+    """dic.kernels.polygons (the contact search's loops) against whole-array numpy: the near-vertex mask bit
+    for bit, the extent's box and longest edge exactly and its disc holding every vertex, the touching length
+    to rounding, on jagged random polygons with distances that touch, cross, sit exactly at the tolerance,
+    and NaN."""
+    from dic.kernels.polygons import extent, near_vertices, touching_length
+    from tests import naive
+
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        m = int(rng.integers(3, 400))
+        t = np.sort(rng.uniform(0, 2 * np.pi, m))
+        p = np.stack([np.cos(t), np.sin(t)], axis=1) * rng.uniform(5, 50, (m, 1)) + rng.normal(0, 100, 2)
+        x0, y0 = rng.uniform(-60, 60, 2) + p.mean(axis=0)
+        x1, y1 = x0 + rng.uniform(0, 80), y0 + rng.uniform(0, 80)
+        c, r2 = p.mean(axis=0) + rng.normal(0, 10, 2), rng.uniform(0, 3000) if trial % 4 else np.inf
+        want = (np.all((p >= (x0, y0)) & (p <= (x1, y1)), axis=1) & (np.sum((p - c) ** 2, axis=1) <= r2))
+        got = near_vertices(p, x0, y0, x1, y1, c[0], c[1], r2).view(bool)
+        assert np.array_equal(got, want)
+
+        e = extent(p)
+        assert np.array_equal(e[:4], np.concatenate([p.min(axis=0), p.max(axis=0)]))
+        np.testing.assert_allclose(e[4:6], p.mean(axis=0), rtol=0, atol=1e-12)
+        assert np.all(np.hypot(*(p - e[4:6]).T) <= e[6] * (1 + 1e-12))
+        assert e[7] == np.max(np.hypot(*(np.roll(p, -1, axis=0) - p).T))
+
+        d = rng.normal(0, 1, m)
+        d[rng.random(m) < 0.2] = 0.3  # exactly at the tolerance below
+        for tol in (0.0, 0.3, -0.5):
+            want_l = naive.touching_length(p, d, tol)
+            assert touching_length(p, d, tol) == pytest.approx(want_l, rel=1e-13, abs=1e-12)
+            assert contact_length_along(p, d, tol) == pytest.approx(want_l, rel=1e-13, abs=1e-12)
+        d[m // 2] = np.nan
+        assert np.isnan(touching_length(p, d, 0.3)) == np.isnan(naive.touching_length(p, d, 0.3))
