@@ -269,16 +269,16 @@ def _put(group: h5py.Group, name: str, data) -> h5py.Dataset:
 
 
 _STR = h5py.string_dtype()
+_STR_TYPE = h5py.h5t.py_create(_STR, logical=True)  # the file type and dataspace of a scalar text attribute
+_SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
 
 
 def _text_attrs(obj: h5py.HLObject, **values: str) -> None:
     """New text attributes of ``obj``, as ``obj.attrs[name] = value`` writes them (scalar variable-length UTF-8
     strings), through h5py's low-level calls: the high-level ones cost ~0.1 ms each, ~3 ms a particle and
     frame (13 datasets with two each) where the data takes less."""
-    tid = h5py.h5t.py_create(_STR, logical=True)
-    space = h5py.h5s.create(h5py.h5s.SCALAR)
     for name, value in values.items():
-        attr = h5py.h5a.create(obj.id, name.encode(), tid, space)
+        attr = h5py.h5a.create(obj.id, name.encode(), _STR_TYPE, _SCALAR)
         attr.write(np.array(value, dtype=_STR))
 
 
