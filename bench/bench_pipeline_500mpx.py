@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", default=None, metavar="FILE",
                     help="write cProfile's statistics of the particles' steady DIC steps to FILE and print their "
-                         "top functions (particles in this process only)")
+                         "top functions (particles in this process only; with --sizes, FILE_<px/mm>ppm per scale)")
     ap.add_argument("--sizes", default=None,
                     help="cost against size: the same scene at these px/mm, comma-separated (e.g. 20,45,94.5), "
                          "each measured as above, then one table of time per frame against DIC points")
@@ -246,7 +246,12 @@ def main(argv: list[str] | None = None) -> int:
         sizes = sorted(float(v) for v in args.sizes.split(","))
     except ValueError:
         ap.error(f"--sizes {args.sizes!r}: px/mm values separated by commas")
-    results = [_measure(argparse.Namespace(**{**vars(args), "px_per_mm": v})) for v in sizes]
+    def at(v: float) -> argparse.Namespace:  # each scale's profile in a file of its own (FILE_<v>ppm.prof)
+        prof = None if args.profile is None else str(Path(args.profile).with_name(
+            f"{Path(args.profile).stem}_{v:g}ppm{Path(args.profile).suffix}"))
+        return argparse.Namespace(**{**vars(args), "px_per_mm": v, "profile": prof})
+
+    results = [_measure(at(v)) for v in sizes]
     _size_table(results, args)
     return 0 if all(r["peak"] < 4.0 for r in results) else 1
 
