@@ -77,7 +77,7 @@ from metrics.geometry import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Contacts", "find_contacts", "no_contacts", "Coordination", "coordination", "contact_length_along",
+__all__ = ["Contacts", "find_contacts", "contacts_by_rules", "no_contacts", "Coordination", "coordination", "contact_length_along",
            "facet_outlines", "lengths_from_outlines", "loadable", "subset"]
 
 
@@ -242,14 +242,27 @@ def find_contacts(
     -------
     Contacts
     """
+    return contacts_by_rules(boundaries, [(tolerance, gap, min_length)], box=box, diameters=diameters)[0]
+
+
+def contacts_by_rules(boundaries: Sequence[np.ndarray], rules: Sequence[tuple[float, float | None, float]], *,
+                      box: Box | None = None, diameters: np.ndarray | None = None) -> list[Contacts]:
+    """:func:`find_contacts` under each rule ``(tolerance, gap, min_length)`` of ``rules``, from one search: the
+    distances between two boundaries (the costly part) are measured once, within the largest rule's reach,
+    and each rule then finds what :func:`find_contacts` with it alone finds (a distance beyond a rule's
+    reach only ever counts as beyond it)."""
     polys = [as_polygon(b) for b in boundaries]
     n = len(polys)
-    if tolerance < 0:
-        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
-    gap = float(tolerance) if gap is None else float(gap)
-    if not gap >= 0:
-        raise ValueError(f"gap must be >= 0, got {gap}")
-    reach = max(float(tolerance), gap)  # the touching arcs: within the gap or the tolerance
+    checked = []
+    for tolerance, gap, min_length in rules:
+        if tolerance < 0:
+            raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+        gap = float(tolerance) if gap is None else float(gap)
+        if not gap >= 0:
+            raise ValueError(f"gap must be >= 0, got {gap}")
+        # the touching arcs: within the gap or the tolerance
+        checked.append((float(tolerance), gap, float(min_length), max(float(tolerance), gap)))
+    reach = max(r[3] for r in checked)
     if diameters is None:
         diam = equivalent_diameter(np.array([polygon_area(p) for p in polys]))
     else:
@@ -269,7 +282,8 @@ def find_contacts(
     # a vertex within tolerance + one edge of another boundary lies within this margin of its bounding box
     cap = reach + 2.0 * (float(spacing.max()) if n else 0.0)
 
-    pairs, lengths, rel, locs, arcs = [], [], [], [], []
+    found = [{"pairs": [], "lengths": [], "rel": [], "locs": [], "arcs": [], "w_part": [], "w_name": [],
+              "w_len": [], "w_rel": [], "w_loc": []} for _ in checked]
     if n > 1:
         lo, hi = bboxes[:, :2], bboxes[:, 2:]
         overlap = np.all(
@@ -280,53 +294,58 @@ def find_contacts(
         for i, j in zip(cand_i.tolist(), cand_j.tolist(), strict=True):
             d_ij = _distance_to(polys[i], polys[j], tree(j), bboxes[j], cap, discs[j])
             d_ji = _distance_to(polys[j], polys[i], tree(i), bboxes[i], cap, discs[i])
-            l_ij = 0.5 * (
-                _length(polys[i], d_ij, tolerance)
-                + _length(polys[j], d_ji, tolerance)
-            )
-            if not _kept(l_ij, min(d_ij.min(), d_ji.min()), min_length, gap):
-                continue
-            touch_i, touch_j = _arc(polys[i], d_ij <= reach), polys[j][d_ji <= reach]
-            pairs.append((i, j))
-            lengths.append(l_ij)
-            rel.append(l_ij / (0.5 * (diam[i] + diam[j])))
-            touching = np.concatenate([touch_i, touch_j])
-            locs.append(touching.mean(axis=0))  # not empty: l_ij > 0 or a vertex within the gap (<= reach)
-            arcs.append(touch_i)
+            closest = min(d_ij.min(), d_ji.min())
+            for (tol, gap, min_length, r), out in zip(checked, found, strict=True):
+                l_ij = 0.5 * (_length(polys[i], d_ij, tol) + _length(polys[j], d_ji, tol))
+                if not _kept(l_ij, closest, min_length, gap):
+                    continue
+                touch_i, touch_j = _arc(polys[i], d_ij <= r), polys[j][d_ji <= r]
+                out["pairs"].append((i, j))
+                out["lengths"].append(l_ij)
+                out["rel"].append(l_ij / (0.5 * (diam[i] + diam[j])))
+                touching = np.concatenate([touch_i, touch_j])
+                out["locs"].append(touching.mean(axis=0))  # not empty: l_ij > 0 or a vertex within the gap
+                out["arcs"].append(touch_i)
 
-    w_part, w_name, w_len, w_rel, w_loc = [], [], [], [], []
     if box is not None:
         for i, p in enumerate(polys):
             for wall in Box.wall_names:
                 d = box.inward_distance(p, wall)
                 if d.min() > reach:
                     continue
-                length = _length(p, d, tolerance)
-                if not _kept(length, d.min(), min_length, gap):
-                    continue
-                touch = _arc(p, d <= reach)
-                w_part.append(i)
-                w_name.append(wall)
-                w_len.append(length)
-                w_rel.append(length / diam[i])
-                w_loc.append(touch.mean(axis=0))  # not empty, as for a pair
-                arcs.append(touch)
+                for (tol, gap, min_length, r), out in zip(checked, found, strict=True):
+                    if d.min() > r:
+                        continue
+                    length = _length(p, d, tol)
+                    if not _kept(length, d.min(), min_length, gap):
+                        continue
+                    touch = _arc(p, d <= r)
+                    out["w_part"].append(i)
+                    out["w_name"].append(wall)
+                    out["w_len"].append(length)
+                    out["w_rel"].append(length / diam[i])
+                    out["w_loc"].append(touch.mean(axis=0))  # not empty, as for a pair
+                    out["arcs"].append(touch)
 
-    logger.debug("find_contacts: %d particles, %d contacts, %d wall contacts", n, len(pairs), len(w_part))
-    return Contacts(
-        pairs=np.array(pairs, dtype=np.int64).reshape(-1, 2),
-        lengths=np.array(lengths, dtype=np.float64),
-        relative_lengths=np.array(rel, dtype=np.float64),
-        locations=np.array(locs, dtype=np.float64).reshape(-1, 2),
-        wall_particles=np.array(w_part, dtype=np.int64),
-        walls=tuple(w_name),
-        wall_lengths=np.array(w_len, dtype=np.float64),
-        wall_relative_lengths=np.array(w_rel, dtype=np.float64),
-        wall_locations=np.array(w_loc, dtype=np.float64).reshape(-1, 2),
-        arcs=tuple(arcs),
-        tolerance=float(tolerance),
-        n_particles=n,
-    )
+    result = []
+    for (tol, _, _, _), out in zip(checked, found, strict=True):
+        logger.debug("find_contacts: %d particles, %d contacts, %d wall contacts", n, len(out["pairs"]),
+                     len(out["w_part"]))
+        result.append(Contacts(
+            pairs=np.array(out["pairs"], dtype=np.int64).reshape(-1, 2),
+            lengths=np.array(out["lengths"], dtype=np.float64),
+            relative_lengths=np.array(out["rel"], dtype=np.float64),
+            locations=np.array(out["locs"], dtype=np.float64).reshape(-1, 2),
+            wall_particles=np.array(out["w_part"], dtype=np.int64),
+            walls=tuple(out["w_name"]),
+            wall_lengths=np.array(out["w_len"], dtype=np.float64),
+            wall_relative_lengths=np.array(out["w_rel"], dtype=np.float64),
+            wall_locations=np.array(out["w_loc"], dtype=np.float64).reshape(-1, 2),
+            arcs=tuple(out["arcs"]),
+            tolerance=tol,
+            n_particles=n,
+        ))
+    return result
 
 
 def facet_outlines(outlines: Sequence[np.ndarray], kinds: Sequence[str], box: Box | None = None) -> list[np.ndarray]:

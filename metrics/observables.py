@@ -57,9 +57,9 @@ from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
 from metrics.config import MetricsSettings
 from metrics.contacts import (
     Contacts,
+    contacts_by_rules,
     coordination,
     facet_outlines,
-    find_contacts,
     lengths_from_outlines,
     loadable,
     no_contacts,
@@ -278,12 +278,12 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
                             converged_fraction=n_ok / max(len(ok), 1), strain=st, mean_strain=mean_st)
 
 
-def _support(boundaries, box, contacts: Contacts, gap: float) -> Contacts | None:
-    """The pairs and walls whose boundaries come within ``gap`` px without being ``contacts``: the force
-    balance's support (`metrics.MetricsSettings.balance_support_gap`); None when there are none."""
-    if not gap > 0:
+def _support(contacts: Contacts, near: Contacts | None) -> Contacts | None:
+    """The pairs and walls of ``near`` (the boundaries within `metrics.MetricsSettings.balance_support_gap`
+    px: :func:`metrics.contacts.contacts_by_rules` with the contacts) that are not ``contacts``: the force
+    balance's support; None when there are none."""
+    if near is None:
         return None
-    near = find_contacts(boundaries, box=box, tolerance=0.0, gap=gap)
     have = {tuple(p) for p in contacts.pairs.tolist()}
     have_w = set(zip(contacts.wall_particles.tolist(), contacts.walls, strict=True))
     pairs = np.array([tuple(p) not in have for p in near.pairs.tolist()], dtype=bool)
@@ -378,15 +378,23 @@ def frame_observables(
         phi = packing_fraction([p.area for p in per], box)
         # a frame that carries no force: no contact to look for
         diameters = np.array([g.diameter for g in grains], dtype=np.float64)
-        contacts = no_contacts(len(boundaries), settings.contact_tolerance) if unloaded else find_contacts(
-            boundaries, box=box, tolerance=settings.contact_tolerance, gap=settings.contact_gap,
-            diameters=diameters)
+        balance = settings.force_balance and walls is not None and not unloaded
+        near = None  # the boundaries within the force balance's support gap, found with the contacts
+        if unloaded:
+            contacts = no_contacts(len(boundaries), settings.contact_tolerance)
+        else:
+            rules = [(settings.contact_tolerance, settings.contact_gap, 0.0)]
+            if balance and settings.balance_support_gap > 0:
+                rules.append((0.0, settings.balance_support_gap, 0.0))
+            found = contacts_by_rules(boundaries, rules, box=box, diameters=diameters)
+            contacts, near = found[0], (found[1] if len(found) > 1 else None)
         if seen and not unloaded:  # the lengths where the outlines overlap (module docstring)
             contacts = lengths_from_outlines(contacts, uncut, box=walls, diameters=diameters)
-        if settings.force_balance and walls is not None and not unloaded:
-            # only the contacts some equilibrium of the network can load (`metrics.contacts.loadable`)
+        if balance:
+            # only the contacts some equilibrium of the network can load (`metrics.contacts.loadable`); the
+            # outlines' lengths leave the pairs and walls as they are
             centers = np.array([polygon_centroid(b) for b in boundaries])
-            support = _support(boundaries, box, contacts, settings.balance_support_gap)
+            support = _support(contacts, near)
             contacts = subset(contacts, *loadable(contacts, centers, friction=settings.contact_friction,
                                                   support=support))
         coord = coordination(contacts)

@@ -301,3 +301,29 @@ def test_polygon_kernels_match_their_numpy_definitions():
             assert contact_length_along(p, d, tol) == pytest.approx(want_l, rel=1e-13, abs=1e-12)
         d[m // 2] = np.nan
         assert np.isnan(touching_length(p, d, 0.3)) == np.isnan(naive.touching_length(p, d, 0.3))
+
+
+def test_contacts_by_rules_finds_what_each_rule_finds_alone():
+    """One search for several rules (the contacts and the force balance's support gap) gives, rule by rule,
+    what find_contacts gives with that rule alone: pairs, walls, lengths, locations and arcs."""
+    from metrics.contacts import contacts_by_rules
+
+    rng = np.random.default_rng(3)
+    polys, x = [], 0.0
+    for g in (-1.0, 0.1, 0.25, -0.3, 0.6, 5.0):  # a row of disks: overlapping, a fraction of a pixel apart, far
+        r = rng.uniform(18, 25)
+        polys.append(circle(r, (x + r, 30.0), n=700))
+        x += 2 * r + g
+    box = Box(float(min(p[:, 0].min() for p in polys)) + 0.5, x + 0.05, 4.0, 80.0)
+    rules = [(0.0, 0.2, 0.0), (0.0, 0.3, 0.0), (0.5, None, 0.0), (1.0, 0.2, 2.0)]
+    together = contacts_by_rules(polys, rules, box=box)
+    assert len(together) == len(rules)
+    for (tol, gap, min_length), got in zip(rules, together, strict=True):
+        alone = find_contacts(polys, box=box, tolerance=tol, gap=gap, min_length=min_length)
+        assert np.array_equal(got.pairs, alone.pairs) and got.walls == alone.walls
+        assert np.array_equal(got.wall_particles, alone.wall_particles)
+        np.testing.assert_array_equal(got.lengths, alone.lengths)
+        np.testing.assert_array_equal(got.wall_lengths, alone.wall_lengths)
+        np.testing.assert_array_equal(got.locations, alone.locations)
+        assert len(got.arcs) == len(alone.arcs) and all(np.array_equal(a, b) for a, b in zip(got.arcs, alone.arcs))
+    assert len(together[1].pairs) > len(together[0].pairs)  # the wider gap finds more: the rules differ here
