@@ -206,8 +206,8 @@ def signed_distance(
     closest, d, e, tb = _closest(pts, poly, tree, k)
     diff = pts - closest
 
-    # outward unit normals of all edges: for a counter-clockwise polygon (positive shoelace area) the
-    # outside is on the right of each edge, normal (dy, -dx)
+    # outward unit normals of the closest edges (and of their neighbours at a vertex): for a counter-clockwise
+    # polygon (positive shoelace area) the outside is on the right of each edge, normal (dy, -dx)
     orient = 1.0 if _signed_area(poly) > 0 else -1.0
 
     def normal(edges: np.ndarray) -> np.ndarray:  # of the edges asked for only (a few of a dense contour's)

@@ -275,8 +275,8 @@ _SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
 
 def _text_attrs(obj: h5py.HLObject, **values: str) -> None:
     """New text attributes of ``obj``, as ``obj.attrs[name] = value`` writes them (scalar variable-length UTF-8
-    strings), through h5py's low-level calls: the high-level ones cost ~0.1 ms each, ~3 ms a particle and
-    frame (13 datasets with two each) where the data takes less."""
+    strings), through h5py's low-level calls: the high-level ones cost ~0.1 ms each, 2.6 ms a particle and
+    frame (13 datasets with two each), as much again as creating the datasets; these about 0.05 ms."""
     for name, value in values.items():
         attr = h5py.h5a.create(obj.id, name.encode(), _STR_TYPE, _SCALAR)
         attr.write(np.array(value, dtype=_STR))

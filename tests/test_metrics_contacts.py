@@ -325,5 +325,5 @@ def test_contacts_by_rules_finds_what_each_rule_finds_alone():
         np.testing.assert_array_equal(got.lengths, alone.lengths)
         np.testing.assert_array_equal(got.wall_lengths, alone.wall_lengths)
         np.testing.assert_array_equal(got.locations, alone.locations)
-        assert len(got.arcs) == len(alone.arcs) and all(np.array_equal(a, b) for a, b in zip(got.arcs, alone.arcs))
+        assert len(got.arcs) == len(alone.arcs) and all(np.array_equal(a, b) for a, b in zip(got.arcs, alone.arcs, strict=True))
     assert len(together[1].pairs) > len(together[0].pairs)  # the wider gap finds more: the rules differ here
