@@ -17,8 +17,8 @@ The measured process (a fresh child, so its peak resident memory is the pipeline
 ``pipeline.run_particles`` on the sequence: segmentation, tracking, one task per particle (its ROI windows
 only), metrics, report. Reported: time per phase and per frame (tracking from its log, reading ROIs, DIC,
 edges and metrics from the run file's per-frame timings, writing: the run file's writes of the frame's
-fields and metrics, timed here; a particle's writes of all its frames shared equally), the steady frame time (the mean over the frames after the
-first tracked one: from there tracking runs from its predictions) and the projection of a 90-frame
+fields and metrics, timed here; a particle's writes of all its frames shared equally), the steady frame
+time (the mean over the frames after the first tracked one: from there tracking runs from its predictions) and the projection of a 90-frame
 experiment at this grid step and at the other one (12 <-> 24 px: the DIC part scaled by the number of points,
 the rest unchanged), the DIC phase broken down over all frames and over the steady ones (the IC-GN kernel
 itself, B-spline prefilter, node gradients, FFT searches, the rest) with the kernel's share of it (the DIC
@@ -183,9 +183,9 @@ def _run(paths: list[str], out: str, sets: dict, result: str, threads: int | Non
         try:
             return write_particle(self, res, pid)
         finally:
-            n = res.u.shape[0]
+            dt, n = time.perf_counter() - t, res.u.shape[0]
             for k in range(n):
-                writes[k] = writes.get(k, 0.0) + (time.perf_counter() - t) / n
+                writes[k] = writes.get(k, 0.0) + dt / n
 
     def timed_frame(self, k, *a, **kw):
         t = time.perf_counter()
