@@ -51,6 +51,16 @@ ADAPTIVE_F = 4.0
 #: 4 px/mm: 0.032 -> 0.049 px rms at light load); at 0.04 the light load is unchanged and the most loaded frame
 #: goes 0.086 -> 0.079 px (κ 0.5: 0.118 -> 0.088)
 ADAPTIVE_BIAS_PX = 0.04
+#: ``switch_shape``: a grain goes over to the quadratic shape when the median over its points of the bias the
+#: field's curvature would give an affine subset's centre (`SequenceCorrelator._predicted_bias`) exceeds this,
+#: px. The median, not a point's: the curvature estimated from a 0.03 px noisy field puts ~0.03 px of noise into
+#: each point's prediction (`ADAPTIVE_BIAS_PX`); a grain's median does not reach 0.04 on noise alone (the
+#: mechanical bench's frames up to 2 kPa: 0.032-0.037 px rms with and without the switch), while a loaded soft
+#: grain's does. There the quadratic subset's extra noise (0.053 against 0.028 px for 21 px subsets at 4 px/mm)
+#: is the smaller error: on kappa 0.5's last frame an ideal affine 21 px subset on the exact field is biased by
+#: 0.076 px at the median deep point and 0.19-0.21 px within 14 px of the edge, an ideal quadratic one by
+#: 0.036-0.067 px rms
+SWITCH_BIAS_PX = 0.04
 
 
 @dataclass(frozen=True)
@@ -234,6 +244,7 @@ class SequenceCorrelator:
         update_zncc: float = 0.95,
         update_strain: float = 0.05,
         adaptive_shape: bool = False,
+        switch_shape: bool = False,
     ):
         s = settings if settings is not None else Settings()
         if not isinstance(s, Settings):
@@ -251,6 +262,8 @@ class SequenceCorrelator:
         self.update_zncc = float(update_zncc)
         self.update_strain = float(update_strain)
         self.adaptive_shape = bool(adaptive_shape)
+        self.switch_shape = bool(switch_shape)
+        self.quadratic_from = -1  # switch_shape: the frame from which the grain is correlated quadratic
         self.points = pts
         self.mask0 = mask
         self.origin0 = w0.origin
@@ -289,6 +302,10 @@ class SequenceCorrelator:
         w = read_frame(frame, name=f"frames[{k}]")
         if self.ref.window.origin == (0.0, 0.0) and w.origin == (0.0, 0.0) and w.image.shape != self.shape0:
             raise ValueError(f"frames[{k}] has shape {w.image.shape}, frame 0 has {self.shape0}")
+        if self.switch_shape and self.settings.shape == "affine" and self._grain_curved():
+            log.info("frame %d: the field bends (median predicted affine bias above %.2f px): quadratic subsets "
+                     "from here on", k, SWITCH_BIAS_PX)
+            self.settings, self.quadratic_from = replace(self.settings, shape="quadratic"), k
         s = self.settings
         cur = Prepared(w.image, s.order)
         pred = None if predicted is None else np.asarray(predicted, dtype=np.float64)
@@ -518,15 +535,28 @@ class SequenceCorrelator:
 
     def _curved(self) -> np.ndarray:
         """Points where the cumulative field bends enough within a subset that an affine subset's centre is
-        biased by more than `ADAPTIVE_BIAS_PX`: the bias of an affine fit to ``u = u0 + F x + x H x / 2`` over
-        a square of half-side ``h`` is ``h^2 / 6`` times the Laplacian of ``u``, which the residual does not
-        show (it is a shift of the centre, not a misfit) and which a chain of increments accumulates. The
-        Laplacian from a local quadratic fit to the previous frame's field at the 12 nearest points."""
+        biased by more than `ADAPTIVE_BIAS_PX` (:meth:`_predicted_bias`)."""
+        with np.errstate(invalid="ignore"):
+            return self._predicted_bias() > ADAPTIVE_BIAS_PX
+
+    def _grain_curved(self) -> bool:
+        """``switch_shape``: the median of :meth:`_predicted_bias` over the points where it is known exceeds
+        `SWITCH_BIAS_PX`."""
+        b = self._predicted_bias()
+        b = b[np.isfinite(b)]
+        return len(b) > 0 and float(np.median(b)) > SWITCH_BIAS_PX
+
+    def _predicted_bias(self) -> np.ndarray:
+        """The bias of an affine subset's centre by the cumulative field's curvature, px (NaN where not known):
+        that of an affine fit to ``u = u0 + F x + x H x / 2`` over a square of half-side ``h`` is ``h^2 / 6``
+        times the Laplacian of ``u``, which the residual does not show (it is a shift of the centre, not a
+        misfit) and which a chain of increments accumulates. The Laplacian from a local quadratic fit to the
+        previous frame's field at the 12 nearest points."""
         key = (self.frame, id(self.prev))
         if self._curved_memo is not None and self._curved_memo[0] == key:  # one estimate per frame ("mixed"
             return self._curved_memo[1]  # correlates against up to three references)
         n = len(self.points)
-        out = np.zeros(n, bool)
+        out = np.full(n, np.nan)
         self._curved_memo = (key, out)
         if self.prev is None:
             return out
@@ -541,13 +571,12 @@ class SequenceCorrelator:
                       0.5 * d[..., 1] ** 2], axis=-1)
         AtA = np.einsum("mki,mkj->mij", A, A)
         good = np.linalg.cond(AtA) < 1e12
-        lap = np.zeros((len(idx), 2))
         if good.any():
             Atb = np.einsum("mki,mkc->mic", A[good], u[idx][nb[good]])
             c = np.linalg.solve(AtA[good], Atb)  # (g, 6, 2)
-            lap[good] = c[:, 3] + c[:, 5]
-        h = 0.5 * (self.settings.subset - 1)
-        out[idx] = (h * h / 6.0) * np.hypot(lap[:, 0], lap[:, 1]) > ADAPTIVE_BIAS_PX
+            lap = c[:, 3] + c[:, 5]
+            h = 0.5 * (self.settings.subset - 1)
+            out[idx[good]] = (h * h / 6.0) * np.hypot(lap[:, 0], lap[:, 1])
         return out
 
     # ------------------------------------------------------------------------------------ save / restore
@@ -563,6 +592,7 @@ class SequenceCorrelator:
             "has_last": self.last_inc is not None,
             "has_prev": self.prev is not None,
             "has_alt": self.alt is not None,
+            "quadratic_from": self.quadratic_from,
         }
         if self.alt is not None:
             st["alt_index"] = self.alt.index
@@ -577,6 +607,9 @@ class SequenceCorrelator:
 
     def restore(self, state: dict, window_of: Callable[[int], object]) -> None:
         """Continue from ``state`` (from :meth:`state`); ``window_of(k)`` gives frame ``k`` again."""
+        self.quadratic_from = int(state.get("quadratic_from", -1))
+        if self.quadratic_from >= 0:
+            self.settings = replace(self.settings, shape="quadratic")
         s = self.settings
         ref_w = read_frame(window_of(int(state["ref_index"])), name=f"frames[{int(state['ref_index'])}]")
         u, F, alive = (np.asarray(state[k]) for k in ("ref_u", "ref_F", "ref_alive"))
@@ -626,6 +659,7 @@ def correlate_sequence(
     update_zncc: float = 0.95,
     update_strain: float = 0.05,
     adaptive_shape: bool = False,
+    switch_shape: bool = False,
 ) -> Iterator[FrameResult]:
     """Follow ``points`` through a sequence of images; yield one :class:`FrameResult` per frame.
 
@@ -660,6 +694,11 @@ def correlate_sequence(
     adaptive_shape : bool
         With ``settings.shape`` affine: points whose affine subset leaves a significant residual get the
         quadratic shape (:meth:`SequenceCorrelator._second_order`).
+    switch_shape : bool
+        With ``settings.shape`` affine: from the first frame where the field bends enough that the median
+        point's affine subset would be biased by more than `SWITCH_BIAS_PX`, every point is correlated with
+        the quadratic shape (one grain's decision, kept to the end; with ``"mixed"`` the points still on
+        frame 0 are then measured from it quadratic, so the bias the affine frames had is not carried on).
 
     Yields
     ------
@@ -679,6 +718,7 @@ def correlate_sequence(
         update_zncc=update_zncc,
         update_strain=update_strain,
         adaptive_shape=adaptive_shape,
+        switch_shape=switch_shape,
     )
     yield seq.first_result()
     for frame in it:

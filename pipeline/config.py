@@ -62,6 +62,13 @@ class SequenceConfig(_Checked):
         frame from 0.118 to 0.088 px rms at κ 0.5 and from 0.086 to 0.079 at κ 1, light load unchanged,
         but the outlines it moves near contacts raise the κ 0.5 ⟨a⟩ error from 1.2e-3 to 2.2e-3, and
         the quadratic subsets are correlations on top of the affine ones.
+    switch_shape : bool
+        Soft grains, with dic.shape affine: a grain whose field bends so much that the median of its points'
+        affine subsets would be biased by more than 0.04 px (`dic.sequence.SWITCH_BIAS_PX`) is correlated with
+        the quadratic shape from that frame on (`dic.sequence.correlate_sequence`); with soft_reference
+        "mixed" the points still on frame 0 are then measured from it without the affine bias (the mechanical
+        demo's runs: `pipeline.mechanical.DEMO_SEQUENCE`). Off by default. The bias in px goes as 1 / resolution
+        for a subset of the same size in px: a grain at 2400 dpi bends ~24 times less than at 4 px/mm.
     """
 
     _section = "sequence"
@@ -70,6 +77,7 @@ class SequenceConfig(_Checked):
     update_zncc: float = 0.95
     update_strain: float = 0.05
     adaptive_shape: bool = False
+    switch_shape: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -190,7 +190,8 @@ def _correlate_particle(task: ParticleTask) -> ParticleResult:
     corr = SequenceCorrelator(w0, points, settings=cfg.dic,
                               mask=inner, reference=mode, update_zncc=cfg.sequence.update_zncc,
                               update_strain=cfg.sequence.update_strain,
-                              adaptive_shape=cfg.sequence.adaptive_shape and task.particle.kind == "soft")
+                              adaptive_shape=cfg.sequence.adaptive_shape and task.particle.kind == "soft",
+                              switch_shape=cfg.sequence.switch_shape and task.particle.kind == "soft")
     _store(res, 0, corr.first_result())
     res.seconds_dic[0] = time.perf_counter() - t
     if edges:

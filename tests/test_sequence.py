@@ -388,3 +388,80 @@ def test_measurable_points_count_their_subsets_valid_pixels():
         want = np.zeros(len(c), bool)
         want[inside] = frac[c[inside, 1], c[inside, 0]] >= s.min_valid_fraction - 1e-12
         assert np.array_equal(_measurable(mask, (h, w), local, s), want)
+
+
+def _bent_frames(n=12, B=0.3, seed=6):
+    """A disk whose x displacement bends as a paraboloid, ``u = B_k |X - C|^2 / (2 R)`` (Laplacian 2 B_k / R, the
+    same everywhere), ``B_k`` growing to ``B``, drifting: an affine subset's centre is biased by
+    ``h^2 / 6`` times the Laplacian (0.083 px at the end for 21 px subsets), which no residual shows."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Bend(sy.Field):
+        B: float
+        t: tuple
+
+        def displacement(self, X):
+            d = X - np.asarray(C)
+            return np.column_stack([self.B * np.sum(d * d, axis=1) / (2 * R) + self.t[0], np.full(len(X), self.t[1])])
+
+        def gradient(self, X, h=None):
+            d = X - np.asarray(C)
+            g = np.zeros((len(X), 2, 2))
+            g[:, 0, 0], g[:, 0, 1] = self.B * d[:, 0] / R, self.B * d[:, 1] / R
+            return g
+
+    rng = np.random.default_rng(seed)
+    sp = sy.make_speckle((0, SHAPE[1], 0, SHAPE[0]), seed=seed)
+    fields = [Bend(B * k / n, (0.3 * k, -0.2 * k)) for k in range(n + 1)]
+    frames = [sy.render(sp, SHAPE, None if k == 0 else fields[k], noise=1.5, seed=rng, region=sy.disk(C, R),
+                        quadrature=3) for k in range(n + 1)]
+    return frames, fields
+
+
+def test_switch_shape_takes_a_bending_grain_quadratic_and_leaves_an_affine_one_as_it_is(soft_frames):
+    """``switch_shape``: a grain whose field bends (the median point's affine subset biased by more than
+    `SWITCH_BIAS_PX`) goes over to the quadratic shape, and with "mixed" its points, still on frame 0, are
+    measured from there without the affine bias: the affine error grows with the bend (0.044 px rms at frame
+    6, 0.090 at 12), the switch comes at frame 7 and the last frame's error is 0.017 px; a grain moved affinely (nothing bends) never switches and gives the same numbers
+    bit for bit; a run restored after the switch goes on quadratic, exactly."""
+    from dic.sequence import SWITCH_BIAS_PX  # noqa: F401  (the threshold the docstring names)
+
+    frames, fields = _bent_frames()
+    mask, pts = _setup()
+    n = len(frames) - 1
+    s = dic.Settings(subset=21)
+    true = fields[n].displacement(pts)
+    err, runs = {}, {}
+    for sw in (False, True):
+        seq = SequenceCorrelator(frames[0], pts, settings=s, mask=mask, reference="mixed", switch_shape=sw)
+        runs[sw] = [seq.first_result()] + [seq.step(f) for f in frames[1:]]
+        last = runs[sw][-1]
+        assert last.converged.mean() > 0.98
+        ok = last.converged
+        err[sw] = np.sqrt(np.mean(np.hypot(last.u - true[:, 0], last.v - true[:, 1])[ok] ** 2))
+        if sw:
+            assert 5 <= seq.quadratic_from <= 9 and seq.settings.shape == "quadratic"
+            switched_at = seq.quadratic_from
+        else:
+            assert seq.quadratic_from == -1 and seq.settings.shape == "affine"
+    assert err[True] <= 0.35 * err[False], err
+    # restored after the switch: quadratic, the same numbers
+    seq = SequenceCorrelator(frames[0], pts, settings=s, mask=mask, reference="mixed", switch_shape=True)
+    for k in range(1, switched_at + 1):
+        seq.step(frames[k])
+    again = SequenceCorrelator(frames[0], pts, settings=s, mask=mask, reference="mixed", switch_shape=True)
+    again.restore(seq.state(), window_of=lambda k: frames[k])
+    assert again.settings.shape == "quadratic" and again.quadratic_from == switched_at
+    for k in range(switched_at + 1, n + 1):
+        r = again.step(frames[k])
+        np.testing.assert_array_equal(r.u, runs[True][k].u)
+        np.testing.assert_array_equal(r.grad, runs[True][k].grad)
+    # an affine motion (rotation, squeeze, drift): no curvature, no switch, the same result
+    mask, pts = _setup()
+    plain = list(correlate_sequence(soft_frames[:8], pts, mask=mask, reference="mixed"))
+    seq = SequenceCorrelator(soft_frames[0], pts, mask=mask, reference="mixed", switch_shape=True)
+    for k in range(1, 8):
+        r = seq.step(soft_frames[k])
+        np.testing.assert_array_equal(r.u, plain[k].u)
+    assert seq.quadratic_from == -1
