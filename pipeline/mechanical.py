@@ -53,6 +53,21 @@ DEMO_JAMMING_PA = 200.0
 #: force (the solver's tolerance, 0.05 mN before jamming): 2 mN, 0.9 Pa on a 150 mm piston. It was 10 mN
 #: while the solver resolved 2 mN; on the resolved truth, frames at 4 Pa (9 mN) carry 55 contacts
 DEMO_UNLOADED_N = 0.002
+#: the soft grains' sequence in the demo's runs: "mixed" references with the quadratic shape from the frame
+#: where a grain bends (`dic.sequence.SWITCH_BIAS_PX`), so that the points still on frame 0 are measured from it
+#: without the affine subsets' bias. On the 40-grain mechanical bench at 4 px/mm (bench_compaction_pipeline.py)
+#: the worst frame's displacement RMS 0.119 -> 0.065 px (kappa 0.5) and 0.083 -> 0.074 (kappa 1), light load
+#: unchanged (0.033), |d<a>| 4.6e-4 -> 5.1e-4 and 3.1e-4 -> 2.4e-4, the fits agreeing with the truth's 10 and 8
+#: of 12 as before; |d<C>| 2.6e-3 -> 3.9e-3 and 0.8e-3 -> 1.2e-3. At 10 px/mm 0.084 -> 0.066 and 0.061 -> 0.057
+#: px, |d<C>| 2.3e-3 -> 5.5e-4 and 4.8e-4 -> 3.4e-4, |d<a>| 1.5e-3 -> 6.7e-4 and 3.3e-4 -> 3.0e-4, the fits 10 ->
+#: 11 and 9 -> 9 of 12. The smaller <C> error of the affine runs at 4 px/mm was a cancellation: at kappa 0.5's
+#: last frame their subsets read the grains' interior 8.6e-3 below the exact field at the same points, and the
+#: rim band the points do not reach, 6.2e-3 lower in truth than the points' mean, took most of it back; the quadratic subsets read the interior ~1.3e-3 lower still (both shapes are biased
+#: alike by the cubic terms of a field whose strain grows toward the contacts). The DIC takes ~1.5-1.8 times as
+#: long at 4 px/mm (12-parameter subsets on the loaded grains' frames). An ideal affine 21 px subset on the exact
+#: field of kappa 0.5's last frame is biased by 0.12 px rms deep in the grains and 0.24-0.28 px within 14 px of
+#: the edge, an ideal quadratic one by 0.036 and 0.043-0.067 (the closing note of 2026-12-17)
+DEMO_SEQUENCE = {"soft_reference": "mixed", "switch_shape": True}
 
 
 def cache_dir() -> Path:
@@ -91,6 +106,7 @@ def run_sections(exp, layout) -> dict:
         # counts where the network's balance can load it (`metrics.MetricsSettings.force_balance`)
         "metrics": {**m, "jamming_pressure": DEMO_JAMMING_PA, "unloaded_force": DEMO_UNLOADED_N,
                     "force_balance": True, "contact_friction": 0.0},
+        "sequence": dict(DEMO_SEQUENCE),
     }
 
 
