@@ -63,8 +63,8 @@ DEMO_UNLOADED_N = 0.002
 #: 11 and 9 -> 9 of 12. The smaller <C> error of the affine runs at 4 px/mm was a cancellation: at kappa 0.5's
 #: last frame their subsets read the grains' interior 8.6e-3 below the exact field at the same points, and the
 #: rim band the points do not reach, 6.2e-3 lower in truth than the points' mean, took most of it back; the quadratic subsets read the interior ~1.3e-3 lower still (both shapes are biased
-#: alike by the cubic terms of a field whose strain grows toward the contacts). The DIC takes ~1.5-1.8 times as
-#: long at 4 px/mm (12-parameter subsets on the loaded grains' frames). An ideal affine 21 px subset on the exact
+#: alike by the cubic terms of a field whose strain grows toward the contacts). The DIC takes 1.3 times as long
+#: at 4 px/mm (kappa 0.5, one sitting: 86 -> 113 s, the run 164 -> 185 s; 12-parameter subsets when loaded). An ideal affine 21 px subset on the exact
 #: field of kappa 0.5's last frame is biased by 0.12 px rms deep in the grains and 0.24-0.28 px within 14 px of
 #: the edge, an ideal quadratic one by 0.036 and 0.043-0.067 (the closing note of 2026-12-17)
 DEMO_SEQUENCE = {"soft_reference": "mixed", "switch_shape": True}
