@@ -77,8 +77,8 @@ from metrics.geometry import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Contacts", "find_contacts", "contacts_by_rules", "no_contacts", "Coordination", "coordination", "contact_length_along",
-           "facet_outlines", "lengths_from_outlines", "loadable", "subset"]
+__all__ = ["Contacts", "find_contacts", "contacts_by_rules", "no_contacts", "Coordination", "coordination",
+           "contact_length_along", "facet_outlines", "lengths_from_outlines", "loadable", "subset"]
 
 
 @dataclass(frozen=True)
@@ -295,8 +295,11 @@ def contacts_by_rules(boundaries: Sequence[np.ndarray], rules: Sequence[tuple[fl
             d_ij = _distance_to(polys[i], polys[j], tree(j), bboxes[j], cap, discs[j])
             d_ji = _distance_to(polys[j], polys[i], tree(i), bboxes[i], cap, discs[i])
             closest = min(d_ij.min(), d_ji.min())
+            by_tol: dict[float, float] = {}  # the rules share a tolerance (0 by default): one length each
             for (tol, gap, min_length, r), out in zip(checked, found, strict=True):
-                l_ij = 0.5 * (_length(polys[i], d_ij, tol) + _length(polys[j], d_ji, tol))
+                if tol not in by_tol:
+                    by_tol[tol] = 0.5 * (_length(polys[i], d_ij, tol) + _length(polys[j], d_ji, tol))
+                l_ij = by_tol[tol]
                 if not _kept(l_ij, closest, min_length, gap):
                     continue
                 touch_i, touch_j = _arc(polys[i], d_ij <= r), polys[j][d_ji <= r]
@@ -311,13 +314,17 @@ def contacts_by_rules(boundaries: Sequence[np.ndarray], rules: Sequence[tuple[fl
         for i, p in enumerate(polys):
             for wall in Box.wall_names:
                 d = box.inward_distance(p, wall)
-                if d.min() > reach:
+                d_min = float(d.min())
+                if d_min > reach:
                     continue
+                w_tol: dict[float, float] = {}
                 for (tol, gap, min_length, r), out in zip(checked, found, strict=True):
-                    if d.min() > r:
+                    if d_min > r:
                         continue
-                    length = _length(p, d, tol)
-                    if not _kept(length, d.min(), min_length, gap):
+                    if tol not in w_tol:
+                        w_tol[tol] = _length(p, d, tol)
+                    length = w_tol[tol]
+                    if not _kept(length, d_min, min_length, gap):
                         continue
                     touch = _arc(p, d <= r)
                     out["w_part"].append(i)

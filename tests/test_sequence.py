@@ -425,8 +425,6 @@ def test_switch_shape_takes_a_bending_grain_quadratic_and_leaves_an_affine_one_a
     measured from there without the affine bias: the affine error grows with the bend (0.044 px rms at frame
     6, 0.090 at 12), the switch comes at frame 7 and the last frame's error is 0.017 px; a grain moved affinely (nothing bends) never switches and gives the same numbers
     bit for bit; a run restored after the switch goes on quadratic, exactly."""
-    from dic.sequence import SWITCH_BIAS_PX  # noqa: F401  (the threshold the docstring names)
-
     frames, fields = _bent_frames()
     mask, pts = _setup()
     n = len(frames) - 1
