@@ -150,7 +150,9 @@ class MetricsSettings:
         px; in that balance, pairs of boundaries (and a boundary and a wall) this close that do not touch
         may carry force too, without being counted (`metrics.contacts.loadable`'s ``support``,
         `metrics.config.BALANCE_SUPPORT_GAP_PX`, 0.3): a loaded contact the boundaries missed by a fraction
-        of a pixel no longer unbalances the grains around it. 0: none.
+        of a pixel no longer unbalances the grains around it; where the force log shows the piston pressing
+        and the balance loads no contact on it, wider (`metrics.observables.BALANCE_SUPPORT_WIDENING`). 0:
+        none.
     contact_friction : float
         Coulomb coefficient of the grains' contacts in that balance (default 0: frictionless, as the
         mechanical demo's grains; the letter's slippery grains jam at Z_J = 3.77, near the frictionless 4).

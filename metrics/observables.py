@@ -294,6 +294,48 @@ def _support(contacts: Contacts, near: Contacts | None) -> Contacts | None:
     return subset(near, pairs, walls)
 
 
+#: the force balance's support gap widened in turn by these factors (`_balanced`) in a frame whose piston the
+#: force log shows pressing where the balance loads no contact on it: a near-isostatic network that one
+#: loaded contact missed by more than the gap cannot balance at all, and the balance then unloads every
+#: contact in turn. On the 40-grain mechanical bench at 10 px/mm (kappa 0.5, frame 8, 7 Pa) one pair 0.3-0.5 px
+#: apart left Z at 0 for the truth's 2.85 (58 contacts found, every one dropped); at twice the gap, 2.90
+BALANCE_SUPPORT_WIDENING = (2.0, 4.0)
+
+
+def _on_wall(contacts: Contacts, wall: str, keep: np.ndarray | None = None) -> bool:
+    on = np.array([w == wall for w in contacts.walls], dtype=bool)
+    return bool((on if keep is None else on & keep).any())
+
+
+def _balanced(contacts: Contacts, near: Contacts | None, centers: np.ndarray, boundaries, box: Box,
+              diameters: np.ndarray, settings: MetricsSettings, frame: int,
+              pressed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """`metrics.contacts.loadable` of the frame's contacts with the support of the pairs within
+    ``settings.balance_support_gap`` (``near``); where the piston is ``pressed`` (the force log says so) and
+    touches grains but the balance loads none of them, again with the support widened by
+    `BALANCE_SUPPORT_WIDENING` until it does (the support is never counted: only which of the found contacts
+    are kept can change). Returns the (pairs, walls) masks."""
+    kw = {"friction": settings.contact_friction}
+    keep = loadable(contacts, centers, support=_support(contacts, near), **kw)
+    wall = settings.piston_wall
+    if not pressed or settings.balance_support_gap <= 0 or not _on_wall(contacts, wall) \
+            or _on_wall(contacts, wall, keep[1]):
+        return keep
+    gap = settings.balance_support_gap
+    for factor in BALANCE_SUPPORT_WIDENING:
+        gap = settings.balance_support_gap * factor
+        wide = contacts_by_rules(boundaries, [(0.0, gap, 0.0)], box=box, diameters=diameters)[0]
+        wider = loadable(contacts, centers, support=_support(contacts, wide), **kw)
+        if _on_wall(contacts, wall, wider[1]):
+            logger.info("frame %d: the force balance loads the pressed piston with a support gap of %.2g px "
+                        "(%d of %d contacts then, %d before)", frame, gap, int(wider[0].sum() + wider[1].sum()),
+                        len(keep[0]) + len(keep[1]), int(keep[0].sum() + keep[1].sum()))
+            return wider
+    logger.warning("frame %d: the force balance loads no contact on the pressed piston (%s) even with a "
+                   "support gap of %.2g px: its contacts are those of that balance", frame, wall, gap)
+    return keep
+
+
 def _reshaped(p: GrainObservables, outline: np.ndarray) -> GrainObservables:
     area, perimeter, asph = (float(d[0]) for d in shape_descriptors([outline]))
     return replace(p, outline=outline, area=area, perimeter=perimeter, asphericity=asph)
@@ -310,6 +352,7 @@ def frame_observables(
     unloaded: bool = False,
     subset_gradients: Sequence[np.ndarray] | None = None,
     edge_offsets: Sequence[np.ndarray | None] | None = None,
+    pressed: bool = False,
 ) -> FrameObservables:
     """Strain fields of every grain and the observables of one frame (module docstring).
 
@@ -337,6 +380,10 @@ def frame_observables(
         Each grain's :func:`tracking.edges.edge_offsets` along the normals of its smooth field outline
         (:func:`metrics.deformed_boundary` with ``continuous=True``) at its reference contour's vertices (None
         or all NaN: none seen): the soft grains' shapes are taken from their outlines (module docstring).
+    pressed : bool
+        The force log shows the piston pressing (above `metrics.MetricsSettings.unloaded_force`): with the
+        force balance on, a balance that loads no contact on the piston is tried again with a wider
+        support (`BALANCE_SUPPORT_WIDENING`).
 
     Returns
     -------
@@ -394,9 +441,8 @@ def frame_observables(
             # only the contacts some equilibrium of the network can load (`metrics.contacts.loadable`); the
             # outlines' lengths leave the pairs and walls as they are
             centers = np.array([polygon_centroid(b) for b in boundaries])
-            support = _support(contacts, near)
-            contacts = subset(contacts, *loadable(contacts, centers, friction=settings.contact_friction,
-                                                  support=support))
+            contacts = subset(contacts, *_balanced(contacts, near, centers, boundaries, box, diameters, settings,
+                                                   frame, pressed))
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0

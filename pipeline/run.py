@@ -412,7 +412,8 @@ def _run(store: Store, paths, cfg: RunConfig, forces, particles, t_seg, progress
             if k in done:
                 continue
             t0 = time.perf_counter()
-            obs = _frame_metrics(store, parts, cfg, k, unloaded=_unloaded(forces, cfg, k))
+            unloaded, pressed = _load_state(forces, cfg, k)
+            obs = _frame_metrics(store, parts, cfg, k, unloaded=unloaded, pressed=pressed)
             store.write_frame(k, obs, [p.pid for p in parts], seconds_metrics=time.perf_counter() - t0)
             bar.update(f"frame {k}: phi={obs.phi:.4f} Z={obs.Z:.2f} <vm> soft={obs.vm_mean_soft:.4f}")
     finally:
@@ -422,18 +423,19 @@ def _run(store: Store, paths, cfg: RunConfig, forces, particles, t_seg, progress
     finish(store, parts, cfg, forces, time.perf_counter() - t_start)
 
 
-def _unloaded(forces, cfg: RunConfig, k: int) -> bool:
-    """Whether frame k has a piston force at most ``metrics.unloaded_force`` (with a force log and the gate
-    on: `metrics.MetricsSettings.unloaded_force`)."""
+def _load_state(forces, cfg: RunConfig, k: int) -> tuple[bool, bool]:
+    """(unloaded, pressed) of frame k: its piston force at most, or above, ``metrics.unloaded_force`` (both
+    False without a force log, with the gate off or without a finite force:
+    `metrics.MetricsSettings.unloaded_force`)."""
     floor = cfg.metrics.unloaded_force
     if forces is None or not floor > 0 or k >= len(forces.mean):
-        return False
+        return False, False
     f = float(forces.mean[k])
-    return bool(np.isfinite(f) and f <= floor)
+    return bool(np.isfinite(f) and f <= floor), bool(np.isfinite(f) and f > floor)
 
 
 def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int, *,
-                   unloaded: bool = False) -> metrics.FrameObservables:
+                   unloaded: bool = False, pressed: bool = False) -> metrics.FrameObservables:
     """The observables of frame k (:func:`metrics.frame_observables`) from its stored displacements."""
     edges = ("edge_offset",) if cfg.metrics.edges else ()
     fields = [store.fields(k, p.pid, ("u", "v", "status", "grad_subset"), optional=edges) for p in parts]
@@ -445,6 +447,7 @@ def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int,
         settings=cfg.metrics,
         frame=k,
         unloaded=unloaded,
+        pressed=pressed,
         subset_gradients=[f["grad_subset"] for f in fields],
         edge_offsets=[f.get("edge_offset") for f in fields],
     )

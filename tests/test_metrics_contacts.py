@@ -267,6 +267,41 @@ def test_support_carries_force_without_being_counted():
         loadable(broken, row, support=_contacts([[0, 1]], [], [], 4))
 
 
+def test_a_pressed_piston_widens_the_balance_support_until_it_loads():
+    """`metrics.observables._balanced`: three discs in a row between the left wall and the piston, the middle
+    pair 0.45 px apart (missed by the contact rule and beyond the support gap, 0.3 px): the balance alone loads
+    nothing (the middle disc is pressed from one side); with the force log showing the piston pressed, the
+    support widens to twice the gap and every found contact is kept, the missed pair still not counted; not
+    pressed, nothing is kept (no false load from the wider support)."""
+    from metrics import MetricsSettings
+    from metrics.contacts import contacts_by_rules
+    from metrics.observables import _balanced
+
+    t = np.linspace(0, 2 * np.pi, 2000, endpoint=False)
+    circle = 20.0 * np.stack([np.cos(t), np.sin(t)], axis=1)
+    xs = [19.95, 59.9, 59.9 + 40.45]
+    bounds = [circle + (x, 50.0) for x in xs]
+    box = Box(0.0, xs[2] + 19.95, 0.0, 100.0)
+    settings = MetricsSettings(box=(box.x_min, box.x_max, box.y_min, box.y_max), piston_wall="x_max",
+                               force_balance=True, contact_tolerance=0.0, contact_gap=0.2,
+                               balance_support_gap=0.3)
+    diam = np.full(3, 40.0)
+    found, near = contacts_by_rules(bounds, [(0.0, 0.2, 0.0), (0.0, 0.3, 0.0)], box=box, diameters=diam)
+    assert found.pairs.tolist() == [[0, 1]] and sorted(found.walls) == ["x_max", "x_min"]
+    centers = np.array([[x, 50.0] for x in xs])
+    pairs, walls = _balanced(found, near, centers, bounds, box, diam, settings, 0, pressed=False)
+    assert not pairs.any() and not walls.any()
+    pairs, walls = _balanced(found, near, centers, bounds, box, diam, settings, 0, pressed=True)
+    assert pairs.all() and walls.all() and len(pairs) == 1
+    # a pair farther than the widest support (0.3 x 4 = 1.2 px): nothing to load, as before
+    far = [circle + (x, 50.0) for x in (19.95, 59.9, 59.9 + 41.5)]
+    box2 = Box(0.0, 59.9 + 41.5 + 19.95, 0.0, 100.0)
+    found2, near2 = contacts_by_rules(far, [(0.0, 0.2, 0.0), (0.0, 0.3, 0.0)], box=box2, diameters=diam)
+    pairs, walls = _balanced(found2, near2, np.array([[x, 50.0] for x in (19.95, 59.9, 101.4)]), far, box2, diam,
+                             settings, 0, pressed=True)
+    assert not pairs.any() and not walls.any()
+
+
 def test_polygon_kernels_match_their_numpy_definitions():
     """dic.kernels.polygons (the contact search's loops) against whole-array numpy: the near-vertex mask bit
     for bit, the extent's box and longest edge exactly and its disc holding every vertex, the touching length
