@@ -298,7 +298,7 @@ def _support(contacts: Contacts, near: Contacts | None) -> Contacts | None:
 #: force log shows pressing where the balance loads no contact on it: a near-isostatic network that one
 #: loaded contact missed by more than the gap cannot balance at all, and the balance then unloads every
 #: contact in turn. On the 40-grain mechanical bench at 10 px/mm (kappa 0.5, frame 8, 7 Pa) one pair 0.3-0.5 px
-#: apart left Z at 0 for the truth's 2.85 (58 contacts found, every one dropped); at twice the gap, 2.90
+#: apart left Z at 0 for the truth's 2.85 (58 contacts found, every one dropped); at twice the gap, 2.80
 BALANCE_SUPPORT_WIDENING = (2.0, 4.0)
 
 

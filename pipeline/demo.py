@@ -46,7 +46,11 @@ class SceneConfig:
     kappa: tuple[float, ...] = field(default=(0.7,), metadata={
         "doc": "softness ratio(s): one experiment per value, e.g. 0,0.5,1 (then the κ report)"})
     n_particles: int | None = field(default=None, metadata={"doc": "particles per experiment (none: fill the box)"})
-    n_steps: int = field(default=10, metadata={"doc": "piston steps after the reference frame"})
+    n_steps: int | None = field(default=None, metadata={
+        "doc": "piston steps after the reference frame (none: 10; 40 for several κ of the mechanical model, "
+               "whose κ figures need the compression deep past jamming, P to ~30 kPa)"})
+    frame_every: int | None = field(default=None, metadata={
+        "doc": "a frame every this many piston steps (none: 1; 2 for several κ of the mechanical model)"})
     px_per_mm: float = field(default=4.0, metadata={"doc": "scale of the frames, px per mm"})
     box_mm: tuple[float, float] = field(default=(170.0, 120.0), metadata={"doc": "box width and height, mm"})
     seed: int = field(default=3, metadata={"doc": "packing, speckles, noise (the same packing for every κ)"})
@@ -61,12 +65,30 @@ class SceneConfig:
             raise ValueError(f"scene.kappa={list(self.kappa)}: a value is repeated")
         if self.n_particles is not None and self.n_particles < 2:
             raise ValueError(f"scene.n_particles={self.n_particles}: must be >= 2")
-        if self.n_steps < 1:
+        if self.n_steps is not None and self.n_steps < 1:
             raise ValueError(f"scene.n_steps={self.n_steps}: must be >= 1")
+        if self.frame_every is not None and self.frame_every < 1:
+            raise ValueError(f"scene.frame_every={self.frame_every}: must be >= 1")
         if not self.px_per_mm > 0:
             raise ValueError(f"scene.px_per_mm={self.px_per_mm}: must be > 0")
         if len(self.box_mm) != 2 or not min(self.box_mm) > 0:
             raise ValueError(f"scene.box_mm={self.box_mm}: must be [width, height] in mm, both > 0")
+
+    @property
+    def _deep(self) -> bool:
+        return self.model == "mechanical" and len(self.kappa) > 1
+
+    @property
+    def piston_steps(self) -> int:
+        """``n_steps``, or its default: 10, and 40 for several κ of the mechanical model (the letter's κ
+        figures and fits need the packings well past jamming: a 24-grain box at κ 0.5 reaches 29 kPa at step
+        40, φ 0.837, and is simulated in about a minute)."""
+        return int(self.n_steps) if self.n_steps is not None else (40 if self._deep else 10)
+
+    @property
+    def stride(self) -> int:
+        """``frame_every``, or its default: 1, and 2 for several κ of the mechanical model."""
+        return int(self.frame_every) if self.frame_every is not None else (2 if self._deep else 1)
 
 
 #: ranges of the ``[scene]`` settings (:func:`pipeline.config.checked`)
@@ -74,6 +96,7 @@ SCENE_LIMITS = {
     "scene.kappa": Limit(lo=0, hi=1),
     "scene.n_particles": Limit(lo=2, hi=10_000),
     "scene.n_steps": Limit(lo=1, hi=1000),
+    "scene.frame_every": Limit(lo=1, hi=1000),
     "scene.px_per_mm": Limit(lo=0, lo_open=True, hi=100),
     "scene.box_mm": Limit(lo=0, lo_open=True, hi=10_000),
     "scene.seed": Limit(lo=0, hi=2**32 - 1),
@@ -224,9 +247,11 @@ def make_experiment(kappa: float, scene: SceneConfig, out_dir: Path, sections: d
     if scene.model == "mechanical":
         from pipeline.mechanical import make_mechanical_experiment
 
-        return make_mechanical_experiment(kappa, scene, out_dir, sections)
+        return make_mechanical_experiment(kappa, scene, out_dir, sections, every=scene.stride)
     t = time.perf_counter()
-    sc = demo_scene(px_per_mm=scene.px_per_mm, n_steps=scene.n_steps, seed=scene.seed, box_mm=scene.box_mm,
+    if scene.stride != 1:
+        raise ValueError(f"scene.frame_every={scene.frame_every}: the kinematic scene frames every step")
+    sc = demo_scene(px_per_mm=scene.px_per_mm, n_steps=scene.piston_steps, seed=scene.seed, box_mm=scene.box_mm,
                     n_particles=scene.n_particles, kappa=kappa)
     paths, force = write_demo_inputs(sc, out_dir)
     user = {sec: dict(v) for sec, v in (sections or {}).items()}

@@ -85,7 +85,7 @@ def spec_of(kappa: float, scene):
     """The :class:`synthetic.compaction.ExperimentSpec` of a ``[scene]`` section at softness ratio ``kappa``."""
     from synthetic.compaction import ExperimentSpec
 
-    kw = {"kappa": float(kappa), "box_mm": tuple(float(v) for v in scene.box_mm), "n_steps": int(scene.n_steps),
+    kw = {"kappa": float(kappa), "box_mm": tuple(float(v) for v in scene.box_mm), "n_steps": scene.piston_steps,
           "seed": int(scene.seed)}
     d1, d2 = ExperimentSpec.__dataclass_fields__["diameters_mm"].default
     grain = np.pi * (d1**2 + d2**2) / 8.0  # mean area of the bidisperse grains, mm^2
@@ -118,12 +118,14 @@ def _match(centroids: np.ndarray, exp, layout) -> np.ndarray:
 
 
 def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dict | None = None,
-                               *, progress=True, steps: Sequence[int] | None = None):
+                               *, progress=True, steps: Sequence[int] | None = None, every: int = 1):
     """The mechanical experiment at ``kappa`` written under ``out_dir`` (``frames/``, ``force.csv``,
     ``truth.h5``, ``kinds.csv``): a :class:`pipeline.demo.Experiment`.
 
     ``steps``: the piston steps framed, evenly spaced from 0 (``[0, 5, 10]``: every fifth; default every
-    step); the force log still holds every step, with a frame time at the framed ones."""
+    step); the force log still holds every step, with a frame time at the framed ones. ``every``: without
+    ``steps``, a frame every this many of the steps simulated (an experiment that ends early, past
+    `synthetic.compaction.ExperimentSpec.max_pressure_Pa`, has fewer; every step when that leaves one)."""
     from pipeline.demo import Experiment
     from synthetic.compaction import simulate
 
@@ -131,9 +133,9 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
         steps = [int(k) for k in steps]
         stride = frame_stride(steps)
         if len(steps) < 2 or steps[0] != 0 or stride < 1 or steps != list(range(0, stride * len(steps), stride)) \
-                or steps[-1] > int(scene.n_steps):
+                or steps[-1] > scene.piston_steps:
             raise ValueError(f"steps={steps}: must be two or more piston steps evenly spaced from 0 to at most "
-                             f"scene.n_steps={scene.n_steps}")
+                             f"scene.n_steps={scene.piston_steps}")
     t = time.perf_counter()
     spec = spec_of(kappa, scene)
     exp = simulate(spec, cache_dir=cache_dir(), progress=progress)
@@ -142,12 +144,16 @@ def make_mechanical_experiment(kappa: float, scene, out_dir: Path, sections: dic
     if bad:
         log.warning("demo: %d of %d simulated steps did not converge to the solver's tolerance", len(bad),
                     len(exp.solver))
+    if steps is None and every > 1:
+        steps = list(range(0, exp.n_frames, int(every)))
+        steps = steps if len(steps) > 1 else None
     layout = exp.layout(px_per_mm=scene.px_per_mm)
     t = time.perf_counter()
     paths, force, cfg = write_inputs(exp, layout, out_dir, sections, steps=steps)
     n_rigid = exp.kinds.count("rigid")
+    framed = "" if steps is None else f" ({len(steps)} framed, every {frame_stride(steps)})"
     line = (f"mechanical compaction, {exp.n_particles} grains ({n_rigid} rigid, kappa {kappa:g}), {exp.n_steps} "
-            f"steps, frames {layout.shape[1]} x {layout.shape[0]} px; simulated in {t_sim:.1f} s "
+            f"steps{framed}, frames {layout.shape[1]} x {layout.shape[0]} px; simulated in {t_sim:.1f} s "
             f"({'cached' if exp.seconds > t_sim + 1 else 'computed'}), rendered in {time.perf_counter() - t:.1f} s")
     return Experiment(paths, force, cfg, line, lambda run: compare_with_compaction_truth(run, exp, layout,
                                                                                           steps=steps))

@@ -504,3 +504,29 @@ def test_framed_steps_must_be_evenly_spaced_from_zero(steps, tmp_path):
     with pytest.raises(ValueError, match="evenly spaced from 0"):
         make_mechanical_experiment(0.5, SceneConfig(kappa=(0.5,), n_particles=4, n_steps=4), tmp_path, steps=steps)
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def test_several_kappa_default_to_a_deep_compression_framed_every_other_step(tmp_path):
+    """``[scene]``: one κ keeps 10 steps, every one framed; several κ of the mechanical model default to 40
+    steps framed every other one (the κ report's fits need the packings well past jamming), the kinematic
+    model and explicit values as given; ``make_mechanical_experiment(every=2)`` frames steps 0, 2, 4 of a
+    4-step experiment (and of one that ends early, the steps it has) and moves the run's piston two steps a frame."""
+    from pipeline.demo import SceneConfig, scene_config
+    from pipeline.mechanical import make_mechanical_experiment
+
+    one, several = scene_config({}), scene_config({"kappa": "0,0.5,1"})
+    assert (one.piston_steps, one.stride) == (10, 1) and (several.piston_steps, several.stride) == (40, 2)
+    assert (scene_config({"kappa": "0,1", "model": "kinematic"}).piston_steps, scene_config(
+        {"kappa": "0,1", "model": "kinematic"}).stride) == (10, 1)
+    mine = scene_config({"kappa": "0,1", "n_steps": 6, "frame_every": 3})
+    assert (mine.piston_steps, mine.stride) == (6, 3)
+    with pytest.raises(ValueError, match="frame_every"):
+        scene_config({"frame_every": 0})
+    exp = make_mechanical_experiment(1.0, SceneConfig(kappa=(1.0,), n_particles=4, n_steps=4), tmp_path,
+                                     progress=False, every=2)  # soft grains: no rigid chain ends it early
+    assert len(exp.frames) == 3 and "(3 framed, every 2)" in exp.summary
+    assert exp.config.metrics.piston_step == pytest.approx(2 * 0.5 * 4.0)
+    # two rigid grains lock the box past max_pressure_Pa after step 2: steps 0 and 2 framed
+    short = make_mechanical_experiment(0.5, SceneConfig(kappa=(0.5,), n_particles=4, n_steps=4), tmp_path / "s",
+                                       progress=False, every=2)
+    assert [p.name for p in short.frames] == ["frame_000.tif", "frame_002.tif"] and "(2 framed" in short.summary
