@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dic.kernels.strain import plane_fit_gradients
+from dic.kernels.strain import plane_fit_gradients, quadratic_fit_curvatures
 
 __all__ = [
     "deformation_gradient",
@@ -17,6 +17,7 @@ __all__ = [
     "green_lagrange",
     "von_mises",
     "least_squares_gradient",
+    "subset_smoothing_correction",
 ]
 
 
@@ -122,6 +123,16 @@ def least_squares_gradient(
     lab = np.zeros(n, np.int64) if labels is None else np.asarray(labels, dtype=np.int64)
     if n == 0:
         return np.empty((0, 2, 2))
+    Xf, start, count, order, x0, y0, ncx, ncy = _cells(X, ok, window)
+    grad, _ = plane_fit_gradients(
+        Xf, np.nan_to_num(U), ok, lab, start, count, order, x0, y0, ncx, ncy, float(window), int(min_points)
+    )
+    return grad
+
+
+def _cells(X: np.ndarray, ok: np.ndarray, window: float):
+    """The points ``X`` (invalid ones at 0) binned in cells of side ``window`` for the kernels' neighbour
+    search: ``(Xf, cell_start, cell_count, order, x0, y0, ncx, ncy)``."""
     Xf = np.where(ok[:, None], X, 0.0)
     x0, y0 = Xf[ok, 0].min(initial=0.0) - window, Xf[ok, 1].min(initial=0.0) - window
     ncx = int((Xf[:, 0].max() - x0) // window) + 2
@@ -131,7 +142,85 @@ def least_squares_gradient(
     order = np.argsort(cid, kind="stable").astype(np.int64)
     count = np.bincount(cid, minlength=ncx * ncy).astype(np.int64)
     start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
-    grad, _ = plane_fit_gradients(
-        Xf, np.nan_to_num(U), ok, lab, start, count, order, x0, y0, ncx, ncy, float(window), int(min_points)
-    )
-    return grad
+    return Xf, start, count, order, float(x0), float(y0), ncx, ncy
+
+
+#: fewest valid points (the point included) in the quadratic fit of `subset_smoothing_correction`
+CURVATURE_MIN_POINTS = 10
+
+
+def subset_smoothing_correction(
+    points: np.ndarray,
+    grad: np.ndarray,
+    *,
+    subset: int,
+    radius: float,
+    valid: np.ndarray | None = None,
+    min_points: int = CURVATURE_MIN_POINTS,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Subset gradients with the subsets' own smoothing taken out, to the leading order.
+
+    A square subset of ``2h + 1`` px fitted by an affine or quadratic shape reads at its centre not
+    ``du/dx`` but ``du/dx + a u_xxx + b u_xyy`` (the ``x^3`` and ``x y^2`` terms of the field project onto
+    its ``x`` coefficient, the even terms do not), ``a = sum x^4 / (6 sum x^2)`` and ``b = mean(x^2) / 2``
+    over ``x = -h..h`` (``h^2 / 10`` and ``h^2 / 6``): the gradient field seen through the subset's kernel.
+    Where the strain grows toward a contact the subsets read it too far into the grain's interior: on the
+    mechanical bench's 21 px subsets at 4 px/mm (`bench/bench_compaction_pipeline.py`, κ 0.5, 31 kPa) the
+    mean von Mises measure at the points is 8.4e-3 below the exact field's there. The measured field's
+    second derivatives (a quadratic least-squares fit of each gradient entry over the valid points within
+    ``radius``: :func:`dic.kernels.strain.quadratic_fit_curvatures`) give the correction
+    ``du/dx -= a d_xx(du/dx) + b d_yy(du/dx)`` and likewise for the other entries (``x`` and ``y`` swapped
+    for the ``y`` derivatives); exact for a cubic field, it removes 65 % of that bias there (8.4e-3 ->
+    2.9e-3). Near a grain's edge, where its subsets are cut by the mask, the kernel is not the square's;
+    the same coefficients are used.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+        Reference positions, px.
+    grad : ndarray of shape (N, 2, 2)
+        The subsets' gradients (``[[du/dx, du/dy], [dv/dx, dv/dy]]``); NaN rows count as invalid.
+    subset : int
+        Subset size, px (odd, as `dic.Settings.subset`).
+    radius : float
+        Radius of the fit of the second derivatives, px (a few grid steps: at least ~10 points).
+    valid : ndarray of bool, shape (N,), optional
+        Points that may enter the fits and be corrected (combined with finiteness).
+    min_points : int
+        Fewest valid points in a fit (at least 6).
+
+    Returns
+    -------
+    corrected : ndarray of shape (N, 2, 2)
+        The corrected gradients; the input's where a point has no fit (too few neighbours, degenerate).
+    done : ndarray of bool, shape (N,)
+        Points corrected.
+    """
+    X = np.ascontiguousarray(points, dtype=np.float64)
+    G = np.asarray(grad, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 2 or G.shape != (len(X), 2, 2):
+        raise ValueError(f"points must be (N, 2) and grad (N, 2, 2), got {X.shape} and {G.shape}")
+    if int(subset) < 3 or int(subset) % 2 == 0:
+        raise ValueError(f"subset={subset!r}: must be an odd number of px >= 3")
+    if not radius > 0 or int(min_points) < 6:
+        raise ValueError(f"radius={radius!r} must be > 0 and min_points={min_points!r} >= 6")
+    ok = np.isfinite(G.reshape(len(G), 4)).all(1) & np.isfinite(X).all(1)
+    if valid is not None:
+        ok &= np.asarray(valid, dtype=bool).ravel()
+    out = G.copy()
+    done = np.zeros(len(X), dtype=bool)
+    if ok.sum() < min_points:
+        return out, done
+    x = np.arange(-(int(subset) // 2), int(subset) // 2 + 1, dtype=np.float64)
+    a = float(np.sum(x**4) / (6.0 * np.sum(x**2)))
+    b = float(np.mean(x**2) / 2.0)
+    Xf, start, count, order, x0, y0, ncx, ncy = _cells(X, ok, float(radius))
+    F = np.ascontiguousarray(np.nan_to_num(G.reshape(len(G), 4)))
+    d2 = quadratic_fit_curvatures(Xf, F, ok, start, count, order, x0, y0, ncx, ncy, float(radius), int(min_points))
+    d2 = d2.reshape(len(G), 2, 2, 3)  # [point, component, derivative, (xx, xy, yy)]
+    done = ok & np.isfinite(d2).all(axis=(1, 2, 3))
+    fix = np.empty_like(G)
+    fix[:, :, 0] = a * d2[:, :, 0, 0] + b * d2[:, :, 0, 2]  # d/dx entries: a d_xx + b d_yy
+    fix[:, :, 1] = a * d2[:, :, 1, 2] + b * d2[:, :, 1, 0]  # d/dy entries: a d_yy + b d_xx
+    out[done] -= fix[done]
+    return out, done

@@ -153,6 +153,20 @@ class MetricsSettings:
         of a pixel no longer unbalances the grains around it; where the force log shows the piston pressing
         and the balance loads no contact on it, wider (`metrics.observables.BALANCE_SUPPORT_WIDENING`). 0:
         none.
+    subset_smoothing : bool
+        True: the soft grains' ``<C>`` is taken from their subset gradients corrected for the subsets'
+        smoothing (`dic.strain.subset_smoothing_correction`; `metrics.frame_observables` needs the subset size
+        and grid step, which ``dic-run`` gives). False (default): the subsets' gradients as measured. At the
+        grains' points the correction is right: on the 40-grain mechanical bench
+        (`bench/bench_compaction_pipeline.py`, κ 0.5, last frame, 31 kPa) the mean's error there goes -8.4e-3
+        -> -2.9e-3 at 4 px/mm and -2.8e-3 -> -1.6e-3 at 10 px/mm. Against the whole grains it exposes what
+        the points miss, the outer millimetre where the strain peaks at the contacts (the exact field's mean
+        there is 5.7e-3 and 3.5e-3 below the points'), which the uncorrected reading partly cancelled: the
+        worst frame's |Δ<C>| goes 3.5e-3 -> 2.8e-3 (κ 0.5) and 1.25e-3 -> 0.30e-3 (κ 1) at 4 px/mm, but
+        0.75e-3 -> 1.89e-3 at 10 px/mm (κ 0.5); the fits agreeing with the truth's stay 10 and 8 of 12 at
+        4 px/mm (C_c 3.2 -> 2.2 sigma, the large-strain slope at κ 1 1.5 -> 0.2 sigma) and go 11 -> 10 at
+        10 px/mm (C_c 1.2 -> 2.2 sigma), on the κ-list demo 10 -> 9 at κ 1 (C_c 2.4 sigma). Off until the
+        band is corrected too.
     contact_friction : float
         Coulomb coefficient of the grains' contacts in that balance (default 0: frictionless, as the
         mechanical demo's grains; the letter's slippery grains jam at Z_J = 3.77, near the frictionless 4).
@@ -174,6 +188,7 @@ class MetricsSettings:
     force_balance: bool = False
     balance_support_gap: float = BALANCE_SUPPORT_GAP_PX
     contact_friction: float = 0.0
+    subset_smoothing: bool = False
 
     def __post_init__(self) -> None:
         if self.piston_wall not in WALLS:

@@ -53,7 +53,7 @@ from functools import cached_property
 import numpy as np
 
 from dic.status import Status
-from dic.strain import least_squares_gradient, right_cauchy_green, von_mises
+from dic.strain import least_squares_gradient, right_cauchy_green, subset_smoothing_correction, von_mises
 from metrics.config import MetricsSettings
 from metrics.contacts import (
     Contacts,
@@ -231,7 +231,8 @@ def frame_box(settings: MetricsSettings, frame: int, boundaries: Sequence[np.nda
 
 
 def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, frame: int,
-           rigid: bool, grad_subset: np.ndarray | None = None, edge: np.ndarray | None = None) -> GrainObservables:
+           rigid: bool, grad_subset: np.ndarray | None = None, edge: np.ndarray | None = None,
+           smoothing: tuple[int, float] | None = None) -> GrainObservables:
     ok = status == Status.CONVERGED
     grad = least_squares_gradient(grain.points, disp, window=window, valid=ok)
     C = right_cauchy_green(grad)
@@ -271,6 +272,8 @@ def _grain(grain: Grain, disp: np.ndarray, status: np.ndarray, window: float, fr
             raise ValueError(f"frame {frame}: a grain's subset gradients have shape {g.shape}, its points "
                              f"{(len(ok), 2, 2)}")
         w_conv = w_field if np.array_equal(ok, finite) else cell_areas(grain.points, grain.contour, ok)
+        if smoothing is not None and grain.kind == "soft" and n_ok:
+            g = subset_smoothing_correction(grain.points, g, subset=smoothing[0], radius=smoothing[1], valid=ok)[0]
         mean_st = particle_strain(g, status=status, weights=w_conv) if n_ok else st
     return GrainObservables(grad=grad, C=C, von_mises=vm, boundary=boundary, outline=outline, area=area,
                             perimeter=perimeter,
@@ -292,6 +295,13 @@ def _support(contacts: Contacts, near: Contacts | None) -> Contacts | None:
     if not pairs.any() and not walls.any():
         return None
     return subset(near, pairs, walls)
+
+
+#: radius of the fit of the subset gradients' second derivatives (`dic.strain.subset_smoothing_correction`),
+#: in grid steps: 3 (21 px at the mechanical demo's 4 px/mm, the subset's size) holds ~28 points inside a
+#: grain; 2.5 leaves the fit noisier, 4 smooths the curvature (at κ 0.5's last frame on the 40-grain bench
+#: the bias left at the points 2.7e-3, 2.9e-3 and 3.8e-3 at 2.5, 3 and 4 steps)
+SMOOTHING_WINDOW_STEPS = 3.0
 
 
 #: the force balance's support gap widened in turn by these factors (`_balanced`) in a frame whose piston the
@@ -353,6 +363,8 @@ def frame_observables(
     subset_gradients: Sequence[np.ndarray] | None = None,
     edge_offsets: Sequence[np.ndarray | None] | None = None,
     pressed: bool = False,
+    subset_size: int | None = None,
+    grid_step: float | None = None,
 ) -> FrameObservables:
     """Strain fields of every grain and the observables of one frame (module docstring).
 
@@ -384,6 +396,11 @@ def frame_observables(
         The force log shows the piston pressing (above `metrics.MetricsSettings.unloaded_force`): with the
         force balance on, a balance that loads no contact on the piston is tried again with a wider
         support (`BALANCE_SUPPORT_WIDENING`).
+    subset_size, grid_step : int and float, optional
+        The DIC's subset size and grid step, px: with both, and `metrics.MetricsSettings.subset_smoothing`,
+        the soft grains' subset gradients are corrected for the subsets' smoothing before ``<C>`` is taken
+        from them (:func:`dic.strain.subset_smoothing_correction`, its second derivatives fitted over
+        `SMOOTHING_WINDOW_STEPS` grid steps).
 
     Returns
     -------
@@ -401,9 +418,12 @@ def frame_observables(
     settings = MetricsSettings() if settings is None else settings
     subs = [None] * len(grains) if subset_gradients is None else subset_gradients
     edges = [None] * len(grains) if edge_offsets is None else edge_offsets
+    smoothing = None
+    if settings.subset_smoothing and subset_size is not None and grid_step is not None:
+        smoothing = (int(subset_size), SMOOTHING_WINDOW_STEPS * float(grid_step))
     per = tuple(
         _grain(g, np.asarray(d, dtype=np.float64).reshape(-1, 2), np.asarray(s), strain_window, frame,
-               settings.rigid_boundary, gs, e)
+               settings.rigid_boundary, gs, e, smoothing)
         for g, d, s, gs, e in zip(grains, displacements, statuses, subs, edges, strict=True)
     )
     boundaries = [p.boundary for p in per]

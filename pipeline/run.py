@@ -448,6 +448,8 @@ def _frame_metrics(store: Store, parts: list[_Particle], cfg: RunConfig, k: int,
         frame=k,
         unloaded=unloaded,
         pressed=pressed,
+        subset_size=cfg.dic.subset,
+        grid_step=cfg.grid.step,
         subset_gradients=[f["grad_subset"] for f in fields],
         edge_offsets=[f.get("edge_offset") for f in fields],
     )

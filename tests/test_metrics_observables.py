@@ -181,6 +181,36 @@ def test_mean_von_mises_from_the_subset_gradients_is_not_smoothed():
         frame_observables([g], [disp], [status], strain_window=8.0, settings=st, subset_gradients=[])
 
 
+def test_mean_von_mises_corrects_the_subsets_smoothing_of_soft_grains():
+    """Given the subset size and grid step, ``<C>`` of a soft grain can come from its subset gradients corrected
+    for the subsets' smoothing (`dic.strain.subset_smoothing_correction`): a cubic field read through 21 px
+    subsets gives the exact field's mean back with `MetricsSettings.subset_smoothing` (off by default); without
+    it, or without the subset size, the gradients as given; a rigid grain's are never touched."""
+    from dic.strain import right_cauchy_green, von_mises
+    from tests.test_strain import _cubic
+
+    c = np.array([100.0, 75.0])
+    g = _grain(c, "soft")  # points every 3 px
+    G, seen = _cubic(g.points)
+    disp = np.zeros((len(G), 2))
+    status = np.zeros(len(G), np.int8)
+    st = MetricsSettings(box=(0.0, 200.0, 0.0, 200.0), subset_smoothing=True)
+    w = cell_areas(g.points, g.contour)
+    exact = np.sum(w * von_mises(right_cauchy_green(G))) / w.sum()
+    biased = np.sum(w * von_mises(right_cauchy_green(seen))) / w.sum()
+    assert abs(biased - exact) > 2e-5  # 4e-5: what the correction must remove
+    kw = {"strain_window": 8.0, "subset_gradients": [seen]}
+    got = frame_observables([g], [disp], [status], settings=st, subset_size=21, grid_step=3.0, **kw)
+    assert got.vm_mean_soft == pytest.approx(exact, abs=1e-12)
+    off = frame_observables([g], [disp], [status], settings=replace(st, subset_smoothing=False), subset_size=21,
+                            grid_step=3.0, **kw)
+    assert off.vm_mean_soft == pytest.approx(biased, abs=1e-12)
+    assert frame_observables([g], [disp], [status], settings=st, **kw).vm_mean_soft == pytest.approx(biased, abs=1e-12)
+    rigid = replace(g, kind="rigid")
+    r = frame_observables([rigid], [disp], [status], settings=st, subset_size=21, grid_step=3.0, **kw)
+    assert r.grains[0].vm_mean == pytest.approx(biased, abs=1e-12)
+
+
 def test_shapes_from_the_visible_edges_and_contacts_from_the_field():
     """Edge offsets move a soft grain's outline (area, phi, asphericity); its boundary and the contacts stay
     the field's; an overlap of outlines is cut to the facet; a rigid grain and a grain without offsets keep

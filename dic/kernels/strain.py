@@ -6,6 +6,8 @@ gradient. Neighbours are found on a grid of cells of side ``radius``.
 
 :func:`boundary_affine_fits` is the same kind of fit at a particle's contour points, from their nearest DIC
 points (given): the value of the plane there, which moves the reference contour to the deformed boundary.
+:func:`quadratic_fit_curvatures` fits a quadratic instead, to any fields at the points, for their second
+derivatives (``dic.strain.subset_smoothing_correction``).
 
 References
 ----------
@@ -192,3 +194,97 @@ def boundary_affine_fits(Xb, Xv, dv, idx, dist, k, weighted, rcond):
                 out[wi, m, 0] = (c00 * r0u + c01 * r1u + c02 * r2u) / det
                 out[wi, m, 1] = (c00 * r0v + c01 * r1v + c02 * r2v) / det
     return out, good
+
+
+@njit(cache=True, parallel=True)
+def quadratic_fit_curvatures(X, F, valid, cell_start, cell_count, order, x0, y0, ncx, ncy, radius, min_points):
+    """Second derivatives of K fields by a local quadratic least-squares fit.
+
+    For every valid point i, each column of ``F`` (N, K) is fitted over the valid points within ``radius``
+    (binned as in `plane_fit_gradients`) by ``c0 + c1 dx + c2 dy + c3 dx^2 + c4 dx dy + c5 dy^2`` (dx, dy
+    from point i, scaled by ``radius``). Returns ``d2`` (N, K, 3): ``f_xx, f_xy, f_yy`` at point i, NaN where
+    fewer than ``min_points`` neighbours or the 6 x 6 normal matrix is ill-conditioned (a pivot of its
+    Cholesky factor below 1e-8 of its diagonal)."""
+    n = X.shape[0]
+    K = F.shape[1]
+    d2 = np.full((n, K, 3), np.nan)
+    r2 = radius * radius
+    for i in prange(n):
+        if not valid[i]:
+            continue
+        xi = X[i, 0]
+        yi = X[i, 1]
+        cx = int(math.floor((xi - x0) / radius))
+        cy = int(math.floor((yi - y0) / radius))
+        A = np.zeros((6, 6))
+        b = np.zeros((6, K))
+        phi = np.empty(6)
+        m = 0
+        # the cell walk of `plane_fit_gradients`, inlined (a shared helper returning the neighbours' indices
+        # would allocate an array per point)
+        for jy in range(cy - 1, cy + 2):
+            if jy < 0 or jy >= ncy:
+                continue
+            for jx in range(cx - 1, cx + 2):
+                if jx < 0 or jx >= ncx:
+                    continue
+                c = jy * ncx + jx
+                for q in range(cell_start[c], cell_start[c] + cell_count[c]):
+                    j = order[q]
+                    if not valid[j]:
+                        continue
+                    dx = X[j, 0] - xi
+                    dy = X[j, 1] - yi
+                    if dx * dx + dy * dy > r2:
+                        continue
+                    dx /= radius
+                    dy /= radius
+                    phi[0] = 1.0
+                    phi[1] = dx
+                    phi[2] = dy
+                    phi[3] = dx * dx
+                    phi[4] = dx * dy
+                    phi[5] = dy * dy
+                    for r in range(6):
+                        for s in range(r + 1):
+                            A[r, s] += phi[r] * phi[s]
+                        for k in range(K):
+                            b[r, k] += phi[r] * F[j, k]
+                    m += 1
+        if m < min_points:
+            continue
+        # Cholesky of the lower triangle in place
+        ok = True
+        for r in range(6):
+            s = A[r, r]
+            for t in range(r):
+                s -= A[r, t] * A[r, t]
+            if not s > 1e-8 * A[r, r] or not s > 0.0:
+                ok = False
+                break
+            A[r, r] = math.sqrt(s)
+            for w in range(r + 1, 6):
+                s2 = A[w, r]
+                for t in range(r):
+                    s2 -= A[w, t] * A[r, t]
+                A[w, r] = s2 / A[r, r]
+        if not ok:
+            continue
+        inv_r2 = 1.0 / r2
+        for k in range(K):
+            y = np.empty(6)
+            for r in range(6):
+                s = b[r, k]
+                for t in range(r):
+                    s -= A[r, t] * y[t]
+                y[r] = s / A[r, r]
+            cc = np.empty(6)
+            for r in range(5, -1, -1):
+                s = y[r]
+                for t in range(r + 1, 6):
+                    s -= A[t, r] * cc[t]
+                cc[r] = s / A[r, r]
+            d2[i, k, 0] = 2.0 * cc[3] * inv_r2
+            d2[i, k, 1] = cc[4] * inv_r2
+            d2[i, k, 2] = 2.0 * cc[5] * inv_r2
+    return d2
