@@ -166,6 +166,8 @@ def _plot_curves(
             text = " and ".join(dropped)
             label += f" ({text} not drawn)" if ok.any() else " (no point to draw)"
             _note(notes, f"{_label(kappa)}: {text} of {x.size} points of {ykey} against {xkey} not drawn")
+        elif not x.size:  # a run with nothing on these axes (e.g. one that never jams): said in its label
+            label += " (no point to draw)"
         ax.plot(
             x[ok],
             y[ok],

@@ -179,6 +179,11 @@ def test_nan_is_logged_and_a_curve_without_points_is_named(tmp_path, caplog):
         and len(lines["data:0.7"].get_xdata()) == 0
     )
     assert len(d.notes) == 2 and all(n in caplog.text for n in d.notes)
+    # a run with no value at all on the axes (one that never jams, in the kappa report): named the same way
+    d = fg.plot_force_strain({0.0: {"eps": [], "f": []}, 0.5: {"eps": [0.0, 0.01], "f": [0.0, 1.0]}},
+                             tmp_path / "e", formats=("png",))
+    lines = data_lines(d.figure.axes[0])
+    assert lines["data:0"].get_label() == "κ = 0 (no point to draw)" and lines["data:0.5"].get_label() == "κ = 0.5"
     # on log axes, points that are not positive are dropped and named the same way
     d = fg.plot_coordination(
         {0.5: {"dphi": [0.0, 0.01, 0.02], "dz": [0.0, 0.1, -0.1]}}, tmp_path / "c", formats=("png",)
