@@ -50,7 +50,8 @@ class SceneConfig:
         "doc": "piston steps after the reference frame (none: 10; 40 for several κ of the mechanical model, "
                "whose κ figures need the compression deep past jamming, P to ~30 kPa)"})
     frame_every: int | None = field(default=None, metadata={
-        "doc": "a frame every this many piston steps (none: 1; 2 for several κ of the mechanical model)"})
+        "doc": "a frame every this many piston steps (none: 1; 2 for several κ of the mechanical model when "
+               "n_steps is not given)"})
     px_per_mm: float = field(default=4.0, metadata={"doc": "scale of the frames, px per mm"})
     box_mm: tuple[float, float] = field(default=(170.0, 120.0), metadata={"doc": "box width and height, mm"})
     seed: int = field(default=3, metadata={"doc": "packing, speckles, noise (the same packing for every κ)"})
@@ -87,8 +88,11 @@ class SceneConfig:
 
     @property
     def stride(self) -> int:
-        """``frame_every``, or its default: 1, and 2 for several κ of the mechanical model."""
-        return int(self.frame_every) if self.frame_every is not None else (2 if self._deep else 1)
+        """``frame_every``, or its default: 1, and 2 for several κ of the mechanical model with ``n_steps``
+        not given (its 40 steps; an ``n_steps`` given is framed at every step unless ``frame_every`` says)."""
+        if self.frame_every is not None:
+            return int(self.frame_every)
+        return 2 if self._deep and self.n_steps is None else 1
 
 
 #: ranges of the ``[scene]`` settings (:func:`pipeline.config.checked`)

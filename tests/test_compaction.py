@@ -508,8 +508,8 @@ def test_framed_steps_must_be_evenly_spaced_from_zero(steps, tmp_path):
 
 def test_several_kappa_default_to_a_deep_compression_framed_every_other_step(tmp_path):
     """``[scene]``: one κ keeps 10 steps, every one framed; several κ of the mechanical model default to 40
-    steps framed every other one (the κ report's fits need the packings well past jamming), the kinematic
-    model and explicit values as given; ``make_mechanical_experiment(every=2)`` frames steps 0, 2, 4 of a
+    steps framed every other one (the κ report's fits need the packings well past jamming; a given ``n_steps``
+    is framed at every step), the kinematic model and explicit values as given; ``make_mechanical_experiment(every=2)`` frames steps 0, 2, 4 of a
     4-step experiment (and of one that ends early, the steps it has) and moves the run's piston two steps a frame."""
     from pipeline.demo import SceneConfig, scene_config
     from pipeline.mechanical import make_mechanical_experiment
@@ -520,6 +520,7 @@ def test_several_kappa_default_to_a_deep_compression_framed_every_other_step(tmp
         {"kappa": "0,1", "model": "kinematic"}).stride) == (10, 1)
     mine = scene_config({"kappa": "0,1", "n_steps": 6, "frame_every": 3})
     assert (mine.piston_steps, mine.stride) == (6, 3)
+    assert (scene_config({"kappa": "0,1", "n_steps": 6}).stride, scene_config({"frame_every": 2}).stride) == (1, 2)
     with pytest.raises(ValueError, match="frame_every"):
         scene_config({"frame_every": 0})
     exp = make_mechanical_experiment(1.0, SceneConfig(kappa=(1.0,), n_particles=4, n_steps=4), tmp_path,
