@@ -77,6 +77,9 @@ def worst(rows: list[dict]) -> dict:
         "len_err": mx(lambda r: r["contact_length_rel_err"]),
         "da": mx(lambda r: abs(r["asphericity_soft"] - r["asphericity_soft_true"])),
         "dvm": mx(lambda r: abs(r["vm_mean_soft"] - r["vm_mean_soft_true"])),
+        # the same split in two: the measurement at its own points, and what the points do not reach
+        "dvm_pts": mx(lambda r: abs(r["vm_mean_soft"] - r["vm_mean_soft_true_at_points"])),
+        "dvm_band": mx(lambda r: abs(r["vm_mean_soft_true_at_points"] - r["vm_mean_soft_true"])),
         "disp_rms": mx(lambda r: r["disp_rms"]),
         "len_err_last": past[-1]["contact_length_rel_err"],
         "missed": int(sum(r["contacts_missed"] for r in past)),
@@ -181,8 +184,8 @@ def main() -> None:
           "past step 0 (bound in the header)")
     print("| κ | px/mm | frames | make s | run s | |Δφ| ≤2e-3 | |ΔZ| ≤0.15 | (P > 1 kPa) | |ΔZ geo| | contact len err "
           "≤0.10 | (last frame) | missed | extra | missed geo | extra geo | |Δ<a>| ≤2e-3 | |Δ<vm>| ≤2e-3 | "
-          "disp RMS px ≤0.05 |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "(at the points) | (points vs grains) | disp RMS px ≤0.05 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for kappa, ppm, f, tm, tr, w in rows:
         def cell(key, fmt, w=w):
             v = w[key]
@@ -192,7 +195,8 @@ def main() -> None:
         print(f"| {kappa:g} | {ppm:g} | {f} | {tm:.0f} | {tr:.0f} | {cell('dphi', '{:.2e}')} | {cell('dZ', '{:.2f}')} | "
               f"{cell('dZ_loaded', '{:.2f}')} | {cell('dZ_geo', '{:.2f}')} | {cell('len_err', '{:.2f}')} | "
               f"{w['len_err_last']:.2f} | {w['missed']} | {w['extra']} | {w['missed_geo']} | {w['extra_geo']} | "
-              f"{cell('da', '{:.2e}')} | {cell('dvm', '{:.2e}')} | {cell('disp_rms', '{:.3f}')} |")
+              f"{cell('da', '{:.2e}')} | {cell('dvm', '{:.2e}')} | {w['dvm_pts']:.2e} | {w['dvm_band']:.2e} | "
+              f"{cell('disp_rms', '{:.3f}')} |")
 
     print("\nthe report's fits against the same fits on the truth (2 combined standard errors)")
     print("| κ | px/mm | agree | disagree | not compared (why, first) |")

@@ -209,7 +209,9 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
         :data:`OBSERVABLE_NAMES`, ``P_true`` (Pa), ``vm_std_soft_true_at_points`` (the exact von Mises
         measure's spread over the soft grains' measured points, weighted as the run weighs them: what
         ``vm_std_soft`` can reach, against ``vm_std_soft_true`` over the whole grains, whose spread
-        concentrates within a millimetre of the contacts, where no point of a 4 or 10 px/mm run lies), ``contacts_missed``, ``contacts_extra``,
+        concentrates within a millimetre of the contacts, where no point of a 4 or 10 px/mm run lies),
+        ``vm_mean_soft_true_at_points`` (the same for the mean: ``vm_mean_soft`` against it is the
+        measurement's own error, it against ``vm_mean_soft_true`` what the points do not reach), ``contacts_missed``, ``contacts_extra``,
         ``contact_length_rel_err`` (median over the pairs found by both), and against the geometric truth
         (`_contact_errors`) ``contacts_missed_geometric``, ``contacts_extra_geometric``, ``Z_geometric``.
         ``"fits"``: :class:`metrics.kappa.Agreement` rows.
@@ -257,7 +259,9 @@ def compare_with_compaction_truth(run: Path, exp, layout, *, steps: Sequence[int
                 row[name] = float(obs[name])
                 row[f"{name}_true"] = float(tru[name])
             row["P_true"] = float(tru["P"])
-            row["vm_std_soft_true_at_points"] = frame_strain(at_points).std if at_points else float("nan")
+            pooled = frame_strain(at_points) if at_points else None
+            row["vm_std_soft_true_at_points"] = pooled.std if pooled is not None else float("nan")
+            row["vm_mean_soft_true_at_points"] = pooled.mean if pooled is not None else float("nan")
             row.update(_contact_errors(store, k, match, exp, step, layout))
             rows.append(row)
         measured = store.summary()
