@@ -34,7 +34,7 @@ from dic.image import Prepared, check_image
 from dic.kernels.texture import box_sums
 from dic.settings import Settings
 from dic.status import Status
-from dic.strain import green_lagrange, inverse_2x2
+from dic.strain import green_lagrange, inverse_2x2, local_curvatures
 
 log = logging.getLogger(__name__)
 
@@ -276,6 +276,7 @@ class SequenceCorrelator:
         self.prev: tuple | None = None  # (index, window, u, F, ok) of the previous frame, for "auto"
         self.alt: _Reference | None = None  # "mixed": the reference of the points the main one has lost
         self._curved_memo: tuple | None = None  # (frame, prev) -> _curved() of that frame
+        self._spacing: float | None = None  # the points' spacing, for _predicted_bias
 
     # ---------------------------------------------------------------------------------------- results
     def first_result(self) -> FrameResult:
@@ -551,7 +552,8 @@ class SequenceCorrelator:
         that of an affine fit to ``u = u0 + F x + x H x / 2`` over a square of half-side ``h`` is ``h^2 / 6``
         times the Laplacian of ``u``, which the residual does not show (it is a shift of the centre, not a
         misfit) and which a chain of increments accumulates. The Laplacian from a local quadratic fit to the
-        previous frame's field at the 12 nearest points."""
+        previous frame's field within two grid steps (`dic.strain.local_curvatures`: a grid point's 12 nearest
+        neighbours; at least 7 points, so that a point on a grain's edge has its fit too)."""
         key = (self.frame, id(self.prev))
         if self._curved_memo is not None and self._curved_memo[0] == key:  # one estimate per frame ("mixed"
             return self._curved_memo[1]  # correlates against up to three references)
@@ -561,22 +563,14 @@ class SequenceCorrelator:
         if self.prev is None:
             return out
         u, ok = self.prev[2], self.prev[4]
-        idx = np.flatnonzero(ok)
-        if len(idx) < 13:
+        if ok.sum() < 13:
             return out
-        X = self.points[idx]
-        _, nb = cKDTree(X).query(X, k=13)
-        d = X[nb] - X[:, None, :]  # (m, 13, 2)
-        A = np.stack([np.ones(d.shape[:2]), d[..., 0], d[..., 1], 0.5 * d[..., 0] ** 2, d[..., 0] * d[..., 1],
-                      0.5 * d[..., 1] ** 2], axis=-1)
-        AtA = np.einsum("mki,mkj->mij", A, A)
-        good = np.linalg.cond(AtA) < 1e12
-        if good.any():
-            Atb = np.einsum("mki,mkc->mic", A[good], u[idx][nb[good]])
-            c = np.linalg.solve(AtA[good], Atb)  # (g, 6, 2)
-            lap = c[:, 3] + c[:, 5]
-            h = 0.5 * (self.settings.subset - 1)
-            out[idx[good]] = (h * h / 6.0) * np.hypot(lap[:, 0], lap[:, 1])
+        if self._spacing is None:  # the points' grid step (they do not change)
+            self._spacing = float(np.median(cKDTree(self.points).query(self.points, k=2)[0][:, 1]))
+        d2 = local_curvatures(self.points, u, radius=2.0 * self._spacing, valid=ok, min_points=7)
+        lap = d2[:, :, 0] + d2[:, :, 2]  # (n, 2): the Laplacian of u and of v
+        h = 0.5 * (self.settings.subset - 1)
+        out[:] = (h * h / 6.0) * np.hypot(lap[:, 0], lap[:, 1])
         return out
 
     # ------------------------------------------------------------------------------------ save / restore

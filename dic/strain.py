@@ -17,6 +17,7 @@ __all__ = [
     "green_lagrange",
     "von_mises",
     "least_squares_gradient",
+    "local_curvatures",
     "subset_smoothing_correction",
 ]
 
@@ -149,6 +150,44 @@ def _cells(X: np.ndarray, ok: np.ndarray, window: float):
 CURVATURE_MIN_POINTS = 10
 
 
+def local_curvatures(points: np.ndarray, fields: np.ndarray, *, radius: float, valid: np.ndarray | None = None,
+                     min_points: int = CURVATURE_MIN_POINTS) -> np.ndarray:
+    """Second derivatives of fields sampled at scattered points, by a local quadratic least-squares fit over
+    the valid points within ``radius`` of each (:func:`dic.kernels.strain.quadratic_fit_curvatures`).
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 2)
+    fields : ndarray of shape (N, K) or (N,)
+        The fields; NaN rows count as invalid.
+    radius : float
+        px; on a regular grid of step ``s`` a radius of ``2 s`` takes a point's 12 nearest neighbours.
+    valid : ndarray of bool, shape (N,), optional
+    min_points : int
+        Fewest valid points in a fit (at least 6).
+
+    Returns
+    -------
+    ndarray of shape (N, K, 3)
+        ``f_xx, f_xy, f_yy`` of every field at every point; NaN where invalid or too poorly surrounded.
+    """
+    X = np.ascontiguousarray(points, dtype=np.float64)
+    F = np.asarray(fields, dtype=np.float64)
+    F = F.reshape(len(F), -1)
+    if X.ndim != 2 or X.shape[1] != 2 or len(F) != len(X):
+        raise ValueError(f"points must be (N, 2) and fields (N, K), got {X.shape} and {F.shape}")
+    if not radius > 0 or int(min_points) < 6:
+        raise ValueError(f"radius={radius!r} must be > 0 and min_points={min_points!r} >= 6")
+    ok = np.isfinite(F).all(1) & np.isfinite(X).all(1)
+    if valid is not None:
+        ok &= np.asarray(valid, dtype=bool).ravel()
+    if not ok.any():
+        return np.full((len(X), F.shape[1], 3), np.nan)
+    Xf, start, count, order, x0, y0, ncx, ncy = _cells(X, ok, float(radius))
+    return quadratic_fit_curvatures(Xf, np.ascontiguousarray(np.nan_to_num(F)), ok, start, count, order, x0, y0,
+                                    ncx, ncy, float(radius), int(min_points))
+
+
 def subset_smoothing_correction(
     points: np.ndarray,
     grad: np.ndarray,
@@ -214,9 +253,7 @@ def subset_smoothing_correction(
     x = np.arange(-(int(subset) // 2), int(subset) // 2 + 1, dtype=np.float64)
     a = float(np.sum(x**4) / (6.0 * np.sum(x**2)))
     b = float(np.mean(x**2) / 2.0)
-    Xf, start, count, order, x0, y0, ncx, ncy = _cells(X, ok, float(radius))
-    F = np.ascontiguousarray(np.nan_to_num(G.reshape(len(G), 4)))
-    d2 = quadratic_fit_curvatures(Xf, F, ok, start, count, order, x0, y0, ncx, ncy, float(radius), int(min_points))
+    d2 = local_curvatures(X, G.reshape(len(G), 4), radius=radius, valid=ok, min_points=min_points)
     d2 = d2.reshape(len(G), 2, 2, 3)  # [point, component, derivative, (xx, xy, yy)]
     done = ok & np.isfinite(d2).all(axis=(1, 2, 3))
     fix = np.empty_like(G)
