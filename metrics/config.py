@@ -167,6 +167,21 @@ class MetricsSettings:
         4 px/mm (C_c 3.2 -> 2.2 sigma, the large-strain slope at κ 1 1.5 -> 0.2 sigma) and go 11 -> 10 at
         10 px/mm (C_c 1.2 -> 2.2 sigma), on the κ-list demo 10 -> 9 at κ 1 (C_c 2.4 sigma). Off until the
         band is corrected too.
+    contact_zones : bool
+        True (default): a soft grain's ``sigma_C`` (its ``vm_std`` and the frame's ``vm_std_soft``) adds, where
+        the DIC points do not reach, each of its contacts' plane Hertz field (`metrics.hertz`: half-width and
+        radii from the contact's measured length and the grains' sizes, so no modulus needed; frictionless,
+        plane stress). Under a contact the surface is compressed by ``p0 / E``, 0.04-0.1 in C, within a
+        pixel or two of the edge at 4 px/mm, where no subset reads it: there the grains' spread holds half of
+        the exact field's variance. On the 40-grain mechanical bench (`bench/bench_compaction_pipeline.py`)
+        every fit of ``sigma_C`` then agrees with the truth's at 4 and 10 px/mm, κ 0.5 and 1 (before: its
+        linearity cut-off 4.5 and 5.9 sigma apart at κ 0.5, its slope 2.7 and 2.3 sigma at κ 1); on the κ-list
+        demo the slope at κ 0.5 goes 5.8 -> 1.4 sigma. ``<C>`` stays the subsets' (the half-space field misplaces
+        the band's mean). False: the points' spread alone (for grains whose contacts do not press: a Hertz
+        field is added wherever a contact is counted).
+    poisson_ratio : float
+        In-plane Poisson ratio of the soft grains in plane stress, for those Hertz fields (default 0.5, the
+        incompressible silicone of the letter).
     contact_friction : float
         Coulomb coefficient of the grains' contacts in that balance (default 0: frictionless, as the
         mechanical demo's grains; the letter's slippery grains jam at Z_J = 3.77, near the frictionless 4).
@@ -189,6 +204,8 @@ class MetricsSettings:
     balance_support_gap: float = BALANCE_SUPPORT_GAP_PX
     contact_friction: float = 0.0
     subset_smoothing: bool = False
+    contact_zones: bool = True
+    poisson_ratio: float = 0.5
 
     def __post_init__(self) -> None:
         if self.piston_wall not in WALLS:
@@ -205,5 +222,7 @@ class MetricsSettings:
             raise ValueError(f"metrics.unloaded_force={self.unloaded_force!r}: must be >= 0")
         if not self.balance_support_gap >= 0:
             raise ValueError(f"metrics.balance_support_gap={self.balance_support_gap!r}: must be >= 0")
+        if not 0.0 <= self.poisson_ratio <= 0.5:
+            raise ValueError(f"metrics.poisson_ratio={self.poisson_ratio!r}: must be in [0, 0.5]")
         if not self.contact_friction >= 0:
             raise ValueError(f"metrics.contact_friction={self.contact_friction!r}: must be >= 0")

@@ -77,6 +77,7 @@ from metrics.fields import (
     rigid_outline,
 )
 from metrics.geometry import Box, packing_fraction, polygon_centroid, shape_descriptors
+from metrics.hertz import contact_zones, zone_strain_stats
 
 logger = logging.getLogger(__name__)
 
@@ -346,6 +347,27 @@ def _balanced(contacts: Contacts, near: Contacts | None, centers: np.ndarray, bo
     return keep
 
 
+def _with_contact_zones(grains: Sequence[Grain], per: tuple[GrainObservables, ...], contacts: Contacts,
+                        settings: MetricsSettings) -> tuple[GrainObservables, ...]:
+    """Each soft grain's ``sigma_C`` (its :attr:`GrainObservables.strain` and ``vm_std``) with its contacts'
+    Hertz fields (`metrics.hertz`); ``<C>`` stays the subsets'."""
+    kinds = [g.kind for g in grains]
+    diameters = np.array([g.diameter for g in grains], dtype=np.float64)
+    out = list(per)
+    for i, (g, p) in enumerate(zip(grains, per, strict=True)):
+        if g.kind != "soft" or not np.all(np.isfinite(p.boundary)):
+            continue
+        zones = contact_zones(i, contacts, kinds, diameters, p.boundary, g.contour)
+        if not zones:
+            continue
+        finite = np.isfinite(p.von_mises)
+        st = zone_strain_stats(g.points, p.grad, cell_areas(g.points, g.contour, finite), g.contour, g.diameter,
+                               zones, status=np.where(finite, Status.CONVERGED, Status.NOT_COMPUTED),
+                               nu=settings.poisson_ratio)
+        out[i] = replace(p, strain=st, vm_std=st.std)  # mean_strain (so vm_mean) stays what it was
+    return tuple(out)
+
+
 def _reshaped(p: GrainObservables, outline: np.ndarray) -> GrainObservables:
     area, perimeter, asph = (float(d[0]) for d in shape_descriptors([outline]))
     return replace(p, outline=outline, area=area, perimeter=perimeter, asphericity=asph)
@@ -466,6 +488,8 @@ def frame_observables(
         coord = coordination(contacts)
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
+    if settings.contact_zones and contacts is not None and len(contacts.pairs) + len(contacts.wall_particles):
+        per = _with_contact_zones(grains, per, contacts, settings)
     soft = [p for g, p in zip(grains, per, strict=True) if g.kind == "soft"]
     pooled = frame_strain([p.strain for p in soft]) if soft else None
     pooled_mean = frame_strain([p.mean_strain for p in soft]) if soft else None

@@ -328,6 +328,7 @@ LIMITS: dict[str, Limit] = {
     "metrics.jamming_pressure": Limit(lo=0, hi=1e12),
     "metrics.unloaded_force": Limit(lo=0, hi=1e12),
     "metrics.contact_friction": Limit(lo=0, hi=1e3),
+    "metrics.poisson_ratio": Limit(lo=0, hi=0.5),
     "metrics.balance_support_gap": Limit(lo=0, hi=_PX),
     "force.time_column": Limit(lo=0, hi=10_000),
     "force.force_columns": Limit(item=int, lo=0, hi=10_000),

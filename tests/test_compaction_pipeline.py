@@ -68,19 +68,21 @@ def test_packing_fraction_and_asphericity_match_the_truth(compared):
     assert 0.5 < min(seen["soft"]) and max(seen["soft"]) < 1.0 and max(seen["rigid"]) == 0.0, seen
 
 
-def test_the_spread_of_the_strain_is_compared_where_the_points_measure_it(compared):
+def test_the_spread_of_the_strain_reaches_the_whole_grains_through_the_contact_zones(compared):
     """σ𝒞 of the soft grains, three ways: measured, exact over the whole grains, and exact at the run's points
     (weighted as the run weighs them). Pressed grains strain most within a millimetre of their contacts, where
-    no point of a 4 px/mm run lies: the exact spread at the points is below the whole grains' (6.4e-3 against
-    9.5e-3 on a 24-grain κ = 1 demo at 5 kPa), and the measured one follows the former."""
+    no point of a 4 px/mm run lies: the exact spread at the points is a third below the whole grains'. The
+    measured one adds each contact's Hertz field where the points do not reach (`metrics.hertz`,
+    `metrics.contact_zones`): it follows the whole grains' (within 2-10 % from frame 4 on; before, it
+    followed the points': 4.9e-3 for 7.8e-3 in the last frame)."""
     *_, res, _ = compared
     loaded = [r for r in res["frames"] if r["vm_std_soft_true"] > 1e-3]
     assert len(loaded) >= 3 and sum(r["vm_std_soft_true_at_points"] > 2e-3 for r in loaded) >= 3, res["frames"]
     for r in loaded:
         at, whole, got = r["vm_std_soft_true_at_points"], r["vm_std_soft_true"], r["vm_std_soft"]
-        assert 0.0 < at < whole, (r["frame"], at, whole)
+        assert 0.0 < at < 0.8 * whole, (r["frame"], at, whole)
         if at > 2e-3:  # below, the measurement's own noise (1.6e-3 on unloaded frames) is most of what it sees
-            assert abs(got - at) < 0.25 * abs(got - whole), (r["frame"], got, at, whole)
+            assert abs(got - whole) < min(0.15 * whole, 0.5 * abs(got - at)), (r["frame"], got, at, whole)
 
 
 def test_contacts_are_the_loaded_ones_and_their_lengths_those_of_the_truth(compared):

@@ -54,8 +54,10 @@ def _fields(grains, fail=()):
     return disp, status
 
 
+#: without the contacts' Hertz fields (`metrics.contact_zones`): these grains touch without pressing, their
+#: fields are the exact affine maps, and the spread of the von Mises measure is 0
 SETTINGS = MetricsSettings(box=(30.0, 140.0, 20.0, 180.0), piston_wall="x_max", piston_step=2.5,
-                           contact_tolerance=2.0)
+                           contact_tolerance=2.0, contact_zones=False)
 
 
 def test_every_observable_of_an_affine_frame():
@@ -105,6 +107,17 @@ def test_every_observable_of_an_affine_frame():
     held = frame_observables(grains, disp, status, strain_window=8.0, frame=4,
                              settings=replace(SETTINGS, force_balance=True))
     assert held.phi == obs.phi and held.n_contacts == 0 and held.Z == 0.0
+    # with the contacts' Hertz fields (the default): the soft pair's contact adds its spread to both grains
+    # (metrics.hertz), the means and the geometry stay; the rigid grain and a frame with no contact are as before
+    zoned = frame_observables(grains, disp, status, strain_window=8.0, frame=4,
+                              settings=replace(SETTINGS, contact_zones=True))
+    assert zoned.grains[0].vm_std > 1e-4 and zoned.grains[1].vm_std > 1e-4 and zoned.vm_std_soft > 1e-4
+    assert zoned.grains[2].vm_std == obs.grains[2].vm_std
+    assert zoned.vm_mean_soft == obs.vm_mean_soft and zoned.phi == obs.phi and zoned.Z == obs.Z
+    assert [g.vm_mean for g in zoned.grains] == [g.vm_mean for g in obs.grains]
+    idle_zoned = frame_observables(grains, disp, status, strain_window=8.0, frame=4, unloaded=True,
+                                   settings=replace(SETTINGS, contact_zones=True))
+    assert idle_zoned.vm_std_soft == idle.vm_std_soft
 
 
 def test_force_balance_is_not_broken_by_a_contact_the_boundaries_missed():
