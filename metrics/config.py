@@ -173,12 +173,11 @@ class MetricsSettings:
         radii from the contact's measured length and the grains' sizes, so no modulus needed; frictionless,
         plane stress). Under a contact the surface is compressed by ``p0 / E``, 0.04-0.1 in C, within a
         pixel or two of the edge at 4 px/mm, where no subset reads it: there the grains' spread holds half of
-        the exact field's variance. On the 40-grain mechanical bench (`bench/bench_compaction_pipeline.py`)
-        every fit of ``sigma_C`` then agrees with the truth's at 4 and 10 px/mm, κ 0.5 and 1 (before: its
-        linearity cut-off 4.5 and 5.9 sigma apart at κ 0.5, its slope 2.7 and 2.3 sigma at κ 1); on the κ-list
-        demo the slope at κ 0.5 goes 5.8 -> 1.4 sigma. ``<C>`` stays the subsets' (the half-space field misplaces
-        the band's mean). False: the points' spread alone (for grains whose contacts do not press: a Hertz
-        field is added wherever a contact is counted).
+        the exact field's variance. On the κ-list demo (κ 0.5, 4 px/mm) ``sigma_C`` went 6.1e-3 / 1.10e-2 /
+        3.15e-2 -> 8.4e-3 / 1.40e-2 / 3.32e-2 for the truth's 8.8e-3 / 1.60e-2 / 4.13e-2 at 4.4 / 9.5 / 29 kPa
+        (what is left: the strain window's smoothing at the points). ``<C>`` stays the subsets' (module
+        docstring). A contact's length sizes its field: with a ``contact_tolerance`` every length, and so
+        every field, is longer. False: the points' spread alone (for contacts that do not press).
     poisson_ratio : float
         In-plane Poisson ratio of the soft grains in plane stress, for those Hertz fields (default 0.5, the
         incompressible silicone of the letter).

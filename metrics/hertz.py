@@ -26,11 +26,14 @@ in-plane Poisson ratio ``nu`` (1/2 for the incompressible silicone).
 half-widths of each contact the area is sampled finely, and each sample takes the gradient of its nearest
 point plus the Hertz strain at the sample less the Hertz strain at that point (the point is taken to read the
 Hertz field where it stands: on that demo, the window's spread at the points is the exact field's at the
-points within 2-13 % from 2.4 to 9.5 kPa). Only the spread (``sigma_C``) is taken from it, not the mean ``<C>``: the
-half-space field puts the free surface just outside a contact 0.03 less compressed than the points below it,
-where the exact field has it as compressed (the disc's curvature and the neighbours' zones), so its mean
-would be biased by as much as the band it corrects, while its spread matches the exact field's within 5 %
-(the exact gradients at the points with the solver's contacts: 8.62e-3 for 8.85e-3 at 4.4 kPa).
+points within 2-13 % from 2.4 to 9.5 kPa). Given the exact gradients at the points and the solver's contacts
+the zones give the whole grains' statistics: sigma_C 8.66e-3 / 1.62e-2 / 4.23e-2 for the truth's 8.85e-3 /
+1.60e-2 / 4.13e-2 at 4.4 / 9.5 / 29 kPa, and <C> - 1 -8.31e-3 / -1.08e-2 / -2.9e-3 for -8.39e-3 / -1.10e-2 /
+-4.3e-3 (the points alone: -8.15e-3 / -1.03e-2 / -1.5e-3); given the measured contacts, the same within 3 %.
+Only the spread (``sigma_C``) is taken from them: the measured ``<C>`` (the subsets' gradients) is biased at
+the points by about as much as the band it misses, the other way (+8.5e-3 and -5.6e-3 in the worst frame of
+the 40-grain bench, κ 0.5, 4 px/mm), and the zones' mean alone made it worse in every run (3.5e-3 -> 6.8e-3
+there).
 """
 
 from __future__ import annotations
@@ -54,7 +57,8 @@ POISSON_RATIO = 0.5
 #: half-widths of a contact, along the edge either side and in depth, over which its zone is sampled: the
 #: Hertz strain 6 a deep is a sixth of the surface's and varies over a grid cell by ~1e-3 of C at 4 px/mm
 ZONE_EXTENT = 6.0
-#: samples per half-width (at most: never finer than a sixth of the points' grid step)
+#: samples per half-width where a contact is wider than six of the points' grid steps; a narrower one is
+#: sampled at a sixth of its half-width or of the grid step, whichever is less
 ZONE_SAMPLES = 8
 
 
@@ -83,7 +87,8 @@ def hertz_strain(x: np.ndarray, z: np.ndarray, a: float, nu: float = POISSON_RAT
     contact's centre, ``t`` along the surface, ``n`` into the body. McEwen's closed form of the stresses
     (Johnson 1985, eq. 5.5 / fig. 5.5): with ``m^2, n^2 = (sqrt((a^2 - x^2 + z^2)^2 + 4 x^2 z^2) +- (a^2 - x^2 +
     z^2)) / 2`` (``n`` of the sign of ``x``), ``sigma_x = -(p0/a) [m (1 + (z^2 + n^2)/(m^2 + n^2)) - 2 z]``,
-    ``sigma_z = -(p0/a) m (1 - (z^2 + n^2)/(m^2 + n^2))``, ``tau_xz = (p0/a) n (m^2 - z^2)/(m^2 + n^2)``."""
+    ``sigma_z = -(p0/a) m (1 - (z^2 + n^2)/(m^2 + n^2))``, ``tau_xz = -(p0/a) n (m^2 - z^2)/(m^2 + n^2)`` (its sign
+that of the Flamant integral of the pressure, with which the field is in equilibrium and compatible)."""
     x = np.asarray(x, dtype=np.float64)
     z = np.maximum(np.asarray(z, dtype=np.float64), 0.0)
     if not a > 0:
@@ -97,7 +102,7 @@ def hertz_strain(x: np.ndarray, z: np.ndarray, a: float, nu: float = POISSON_RAT
     r = (z * z + n * n) / q
     sx = -(m * (1.0 + r) - 2.0 * z) / a
     sz = -m * (1.0 - r) / a
-    txz = n * (m * m - z * z) / q / a
+    txz = -n * (m * m - z * z) / q / a
     return np.stack([sx - nu * sz, sz - nu * sx, (1.0 + nu) * txz], axis=-1)
 
 
@@ -110,7 +115,7 @@ def contact_zones(index: int, contacts: Contacts, kinds: Sequence[str], diameter
     c = polygon_centroid(contour)
     R = 0.5 * float(diameters[index])
     ok = np.all(np.isfinite(boundary), axis=1)
-    if not ok.any() or not R > 0:
+    if not ok.any() or not (np.isfinite(R) and R > 0):
         return []
     tree = cKDTree(boundary[ok])
     ref = contour[ok]
@@ -131,6 +136,8 @@ def contact_zones(index: int, contacts: Contacts, kinds: Sequence[str], diameter
             continue
         other = int(j if i == index else i)
         r2 = 0.5 * float(diameters[other])
+        if not (np.isfinite(r2) and r2 > 0):
+            continue
         rs = R * r2 / (R + r2)
         soft = kinds[other] == "soft"
         z = zone(np.asarray(loc, dtype=np.float64), length,
@@ -155,9 +162,8 @@ def _zone_tensor(Y: np.ndarray, centre: np.ndarray, R: float, zones: Sequence[Co
     z = R - rho
     e = np.zeros((len(Y), 3))
     for zn in zones:  # every zone's strain in the same local axes: sum them, then turn once
-        d = zn.direction
-        phi = np.arctan2(d[0] * r[:, 1] - d[1] * r[:, 0], d[0] * r[:, 0] + d[1] * r[:, 1])
-        e += hertz_strain(R * phi, z, zn.half_width, nu) * zn.strain_scale
+        x, _ = _zone_coordinates(Y, centre, R, zn)
+        e += hertz_strain(x, z, zn.half_width, nu) * zn.strain_scale
     tt, nn, tn = e.T
     T = np.empty((len(Y), 2, 2))
     T[:, 0, 0] = tt * ey * ey + nn * ex * ex + 2.0 * tn * ex * ey
@@ -166,28 +172,45 @@ def _zone_tensor(Y: np.ndarray, centre: np.ndarray, R: float, zones: Sequence[Co
     return T
 
 
+def _zone_coordinates(Y: np.ndarray, centre: np.ndarray, R: float, zn: ContactZone) -> tuple[np.ndarray, np.ndarray]:
+    """Arc offset ``x = R phi`` from the zone's contact and depth ``z = R - |Y - centre|`` of points ``Y``."""
+    r = Y - centre
+    d = zn.direction
+    phi = np.arctan2(d[0] * r[:, 1] - d[1] * r[:, 0], d[0] * r[:, 0] + d[1] * r[:, 1])
+    return R * phi, R - np.hypot(r[:, 0], r[:, 1])
+
+
 def _zone_samples(centre: np.ndarray, R: float, zones: Sequence[ContactZone], spacing: float):
-    """Samples of the union of the zones (each within ``ZONE_EXTENT`` half-widths of its contact, in arc
-    and depth, inside the grain's disc) and the area each stands for; a sample is kept in the zone whose
-    direction is angularly nearest, so that overlapping zones are not counted twice."""
-    dirs = np.array([np.arctan2(zn.direction[1], zn.direction[0]) for zn in zones])
+    """Samples of the union of the zones' regions (each within ``ZONE_EXTENT`` half-widths of its contact, in
+    arc and depth, inside the grain's disc) and the area each stands for. Where regions overlap, a place
+    belongs to the zone in whose region it lies deepest (the least of ``max(|x| / X, z / Z)`` over the
+    zones, ``X`` and ``Z`` a region's half-length and depth) and is sampled on that zone's grid only: no
+    place is counted twice or left out, whatever the order of the zones."""
+    ext = [(min(ZONE_EXTENT * zn.half_width, R), min(ZONE_EXTENT * zn.half_width, R)) for zn in zones]
     Ys, As = [], []
     for q, zn in enumerate(zones):
         a = zn.half_width
         h = max(a / ZONE_SAMPLES, min(a, spacing) / 6.0)
-        ext = min(ZONE_EXTENT * a, R)
-        xs = np.arange(-ext + 0.5 * h, ext, h)
-        zs = np.arange(0.5 * h, min(ZONE_EXTENT * a, R), h)
-        X, Z = np.meshgrid(xs, zs)
-        X, Z = X.ravel(), Z.ravel()
-        ang = dirs[q] + X / R
-        keep = np.abs(X / R) <= np.pi
-        if len(zones) > 1:
-            gap = np.abs((ang[:, None] - dirs[None, :] + np.pi) % (2 * np.pi) - np.pi)
-            keep &= np.argmin(gap, axis=1) == q
-        rho = R - Z[keep]
-        Ys.append(centre + rho[:, None] * np.column_stack([np.cos(ang[keep]), np.sin(ang[keep])]))
-        As.append(h * h * rho / R)
+        xs = np.arange(-ext[q][0] + 0.5 * h, ext[q][0], h)
+        zs = np.arange(0.5 * h, ext[q][1], h)
+        if not (len(xs) and len(zs)):
+            continue
+        X, Z = (v.ravel() for v in np.meshgrid(xs, zs))
+        ang = np.arctan2(zn.direction[1], zn.direction[0]) + X / R
+        rho = R - Z
+        Y = centre + rho[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+        keep = np.ones(len(Y), dtype=bool)
+        own = np.maximum(np.abs(X) / ext[q][0], Z / ext[q][1])
+        for p, other in enumerate(zones):
+            if p == q:
+                continue
+            xp, zp = _zone_coordinates(Y, centre, R, other)
+            dp = np.maximum(np.abs(xp) / ext[p][0], zp / ext[p][1])
+            keep &= (own < dp) | ((own == dp) & (q < p))
+        Ys.append(Y[keep])
+        As.append(h * h * rho[keep] / R)
+    if not Ys:
+        return np.zeros((0, 2)), np.zeros(0)
     return np.vstack(Ys), np.concatenate(As)
 
 
@@ -225,24 +248,33 @@ def zone_strain_stats(points: np.ndarray, grad: np.ndarray, weights: np.ndarray,
     w = np.asarray(weights, dtype=np.float64).ravel()
     if g.shape != (len(X), 2, 2) or w.shape != (len(X),):
         raise ValueError(f"points {X.shape}, grad {g.shape} and weights {w.shape} must agree")
-    ok = valid_points(g, status) & np.isfinite(w)
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights must be finite and >= 0")
+    ok = valid_points(g, status)
     n = int(ok.sum())
     if n == 0:
         return StrainStats(float("nan"), float("nan"), 0, len(X))
     v = von_mises(right_cauchy_green(g[ok])) - 1.0
     wk = w[ok] if w[ok].sum() > 0 else np.ones(n)
     s0, s1, s2 = float(wk.sum()), float(np.sum(wk * v)), float(np.sum(wk * v * v))
-    if zones:
+    R = 0.5 * float(diameter)
+    # the zones only where the weights are the cells' areas (a grain of one or two points, or weights of 0,
+    # has none to add the zones' areas to)
+    if zones and n >= 3 and R > 0 and s0 > 0.5 * np.pi * R * R:
         centre = polygon_centroid(contour)
-        R = 0.5 * float(diameter)
         Xo, go = X[ok], g[ok]
         tree = cKDTree(Xo)
         spacing = float(np.median(tree.query(Xo, k=2)[0][:, 1])) if n > 1 else R
         Y, area = _zone_samples(centre, R, zones, spacing)
         near = tree.query(Y)[1]
         dT = _zone_tensor(Y, centre, R, zones, nu) - _zone_tensor(Xo, centre, R, zones, nu)[near]
+        # the strain is the material's: it turns with the grain, F' = F + Q dT (Q the polar rotation of F)
+        F = go[near] + np.eye(2)
+        th = np.arctan2(F[:, 1, 0] - F[:, 0, 1], F[:, 0, 0] + F[:, 1, 1])
+        c, sn = np.cos(th), np.sin(th)
+        Q = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)
         v0 = von_mises(right_cauchy_green(go[near])) - 1.0
-        v1 = von_mises(right_cauchy_green(go[near] + dT)) - 1.0
+        v1 = von_mises(right_cauchy_green(go[near] + Q @ dT)) - 1.0
         s1 += float(np.sum(area * (v1 - v0)))
         s2 += float(np.sum(area * (v1 * v1 - v0 * v0)))
     mean = s1 / s0

@@ -73,8 +73,8 @@ def test_the_spread_of_the_strain_reaches_the_whole_grains_through_the_contact_z
     (weighted as the run weighs them). Pressed grains strain most within a millimetre of their contacts, where
     no point of a 4 px/mm run lies: the exact spread at the points is a third below the whole grains'. The
     measured one adds each contact's Hertz field where the points do not reach (`metrics.hertz`,
-    `metrics.contact_zones`): it follows the whole grains' (within 2-10 % from frame 4 on; before, it
-    followed the points': 4.9e-3 for 7.8e-3 in the last frame)."""
+    `metrics.contact_zones`): it follows the whole grains' (within 0.2-11 % from frame 4 on, 6.9e-3 for 7.8e-3
+    in the last frame; before, it followed the points': 4.9e-3)."""
     *_, res, _ = compared
     loaded = [r for r in res["frames"] if r["vm_std_soft_true"] > 1e-3]
     assert len(loaded) >= 3 and sum(r["vm_std_soft_true_at_points"] > 2e-3 for r in loaded) >= 3, res["frames"]

@@ -46,6 +46,34 @@ def test_hertz_strain_matches_the_closed_forms_on_the_surface_and_the_axis():
         hertz_strain(x, x, 0.0)
 
 
+def test_hertz_stresses_are_the_flamant_integral_of_the_pressure_and_in_equilibrium():
+    """Off the axis: the stresses equal the Flamant (line-load) integral of the pressure (Johnson 1985, eq.
+    2.15-2.17, z into the body), shear sign included, satisfy equilibrium and the strains compatibility."""
+    a = 1.0
+    s = np.linspace(-a, a, 400_001)
+    p = np.sqrt(np.clip(1 - (s / a) ** 2, 0, None))
+    for x, z in [(0.5, 0.3), (-0.5, 0.3), (1.5, 0.5), (0.2, 1.0), (-3.0, 0.7)]:
+        d = x - s
+        D = (d * d + z * z) ** 2
+        want = (-2 * z / np.pi * np.trapezoid(p * d * d / D, s), -2 * z**3 / np.pi * np.trapezoid(p / D, s),
+                -2 * z * z / np.pi * np.trapezoid(p * d / D, s))
+        np.testing.assert_allclose(_stress(hertz_strain(np.array(x), np.array(z), a)), want, atol=2e-6)
+
+    def f(x, z):
+        return np.array(_stress(hertz_strain(np.array(x), np.array(z), a)), dtype=float)
+
+    h = 1e-5
+    for x, z in [(0.5, 0.3), (1.5, 0.5), (-0.7, 1.2)]:
+        dx, dz = (f(x + h, z) - f(x - h, z)) / (2 * h), (f(x, z + h) - f(x, z - h)) / (2 * h)
+        assert abs(dx[0] + dz[2]) < 1e-8 and abs(dx[2] + dz[1]) < 1e-8
+        h2 = 1e-3
+        e = [hertz_strain(np.array(x + i * h2), np.array(z + j * h2), a) for i in (-1, 0, 1) for j in (-1, 0, 1)]
+        exx_zz = (e[5][0] - 2 * e[4][0] + e[3][0]) / h2**2
+        ezz_xx = (e[7][1] - 2 * e[4][1] + e[1][1]) / h2**2
+        exz_xz = (e[8][2] - e[6][2] - e[2][2] + e[0][2]) / (4 * h2 * h2)
+        assert abs(exx_zz + ezz_xx - 2 * exz_xz) < 1e-5
+
+
 @pytest.mark.parametrize("depth", [0.3, 1.0, 3.0])
 def test_hertz_stresses_carry_the_contact_force_at_every_depth(depth):
     """The load pi a p0 / 2 crosses every plane z = const: int sigma_z dx = -pi a / 2 (per unit p0), and
@@ -91,9 +119,55 @@ def test_contact_zones_place_each_contact_and_scale_it_by_what_it_presses_on():
 
 
 def _zone_tensor_exact(Y, centre, R, zones):
+    """The zones' strain at ``Y`` in the frame's axes, assembled here on its own: ``Q e Q^T`` with ``Q`` the
+    columns ``t`` (counter-clockwise tangent) and ``n`` (inward normal), ``x`` the arc from each contact."""
+    out = np.zeros((len(Y), 2, 2))
+    for k, y in enumerate(Y):
+        r = y - centre
+        rho = np.hypot(*r)
+        er = r / rho
+        Q = np.column_stack([[-er[1], er[0]], -er])
+        for zn in zones:
+            phi = np.arctan2(zn.direction[0] * r[1] - zn.direction[1] * r[0], zn.direction @ r)
+            tt, nn, tn = hertz_strain(np.array(R * phi), np.array(R - rho), zn.half_width, NU) * zn.strain_scale
+            out[k] += Q @ np.array([[tt, tn], [tn, nn]]) @ Q.T
+    return out
+
+
+def test_zone_tensor_is_the_local_strain_turned_into_the_frame():
     from metrics.hertz import _zone_tensor
 
-    return _zone_tensor(Y, centre, R, zones, NU)
+    rng = np.random.default_rng(1)
+    zones = [ContactZone(np.array([1.0, 0.0]), 5.0, 0.06), ContactZone(np.array([-0.6, -0.8]), 3.0, 0.05)]
+    Y = rng.uniform(-38, 38, (200, 2))
+    Y = Y[np.hypot(*Y.T) < 39.5]
+    np.testing.assert_allclose(_zone_tensor(Y, np.zeros(2), 40.0, zones, NU), _zone_tensor_exact(Y, np.zeros(2), 40.0,
+                                                                                                  zones), atol=1e-15)
+
+
+def test_zone_samples_cover_the_union_of_overlapping_zones_once_in_any_order():
+    """A wide contact with a narrow one beside it (and one on top of it): the samples stand for the union of
+    the regions (6 half-widths of arc either side and of depth), counted once, whatever the zones' order."""
+    from metrics.hertz import _zone_samples
+
+    R, centre = 40.0, np.zeros(2)
+    big = ContactZone(np.array([1.0, 0.0]), 5.0, 0.06)
+    for small in (ContactZone(np.array([np.cos(0.2), np.sin(0.2)]), 0.5, 0.01),
+                  ContactZone(np.array([1.0, 0.0]), 0.3, 0.01), ContactZone(np.array([0.0, 1.0]), 2.0, 0.02)):
+        h = 0.1
+        g = np.arange(-R + h / 2, R, h)
+        P = np.column_stack([v.ravel() for v in np.meshgrid(g, g)])
+        P = P[np.hypot(*P.T) < R]
+        inside = np.zeros(len(P), dtype=bool)
+        for zn in (big, small):
+            r = P
+            phi = np.arctan2(zn.direction[0] * r[:, 1] - zn.direction[1] * r[:, 0], r @ zn.direction)
+            ext = min(6 * zn.half_width, R)
+            inside |= (np.abs(R * phi) < ext) & (R - np.hypot(*r.T) < ext)
+        union = inside.sum() * h * h
+        for order in ([big, small], [small, big]):
+            _, area = _zone_samples(centre, R, order, 7.0)
+            assert area.sum() == pytest.approx(union, rel=0.02)
 
 
 @pytest.mark.parametrize("n_zones", [1, 2])
@@ -126,3 +200,16 @@ def test_zone_strain_stats_recover_the_spread_of_an_exact_hertz_field(n_zones):
     # no zone: the points' own statistics
     none = zone_strain_stats(P, grad, w, contour, 2 * R, [])
     assert none.mean == pytest.approx(alone.mean, rel=1e-12) and none.std == pytest.approx(alone.std, rel=1e-9)
+    # the grain turned by 20 degrees as a whole (F -> Q F): the same statistics (the zones' strain turns with it)
+    c, s_ = np.cos(0.35), np.sin(0.35)
+    Q = np.array([[c, -s_], [s_, c]])
+    turned = zone_strain_stats(P, Q @ (grad + np.eye(2)) - np.eye(2), w, contour, 2 * R, zones)
+    assert turned.mean == pytest.approx(got.mean, rel=1e-12) and turned.std == pytest.approx(got.std, rel=1e-9)
+    # weights that are not the cells' areas (one or two valid points, or all 0): nothing to add the zones to
+    one = np.zeros(len(P), dtype=np.int8) + 3
+    one[0] = 0
+    assert zone_strain_stats(P, grad, w, contour, 2 * R, zones, status=one).std == 0.0
+    flat = zone_strain_stats(P, grad, np.zeros(len(P)), contour, 2 * R, zones)
+    assert flat.std == pytest.approx(particle_strain(grad).std, rel=1e-9)
+    with pytest.raises(ValueError, match="finite"):
+        zone_strain_stats(P, grad, np.full(len(P), np.nan), contour, 2 * R, zones)
