@@ -37,7 +37,9 @@ mean of *its* von Mises measure over the converged points. Both statistics weigh
 the grain it stands for (`metrics.fields.cell_areas`): the outermost points sit a rim and up to a grid step
 inside the edge, and the band they leave is where contacts strain a grain most. The field itself
 (``von_mises``, what Fig. 1b draws) and ``sigma_C`` stay the window's: the subsets' noise (~5e-3 in C per point at 4 px/mm) would be
-sigma_C's floor at light load, where the true spread is ~1e-3.
+sigma_C's floor at light load, where the true spread is ~1e-3. To ``sigma_C`` each soft grain's counted contacts
+add their plane Hertz field where the points do not reach (`metrics.hertz`, ``MetricsSettings.contact_zones``):
+half of the exact field's variance lies in the outer 3 px under the contacts at 4 px/mm.
 
 A grain with fewer than 3 converged points has no boundary: its geometry is NaN and so are the frame's
 packing fraction and contact figures (leaving it out would bias them), with a warning in the log.
