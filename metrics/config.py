@@ -173,9 +173,10 @@ class MetricsSettings:
         radii from the contact's measured length and the grains' sizes, so no modulus needed; frictionless,
         plane stress). Under a contact the surface is compressed by ``p0 / E``, 0.04-0.1 in C, within a
         pixel or two of the edge at 4 px/mm, where no subset reads it: there the grains' spread holds half of
-        the exact field's variance. On the κ-list demo (κ 0.5, 4 px/mm) ``sigma_C`` went 6.1e-3 / 1.10e-2 /
-        3.15e-2 -> 8.4e-3 / 1.40e-2 / 3.32e-2 for the truth's 8.8e-3 / 1.60e-2 / 4.13e-2 at 4.4 / 9.5 / 29 kPa
-        (what is left: the strain window's smoothing at the points). ``<C>`` stays the subsets' (module
+        the exact field's variance. Each point is taken to read the zones' strain through its strain window
+        (`metrics.hertz.zone_strain_stats`'s ``window``). On the κ-list demo (κ 0.5, 4 px/mm) ``sigma_C`` went
+        6.1e-3 / 1.10e-2 / 3.15e-2 -> 9.3e-3 / 1.51e-2 / 3.58e-2 for the truth's 8.8e-3 / 1.60e-2 / 4.13e-2 at
+        4.4 / 9.5 / 29 kPa. ``<C>`` stays the subsets' (module
         docstring). A contact's length sizes its field: with a ``contact_tolerance`` every length, and so
         every field, is longer. False: the points' spread alone (for contacts that do not press).
     poisson_ratio : float

@@ -216,7 +216,7 @@ def _zone_samples(centre: np.ndarray, R: float, zones: Sequence[ContactZone], sp
 
 def zone_strain_stats(points: np.ndarray, grad: np.ndarray, weights: np.ndarray, contour: np.ndarray,
                       diameter: float, zones: Sequence[ContactZone], *, status: np.ndarray | None = None,
-                      nu: float = POISSON_RATIO) -> StrainStats:
+                      nu: float = POISSON_RATIO, window: float | None = None) -> StrainStats:
     """The von Mises measure's mean and deviation over a soft grain with its contacts' Hertz fields (module
     docstring).
 
@@ -238,6 +238,13 @@ def zone_strain_stats(points: np.ndarray, grad: np.ndarray, weights: np.ndarray,
         Points not converged are left out.
     nu : float
         In-plane Poisson ratio.
+    window : float, optional
+        Radius of the strain window that gave ``grad``, px: each point is taken to read the zones' strain as
+        its window does, the mean of it over the valid points within the window weighted by ``W^2 - r^2``
+        (the least-squares plane's weight on a gradient), not the strain where it stands; None: the latter.
+        Near a contact a 20 px window (4 px/mm) reads a fraction of the Hertz strain at its centre; on the
+        κ-list demo (κ 0.5) the grains' sigma_C went 8.4e-3 / 1.40e-2 / 3.32e-2 -> 9.3e-3 / 1.51e-2 / 3.58e-2
+        for the truth's 8.8e-3 / 1.60e-2 / 4.13e-2 at 4.4 / 9.5 / 29 kPa.
 
     Returns
     -------
@@ -267,7 +274,17 @@ def zone_strain_stats(points: np.ndarray, grad: np.ndarray, weights: np.ndarray,
         spacing = float(np.median(tree.query(Xo, k=2)[0][:, 1])) if n > 1 else R
         Y, area = _zone_samples(centre, R, zones, spacing)
         near = tree.query(Y)[1]
-        dT = _zone_tensor(Y, centre, R, zones, nu) - _zone_tensor(Xo, centre, R, zones, nu)[near]
+        Tp = _zone_tensor(Xo, centre, R, zones, nu)
+        if window is not None and window > 0:
+            read = np.unique(near)  # the points some sample takes: their window's mean of the zones' strain
+            pairs = cKDTree(Xo[read]).sparse_distance_matrix(tree, float(window), output_type="ndarray")
+            wt = window * window - pairs["v"] ** 2
+            Tw = np.zeros((len(read), 2, 2))
+            np.add.at(Tw, pairs["i"], wt[:, None, None] * Tp[pairs["j"]])
+            Tw /= np.bincount(pairs["i"], wt, minlength=len(read))[:, None, None]
+            Tp = Tp.copy()
+            Tp[read] = Tw
+        dT = _zone_tensor(Y, centre, R, zones, nu) - Tp[near]
         # the strain is the material's: it turns with the grain, F' = F + Q dT (Q the polar rotation of F)
         F = go[near] + np.eye(2)
         th = np.arctan2(F[:, 1, 0] - F[:, 0, 1], F[:, 0, 0] + F[:, 1, 1])

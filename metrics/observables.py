@@ -350,7 +350,7 @@ def _balanced(contacts: Contacts, near: Contacts | None, centers: np.ndarray, bo
 
 
 def _with_contact_zones(grains: Sequence[Grain], per: tuple[GrainObservables, ...], contacts: Contacts,
-                        settings: MetricsSettings) -> tuple[GrainObservables, ...]:
+                        settings: MetricsSettings, window: float) -> tuple[GrainObservables, ...]:
     """Each soft grain's ``sigma_C`` (its :attr:`GrainObservables.strain` and ``vm_std``) with its contacts'
     Hertz fields (`metrics.hertz`); ``<C>`` stays the subsets'."""
     kinds = [g.kind for g in grains]
@@ -365,7 +365,7 @@ def _with_contact_zones(grains: Sequence[Grain], per: tuple[GrainObservables, ..
         finite = np.isfinite(p.von_mises)
         st = zone_strain_stats(g.points, p.grad, cell_areas(g.points, g.contour, finite), g.contour, g.diameter,
                                zones, status=np.where(finite, Status.CONVERGED, Status.NOT_COMPUTED),
-                               nu=settings.poisson_ratio)
+                               nu=settings.poisson_ratio, window=window)
         out[i] = replace(p, strain=st, vm_std=st.std)  # mean_strain (so vm_mean) stays what it was
     return tuple(out)
 
@@ -491,7 +491,7 @@ def frame_observables(
         z, z_nr, n_contacts = coord.z, coord.z_no_rattlers, coord.n_contacts
         rel = float(np.mean(contacts.relative_lengths)) if len(contacts.pairs) else 0.0
     if settings.contact_zones and contacts is not None and len(contacts.pairs) + len(contacts.wall_particles):
-        per = _with_contact_zones(grains, per, contacts, settings)
+        per = _with_contact_zones(grains, per, contacts, settings, strain_window)
     soft = [p for g, p in zip(grains, per, strict=True) if g.kind == "soft"]
     pooled = frame_strain([p.strain for p in soft]) if soft else None
     pooled_mean = frame_strain([p.mean_strain for p in soft]) if soft else None

@@ -213,3 +213,33 @@ def test_zone_strain_stats_recover_the_spread_of_an_exact_hertz_field(n_zones):
     assert flat.std == pytest.approx(particle_strain(grad).std, rel=1e-9)
     with pytest.raises(ValueError, match="finite"):
         zone_strain_stats(P, grad, np.full(len(P), np.nan), contour, 2 * R, zones)
+
+
+def test_a_point_reads_the_zones_strain_as_its_strain_window_does():
+    """Points that read the Hertz field through a 20 px strain window (their gradients the window's weighted
+    mean of it): given the window, the zones give the grain's spread from them; taken as reading the field
+    where they stand, they fall short."""
+    R, centre, W = 40.0, np.zeros(2), 20.0
+    t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    contour = R * np.column_stack([np.cos(t), np.sin(t)])
+    g = np.arange(-R, R + 1, 7.0)
+    P = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
+    P = P[np.hypot(*P.T) < R - 3]
+    zones = [ContactZone(np.array([1.0, 0.0]), 5.0, 0.06), ContactZone(np.array([-0.6, -0.8]), 3.0, 0.05)]
+    bulk = np.array([[-0.01, 0.0], [0.0, 0.004]])
+    T = _zone_tensor_exact(P, centre, R, zones)
+    d2 = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=2)
+    wt = np.where(d2 <= W * W, W * W - d2, 0.0)
+    grad = bulk + np.einsum("ij,jkl->ikl", wt, T) / wt.sum(1)[:, None, None]
+    h = 0.2
+    s = np.arange(-R + h / 2, R, h)
+    Y = np.column_stack([a.ravel() for a in np.meshgrid(s, s)])
+    Y = Y[np.hypot(*Y.T) < R]
+    v = von_mises(right_cauchy_green(bulk + _zone_tensor_exact(Y, centre, R, zones)))
+    w = cell_areas(P, contour)
+    read = zone_strain_stats(P, grad, w, contour, 2 * R, zones, window=W)
+    at = zone_strain_stats(P, grad, w, contour, 2 * R, zones)
+    assert read.std == pytest.approx(v.std(), rel=0.05)
+    assert at.std < 0.93 * v.std()
+    assert zone_strain_stats(P, grad, w, contour, 2 * R, [], window=W).std == pytest.approx(
+        particle_strain(grad, weights=w).std, rel=1e-12)
