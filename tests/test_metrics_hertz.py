@@ -170,25 +170,37 @@ def test_zone_samples_cover_the_union_of_overlapping_zones_once_in_any_order():
             assert area.sum() == pytest.approx(union, rel=0.02)
 
 
-@pytest.mark.parametrize("n_zones", [1, 2])
-def test_zone_strain_stats_recover_the_spread_of_an_exact_hertz_field(n_zones):
-    """A disc whose points (every 7 px, 3 px inside the edge) read the exact field, a uniform squeeze plus
-    the Hertz fields of its contacts: the grain's spread, sampled densely over the whole disc, is what the
-    zones give from the points, where the points alone fall well short of it; the mean moves little."""
-    R, centre = 40.0, np.array([0.0, 0.0])
+#: the disc of the zone-statistics tests: radius 40 px, points every 7 px at least 3 px inside its edge, two
+#: contacts, a uniform squeeze
+DISC_R = 40.0
+DISC_ZONES = (ContactZone(np.array([1.0, 0.0]), 5.0, 0.06), ContactZone(np.array([-0.6, -0.8]), 3.0, 0.05))
+DISC_BULK = np.array([[-0.01, 0.0], [0.0, 0.004]])
+
+
+def _disc():
+    """Contour, points and the exact von Mises measure over the whole disc (0.2 px samples) of its zones."""
+    R, centre = DISC_R, np.zeros(2)
     t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
     contour = R * np.column_stack([np.cos(t), np.sin(t)])
     g = np.arange(-R, R + 1, 7.0)
     P = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
     P = P[np.hypot(*P.T) < R - 3]
-    zones = [ContactZone(np.array([1.0, 0.0]), 5.0, 0.06), ContactZone(np.array([-0.6, -0.8]), 3.0, 0.05)][:n_zones]
-    bulk = np.array([[-0.01, 0.0], [0.0, 0.004]])
-    grad = bulk + _zone_tensor_exact(P, centre, R, zones)
-    # dense truth over the disc (0.2 px), each sample's area its cell's
     h = 0.2
     s = np.arange(-R + h / 2, R, h)
     Y = np.column_stack([a.ravel() for a in np.meshgrid(s, s)])
-    Y = Y[np.hypot(*Y.T) < R]
+    return contour, P, Y[np.hypot(*Y.T) < R]
+
+
+@pytest.mark.parametrize("n_zones", [1, 2])
+def test_zone_strain_stats_recover_the_spread_of_an_exact_hertz_field(n_zones):
+    """A disc whose points (every 7 px, 3 px inside the edge) read the exact field, a uniform squeeze plus
+    the Hertz fields of its contacts: the grain's spread, sampled densely over the whole disc, is what the
+    zones give from the points, where the points alone fall well short of it; the mean moves little."""
+    R, centre = DISC_R, np.zeros(2)
+    contour, P, Y = _disc()
+    zones = list(DISC_ZONES[:n_zones])
+    bulk = DISC_BULK
+    grad = bulk + _zone_tensor_exact(P, centre, R, zones)
     v = von_mises(right_cauchy_green(bulk + _zone_tensor_exact(Y, centre, R, zones)))
     w = cell_areas(P, contour)
     got = zone_strain_stats(P, grad, w, contour, 2 * R, zones)
@@ -219,22 +231,13 @@ def test_a_point_reads_the_zones_strain_as_its_strain_window_does():
     """Points that read the Hertz field through a 20 px strain window (their gradients the window's weighted
     mean of it): given the window, the zones give the grain's spread from them; taken as reading the field
     where they stand, they fall short."""
-    R, centre, W = 40.0, np.zeros(2), 20.0
-    t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
-    contour = R * np.column_stack([np.cos(t), np.sin(t)])
-    g = np.arange(-R, R + 1, 7.0)
-    P = np.column_stack([a.ravel() for a in np.meshgrid(g, g)])
-    P = P[np.hypot(*P.T) < R - 3]
-    zones = [ContactZone(np.array([1.0, 0.0]), 5.0, 0.06), ContactZone(np.array([-0.6, -0.8]), 3.0, 0.05)]
-    bulk = np.array([[-0.01, 0.0], [0.0, 0.004]])
+    R, centre, W = DISC_R, np.zeros(2), 20.0
+    contour, P, Y = _disc()
+    zones, bulk = list(DISC_ZONES), DISC_BULK
     T = _zone_tensor_exact(P, centre, R, zones)
     d2 = np.sum((P[:, None, :] - P[None, :, :]) ** 2, axis=2)
     wt = np.where(d2 <= W * W, W * W - d2, 0.0)
     grad = bulk + np.einsum("ij,jkl->ikl", wt, T) / wt.sum(1)[:, None, None]
-    h = 0.2
-    s = np.arange(-R + h / 2, R, h)
-    Y = np.column_stack([a.ravel() for a in np.meshgrid(s, s)])
-    Y = Y[np.hypot(*Y.T) < R]
     v = von_mises(right_cauchy_green(bulk + _zone_tensor_exact(Y, centre, R, zones)))
     w = cell_areas(P, contour)
     read = zone_strain_stats(P, grad, w, contour, 2 * R, zones, window=W)
