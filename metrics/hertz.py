@@ -24,9 +24,11 @@ in-plane Poisson ratio ``nu`` (1/2 for the incompressible silicone).
 :func:`zone_strain_stats` adds it to a grain's statistics: the grain's area is the points' cells (as
 `metrics.fields.cell_areas` weighs them: each point stands for the area nearest it); within ``ZONE_EXTENT``
 half-widths of each contact the area is sampled finely, and each sample takes the gradient of its nearest
-point plus the Hertz strain at the sample less the Hertz strain at that point (the point is taken to read the
-Hertz field where it stands: on that demo, the window's spread at the points is the exact field's at the
-points within 2-13 % from 2.4 to 9.5 kPa). Given the exact gradients at the points and the solver's contacts
+point plus the Hertz strain at the sample less the Hertz strain that point reads: where it stands, or, given
+the strain window (``dic-run`` gives it), as its window reads it, a weighted mean over the points within it
+(near a contact a 4 px/mm window of 20 px reads a fraction of the surface's strain: on that demo the
+window's spread over all the points is the exact field's there within 2-13 % from 2.4 to 9.5 kPa, less near
+the contacts). Given the exact gradients at the points (read where they stand) and the solver's contacts
 the zones give the whole grains' statistics: sigma_C 8.66e-3 / 1.62e-2 / 4.23e-2 for the truth's 8.85e-3 /
 1.60e-2 / 4.13e-2 at 4.4 / 9.5 / 29 kPa, and <C> - 1 -8.31e-3 / -1.08e-2 / -2.9e-3 for -8.39e-3 / -1.10e-2 /
 -4.3e-3 (the points alone: -8.15e-3 / -1.03e-2 / -1.5e-3); given the measured contacts, the same within 3 %.
