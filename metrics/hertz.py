@@ -44,8 +44,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
+from dic.rotation import polar_rotation
 from dic.strain import right_cauchy_green, von_mises
 from metrics.contacts import Contacts
 from metrics.fields import StrainStats, valid_points
@@ -154,17 +156,19 @@ def contact_zones(index: int, contacts: Contacts, kinds: Sequence[str], diameter
     return out
 
 
-def _zone_tensor(Y: np.ndarray, centre: np.ndarray, R: float, zones: Sequence[ContactZone], nu: float) -> np.ndarray:
+def _zone_tensor(Y: np.ndarray, centre: np.ndarray, R: float, zones: Sequence[ContactZone], nu: float,
+                 offsets: np.ndarray | None = None) -> np.ndarray:
     """Sum of the zones' Hertz strain tensors at reference points ``Y`` (K, 2), in the frame's axes (K, 2, 2):
-    each zone's at arc offset ``x = R phi`` from it and depth ``z = R - |Y - centre|``, in the local axes
-    ``t`` (tangent, ``(-e_y, e_x)`` of the radial ``e``) and ``n = -e`` (inward normal)."""
+    each zone's at arc offset ``x = R phi`` from it (``offsets[:, q]`` for zone ``q`` where given, as
+    :func:`_zone_samples` returns them) and depth ``z = R - |Y - centre|``, in the local axes ``t`` (tangent,
+    ``(-e_y, e_x)`` of the radial ``e``) and ``n = -e`` (inward normal)."""
     r = Y - centre
     rho = np.hypot(r[:, 0], r[:, 1])
     ex, ey = (r / np.where(rho > 0, rho, 1.0)[:, None]).T
     z = R - rho
     e = np.zeros((len(Y), 3))
-    for zn in zones:  # every zone's strain in the same local axes: sum them, then turn once
-        x, _ = _zone_coordinates(Y, centre, R, zn)
+    for q, zn in enumerate(zones):  # every zone's strain in the same local axes: sum them, then turn once
+        x = _zone_coordinates(Y, centre, R, zn) if offsets is None else offsets[:, q]
         e += hertz_strain(x, z, zn.half_width, nu) * zn.strain_scale
     tt, nn, tn = e.T
     T = np.empty((len(Y), 2, 2))
@@ -174,12 +178,11 @@ def _zone_tensor(Y: np.ndarray, centre: np.ndarray, R: float, zones: Sequence[Co
     return T
 
 
-def _zone_coordinates(Y: np.ndarray, centre: np.ndarray, R: float, zn: ContactZone) -> tuple[np.ndarray, np.ndarray]:
-    """Arc offset ``x = R phi`` from the zone's contact and depth ``z = R - |Y - centre|`` of points ``Y``."""
+def _zone_coordinates(Y: np.ndarray, centre: np.ndarray, R: float, zn: ContactZone) -> np.ndarray:
+    """Arc offset ``x = R phi`` of points ``Y`` from the zone's contact."""
     r = Y - centre
     d = zn.direction
-    phi = np.arctan2(d[0] * r[:, 1] - d[1] * r[:, 0], d[0] * r[:, 0] + d[1] * r[:, 1])
-    return R * phi, R - np.hypot(r[:, 0], r[:, 1])
+    return R * np.arctan2(d[0] * r[:, 1] - d[1] * r[:, 0], d[0] * r[:, 0] + d[1] * r[:, 1])
 
 
 def _zone_samples(centre: np.ndarray, R: float, zones: Sequence[ContactZone], spacing: float):
@@ -187,9 +190,10 @@ def _zone_samples(centre: np.ndarray, R: float, zones: Sequence[ContactZone], sp
     arc and depth, inside the grain's disc) and the area each stands for. Where regions overlap, a place
     belongs to the zone in whose region it lies deepest (the least of ``max(|x| / X, z / Z)`` over the
     zones, ``X`` and ``Z`` a region's half-length and depth) and is sampled on that zone's grid only: no
-    place is counted twice or left out, whatever the order of the zones."""
+    place is counted twice or left out, whatever the order of the zones. Returns the samples (K, 2), their
+    areas (K,) and their arc offsets from every zone (K, n_zones), for :func:`_zone_tensor`."""
     ext = [(min(ZONE_EXTENT * zn.half_width, R), min(ZONE_EXTENT * zn.half_width, R)) for zn in zones]
-    Ys, As = [], []
+    Ys, As, Os = [], [], []
     for q, zn in enumerate(zones):
         a = zn.half_width
         h = max(a / ZONE_SAMPLES, min(a, spacing) / 6.0)
@@ -203,17 +207,20 @@ def _zone_samples(centre: np.ndarray, R: float, zones: Sequence[ContactZone], sp
         Y = centre + rho[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
         keep = np.ones(len(Y), dtype=bool)
         own = np.maximum(np.abs(X) / ext[q][0], Z / ext[q][1])
+        off = np.empty((len(Y), len(zones)))
         for p, other in enumerate(zones):
             if p == q:
+                off[:, p] = X
                 continue
-            xp, zp = _zone_coordinates(Y, centre, R, other)
-            dp = np.maximum(np.abs(xp) / ext[p][0], zp / ext[p][1])
+            off[:, p] = _zone_coordinates(Y, centre, R, other)
+            dp = np.maximum(np.abs(off[:, p]) / ext[p][0], Z / ext[p][1])
             keep &= (own < dp) | ((own == dp) & (q < p))
         Ys.append(Y[keep])
         As.append(h * h * rho[keep] / R)
+        Os.append(off[keep])
     if not Ys:
-        return np.zeros((0, 2)), np.zeros(0)
-    return np.vstack(Ys), np.concatenate(As)
+        return np.zeros((0, 2)), np.zeros(0), np.zeros((0, len(zones)))
+    return np.vstack(Ys), np.concatenate(As), np.vstack(Os)
 
 
 def zone_strain_stats(points: np.ndarray, grad: np.ndarray, weights: np.ndarray, contour: np.ndarray,
@@ -273,25 +280,19 @@ def zone_strain_stats(points: np.ndarray, grad: np.ndarray, weights: np.ndarray,
         centre = polygon_centroid(contour)
         Xo, go = X[ok], g[ok]
         tree = cKDTree(Xo)
-        spacing = float(np.median(tree.query(Xo, k=2)[0][:, 1])) if n > 1 else R
-        Y, area = _zone_samples(centre, R, zones, spacing)
+        spacing = float(np.median(tree.query(Xo, k=2)[0][:, 1]))
+        Y, area, offsets = _zone_samples(centre, R, zones, spacing)
         near = tree.query(Y)[1]
         Tp = _zone_tensor(Xo, centre, R, zones, nu)
         if window is not None and window > 0:
             read = np.unique(near)  # the points some sample takes: their window's mean of the zones' strain
             pairs = cKDTree(Xo[read]).sparse_distance_matrix(tree, float(window), output_type="ndarray")
-            wt = window * window - pairs["v"] ** 2
-            Tw = np.zeros((len(read), 2, 2))
-            np.add.at(Tw, pairs["i"], wt[:, None, None] * Tp[pairs["j"]])
-            Tw /= np.bincount(pairs["i"], wt, minlength=len(read))[:, None, None]
-            Tp = Tp.copy()
-            Tp[read] = Tw
-        dT = _zone_tensor(Y, centre, R, zones, nu) - Tp[near]
+            M = coo_matrix((window * window - pairs["v"] ** 2, (pairs["i"], pairs["j"])),
+                           shape=(len(read), n)).tocsr()  # each row holds its own point: no zero sum
+            Tp[read] = (M @ Tp.reshape(n, 4) / M.sum(axis=1).A).reshape(-1, 2, 2)
+        dT = _zone_tensor(Y, centre, R, zones, nu, offsets) - Tp[near]
         # the strain is the material's: it turns with the grain, F' = F + Q dT (Q the polar rotation of F)
-        F = go[near] + np.eye(2)
-        th = np.arctan2(F[:, 1, 0] - F[:, 0, 1], F[:, 0, 0] + F[:, 1, 1])
-        c, sn = np.cos(th), np.sin(th)
-        Q = np.stack([np.stack([c, -sn], -1), np.stack([sn, c], -1)], -2)
+        Q = polar_rotation(go[near] + np.eye(2))
         v0 = von_mises(right_cauchy_green(go[near])) - 1.0
         v1 = von_mises(right_cauchy_green(go[near] + Q @ dT)) - 1.0
         s1 += float(np.sum(area * (v1 - v0)))

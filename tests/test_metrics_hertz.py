@@ -166,7 +166,7 @@ def test_zone_samples_cover_the_union_of_overlapping_zones_once_in_any_order():
             inside |= (np.abs(R * phi) < ext) & (R - np.hypot(*r.T) < ext)
         union = inside.sum() * h * h
         for order in ([big, small], [small, big]):
-            _, area = _zone_samples(centre, R, order, 7.0)
+            _, area, _ = _zone_samples(centre, R, order, 7.0)
             assert area.sum() == pytest.approx(union, rel=0.02)
 
 
